@@ -1,0 +1,324 @@
+"""Depth-map metrics against ground truth, per view and for a whole scene.
+
+A pixel has ground truth where the GT depth is finite and positive and the optional mask is set; it
+has a prediction where the predicted depth is finite and positive (0 or non-finite = no prediction,
+as the filtered depth maps store it). Errors are measured on pixels with both:
+
+- ``mean_abs_error`` / ``median_abs_error``: of ``|pred - gt|`` (scene units, mm on DTU);
+- ``abs_within[t]``: the share of those pixels with ``|pred - gt| <= t`` (the complement of the
+  training log's ``thres<t>mm_error``; DTU: t = 2, 4, 8 mm);
+- ``rel_within[r]``: the share with ``|pred - gt| / gt <= r`` (r = 1 %, 2 %);
+- ``completeness``: the share of ground-truth pixels that have a prediction.
+
+A prediction at another resolution is resampled to the ground truth's with nearest neighbour on
+pixel centres (GT pixel ``x`` takes prediction pixel ``floor((x + 0.5) * W_pred / W_gt)``), and the
+result says so. Scene numbers pool all pixels of all views (not a mean of the per-view numbers).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import AarmvsError, file_error
+
+
+@dataclass
+class DepthOptions:
+    """Settings of the depth-map metrics (thresholds in scene units; relative ones as fractions)."""
+
+    abs_thresholds: tuple[float, ...] = (2.0, 4.0, 8.0)
+    rel_thresholds: tuple[float, ...] = (0.01, 0.02)
+    mask_threshold: int = 127  # a mask pixel is set when its largest channel exceeds this
+
+    def validate(self) -> "DepthOptions":
+        for name in ("abs_thresholds", "rel_thresholds"):
+            values = tuple(getattr(self, name))
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
+                raise AarmvsError(f"depth option {name} must be positive numbers, got {values!r}")
+            setattr(self, name, tuple(float(v) for v in values))
+        if not 0 <= int(self.mask_threshold) < 65535:
+            raise AarmvsError(f"depth option mask_threshold must be in [0, 65535), got {self.mask_threshold!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class DepthMetrics:
+    """The numbers of one view or of a scene (NaN where no pixel qualifies)."""
+
+    gt_pixels: int
+    evaluated_pixels: int
+    completeness: float
+    mean_abs_error: float
+    median_abs_error: float
+    rmse: float
+    abs_within: dict[float, float]
+    rel_within: dict[float, float]
+
+    def to_dict(self) -> dict:
+        """Flat, JSON/CSV-ready: ``abs_within_2``, ``rel_within_1pct`` and so on."""
+        flat = {
+            "gt_pixels": self.gt_pixels,
+            "evaluated_pixels": self.evaluated_pixels,
+            "completeness": self.completeness,
+            "mean_abs_error": self.mean_abs_error,
+            "median_abs_error": self.median_abs_error,
+            "rmse": self.rmse,
+        }
+        flat.update({f"abs_within_{_label(t)}": v for t, v in self.abs_within.items()})
+        flat.update({f"rel_within_{_label(100 * r)}pct": v for r, v in self.rel_within.items()})
+        return flat
+
+
+def _label(value: float) -> str:
+    """``2.0 -> "2"``, ``0.5 -> "0.5"``: a compact number for metric names."""
+    return f"{value:g}"
+
+
+def valid_depth(depth: np.ndarray) -> np.ndarray:
+    """Pixels holding a depth: finite and positive."""
+    depth = np.asarray(depth)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(depth) & (depth > 0)
+
+
+def resample_nearest(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resamples an (H, W) map to ``size = (height, width)`` with nearest neighbour on pixel centres."""
+    height, width = size
+    rows = np.minimum(((np.arange(height) + 0.5) * depth.shape[0] / height).astype(np.int64), depth.shape[0] - 1)
+    cols = np.minimum(((np.arange(width) + 0.5) * depth.shape[1] / width).astype(np.int64), depth.shape[1] - 1)
+    return depth[rows[:, None], cols[None, :]]
+
+
+@dataclass
+class _Errors:
+    """Per-pixel errors of the evaluated pixels and the count of GT pixels (pooled for scenes)."""
+
+    absolute: np.ndarray
+    relative: np.ndarray
+    gt_pixels: int
+
+    @staticmethod
+    def pooled(parts: list["_Errors"]) -> "_Errors":
+        if not parts:
+            return _Errors(np.zeros(0, np.float32), np.zeros(0, np.float32), 0)
+        return _Errors(
+            np.concatenate([p.absolute for p in parts]),
+            np.concatenate([p.relative for p in parts]),
+            sum(p.gt_pixels for p in parts),
+        )
+
+    def metrics(self, options: DepthOptions) -> DepthMetrics:
+        count = len(self.absolute)
+        absolute = self.absolute.astype(np.float64)
+        nan = math.nan
+
+        def share(values: np.ndarray, threshold: float) -> float:
+            return float(np.count_nonzero(values <= threshold)) / count if count else nan
+
+        return DepthMetrics(
+            gt_pixels=self.gt_pixels,
+            evaluated_pixels=count,
+            completeness=count / self.gt_pixels if self.gt_pixels else nan,
+            mean_abs_error=float(absolute.mean()) if count else nan,
+            median_abs_error=float(np.median(absolute)) if count else nan,
+            rmse=float(np.sqrt(np.mean(absolute**2))) if count else nan,
+            abs_within={t: share(self.absolute, t) for t in options.abs_thresholds},
+            rel_within={r: share(self.relative, r) for r in options.rel_thresholds},
+        )
+
+
+def _depth_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None) -> tuple[_Errors, np.ndarray]:
+    """Errors of the evaluated pixels and the full error map (NaN where not evaluated)."""
+    pred = np.asarray(pred, dtype=np.float32)
+    gt = np.asarray(gt, dtype=np.float32)
+    if pred.shape != gt.shape:
+        raise AarmvsError(f"prediction {pred.shape} and ground truth {gt.shape} differ in size; resample first")
+    has_gt = valid_depth(gt)
+    if mask is not None:
+        if mask.shape != gt.shape:
+            raise AarmvsError(f"mask {mask.shape} and ground truth {gt.shape} differ in size")
+        has_gt &= mask.astype(bool)
+    evaluated = has_gt & valid_depth(pred)
+    error_map = np.full(gt.shape, np.nan, dtype=np.float32)
+    absolute = np.abs(pred[evaluated] - gt[evaluated])
+    error_map[evaluated] = absolute
+    errors = _Errors(absolute, absolute / gt[evaluated], int(np.count_nonzero(has_gt)))
+    return errors, error_map
+
+
+def depth_metrics(
+    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, options: DepthOptions | None = None
+) -> DepthMetrics:
+    """Metrics of one predicted depth map against its ground truth (same size; see the module docstring)."""
+    options = (options or DepthOptions()).validate()
+    errors, _ = _depth_errors(pred, gt, mask)
+    return errors.metrics(options)
+
+
+# ---------------------------------------------------------------------------------------------
+# Folders of depth maps
+
+
+@dataclass(frozen=True)
+class DepthView:
+    """Where one view's files are: prediction, ground truth and optional mask."""
+
+    name: str
+    pred_path: Path
+    gt_path: Path
+    mask_path: Path | None
+
+
+@dataclass(frozen=True)
+class LoadedView:
+    """One view's arrays at the ground truth's resolution."""
+
+    pred: np.ndarray
+    gt: np.ndarray
+    mask: np.ndarray | None
+    pred_size: tuple[int, int]  # (width, height) of the prediction file
+
+    @property
+    def resampled(self) -> bool:
+        return self.pred_size != (self.gt.shape[1], self.gt.shape[0])
+
+
+@dataclass
+class DepthViewResult:
+    """Per-view outcome: the metrics and the resampling that was needed."""
+
+    view: DepthView
+    metrics: DepthMetrics
+    pred_size: tuple[int, int]
+    gt_size: tuple[int, int]
+
+    def to_dict(self) -> dict:
+        return {
+            "view": self.view.name,
+            **self.metrics.to_dict(),
+            "pred_size": f"{self.pred_size[0]}x{self.pred_size[1]}",
+            "gt_size": f"{self.gt_size[0]}x{self.gt_size[1]}",
+            "resampled_nearest": self.pred_size != self.gt_size,
+        }
+
+
+@dataclass
+class DepthEvaluation:
+    """Per-view results, the pooled scene metrics and the pooled absolute errors (for histograms)."""
+
+    views: list[DepthViewResult]
+    scene: DepthMetrics
+    absolute_errors: np.ndarray = field(repr=False)
+    options: DepthOptions
+
+    def to_dict(self) -> dict:
+        return {
+            "scene": self.scene.to_dict(),
+            "views": [view.to_dict() for view in self.views],
+            "resampled_views": [v.view.name for v in self.views if v.pred_size != v.gt_size],
+        }
+
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+def _view_key(path: Path) -> str:
+    """Matching key of a file: the integer in its name when it has one (``00000003_depth`` -> "3")."""
+    digits = re.search(r"\d+", path.stem)
+    return str(int(digits.group())) if digits else path.stem
+
+
+def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+    index: dict[str, Path] = {}
+    for path in files:
+        key = _view_key(path)
+        if key in index:
+            raise file_error(path, f"two files match view {key} ({index[key].name} and {path.name})")
+        index[key] = path
+    return index
+
+
+def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None = None) -> list[DepthView]:
+    """Pairs the PFMs of ``pred_dir`` with those of ``gt_dir`` (and masks) by the number in their names.
+
+    Every ground-truth view must have a prediction file (a missing one is an error: a view that
+    predicts nothing should still write an all-zero map); predictions without ground truth are ignored.
+    """
+    pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
+    for folder in (pred_dir, gt_dir) + ((Path(mask_dir),) if mask_dir else ()):
+        if not folder.is_dir():
+            raise file_error(folder, "folder not found")
+    preds, gts = _index(pred_dir, (".pfm",)), _index(gt_dir, (".pfm",))
+    masks = _index(Path(mask_dir), _IMAGE_SUFFIXES) if mask_dir else {}
+    if not gts:
+        raise file_error(gt_dir, "no ground-truth .pfm depth maps in this folder")
+    missing = [gts[key].name for key in gts if key not in preds]
+    if missing:
+        raise file_error(pred_dir, f"no predicted depth map for ground-truth view(s) {', '.join(missing[:5])}")
+    if mask_dir:
+        no_mask = [gts[key].name for key in gts if key not in masks]
+        if no_mask:
+            raise file_error(mask_dir, f"no mask for ground-truth view(s) {', '.join(no_mask[:5])}")
+    keys = sorted(gts, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    return [DepthView(gts[k].stem, preds[k], gts[k], masks.get(k)) for k in keys]
+
+
+def load_view(view: DepthView, options: DepthOptions | None = None) -> LoadedView:
+    """Reads one view's files; the prediction is resampled to the GT size when they differ."""
+    from aarmvs.io.images import read_image
+    from aarmvs.io.pfm import read_pfm
+
+    options = options or DepthOptions()
+    pred, gt = _single_channel(read_pfm(view.pred_path), view.pred_path), _single_channel(read_pfm(view.gt_path), view.gt_path)
+    pred_size = (pred.shape[1], pred.shape[0])
+    if pred.shape != gt.shape:
+        pred = resample_nearest(pred, gt.shape)
+    mask = None
+    if view.mask_path is not None:
+        image = read_image(view.mask_path)
+        mask = (image.max(axis=-1) if image.ndim == 3 else image) > options.mask_threshold
+        if mask.shape != gt.shape:
+            raise file_error(
+                view.mask_path, f"mask is {mask.shape[1]}x{mask.shape[0]}, ground truth {gt.shape[1]}x{gt.shape[0]}"
+            )
+    return LoadedView(pred, gt, mask, pred_size)
+
+
+def _single_channel(depth: np.ndarray, path: Path) -> np.ndarray:
+    if depth.ndim != 2:
+        raise file_error(path, f"expected a one-channel depth map, got shape {depth.shape}")
+    return depth
+
+
+def error_map(loaded: LoadedView) -> np.ndarray:
+    """Absolute error per pixel of a loaded view (NaN where not evaluated)."""
+    return _depth_errors(loaded.pred, loaded.gt, loaded.mask)[1]
+
+
+def evaluate_depth_maps(
+    pred_dir: str | Path,
+    gt_dir: str | Path,
+    mask_dir: str | Path | None = None,
+    options: DepthOptions | None = None,
+) -> DepthEvaluation:
+    """Metrics of every predicted depth map in ``pred_dir`` that has ground truth in ``gt_dir``."""
+    options = (options or DepthOptions()).validate()
+    results: list[DepthViewResult] = []
+    parts: list[_Errors] = []
+    for view in match_depth_views(pred_dir, gt_dir, mask_dir):
+        loaded = load_view(view, options)
+        errors, _ = _depth_errors(loaded.pred, loaded.gt, loaded.mask)
+        parts.append(errors)
+        gt_size = (loaded.gt.shape[1], loaded.gt.shape[0])
+        results.append(DepthViewResult(view, errors.metrics(options), loaded.pred_size, gt_size))
+    pooled = _Errors.pooled(parts)
+    return DepthEvaluation(results, pooled.metrics(options), pooled.absolute, options)

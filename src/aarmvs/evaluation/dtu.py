@@ -1,0 +1,217 @@
+"""The DTU point-cloud protocol: the official MATLAB evaluation (``BaseEvalMain_web.m``,
+``PointCompareMain.m``, ``MaxDistCP.m``, ``reducePts_haa.m``, ``ComputeStat_web.m``) in numpy/scipy.
+
+Steps, as in the MATLAB code:
+
+1. thin the prediction so that no two points are within 0.2 mm (random order, seeded here);
+2. accuracy: distance of every thinned predicted point to the nearest ground-truth (STL) point, kept
+   for points inside the observation mask (``ObsMask``, ``BB``, ``Res`` of ``ObsMask<scan>_10.mat``);
+3. completeness: distance of every ground-truth point to the nearest thinned predicted point (all of
+   them, not only those in the mask), kept for ground-truth points above the plane ``P`` of
+   ``Plane<scan>.mat`` (``[x y z 1] . P > 0``);
+4. both: only points in MATLAB's search blocks (60 mm cubes from ``BB``'s lower corner) get a
+   distance; distances of 20 mm or more are discarded; accuracy and completeness are the means.
+
+docs/evaluation.md lists every place where this and the MATLAB code can differ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.evaluation.pointcloud import DistanceSummary, as_points, nearest_distances, thin_points
+
+
+@dataclass(frozen=True)
+class ObservationMask:
+    """DTU's voxel mask of the observed volume: ``mask[i, j, k]`` covers the voxel centred at
+    ``bbox[0] + resolution * (i, j, k)``; ``bbox`` is (2, 3) = lower and upper corner (mm)."""
+
+    mask: np.ndarray
+    bbox: np.ndarray
+    resolution: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Boolean mask of the points that fall in an observed voxel (MATLAB's rounding)."""
+        points = as_points(points)
+        one_based = matlab_round((points - self.bbox[0]) / self.resolution + 1.0)
+        shape = np.asarray(self.mask.shape)
+        inside = np.all((one_based >= 1) & (one_based <= shape), axis=1)
+        index = one_based[inside].astype(np.int64) - 1
+        result = np.zeros(len(points), dtype=bool)
+        result[inside] = self.mask[index[:, 0], index[:, 1], index[:, 2]]
+        return result
+
+
+def matlab_round(values: np.ndarray) -> np.ndarray:
+    """MATLAB's ``round``: halves away from zero (numpy rounds halves to even)."""
+    return np.sign(values) * np.floor(np.abs(values) + 0.5)
+
+
+def _load_mat(path: str | Path) -> dict:
+    """Reads a MATLAB .mat file with scipy; errors name the file."""
+    from scipy.io import loadmat
+
+    path = Path(path)
+    if not path.is_file():
+        raise file_error(path, "file not found")
+    try:
+        return loadmat(str(path))
+    except NotImplementedError:
+        raise file_error(path, "MATLAB v7.3 (HDF5) .mat files are not supported; re-save with -v7") from None
+    except (ValueError, OSError, TypeError) as error:
+        raise file_error(path, f"not a readable MATLAB .mat file ({error})") from None
+
+
+def load_observation_mask(path: str | Path) -> ObservationMask:
+    """Loads ``ObsMask<scan>_<margin>.mat`` (variables ``ObsMask``, ``BB``, ``Res``)."""
+    content = _load_mat(path)
+    missing = [name for name in ("ObsMask", "BB", "Res") if name not in content]
+    if missing:
+        raise file_error(path, f"missing variable(s) {', '.join(missing)} (expected ObsMask, BB, Res)")
+    mask = np.asarray(content["ObsMask"]).astype(bool)
+    bbox = np.asarray(content["BB"], dtype=np.float64)
+    resolution = np.asarray(content["Res"], dtype=np.float64).reshape(-1)
+    if mask.ndim != 3:
+        raise file_error(path, f"ObsMask must be a 3-D array, got shape {mask.shape}")
+    if bbox.shape != (2, 3):
+        raise file_error(path, f"BB must be 2x3 (lower and upper corner), got shape {bbox.shape}")
+    if resolution.size != 1 or not resolution[0] > 0:
+        raise file_error(path, f"Res must be one positive number, got {resolution.tolist()}")
+    return ObservationMask(mask, bbox, float(resolution[0]))
+
+
+def load_plane(path: str | Path) -> np.ndarray:
+    """Loads ``Plane<scan>.mat`` (variable ``P``: 4 numbers; kept side ``[x y z 1] . P > 0``)."""
+    content = _load_mat(path)
+    if "P" not in content:
+        raise file_error(path, "missing variable P (the ground plane, 4 numbers)")
+    plane = np.asarray(content["P"], dtype=np.float64).reshape(-1)
+    if plane.size != 4:
+        raise file_error(path, f"P must have 4 numbers, got {plane.size}")
+    return plane
+
+
+def above_plane(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """Boolean mask of the points with ``[x y z 1] . P > 0`` (the side the DTU code keeps)."""
+    points = as_points(points)
+    plane = np.asarray(plane, dtype=np.float64).reshape(4)
+    return points @ plane[:3] + plane[3] > 0
+
+
+def in_search_blocks(points: np.ndarray, bbox: np.ndarray, block_size: float) -> np.ndarray:
+    """Points that MATLAB's ``MaxDistCP`` gives a distance to (the others get ``MaxDist`` = discarded).
+
+    Its blocks are half-open cubes ``[BB1 + k*s, BB1 + (k+1)*s)`` for ``k = 0 .. floor((BB2-BB1)/s)``
+    per axis, so they cover ``[BB1, BB1 + (floor((BB2-BB1)/s)+1)*s)``: a little past ``BB2``.
+    """
+    points = as_points(points)
+    low = bbox[0]
+    blocks = np.floor((bbox[1] - bbox[0]) / block_size) + 1
+    high = low + blocks * block_size
+    return np.all((points >= low) & (points < high), axis=1)
+
+
+@dataclass
+class DtuOptions:
+    """Settings of the DTU protocol (defaults: the official ones; lengths in mm)."""
+
+    thin_distance: float = 0.2  # reducePts_haa minimum distance between kept predicted points
+    max_distance: float = 20.0  # ComputeStat_web outlier threshold: distances >= this are discarded
+    block_size: float = 60.0  # MaxDistCP block size (PointCompareMain's MaxDist)
+    seed: int = 0  # seed of the random thinning order
+
+    def validate(self) -> "DtuOptions":
+        for name in ("thin_distance", "max_distance", "block_size"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise AarmvsError(f"DTU option {name} must be a positive number, got {value!r}")
+        if self.block_size < self.max_distance:
+            raise AarmvsError(
+                f"DTU option block_size ({self.block_size}) must be at least max_distance ({self.max_distance})"
+            )
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class DtuResult:
+    """Outcome of the DTU protocol.
+
+    ``pred_points`` is the thinned prediction; ``pred_distances`` its accuracy distances (``inf`` =
+    outside the mask/blocks or >= max distance); ``gt_distances`` the completeness distances of the
+    ground-truth points (``inf`` = below the plane, outside the blocks or >= max distance).
+    """
+
+    accuracy: DistanceSummary
+    completeness: DistanceSummary
+    pred_points: np.ndarray
+    pred_distances: np.ndarray
+    gt_distances: np.ndarray
+    pred_in_mask: int
+    gt_above_plane: int
+    pred_points_input: int
+    options: DtuOptions
+
+    @property
+    def overall(self) -> float:
+        return 0.5 * (self.accuracy.mean + self.completeness.mean)
+
+    def to_dict(self) -> dict:
+        return {
+            "accuracy": self.accuracy.mean,
+            "completeness": self.completeness.mean,
+            "overall": self.overall,
+            "accuracy_median": self.accuracy.median,
+            "completeness_median": self.completeness.median,
+            "pred_points_input": self.pred_points_input,
+            "pred_points_thinned": len(self.pred_points),
+            "pred_points_in_mask": self.pred_in_mask,
+            "pred_points_used": self.accuracy.used,
+            "gt_points_total": self.completeness.total,
+            "gt_points_above_plane": self.gt_above_plane,
+            "gt_points_used": self.completeness.used,
+        }
+
+
+def evaluate_dtu(
+    pred_points: np.ndarray,
+    gt_points: np.ndarray,
+    observation_mask: ObservationMask,
+    plane: np.ndarray,
+    options: DtuOptions | None = None,
+) -> DtuResult:
+    """Accuracy and completeness of a predicted cloud by the DTU protocol (see the module docstring)."""
+    options = (options or DtuOptions()).validate()
+    pred_input = as_points(pred_points, "prediction")
+    gt_points = as_points(gt_points, "ground truth")
+    pred = pred_input[thin_points(pred_input, options.thin_distance, options.seed)]
+
+    bbox = observation_mask.bbox
+    pred_used = observation_mask.contains(pred) & in_search_blocks(pred, bbox, options.block_size)
+    pred_distances = np.full(len(pred), np.inf)
+    pred_distances[pred_used] = nearest_distances(pred[pred_used], gt_points, options.max_distance)
+
+    gt_above = above_plane(gt_points, plane)
+    gt_used = gt_above & in_search_blocks(gt_points, bbox, options.block_size)
+    gt_distances = np.full(len(gt_points), np.inf)
+    gt_distances[gt_used] = nearest_distances(gt_points[gt_used], pred, options.max_distance)
+
+    return DtuResult(
+        accuracy=DistanceSummary.of(pred_distances),
+        completeness=DistanceSummary.of(gt_distances),
+        pred_points=pred,
+        pred_distances=pred_distances,
+        gt_distances=gt_distances,
+        pred_in_mask=int(np.count_nonzero(observation_mask.contains(pred))),
+        gt_above_plane=int(np.count_nonzero(gt_above)),
+        pred_points_input=len(pred_input),
+        options=options,
+    )

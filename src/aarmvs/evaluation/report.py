@@ -1,0 +1,538 @@
+"""Evaluation runs that write reports: JSON, CSV, PNG plots and error-coloured PLY files.
+
+Entry points:
+
+- :func:`evaluate_point_cloud` - a predicted PLY against a ground-truth PLY by the DTU protocol
+  (observation mask + plane), the Tanks and Temples protocol (tau, optional alignment and crop) or
+  the generic comparison (optional bounding box, thinning, cut-off and F-score threshold);
+- :func:`evaluate_depth` - a folder of predicted PFM depth maps against a folder of GT PFMs (+ masks);
+- :func:`evaluate_reconstruction` - what the pipeline calls at the end of a run: the depth maps of an
+  output folder and, when both sides have one, its fused cloud against the ground-truth cloud.
+
+Each writes into ``report_dir`` (when given): ``report.json`` (settings, inputs, numbers, warnings),
+``metrics.csv`` (long format: section, item, metric, value), ``depth_views.csv`` (one row per view),
+``plots/*.png`` and ``errors_pred.ply`` / ``errors_gt.ply`` (points coloured by their error,
+grey where the error was not used).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aarmvs import __version__
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.evaluation.depth import DepthOptions, DepthEvaluation, error_map, evaluate_depth_maps, load_view
+from aarmvs.evaluation.dtu import DtuOptions
+from aarmvs.evaluation.tanks import SCENE_TAU, TanksOptions
+from aarmvs.io.atomic import atomic_write_text
+
+
+@dataclass
+class PointCloudOptions:
+    """How to compare two clouds. The protocol follows from the files given:
+    ``dtu_mask`` + ``dtu_plane`` -> DTU; ``tau`` (or ``tanks_scene``) -> Tanks and Temples; else generic."""
+
+    dtu_mask: Path | None = None  # ObsMask<scan>_10.mat
+    dtu_plane: Path | None = None  # Plane<scan>.mat
+    dtu: DtuOptions = field(default_factory=DtuOptions)
+    tau: float | None = None  # Tanks and Temples threshold (scene units)
+    tanks_scene: str | None = None  # a training scene name: sets tau from SCENE_TAU
+    tanks_crop: Path | None = None  # the benchmark's crop JSON
+    tanks_align: Path | None = None  # 4x4 alignment applied to the prediction
+    tanks: TanksOptions = field(default_factory=TanksOptions)
+    threshold: float | None = None  # generic: F-score distance
+    max_distance: float | None = None  # generic: distances >= this are discarded
+    bbox: tuple[float, float, float, float, float, float] | None = None  # generic: xmin ymin zmin xmax ymax zmax
+    thin_distance: float | None = None  # generic: thin the prediction first (DTU-style), off when None
+    seed: int = 0  # generic thinning seed
+    error_color_max: float | None = None  # error PLY colour scale top (default: per protocol)
+
+    @property
+    def protocol(self) -> str:
+        if self.dtu_mask is not None or self.dtu_plane is not None:
+            return "dtu"
+        if self.tau is not None or self.tanks_scene or self.tanks_crop or self.tanks_align:
+            return "tanks"
+        return "generic"
+
+    def validate(self) -> "PointCloudOptions":
+        if (self.dtu_mask is None) != (self.dtu_plane is None):
+            raise AarmvsError("the DTU protocol needs both the observation mask (ObsMask .mat) and the plane (Plane .mat)")
+        if self.protocol == "dtu" and any(x is not None for x in (self.tau, self.tanks_scene, self.tanks_crop, self.tanks_align)):
+            raise AarmvsError("give either DTU options (mask, plane) or Tanks and Temples options (tau, crop, alignment), not both")
+        if self.tanks_scene is not None:
+            if self.tanks_scene not in SCENE_TAU:
+                raise AarmvsError(f"unknown Tanks and Temples scene {self.tanks_scene!r}; known: {', '.join(SCENE_TAU)}")
+            if self.tau is None:
+                self.tau = SCENE_TAU[self.tanks_scene]
+        if self.protocol == "tanks" and self.tau is None:
+            raise AarmvsError("the Tanks and Temples protocol needs tau (the scene's threshold) or a training scene name")
+        for name in ("dtu_mask", "dtu_plane", "tanks_crop", "tanks_align"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, Path(value))
+                if not Path(value).is_file():
+                    raise file_error(value, "file not found")
+        for name in ("tau", "threshold", "max_distance", "thin_distance", "error_color_max"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise AarmvsError(f"point-cloud option {name} must be positive, got {value!r}")
+        if self.bbox is not None:
+            box = tuple(float(v) for v in self.bbox)
+            if len(box) != 6 or not all(low <= high for low, high in zip(box[:3], box[3:])):
+                raise AarmvsError(f"bbox must be xmin ymin zmin xmax ymax zmax with min <= max, got {self.bbox!r}")
+            self.bbox = box
+        self.dtu.validate()
+        if self.tau is not None:
+            self.tanks.tau = float(self.tau)
+        self.tanks.validate()
+        return self
+
+
+@dataclass
+class ReportOptions:
+    """What to write beside the numbers."""
+
+    plots: bool = True
+    error_ply: bool = True
+    max_view_plots: int = 6  # per-view depth figures (the first views, in order)
+
+    def validate(self) -> "ReportOptions":
+        if not (isinstance(self.max_view_plots, int) and self.max_view_plots >= 0):
+            raise AarmvsError(f"max_view_plots must be a non-negative integer, got {self.max_view_plots!r}")
+        return self
+
+
+# ---------------------------------------------------------------------------------------------
+# Point clouds
+
+
+def evaluate_point_cloud(
+    pred_ply: str | Path,
+    gt_ply: str | Path,
+    options: PointCloudOptions | None = None,
+    report_dir: str | Path | None = None,
+    report_options: ReportOptions | None = None,
+) -> dict:
+    """Compares two PLY files; returns (and writes, with ``report_dir``) the report dictionary."""
+    from aarmvs.io.ply import read_ply
+
+    options = (options or PointCloudOptions()).validate()
+    report_options = (report_options or ReportOptions()).validate()
+    started = time.perf_counter()
+    pred, gt = read_ply(pred_ply).points, read_ply(gt_ply).points
+    section, artefacts = _compare_clouds(pred, gt, options)
+    section["inputs"] = {"prediction": str(pred_ply), "ground_truth": str(gt_ply)}
+    section["seconds"] = round(time.perf_counter() - started, 3)
+    report = _report_header({"point_cloud": _settings(options)}) | {"point_cloud": section}
+    if report_dir is not None:
+        _write_point_cloud_outputs(Path(report_dir), artefacts, report_options, report)
+        write_report(report_dir, report)
+    return report
+
+
+@dataclass
+class _CloudArtefacts:
+    """Arrays behind a point-cloud section, for plots and PLYs."""
+
+    protocol: str
+    unit: str
+    pred_points: np.ndarray
+    pred_distances: np.ndarray
+    gt_points: np.ndarray
+    gt_distances: np.ndarray
+    histogram_max: float
+    color_max: float
+    threshold: float | None = None
+    curve_distances: np.ndarray | None = None
+    precision_curve: np.ndarray | None = None
+    recall_curve: np.ndarray | None = None
+
+
+def _compare_clouds(pred: np.ndarray, gt: np.ndarray, options: PointCloudOptions) -> tuple[dict, _CloudArtefacts]:
+    """Runs the chosen protocol; returns the report section and the arrays for the figures."""
+    if options.protocol == "dtu":
+        return _compare_dtu(pred, gt, options)
+    if options.protocol == "tanks":
+        return _compare_tanks(pred, gt, options)
+    return _compare_generic(pred, gt, options)
+
+
+def _compare_dtu(pred, gt, options):
+    from aarmvs.evaluation.dtu import evaluate_dtu, load_observation_mask, load_plane
+
+    result = evaluate_dtu(pred, gt, load_observation_mask(options.dtu_mask), load_plane(options.dtu_plane), options.dtu)
+    metrics = result.to_dict()
+    section = {"protocol": "dtu", "unit": "mm", "metrics": metrics}
+    color_max = options.error_color_max or 0.1 * options.dtu.max_distance
+    return section, _CloudArtefacts(
+        "dtu", "mm", result.pred_points, result.pred_distances, gt, result.gt_distances,
+        histogram_max=options.dtu.max_distance, color_max=color_max,
+    )
+
+
+def _compare_tanks(pred, gt, options):
+    from aarmvs.evaluation.tanks import CropVolume, evaluate_tanks, load_alignment
+
+    alignment = load_alignment(options.tanks_align) if options.tanks_align else None
+    crop = CropVolume.from_json(options.tanks_crop) if options.tanks_crop else None
+    result = evaluate_tanks(pred, gt, options.tanks, alignment, crop)
+    metrics = result.to_dict()
+    metrics["curves"] = {
+        "distance": result.curve_distances.tolist(),
+        "precision": result.precision_curve.tolist(),
+        "recall": result.recall_curve.tolist(),
+    }
+    tau = options.tanks.tau
+    section = {"protocol": "tanks", "unit": "scene units", "metrics": metrics}
+    return section, _CloudArtefacts(
+        "tanks", "scene units", result.pred_points, result.pred_distances, result.gt_points, result.gt_distances,
+        histogram_max=options.tanks.curve_stretch * tau, color_max=options.error_color_max or tau, threshold=tau,
+        curve_distances=result.curve_distances, precision_curve=result.precision_curve, recall_curve=result.recall_curve,
+    )
+
+
+def _compare_generic(pred, gt, options):
+    from aarmvs.evaluation.pointcloud import (
+        accuracy_completeness,
+        cumulative_curve,
+        fscore_from_distances,
+        thin_points,
+    )
+
+    if options.thin_distance is not None:
+        pred = pred[thin_points(pred, options.thin_distance, options.seed)]
+    bbox = None
+    if options.bbox is not None:
+        bbox = (np.asarray(options.bbox[:3]), np.asarray(options.bbox[3:]))
+        from aarmvs.evaluation.pointcloud import inside_box
+
+        pred, gt = pred[inside_box(pred, *bbox)], gt[inside_box(gt, *bbox)]
+    result = accuracy_completeness(pred, gt, max_dist=options.max_distance)
+    metrics = result.to_dict()
+    artefacts = _CloudArtefacts(
+        "generic", "scene units", pred, result.pred_distances, gt, result.gt_distances,
+        histogram_max=_histogram_top(result.pred_distances, result.gt_distances, options),
+        color_max=options.error_color_max or options.threshold or _histogram_top(result.pred_distances, result.gt_distances, options) / 4,
+    )
+    if options.threshold is not None:
+        metrics.update(fscore_from_distances(result.pred_distances, result.gt_distances, options.threshold).to_dict())
+        distances = options.threshold / 100 * np.arange(1, 501)
+        artefacts.threshold = options.threshold
+        artefacts.curve_distances = distances
+        artefacts.precision_curve = cumulative_curve(result.pred_distances, distances)
+        artefacts.recall_curve = cumulative_curve(result.gt_distances, distances)
+    return {"protocol": "generic", "unit": "scene units", "metrics": metrics}, artefacts
+
+
+def _histogram_top(pred_distances: np.ndarray, gt_distances: np.ndarray, options: PointCloudOptions) -> float:
+    """A histogram range: the cut-off, 5x the threshold, or the 99th percentile of the distances."""
+    if options.threshold is not None:
+        return 5.0 * options.threshold
+    if options.max_distance is not None:
+        return options.max_distance
+    finite = np.concatenate([pred_distances, gt_distances])
+    finite = finite[np.isfinite(finite)]
+    top = float(np.percentile(finite, 99)) if len(finite) else 1.0
+    return top if top > 0 else 1.0
+
+
+def _write_point_cloud_outputs(report_dir: Path, artefacts: _CloudArtefacts, options: ReportOptions, report: dict) -> None:
+    from aarmvs.evaluation import plots
+
+    written: list[str] = report.setdefault("files", [])
+    if options.plots:
+        label = f"distance ({artefacts.unit})"
+        path = plots.plot_histograms(
+            report_dir / "plots" / "distance_histogram.png",
+            {"accuracy (prediction to GT)": artefacts.pred_distances, "completeness (GT to prediction)": artefacts.gt_distances},
+            artefacts.histogram_max, label, artefacts.threshold,
+            title=f"{artefacts.protocol}: distances used in the means",
+        )
+        written.append(str(path.relative_to(report_dir)))
+        if artefacts.curve_distances is not None:
+            path = plots.plot_cumulative(
+                report_dir / "plots" / "precision_recall.png", artefacts.curve_distances,
+                {"precision": artefacts.precision_curve, "recall": artefacts.recall_curve}, label, artefacts.threshold,
+            )
+            written.append(str(path.relative_to(report_dir)))
+    if options.error_ply:
+        from aarmvs.io.ply import write_ply
+
+        for name, points, distances in (
+            ("errors_pred.ply", artefacts.pred_points, artefacts.pred_distances),
+            ("errors_gt.ply", artefacts.gt_points, artefacts.gt_distances),
+        ):
+            write_ply(report_dir / name, points, colors=plots.error_colors(distances, artefacts.color_max))
+            written.append(name)
+        report["point_cloud"]["error_color_max"] = artefacts.color_max
+
+
+# ---------------------------------------------------------------------------------------------
+# Depth maps
+
+
+def evaluate_depth(
+    pred_dir: str | Path,
+    gt_dir: str | Path,
+    mask_dir: str | Path | None = None,
+    options: DepthOptions | None = None,
+    report_dir: str | Path | None = None,
+    report_options: ReportOptions | None = None,
+    scene_root: str | Path | None = None,
+) -> dict:
+    """Evaluates a folder of depth maps; with ``scene_root`` (cameras) the error PLY is written too."""
+    options = (options or DepthOptions()).validate()
+    report_options = (report_options or ReportOptions()).validate()
+    started = time.perf_counter()
+    evaluation = evaluate_depth_maps(pred_dir, gt_dir, mask_dir, options)
+    section = _depth_section(evaluation, pred_dir, gt_dir, mask_dir)
+    section["seconds"] = round(time.perf_counter() - started, 3)
+    report = _report_header({"depth": options.to_dict()}) | {"depth": section}
+    if report_dir is not None:
+        _write_depth_outputs(Path(report_dir), evaluation, report_options, report, scene_root)
+        write_report(report_dir, report)
+    return report
+
+
+def _depth_section(evaluation: DepthEvaluation, pred_dir, gt_dir, mask_dir) -> dict:
+    section = {"inputs": {"prediction": str(pred_dir), "ground_truth": str(gt_dir), "mask": str(mask_dir) if mask_dir else None}}
+    section.update(evaluation.to_dict())
+    warnings = []
+    if section["resampled_views"]:
+        warnings.append(
+            f"{len(section['resampled_views'])} prediction(s) differ in size from the ground truth and were resampled "
+            "to it with nearest neighbour (assumes the same field of view)"
+        )
+    for view in evaluation.views:
+        (pw, ph), (gw, gh) = view.pred_size, view.gt_size
+        if abs(pw / ph - gw / gh) > 0.01 * (gw / gh):
+            warnings.append(f"view {view.view.name}: aspect ratio {pw}x{ph} vs ground truth {gw}x{gh}: a cropped prediction is misaligned")
+    section["warnings"] = warnings
+    return section
+
+
+def _write_depth_outputs(report_dir: Path, evaluation: DepthEvaluation, options: ReportOptions, report: dict, scene_root) -> None:
+    from aarmvs.evaluation import plots
+
+    written: list[str] = report.setdefault("files", [])
+    _write_csv(report_dir / "depth_views.csv", [view.to_dict() for view in evaluation.views] + [{"view": "scene", **evaluation.scene.to_dict()}])
+    written.append("depth_views.csv")
+    error_top = max(evaluation.options.abs_thresholds)
+    if options.plots:
+        path = plots.plot_histograms(
+            report_dir / "plots" / "depth_error_histogram.png", {"|pred - gt|": evaluation.absolute_errors},
+            2.0 * error_top, "absolute depth error", None, title="depth error histogram (all views)",
+        )
+        written.append(str(path.relative_to(report_dir)))
+        for view in evaluation.views[: options.max_view_plots]:
+            loaded = load_view(view.view, evaluation.options)
+            path = plots.plot_depth_view(
+                report_dir / "plots" / f"depth_{view.view.name}.png", loaded.pred, loaded.gt, error_map(loaded),
+                f"view {view.view.name}: mean |error| {view.metrics.mean_abs_error:.4g}, completeness {view.metrics.completeness:.3f}",
+                error_top,
+            )
+            written.append(str(path.relative_to(report_dir)))
+    if options.error_ply and scene_root is not None:
+        points, colors = _depth_error_cloud(evaluation, Path(scene_root), error_top)
+        if points is not None:
+            from aarmvs.io.ply import write_ply
+
+            write_ply(report_dir / "errors_depth.ply", points, colors=colors)
+            written.append("errors_depth.ply")
+            report["depth"]["error_color_max"] = error_top
+
+
+def _depth_error_cloud(evaluation: DepthEvaluation, scene_root: Path, color_max: float, max_points: int = 2_000_000):
+    """Back-projects every evaluated predicted pixel with the scene's cameras, coloured by its error."""
+    from aarmvs.evaluation import plots
+    from aarmvs.io.scene import read_scene
+
+    scene = read_scene(scene_root)
+    pieces, errors = [], []
+    for view in evaluation.views:
+        view_id = int(view.view.name) if view.view.name.isdigit() else None
+        if view_id not in scene.views:
+            continue
+        loaded = load_view(view.view, evaluation.options)
+        camera = scene.views[view_id].camera
+        height, width = loaded.gt.shape
+        if (camera.width, camera.height) != (width, height):
+            camera = camera.resized(width, height, convention="exact")
+        error = error_map(loaded)
+        evaluated = np.isfinite(error)
+        pieces.append(camera.backproject(np.where(evaluated, loaded.pred, 0.0))[evaluated])
+        errors.append(error[evaluated])
+    if not pieces:
+        return None, None
+    points, error = np.concatenate(pieces), np.concatenate(errors)
+    if len(points) > max_points:
+        keep = np.sort(np.random.default_rng(0).choice(len(points), max_points, replace=False))
+        points, error = points[keep], error[keep]
+    return points, plots.error_colors(error, color_max)
+
+
+# ---------------------------------------------------------------------------------------------
+# The pipeline's entry point
+
+
+def find_ground_truth(gt_root: str | Path) -> dict[str, Path | None]:
+    """Locates GT depth maps, masks, a GT cloud and a scene with cameras under ``gt_root``.
+
+    Accepts a synthetic scene root (``gt/depth``, ``gt/mask``, ``gt/points.ply``, ``cams/``), its ``gt``
+    folder, a folder holding ``depth/`` (+ ``mask/``), or a folder of PFMs itself.
+    """
+    root = Path(gt_root)
+    if not root.exists():
+        raise file_error(root, "ground truth not found")
+    if root.is_file():
+        return {"depth": None, "mask": None, "cloud": root, "scene": None}
+    base = root / "gt" if (root / "gt").is_dir() else root
+    depth = base / "depth" if (base / "depth").is_dir() else (base if any(base.glob("*.pfm")) else None)
+    mask = depth.parent / "mask" if depth is not None and (depth.parent / "mask").is_dir() else None
+    cloud = base / "points.ply" if (base / "points.ply").is_file() else None
+    scene = next((p for p in (root, base.parent) if (p / "cams").is_dir()), None)
+    return {"depth": depth, "mask": mask, "cloud": cloud, "scene": scene}
+
+
+def evaluate_reconstruction(
+    output_dir: str | Path,
+    gt_dir: str | Path,
+    report_dir: str | Path | None = None,
+    depth_options: DepthOptions | None = None,
+    cloud_options: PointCloudOptions | None = None,
+    report_options: ReportOptions | None = None,
+    pred_cloud: str | Path | None = None,
+    depth_subdir: str = "depth",
+) -> dict:
+    """Evaluates a reconstruction output folder against ground truth (see :func:`find_ground_truth`).
+
+    Depth maps ``output_dir/<depth_subdir>/*.pfm`` are evaluated when the GT has depth maps; the fused
+    cloud (``pred_cloud``, or the only ``*.ply`` in ``output_dir``) when the GT has a cloud. At least
+    one of the two must be possible. Returns the combined report; writes it with ``report_dir``.
+    """
+    output_dir = Path(output_dir)
+    if not output_dir.is_dir():
+        raise file_error(output_dir, "output folder not found")
+    depth_options = (depth_options or DepthOptions()).validate()
+    cloud_options = (cloud_options or PointCloudOptions()).validate()
+    report_options = (report_options or ReportOptions()).validate()
+    truth = find_ground_truth(gt_dir)
+    report = _report_header({"depth": depth_options.to_dict(), "point_cloud": _settings(cloud_options)})
+    depth_dir = output_dir / depth_subdir
+    if truth["depth"] is not None and depth_dir.is_dir():
+        part = evaluate_depth(depth_dir, truth["depth"], truth["mask"], depth_options, report_dir, report_options,
+                              scene_root=truth["scene"] or output_dir)
+        report["depth"] = part["depth"]
+        report.setdefault("files", []).extend(part.get("files", []))
+    cloud = Path(pred_cloud) if pred_cloud is not None else _single_ply(output_dir)
+    if truth["cloud"] is not None and cloud is not None:
+        part = evaluate_point_cloud(cloud, truth["cloud"], cloud_options, report_dir, report_options)
+        report["point_cloud"] = part["point_cloud"]
+        report.setdefault("files", []).extend(part.get("files", []))
+    if "depth" not in report and "point_cloud" not in report:
+        raise AarmvsError(
+            f"{output_dir}: nothing to evaluate against {gt_dir}: needs {depth_subdir}/*.pfm with GT depth maps, "
+            "or a fused .ply with a GT cloud"
+        )
+    if report_dir is not None:
+        write_report(report_dir, report)
+    return report
+
+
+def _single_ply(folder: Path) -> Path | None:
+    candidates = sorted(folder.glob("*.ply"))
+    if len(candidates) > 1:
+        raise file_error(folder, f"several .ply files ({', '.join(p.name for p in candidates)}); name the fused cloud")
+    return candidates[0] if candidates else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def _report_header(settings: dict) -> dict:
+    return {"aarmvs_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "settings": settings}
+
+
+def _settings(options: Any) -> dict:
+    """An options dataclass as JSON-ready values (paths as strings)."""
+    if is_dataclass(options):
+        return {f.name: _settings(getattr(options, f.name)) for f in fields(options)} | (
+            {"protocol": options.protocol} if isinstance(options, PointCloudOptions) else {}
+        )
+    if isinstance(options, Path):
+        return str(options)
+    if isinstance(options, tuple):
+        return list(options)
+    return options
+
+
+def _json_ready(value: Any) -> Any:
+    """Replaces NaN/inf by None and numpy scalars by Python numbers, recursively."""
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def metric_rows(report: dict) -> list[dict]:
+    """The numbers of a report in long form: ``section, item, metric, value`` (no curves)."""
+    rows: list[dict] = []
+    depth = report.get("depth")
+    if depth:
+        for metric, value in depth["scene"].items():
+            rows.append({"section": "depth", "item": "scene", "metric": metric, "value": value})
+        for view in depth["views"]:
+            for metric, value in view.items():
+                if metric != "view":
+                    rows.append({"section": "depth", "item": view["view"], "metric": metric, "value": value})
+    cloud = report.get("point_cloud")
+    if cloud:
+        for metric, value in cloud["metrics"].items():
+            if not isinstance(value, dict):
+                rows.append({"section": f"point_cloud:{cloud['protocol']}", "item": "scene", "metric": metric, "value": value})
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    columns: list[str] = []
+    for row in rows:
+        columns.extend(k for k in row if k not in columns)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if v is None else v) for k, v in _json_ready(row).items()})
+    atomic_write_text(path, buffer.getvalue())
+
+
+def write_report(report_dir: str | Path, report: dict) -> Path:
+    """Writes ``report.json`` and ``metrics.csv`` into ``report_dir``; returns the JSON path."""
+    report_dir = Path(report_dir)
+    report.setdefault("files", [])
+    for name in ("report.json", "metrics.csv"):
+        if name not in report["files"]:
+            report["files"].append(name)
+    report["files"] = sorted(set(report["files"]))
+    _write_csv(report_dir / "metrics.csv", metric_rows(report))
+    path = report_dir / "report.json"
+    atomic_write_text(path, json.dumps(_json_ready(report), indent=2) + "\n")
+    return path

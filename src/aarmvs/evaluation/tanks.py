@@ -1,0 +1,221 @@
+"""Tanks and Temples: precision, recall and F-score at the scene's threshold tau.
+
+Follows the benchmark's Python toolbox (``evaluation.py``): the prediction is transformed by an
+optional 4x4 alignment, both clouds are cropped by an optional selection-polygon volume (the
+benchmark's ``<scene>.json``), both are voxel-downsampled at ``tau / 2`` (Open3D's centroid voxel
+grid), and distances go both ways. Precision and recall count distances strictly below tau; the
+cumulative curves run up to 5 tau in steps of tau / 100. The toolbox's trajectory registration and
+ICP refinement are not done here: the alignment given is used as it is (docs/evaluation.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.evaluation.pointcloud import (
+    PrecisionRecall,
+    as_points,
+    cumulative_curve,
+    fscore_from_distances,
+    nearest_distances,
+    voxel_downsample,
+)
+
+#: Thresholds (scene units, metres) of the scenes whose ground truth is public (training set).
+SCENE_TAU: dict[str, float] = {
+    "Barn": 0.01,
+    "Caterpillar": 0.005,
+    "Church": 0.025,
+    "Courthouse": 0.025,
+    "Ignatius": 0.003,
+    "Meetingroom": 0.01,
+    "Truck": 0.005,
+}
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True)
+class CropVolume:
+    """A prism: a polygon in the plane of two axes, extruded along ``axis`` from ``axis_min`` to ``axis_max``.
+
+    ``polygon`` is (M, 2): the vertices' coordinates on the two other axes, in increasing axis order.
+    """
+
+    axis: int
+    axis_min: float
+    axis_max: float
+    polygon: np.ndarray
+
+    @staticmethod
+    def from_json(path: str | Path) -> "CropVolume":
+        """Reads the benchmark's crop file (Open3D ``SelectionPolygonVolume`` JSON)."""
+        path = Path(path)
+        try:
+            content = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise file_error(path, "file not found") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise file_error(path, f"not a readable JSON crop file ({error})") from None
+        missing = [k for k in ("axis_min", "axis_max", "orthogonal_axis", "bounding_polygon") if k not in content]
+        if missing:
+            raise file_error(path, f"crop file lacks {', '.join(missing)}")
+        axis_name = str(content["orthogonal_axis"]).lower()
+        if axis_name not in _AXES:
+            raise file_error(path, f"orthogonal_axis must be X, Y or Z, got {content['orthogonal_axis']!r}")
+        axis = _AXES[axis_name]
+        try:
+            vertices = np.asarray(content["bounding_polygon"], dtype=np.float64)
+            axis_min, axis_max = float(content["axis_min"]), float(content["axis_max"])
+        except (TypeError, ValueError) as error:
+            raise file_error(path, f"crop file has non-numeric values ({error})") from None
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3:
+            raise file_error(path, f"bounding_polygon must be 3 or more [x, y, z] points, got shape {vertices.shape}")
+        if not axis_min <= axis_max:
+            raise file_error(path, f"axis_min ({axis_min}) is above axis_max ({axis_max})")
+        others = [a for a in range(3) if a != axis]
+        return CropVolume(axis, axis_min, axis_max, vertices[:, others])
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Boolean mask of the points inside the volume (height range inclusive, polygon by crossings)."""
+        points = as_points(points)
+        height = points[:, self.axis]
+        inside = (height >= self.axis_min) & (height <= self.axis_max)
+        others = [a for a in range(3) if a != self.axis]
+        candidates = np.flatnonzero(inside)
+        inside[candidates] = point_in_polygon(points[candidates][:, others], self.polygon)
+        return inside
+
+
+def point_in_polygon(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd (crossing number) test of (N, 2) points against an (M, 2) polygon."""
+    x, y = points_2d[:, 0], points_2d[:, 1]
+    inside = np.zeros(len(points_2d), dtype=bool)
+    for (x0, y0), (x1, y1) in zip(polygon, np.roll(polygon, -1, axis=0)):
+        if y1 == y0:
+            continue  # a horizontal edge never straddles a point's horizontal ray
+        straddles = (y0 > y) != (y1 > y)
+        crossing_x = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= straddles & (x < crossing_x)
+    return inside
+
+
+def load_alignment(path: str | Path) -> np.ndarray:
+    """Reads a 4x4 transform (16 whitespace-separated numbers, row-major) from a text file."""
+    path = Path(path)
+    try:
+        matrix = np.loadtxt(path, dtype=np.float64)
+    except FileNotFoundError:
+        raise file_error(path, "file not found") from None
+    except (OSError, ValueError) as error:
+        raise file_error(path, f"not a text file of 16 numbers ({error})") from None
+    if matrix.size != 16:
+        raise file_error(path, f"expected a 4x4 matrix (16 numbers), got {matrix.size}")
+    matrix = matrix.reshape(4, 4)
+    if not np.all(np.isfinite(matrix)):
+        raise file_error(path, "the alignment matrix has non-finite entries")
+    return matrix
+
+
+def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """Applies a 4x4 homogeneous transform to (N, 3) points (divides by w when the last row is not 0 0 0 1)."""
+    points = as_points(points)
+    homogeneous = points @ matrix[:3, :3].T + matrix[:3, 3]
+    w = points @ matrix[3, :3] + matrix[3, 3]
+    if np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0]):
+        return homogeneous
+    return homogeneous / w[:, None]
+
+
+@dataclass
+class TanksOptions:
+    """Settings of the Tanks and Temples evaluation (defaults: the benchmark's)."""
+
+    tau: float = 0.01  # the scene's distance threshold (SCENE_TAU has the training scenes')
+    voxel_factor: float = 0.5  # both clouds are voxel-downsampled at voxel_factor * tau (0 = off)
+    curve_stretch: float = 5.0  # cumulative curves run up to curve_stretch * tau
+    curve_steps_per_tau: int = 100  # curve resolution: tau / curve_steps_per_tau
+
+    def validate(self) -> "TanksOptions":
+        if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau) and self.tau > 0):
+            raise AarmvsError(f"Tanks option tau must be a positive number, got {self.tau!r}")
+        if not (math.isfinite(self.voxel_factor) and self.voxel_factor >= 0):
+            raise AarmvsError(f"Tanks option voxel_factor must be >= 0, got {self.voxel_factor!r}")
+        if not (math.isfinite(self.curve_stretch) and self.curve_stretch >= 1):
+            raise AarmvsError(f"Tanks option curve_stretch must be >= 1, got {self.curve_stretch!r}")
+        if not (isinstance(self.curve_steps_per_tau, int) and self.curve_steps_per_tau >= 1):
+            raise AarmvsError(f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TanksResult:
+    """Outcome of the Tanks and Temples evaluation; arrays refer to the downsampled clouds."""
+
+    scores: PrecisionRecall
+    curve_distances: np.ndarray
+    precision_curve: np.ndarray
+    recall_curve: np.ndarray
+    pred_points: np.ndarray
+    gt_points: np.ndarray
+    pred_distances: np.ndarray
+    gt_distances: np.ndarray
+    options: TanksOptions
+
+    def to_dict(self) -> dict:
+        return {
+            **self.scores.to_dict(),
+            "pred_points_used": len(self.pred_points),
+            "gt_points_used": len(self.gt_points),
+        }
+
+
+def curve_distances(options: TanksOptions) -> np.ndarray:
+    """The distances at which the cumulative curves are sampled: tau/steps, 2 tau/steps, ... stretch*tau."""
+    steps = int(round(options.curve_stretch * options.curve_steps_per_tau))
+    return options.tau / options.curve_steps_per_tau * np.arange(1, steps + 1)
+
+
+def evaluate_tanks(
+    pred_points: np.ndarray,
+    gt_points: np.ndarray,
+    options: TanksOptions | None = None,
+    alignment: np.ndarray | None = None,
+    crop: CropVolume | None = None,
+) -> TanksResult:
+    """Precision/recall/F-score of ``pred_points`` against ``gt_points`` the Tanks and Temples way."""
+    options = (options or TanksOptions()).validate()
+    pred = as_points(pred_points, "prediction")
+    gt = as_points(gt_points, "ground truth")
+    if alignment is not None:
+        pred = transform_points(pred, np.asarray(alignment, dtype=np.float64).reshape(4, 4))
+    if crop is not None:
+        pred, gt = pred[crop.contains(pred)], gt[crop.contains(gt)]
+    if options.voxel_factor > 0:
+        voxel = options.voxel_factor * options.tau
+        pred, _ = voxel_downsample(pred, voxel)
+        gt, _ = voxel_downsample(gt, voxel)
+    reach = options.curve_stretch * options.tau * (1.0 + 1e-9)
+    pred_distances = nearest_distances(pred, gt, reach)
+    gt_distances = nearest_distances(gt, pred, reach)
+    distances = curve_distances(options)
+    return TanksResult(
+        scores=fscore_from_distances(pred_distances, gt_distances, options.tau),
+        curve_distances=distances,
+        precision_curve=cumulative_curve(pred_distances, distances),
+        recall_curve=cumulative_curve(gt_distances, distances),
+        pred_points=pred,
+        gt_points=gt,
+        pred_distances=pred_distances,
+        gt_distances=gt_distances,
+        options=options,
+    )

@@ -1,0 +1,108 @@
+"""Image files (PNG 8/16-bit, JPEG, and whatever else Pillow reads) as RGB arrays.
+
+``read_image`` always returns ``(H, W, 3)``: grey images are repeated into three channels and
+alpha is dropped. 8-bit files give uint8; 16-bit grey PNGs give uint16. Pillow would silently
+truncate 16-bit *colour* PNGs to 8 bits, so those are refused with a clear error instead.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import file_error
+from aarmvs.io.atomic import atomic_path
+
+JPEG_QUALITY = 95
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_SIXTEEN_BIT_GREY_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Reads an image as ``(H, W, 3)`` RGB: uint8, or uint16 for 16-bit PNGs."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    _refuse_sixteen_bit_colour_png(path)
+    try:
+        with Image.open(path) as image:
+            image.load()
+            return _to_rgb_array(image, path)
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError, Image.DecompressionBombError) as error:
+        raise file_error(path, f"cannot read image ({error})") from None
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """``(width, height)`` of an image file, from its header only."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with Image.open(path) as image:
+            return image.size
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as error:
+        raise file_error(path, f"cannot read image ({error})") from None
+
+
+def write_image(path: str | Path, array: np.ndarray, quality: int = JPEG_QUALITY) -> None:
+    """Writes ``(H, W)`` or ``(H, W, 3)`` uint8 (any format by suffix) or uint16 (PNG, grey) atomically.
+
+    A uint16 image must be grey (all three channels equal): PNG via Pillow stores 16-bit grey only.
+    """
+    from PIL import Image
+
+    array = np.asarray(array)
+    if array.ndim == 3 and array.shape[2] == 1:
+        array = array[..., 0]
+    if array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] != 3):
+        raise ValueError(f"images are (H, W) or (H, W, 3), got shape {array.shape}")
+    suffix = Path(path).suffix.lower()
+    if array.dtype == np.uint16:
+        if suffix != ".png":
+            raise ValueError(f"16-bit images can only be written as PNG, not {suffix!r}")
+        if array.ndim == 3:
+            if not (np.array_equal(array[..., 0], array[..., 1]) and np.array_equal(array[..., 0], array[..., 2])):
+                raise ValueError("16-bit colour images are not supported; only 16-bit grey")
+            array = array[..., 0]
+        image = Image.fromarray(np.ascontiguousarray(array, dtype="<u2").view(np.uint16))
+    elif array.dtype == np.uint8:
+        image = Image.fromarray(np.ascontiguousarray(array))
+    else:
+        raise ValueError(f"images must be uint8 or uint16, got {array.dtype}")
+    options = {"quality": int(quality)} if suffix in (".jpg", ".jpeg") else {}
+    with atomic_path(path) as temporary:
+        image.save(temporary, **options)
+
+
+def _to_rgb_array(image, path: Path) -> np.ndarray:
+    """A Pillow image as ``(H, W, 3)``: grey repeated, palette expanded, alpha dropped."""
+    mode = image.mode
+    if mode in _SIXTEEN_BIT_GREY_MODES:
+        grey = np.asarray(image)
+        if grey.dtype != np.uint16:
+            if grey.min(initial=0) < 0 or grey.max(initial=0) > 65535:
+                raise file_error(path, f"{mode} image values do not fit 16 bits")
+            grey = grey.astype(np.uint16)
+        return np.repeat(grey[..., None], 3, axis=2)
+    if mode in ("F", "I;32"):
+        raise file_error(path, f"floating-point or 32-bit images (mode {mode}) are not supported")
+    if mode != "RGB":
+        image = image.convert("RGB")
+    return np.asarray(image, dtype=np.uint8).copy()
+
+
+def _refuse_sixteen_bit_colour_png(path: Path) -> None:
+    """Raises for a 16-bit RGB/RGBA PNG, which Pillow would truncate to 8 bits without a word."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(26)
+    except OSError as error:
+        raise file_error(path, f"cannot read image ({error})") from None
+    if len(head) == 26 and head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR":
+        bit_depth, colour_type = struct.unpack(">BB", head[24:26])
+        if bit_depth == 16 and colour_type in (2, 6):
+            raise file_error(path, "16-bit colour PNG is not supported (convert it to 8-bit, or 16-bit grey)")

@@ -1,0 +1,202 @@
+"""Point clouds as PLY files.
+
+Writing is always binary little-endian: ``x y z`` (float32, or float64 on request), then optional
+``nx ny nz`` (same type) and ``red green blue`` (uchar). Reading handles binary (either byte order)
+and ascii files. Binary files whose ``vertex`` element comes first and has no list properties are
+read with one ``numpy`` call (millions of points per second); anything else goes through
+``plyfile``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import file_error
+from aarmvs.io.atomic import atomic_path
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+_BYTE_ORDERS = {"binary_little_endian": "<", "binary_big_endian": ">"}
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Points ``(N, 3)`` with optional colours ``(N, 3)`` uint8 and normals ``(N, 3)``."""
+
+    points: np.ndarray
+    colors: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        points = np.asarray(self.points)
+        if points.ndim != 2 or points.shape[1] != 3 or not np.issubdtype(points.dtype, np.floating):
+            points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        object.__setattr__(self, "points", points)
+        for name in ("colors", "normals"):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.asarray(value, dtype=np.uint8 if name == "colors" else None)
+                if value.shape != points.shape:
+                    raise ValueError(f"{name} must have shape {points.shape}, got {value.shape}")
+                object.__setattr__(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def write_ply(
+    path: str | Path,
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+    dtype: type | np.dtype = np.float32,
+) -> None:
+    """Writes a binary little-endian PLY atomically; ``dtype`` is float32 or float64 for xyz/normals."""
+    cloud = PointCloud(points, colors, normals)
+    real = np.dtype(dtype).newbyteorder("<")
+    if real.kind != "f" or real.itemsize not in (4, 8):
+        raise ValueError(f"PLY coordinates must be float32 or float64, got {dtype}")
+    fields = [(name, real) for name in ("x", "y", "z")]
+    if cloud.normals is not None:
+        fields += [(name, real) for name in ("nx", "ny", "nz")]
+    if cloud.colors is not None:
+        fields += [(name, np.dtype(np.uint8)) for name in ("red", "green", "blue")]
+    records = np.empty(len(cloud), dtype=fields)
+    for axis, name in enumerate("xyz"):
+        records[name] = cloud.points[:, axis]
+    if cloud.normals is not None:
+        for axis, name in enumerate(("nx", "ny", "nz")):
+            records[name] = cloud.normals[:, axis]
+    if cloud.colors is not None:
+        for axis, name in enumerate(("red", "green", "blue")):
+            records[name] = cloud.colors[:, axis]
+    type_name = "float" if real.itemsize == 4 else "double"
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(cloud)}"]
+    header += [f"property {type_name if kind.kind == 'f' else 'uchar'} {name}" for name, kind in fields]
+    header.append("end_header")
+    with atomic_path(path) as temporary:
+        with open(temporary, "wb") as handle:
+            handle.write(("\n".join(header) + "\n").encode("ascii"))
+            records.tofile(handle)
+
+
+def read_ply(path: str | Path) -> PointCloud:
+    """Reads the ``vertex`` element of a PLY file (binary or ascii) into a :class:`PointCloud`."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            header_lines, header_size = _read_header(handle, path)
+    except OSError as error:
+        raise file_error(path, f"cannot read PLY file ({error})") from None
+    fmt, elements = _parse_header(header_lines, path)
+    vertex = _fast_vertex_records(path, fmt, elements, header_size)
+    if vertex is None:
+        vertex = _plyfile_vertex_records(path)
+    return _cloud_from_records(vertex, path)
+
+
+def _read_header(handle, path: Path) -> tuple[list[str], int]:
+    if handle.readline().strip() != b"ply":
+        raise file_error(path, "not a PLY file (first line is not 'ply')")
+    lines: list[str] = []
+    while True:
+        raw = handle.readline()
+        if not raw:
+            raise file_error(path, "PLY header has no 'end_header' line")
+        line = raw.decode("ascii", errors="replace").strip()
+        if line == "end_header":
+            return lines, handle.tell()
+        lines.append(line)
+
+
+def _parse_header(lines: list[str], path: Path) -> tuple[str, list[tuple[str, int, list[tuple[str, str | None]]]]]:
+    """The format and ``[(element, count, [(property, type or None for lists)])]``."""
+    fmt = ""
+    elements: list[tuple[str, int, list[tuple[str, str | None]]]] = []
+    for line in lines:
+        tokens = line.split()
+        if not tokens or tokens[0] in ("comment", "obj_info"):
+            continue
+        if tokens[0] == "format" and len(tokens) >= 2:
+            fmt = tokens[1]
+        elif tokens[0] == "element" and len(tokens) == 3:
+            try:
+                elements.append((tokens[1], int(tokens[2]), []))
+            except ValueError:
+                raise file_error(path, f"bad PLY header line {line!r}") from None
+        elif tokens[0] == "property" and elements:
+            if tokens[1] == "list":
+                elements[-1][2].append((tokens[-1], None))
+            elif len(tokens) == 3 and tokens[1] in _PLY_TYPES:
+                elements[-1][2].append((tokens[2], _PLY_TYPES[tokens[1]]))
+            else:
+                raise file_error(path, f"bad PLY header line {line!r}")
+        else:
+            raise file_error(path, f"bad PLY header line {line!r}")
+    if fmt not in ("ascii", *_BYTE_ORDERS):
+        raise file_error(path, f"unknown PLY format {fmt!r}")
+    if not any(name == "vertex" for name, _, _ in elements):
+        raise file_error(path, "PLY file has no 'vertex' element")
+    return fmt, elements
+
+
+def _fast_vertex_records(path: Path, fmt: str, elements, header_size: int) -> np.ndarray | None:
+    """The vertex records straight from the bytes, or None when the layout needs ``plyfile``."""
+    name, count, properties = elements[0]
+    if fmt not in _BYTE_ORDERS or name != "vertex" or any(kind is None for _, kind in properties):
+        return None
+    order = _BYTE_ORDERS[fmt]
+    dtype = np.dtype([(prop, order + kind) for prop, kind in properties])
+    with open(path, "rb") as handle:
+        handle.seek(header_size)
+        records = np.fromfile(handle, dtype=dtype, count=count)
+    if len(records) != count:
+        raise file_error(path, f"truncated PLY data: {len(records)} of {count} vertices")
+    return records
+
+
+def _plyfile_vertex_records(path: Path) -> np.ndarray:
+    import plyfile
+
+    try:
+        data = plyfile.PlyData.read(str(path))
+        return data["vertex"].data
+    except (plyfile.PlyParseError, plyfile.PlyHeaderParseError, ValueError, KeyError, EOFError) as error:
+        raise file_error(path, f"malformed PLY data ({error})") from None
+
+
+def _cloud_from_records(records: np.ndarray, path: Path) -> PointCloud:
+    names = records.dtype.names or ()
+    if not all(axis in names for axis in "xyz"):
+        raise file_error(path, "PLY vertex element lacks x, y, z")
+    points = _stack(records, ("x", "y", "z"))
+    normals = _stack(records, ("nx", "ny", "nz")) if all(n in names for n in ("nx", "ny", "nz")) else None
+    colors = None
+    if all(n in names for n in ("red", "green", "blue")):
+        colors = _as_uint8(_stack(records, ("red", "green", "blue")))
+    return PointCloud(points, colors, normals)
+
+
+def _stack(records: np.ndarray, names: tuple[str, str, str]) -> np.ndarray:
+    dtype = np.result_type(*(records.dtype[name] for name in names)).newbyteorder("=")
+    if dtype.kind != "f" and names[0] != "red":
+        dtype = np.dtype(np.float64)
+    out = np.empty((len(records), 3), dtype=dtype)
+    for axis, name in enumerate(names):
+        out[:, axis] = records[name]
+    return out
+
+
+def _as_uint8(colors: np.ndarray) -> np.ndarray:
+    """Colours as uint8: integers are clipped, floats in [0, 1] are scaled by 255."""
+    if colors.dtype.kind == "f":
+        scale = 255.0 if colors.size and colors.max() <= 1.0 else 1.0
+        return np.clip(np.rint(colors * scale), 0, 255).astype(np.uint8)
+    return np.clip(colors, 0, 255).astype(np.uint8)

@@ -1,0 +1,58 @@
+"""Inter-view adaptive aggregation of per-view matching costs (paper Sec. 3.2).
+
+``c_i = (f_src_i - f_ref)^2`` and ``C = 1/(N-1) sum_i (1 + w(c_i)) * c_i`` where ``w`` is a pixel-wise
+attention map from a small CNN (:class:`ViewReweighting`); without inter-view AA, ``C = mean_i c_i``.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from aarmvs.model.layers import conv_gn_relu, group_norm
+
+
+class ResidualBlock(nn.Module):
+    """``relu(x + stem(x))`` with ``stem = [conv1x1+GN+ReLU, conv1x1, GN]``."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(
+            conv_gn_relu(channels, channels, kernel_size=1),
+            nn.Conv2d(channels, channels, kernel_size=1, bias=True),
+            group_norm(channels),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(x + self.stem(x))
+
+
+class ViewReweighting(nn.Module):
+    """The attention network ``w``: cost ``(B,32,H,W)`` -> weight in (0, 1) ``(B,1,H,W)``."""
+
+    def __init__(self, channels: int = 32, hidden: int = 4) -> None:
+        super().__init__()
+        self.reweight_network = nn.Sequential(
+            conv_gn_relu(channels, hidden, kernel_size=3),
+            ResidualBlock(hidden),
+            nn.Conv2d(hidden, 1, kernel_size=1, bias=True),
+            nn.Sigmoid(),
+        )
+
+    def forward(self, cost: torch.Tensor) -> torch.Tensor:
+        return self.reweight_network(cost)
+
+
+def matching_costs(reference: torch.Tensor, warped_sources: torch.Tensor) -> torch.Tensor:
+    """Per-view costs ``(B,S,C,H,W)`` from reference ``(B,C,H,W)`` and warped sources ``(B,S,C,H,W)``."""
+    return (warped_sources - reference.unsqueeze(1)).square()
+
+
+def aggregate_costs(costs: torch.Tensor, reweighting: ViewReweighting | None) -> torch.Tensor:
+    """``(B,S,C,H,W)`` per-view costs -> ``(B,C,H,W)``: ``mean_i (1 + w_i) c_i``, or the plain mean."""
+    if reweighting is None:
+        return costs.mean(dim=1)
+    batch, views = costs.shape[:2]
+    weights = reweighting(costs.flatten(0, 1)).view(batch, views, 1, *costs.shape[-2:])
+    # (1 + w) c summed over views, divided by the number of views, in one pass.
+    return torch.addcmul(costs, weights, costs).mean(dim=1)

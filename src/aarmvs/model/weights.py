@@ -1,0 +1,234 @@
+"""Network weights: the authors' released checkpoints, safetensors conversion, download and lookup.
+
+The released checkpoints are legacy pickles ``{'epoch', 'model', 'optimizer'}``; they are read with
+``torch.load(weights_only=True)`` (no arbitrary code runs) and their ``module.`` prefixes (DataParallel)
+are stripped. aarmvs' own format is a ``.safetensors`` file whose metadata holds the network config,
+plus a JSON sidecar (same name, ``.json``) with that config for people and tools.
+
+``load_network("dtu")`` / ``load_network("blended")`` look for the released weights in the user cache
+(``$AARMVS_CACHE/weights`` if set, else ``~/.cache/aarmvs/weights``), then in ``../shared/weights``
+beside the repository and beside the current directory. ``aarmvs weights download dtu`` fills the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.atomic import atomic_path
+from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network import AARMVSNet
+
+DEFAULT_BASE_URL = "https://github.com/QT-Zhu/AA-RMVSNet/raw/main/checkpoints/"
+BASE_URL_ENV = "AARMVS_WEIGHTS_URL"
+CACHE_ENV = "AARMVS_CACHE"
+CONFIG_METADATA_KEY = "aarmvs_network_config"
+
+
+@dataclass(frozen=True)
+class ReleasedWeights:
+    """One of the authors' checkpoints."""
+
+    name: str
+    filename: str
+    sha256: str
+
+
+RELEASED = {
+    "dtu": ReleasedWeights("dtu", "model_dtu_v2.ckpt", "4232dd8e405f9eb73bb869fb9cd4668a25454c5221e2a5b6a3b155de5853c8fc"),
+    "blended": ReleasedWeights(
+        "blended", "model_blended_v2.ckpt", "650340b20396f1e6fe3196bad23e3d32800eb864a037d76cc5b1f9415a86b2f9"
+    ),
+}
+
+
+# Locations -----------------------------------------------------------------------------------------
+def cache_dir() -> Path:
+    """Where downloaded weights live: ``$AARMVS_CACHE/weights`` or ``~/.cache/aarmvs/weights``."""
+    root = os.environ.get(CACHE_ENV)
+    return Path(root) / "weights" if root else Path.home() / ".cache" / "aarmvs" / "weights"
+
+
+def search_dirs() -> list[Path]:
+    """Folders searched for released weights, in order."""
+    repo_root = Path(__file__).resolve().parents[3]
+    candidates = [cache_dir(), repo_root.parent / "shared" / "weights", Path.cwd().parent / "shared" / "weights"]
+    unique: list[Path] = []
+    for folder in candidates:
+        if folder not in unique:
+            unique.append(folder)
+    return unique
+
+
+def missing_weights_message(name: str) -> str:
+    release = RELEASED[name]
+    searched = ", ".join(str(folder) for folder in search_dirs())
+    return (
+        f"released weights '{name}' ({release.filename}) not found (searched {searched}); get them with "
+        f"`aarmvs weights download {name}` (from {DEFAULT_BASE_URL}{release.filename}) or pass a .ckpt/.safetensors path"
+    )
+
+
+def find_released(name: str) -> Path:
+    """Path of the released checkpoint ``name`` ("dtu" or "blended"); :class:`AarmvsError` if absent."""
+    if name not in RELEASED:
+        raise AarmvsError(f"unknown released weights {name!r}; choose one of {', '.join(RELEASED)}")
+    for folder in search_dirs():
+        candidate = folder / RELEASED[name].filename
+        if candidate.is_file():
+            return candidate
+    raise AarmvsError(missing_weights_message(name))
+
+
+# Reading and writing -------------------------------------------------------------------------------
+def sha256_file(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def strip_module_prefix(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Removes the ``module.`` prefix that ``DataParallel`` adds to every key."""
+    return {key.removeprefix("module."): value for key, value in state.items()}
+
+
+def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
+    """The state dict of a legacy ``.ckpt``/``.pth`` (``{'model': ...}`` or a bare state dict), on the CPU."""
+    path = Path(path)
+    if not path.is_file():
+        raise file_error(path, "no such checkpoint file")
+    try:
+        content = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - any unpickling failure is a bad file for the user
+        raise file_error(path, f"not a readable PyTorch checkpoint ({type(error).__name__}: {error})") from None
+    state = content.get("model", content.get("state_dict", content)) if isinstance(content, dict) else None
+    if not isinstance(state, dict) or not all(isinstance(value, torch.Tensor) for value in state.values()):
+        raise file_error(path, "checkpoint holds no state dict of tensors (expected a 'model' entry)")
+    return strip_module_prefix(state)
+
+
+def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], NetworkConfig]:
+    """Tensors and network config of an aarmvs ``.safetensors`` file (config from metadata or sidecar)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise file_error(path, "no such weights file")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = handle.metadata() or {}
+        state = load_file(str(path), device="cpu")
+    except (SafetensorError, OSError, ValueError) as error:
+        raise file_error(path, f"not a readable safetensors file ({error})") from None
+    text = metadata.get(CONFIG_METADATA_KEY)
+    sidecar = path.with_suffix(".json")
+    if text is None and sidecar.is_file():
+        text = json.dumps(json.loads(sidecar.read_text()).get("config", {}))
+    try:
+        config = NetworkConfig.from_json(text) if text else NetworkConfig()
+    except AarmvsError as error:
+        raise file_error(path, str(error)) from None
+    return strip_module_prefix(state), config
+
+
+def save_network(model: AARMVSNet, path: str | Path, extra: dict | None = None) -> Path:
+    """Writes ``model`` as safetensors (config in the metadata) plus a JSON sidecar, both atomically."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    state = {key: value.detach().cpu().contiguous() for key, value in model.state_dict().items()}
+    config_text = model.config.to_json()
+    with atomic_path(path) as temporary:
+        save_file(state, str(temporary), metadata={CONFIG_METADATA_KEY: config_text})
+    sidecar = {"config": json.loads(config_text), "parameters": parameter_counts(model), **(extra or {})}
+    with atomic_path(path.with_suffix(".json")) as temporary:
+        temporary.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def build_loaded(state: dict[str, torch.Tensor], config: NetworkConfig, source: str | Path) -> AARMVSNet:
+    """An :class:`AARMVSNet` with ``state`` loaded strictly; a mismatch names ``source``."""
+    model = AARMVSNet(config)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as error:
+        first_line = str(error).splitlines()[0] if str(error) else "state dict mismatch"
+        raise file_error(source, f"weights do not fit the {config.layout} network: {first_line}") from None
+    return model
+
+
+def load_network(spec: str | Path, device: str | torch.device = "cpu", config: NetworkConfig | None = None) -> AARMVSNet:
+    """The network for ``spec``: ``"dtu"``, ``"blended"``, a ``.ckpt``/``.pth`` or a ``.safetensors`` path.
+
+    Legacy checkpoints use ``config`` (default: the released v2 layout). Returned in eval mode.
+    """
+    spec_text = str(spec)
+    if spec_text in RELEASED:
+        path = find_released(spec_text)
+    else:
+        path = Path(spec_text)
+        if not path.is_file():
+            raise file_error(path, f"no such weights file (or use one of: {', '.join(RELEASED)})")
+    if path.suffix == ".safetensors":
+        state, stored_config = read_safetensors(path)
+        model = build_loaded(state, config or stored_config, path)
+    else:
+        model = build_loaded(read_checkpoint(path), config or NetworkConfig(), path)
+    return model.to(device).eval()
+
+
+def convert_checkpoint(checkpoint: str | Path, output: str | Path, config: NetworkConfig | None = None) -> Path:
+    """Converts a legacy checkpoint to safetensors + JSON (checked by loading it into the network first)."""
+    model = build_loaded(read_checkpoint(checkpoint), config or NetworkConfig(), checkpoint)
+    return save_network(model, output, extra={"source": Path(checkpoint).name, "source_sha256": sha256_file(checkpoint)})
+
+
+# Download --------------------------------------------------------------------------------------------
+def download_weights(name: str, base_url: str | None = None, destination: str | Path | None = None, force: bool = False) -> Path:
+    """Fetches released weights ``name`` into the cache (or ``destination`` folder), checking sha256.
+
+    ``base_url`` (default ``$AARMVS_WEIGHTS_URL`` or the authors' GitHub) may be any urllib URL, e.g.
+    ``file:///path/to/folder/``. An existing file with the right checksum is kept unless ``force``.
+    """
+    if name not in RELEASED:
+        raise AarmvsError(f"unknown released weights {name!r}; choose one of {', '.join(RELEASED)}")
+    release = RELEASED[name]
+    folder = Path(destination) if destination is not None else cache_dir()
+    target = folder / release.filename
+    if target.is_file() and not force and sha256_file(target) == release.sha256:
+        return target
+    base = base_url or os.environ.get(BASE_URL_ENV) or DEFAULT_BASE_URL
+    url = base.rstrip("/") + "/" + release.filename
+    digest = hashlib.sha256()
+    with atomic_path(target) as temporary:
+        try:
+            with urllib.request.urlopen(url, timeout=60) as response, open(temporary, "wb") as handle:
+                for chunk in iter(lambda: response.read(1 << 20), b""):
+                    digest.update(chunk)
+                    handle.write(chunk)
+        except (urllib.error.URLError, OSError, ValueError) as error:
+            raise AarmvsError(f"{url}: download failed ({error}); check the network or pass --base-url") from None
+        if digest.hexdigest() != release.sha256:
+            raise AarmvsError(
+                f"{url}: sha256 {digest.hexdigest()} does not match the expected {release.sha256}; nothing was saved"
+            )
+    return target
+
+
+# Introspection ---------------------------------------------------------------------------------------
+def parameter_counts(model: AARMVSNet) -> dict[str, int]:
+    """Parameters per top-level part (``feature``, ``omega``, ``cost_regularization``) and ``total``."""
+    counts = {name: sum(p.numel() for p in child.parameters()) for name, child in model.named_children()}
+    counts["total"] = sum(counts.values())
+    return counts

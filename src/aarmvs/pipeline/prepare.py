@@ -1,0 +1,290 @@
+"""Network inputs from a scene: standardised, resized, cropped or padded images, cameras, hypotheses.
+
+This follows the authors' DTU test path (``docs/pipeline.md``):
+
+1. the image is read as RGB and standardised per channel with the mean and the population standard
+   deviation over the full-resolution image (float32);
+2. it is resized by ONE scale ``s = min(W / w, H / h)`` so that it fits the ``W x H`` limit
+   (bilinear on pixel centres, ``align_corners=False``, no antialiasing: OpenCV ``INTER_LINEAR``);
+3. it is centre-cropped to a multiple of 8 (``fit="crop"``), or padded with zeros (the standardised
+   mean) up to ``W x H`` (``fit="pad"``, the Tanks and Temples presets);
+4. the intrinsics follow: the ``"mvsnet"`` convention scales ``fx, fy, cx, cy`` by ``s`` (what the
+   released weights were trained and tested with), ``"exact"`` maps ``u -> s (u + 0.5) - 0.5``; a crop
+   subtracts its start from ``cx, cy`` and padding adds its offset.
+
+Preparing a 1600x1200 image (decode and standardise) is the costly part, so :class:`ViewLoader`
+prepares views in a background thread ahead of the network and keeps the most recent ones.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Iterable, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import Camera, ResizeConvention
+
+FitMode = Literal["crop", "pad"]
+
+
+@dataclass
+class PrepareOptions:
+    """How images become network inputs.
+
+    Attributes:
+        max_size: ``(width, height)`` the resized image must fit in.
+        fit: ``"crop"`` centre-crops the resized image to a multiple of ``multiple``; ``"pad"`` pads it
+            with zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``).
+        resize_convention: how the intrinsics follow the resize (``"mvsnet"`` reproduces the authors).
+        multiple: the network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net).
+        upscale: allow ``s > 1`` for images smaller than ``max_size`` (off: they keep their size).
+    """
+
+    max_size: tuple[int, int] = (800, 600)
+    fit: FitMode = "crop"
+    resize_convention: ResizeConvention = "mvsnet"
+    multiple: int = 8
+    upscale: bool = False
+
+    def validate(self) -> None:
+        """Raises :class:`AarmvsError` for impossible settings."""
+        width, height = self.max_size
+        if self.multiple <= 0:
+            raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
+        if width < self.multiple or height < self.multiple:
+            raise AarmvsError(f"max size {width}x{height} is smaller than the network minimum {self.multiple}")
+        if self.fit not in ("crop", "pad"):
+            raise AarmvsError(f"fit must be 'crop' or 'pad', got {self.fit!r}")
+        if self.fit == "pad" and (width % self.multiple or height % self.multiple):
+            raise AarmvsError(f"padded size {width}x{height} must be a multiple of {self.multiple}")
+        if self.resize_convention not in ("exact", "mvsnet"):
+            raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
+
+
+@dataclass(frozen=True)
+class InputGeometry:
+    """How one image size maps to the network input: scale, resized size, crop or pad offsets."""
+
+    source_size: tuple[int, int]
+    scale: float
+    resized_size: tuple[int, int]
+    offset: tuple[int, int]  # crop start (positive) or minus the padding (negative), (x, y)
+    size: tuple[int, int]  # final (width, height)
+
+
+def plan_geometry(width: int, height: int, options: PrepareOptions) -> InputGeometry:
+    """The resize scale and the crop or padding that turn a ``width x height`` image into an input."""
+    max_width, max_height = options.max_size
+    scale = min(max_width / width, max_height / height)
+    if not options.upscale:
+        scale = min(scale, 1.0)
+    # The limiting side lands exactly on the limit; the small epsilon guards against 159.9999.
+    resized = (max(1, math.floor(width * scale + 1e-6)), max(1, math.floor(height * scale + 1e-6)))
+    if options.fit == "crop":
+        size = tuple(max(options.multiple, side // options.multiple * options.multiple) for side in resized)
+        if size[0] > resized[0] or size[1] > resized[1]:
+            raise AarmvsError(f"image {width}x{height} is too small for the network (needs {options.multiple} px)")
+        # The authors round the crop start up: ceil((h - new_h) / 2).
+        offset = (math.ceil((resized[0] - size[0]) / 2), math.ceil((resized[1] - size[1]) / 2))
+    else:
+        size = (max_width, max_height)
+        offset = (-((max_width - resized[0]) // 2), -((max_height - resized[1]) // 2))
+    return InputGeometry((width, height), scale, resized, offset, (int(size[0]), int(size[1])))
+
+
+def standardize_image(image: np.ndarray) -> np.ndarray:
+    """Per-channel ``(x - mean) / std`` over the whole image (population std), float32 ``(H, W, 3)``."""
+    pixels = np.asarray(image, dtype=np.float32)
+    mean = pixels.mean(axis=(0, 1), keepdims=True)
+    std = np.sqrt(pixels.var(axis=(0, 1), keepdims=True))
+    std[std == 0] = 1.0  # a constant channel stays zero instead of dividing by zero
+    return (pixels - mean) / std
+
+
+def _resize_chw(array: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Bilinear resize of ``(C, H, W)`` to ``size = (width, height)`` on pixel centres."""
+    if (array.shape[-1], array.shape[-2]) == size:
+        return array
+    resized = F.interpolate(array[None], size=(size[1], size[0]), mode="bilinear", align_corners=False, antialias=False)
+    return resized[0]
+
+
+def _crop_or_pad(array: torch.Tensor, geometry: InputGeometry) -> torch.Tensor:
+    """Applies the geometry's crop (positive offset) or zero padding (negative offset) to ``(C, H, W)``."""
+    width, height = geometry.size
+    left, top = geometry.offset
+    if left >= 0 and top >= 0:
+        return array[:, top : top + height, left : left + width]
+    pad_left, pad_top = -left, -top
+    pad_right = width - geometry.resized_size[0] - pad_left
+    pad_bottom = height - geometry.resized_size[1] - pad_top
+    return F.pad(array, (pad_left, pad_right, pad_top, pad_bottom))
+
+
+def prepare_image(image: np.ndarray, geometry: InputGeometry) -> torch.Tensor:
+    """The network input ``(3, H, W)`` float32 from an RGB image ``(h, w, 3)`` of any integer type."""
+    standardized = torch.from_numpy(standardize_image(image)).permute(2, 0, 1)
+    return _crop_or_pad(_resize_chw(standardized, geometry.resized_size), geometry).contiguous()
+
+
+def preview_image(image: np.ndarray, geometry: InputGeometry) -> np.ndarray:
+    """The RGB uint8 image ``(H, W, 3)`` at the network resolution (for colours in fusion and previews)."""
+    pixels = torch.from_numpy(np.asarray(image, dtype=np.float32)).permute(2, 0, 1)
+    if image.dtype == np.uint16:
+        pixels = pixels / 257.0
+    fitted = _crop_or_pad(_resize_chw(pixels, geometry.resized_size), geometry)
+    return fitted.round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
+
+
+def prepare_camera(camera: Camera, geometry: InputGeometry, convention: ResizeConvention) -> Camera:
+    """The camera of the network input (the image resized, then cropped or padded)."""
+    if geometry.scale == 1.0:
+        resized = camera
+    elif convention == "mvsnet":
+        # The authors scale fx, fy, cx, cy by the scale itself, not by the rounded size ratio.
+        scaled = camera.scaled(geometry.scale, "mvsnet")
+        resized = Camera(scaled.K, scaled.R, scaled.t, *geometry.resized_size)
+    else:
+        resized = camera.resized(*geometry.resized_size, convention="exact")
+    left, top = geometry.offset
+    if left >= 0 and top >= 0:
+        return resized.cropped(left, top, *geometry.size)
+    width, height = geometry.size
+    pad_right = width - geometry.resized_size[0] + left
+    pad_bottom = height - geometry.resized_size[1] + top
+    return resized.padded(-left, -top, pad_right, pad_bottom)
+
+
+@dataclass
+class PreparedView:
+    """One view ready for the network: its input image, its camera and its preview colours."""
+
+    view_id: int
+    image: torch.Tensor  # (3, H, W) float32, standardised
+    camera: Camera  # at the input resolution
+    colors: np.ndarray  # (H, W, 3) uint8, the RGB image at the input resolution
+
+
+def prepare_view(scene, view_id: int, options: PrepareOptions) -> PreparedView:
+    """Reads, standardises and fits one view of an :class:`aarmvs.io.scene.Scene`."""
+    view = scene.views.get(view_id)
+    if view is None:
+        raise AarmvsError(f"{scene.root}: view {view_id} is not in the scene")
+    image = scene.load_image(view_id)
+    height, width = image.shape[:2]
+    if (width, height) != (view.camera.width, view.camera.height):
+        raise AarmvsError(
+            f"{view.image_path}: image is {width}x{height} but its camera was read for "
+            f"{view.camera.width}x{view.camera.height}"
+        )
+    geometry = plan_geometry(width, height, options)
+    return PreparedView(
+        view_id=view_id,
+        image=prepare_image(image, geometry),
+        camera=prepare_camera(view.camera, geometry, options.resize_convention),
+        colors=preview_image(image, geometry),
+    )
+
+
+# Depth hypotheses -----------------------------------------------------------------------------------
+def sweep_depth_max(view, num_depths: int, interval_scale: float) -> float:
+    """The far end of the sweep for inverse-depth sampling.
+
+    The cam file's 4th value (``depth_max``) when it has one; else, with a 3rd value (``num_depth``),
+    ``depth_min + depth_interval * (num_depth - 1)``; else the far end of the linear sweep,
+    ``depth_min + depth_interval * interval_scale * (num_depths - 1)``.
+    """
+    if view.depth_max is not None:
+        return float(view.depth_max)
+    if view.num_depth:
+        return float(view.depth_min + view.depth_interval * (view.num_depth - 1))
+    return float(view.depth_min + view.depth_interval * interval_scale * (num_depths - 1))
+
+
+def check_depth_range(view, depth_max: float | None = None) -> None:
+    """Raises :class:`AarmvsError` unless the view's depth range is finite and positive."""
+    values = [view.depth_min, view.depth_interval] + ([depth_max] if depth_max is not None else [])
+    if not all(math.isfinite(float(v)) and float(v) > 0 for v in values):
+        raise AarmvsError(
+            f"view {view.id}: depth range (min {view.depth_min}, interval {view.depth_interval}"
+            + (f", max {depth_max}" if depth_max is not None else "")
+            + ") must be finite and positive; fix the cam file"
+        )
+    if depth_max is not None and depth_max <= view.depth_min:
+        raise AarmvsError(f"view {view.id}: depth max {depth_max} is not beyond depth min {view.depth_min}")
+
+
+def depth_hypotheses(view, num_depths: int, interval_scale: float, inverse_depth: bool) -> np.ndarray:
+    """The reference view's ``(D,)`` float32 hypotheses, ascending.
+
+    Linear: ``depth_min + k * depth_interval * interval_scale``; inverse: uniform in inverse depth
+    between ``depth_min`` and :func:`sweep_depth_max`.
+    """
+    from aarmvs.geometry import hypotheses
+
+    if inverse_depth:
+        depth_max = sweep_depth_max(view, num_depths, interval_scale)
+        check_depth_range(view, depth_max)
+        values = hypotheses.inverse_depth_hypotheses(view.depth_min, depth_max, num_depths)
+    else:
+        check_depth_range(view)
+        values = hypotheses.linear_hypotheses(view.depth_min, view.depth_interval * interval_scale, num_depths)
+    return np.asarray(values, dtype=np.float32)
+
+
+# Background preparation --------------------------------------------------------------------------------
+class ViewLoader:
+    """Prepares views in a background thread and keeps the ``keep`` most recently used ones.
+
+    ``prefetch(ids)`` queues views that will be needed soon; ``get(id)`` returns a prepared view,
+    waiting for (or starting) its preparation. Errors raised while preparing surface in ``get``.
+    """
+
+    def __init__(self, scene, options: PrepareOptions, keep: int = 16) -> None:
+        self._scene = scene
+        self._options = options
+        self._keep = max(1, keep)
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aarmvs-prepare")
+        self._futures: OrderedDict[int, Future] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def _submit(self, view_id: int) -> Future:
+        with self._lock:
+            future = self._futures.get(view_id)
+            if future is None:
+                future = self._executor.submit(prepare_view, self._scene, view_id, self._options)
+                self._futures[view_id] = future
+            self._futures.move_to_end(view_id)
+            while len(self._futures) > self._keep:
+                oldest_id, oldest = next(iter(self._futures.items()))
+                if not oldest.done():
+                    break
+                del self._futures[oldest_id]
+            return future
+
+    def prefetch(self, view_ids: Iterable[int]) -> None:
+        """Starts preparing these views in the background (a no-op for views already queued)."""
+        for view_id in view_ids:
+            self._submit(view_id)
+
+    def get(self, view_id: int) -> PreparedView:
+        """The prepared view (blocks until it is ready)."""
+        return self._submit(view_id).result()
+
+    def close(self) -> None:
+        """Stops the background thread (pending preparations are cancelled)."""
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "ViewLoader":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()

@@ -1,0 +1,55 @@
+"""Progress reporting for the pipeline: tqdm bars over views and stages, and stage timings.
+
+Bars go to stderr (so stdout stays for results) and are silent when ``enabled`` is false, e.g. on
+every rank but the first in a distributed run or when the caller asked for quiet output.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, TypeVar
+
+from tqdm import tqdm
+
+T = TypeVar("T")
+
+
+def progress_bar(items: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True,
+                 unit: str = "view") -> Iterator[T]:
+    """Iterates ``items`` with a tqdm bar (elapsed time and time remaining) when ``enabled``."""
+    return iter(tqdm(items, total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
+                     dynamic_ncols=True, leave=False))
+
+
+@dataclass
+class StageTimer:
+    """Wall-clock seconds per named stage, in the order the stages ran."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Times the enclosed block (adding to earlier time spent in the same stage)."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    @property
+    def total(self) -> float:
+        """All stages together."""
+        return sum(self.seconds.values())
+
+    def summary(self) -> str:
+        """``"depth 12.3 s, fusion 4.5 s"``."""
+        return ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items())
+
+
+def log(message: str, enabled: bool = True) -> None:
+    """Prints a status line to stderr without breaking an active tqdm bar."""
+    if enabled:
+        tqdm.write(message, file=sys.stderr)

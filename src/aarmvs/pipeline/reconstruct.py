@@ -1,0 +1,349 @@
+"""A scene (or a folder of photos) to a fused point cloud: ``aarmvs reconstruct``.
+
+Stages: (photos only: structure from motion, :mod:`aarmvs.pipeline.photos`) -> depth maps of every
+reference view (:mod:`aarmvs.pipeline.predict`, sharded over ranks under torchrun) -> filtering and
+fusion (:func:`aarmvs.pipeline.fusion.fuse_scene`, rank 0) -> evaluation when ground truth is
+available. Output folder::
+
+    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation.json (with ground truth)
+    depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
+
+Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
+recomputes them); fusion always runs again (it is cheap next to the network).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.pipeline.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.pipeline.predict import (
+    DepthOptions,
+    DepthOutputs,
+    can_resume,
+    discard_stale_depths,
+    load_settings,
+    predict_depths,
+    reference_views,
+    save_settings,
+    write_pairs_for,
+)
+from aarmvs.pipeline.progress import StageTimer, log
+
+
+@dataclass
+class EvaluationOptions:
+    """How a reconstruction is compared with ground truth.
+
+    Attributes:
+        gt: a ground-truth folder (``depth/%08d.pfm``, ``mask/%08d.png``, ``points.ply``, as a synthetic
+            scene's ``gt/``) or a PLY of ground-truth points; None: the scene's own ``gt/`` if present.
+        distance_fraction: the precision/recall distance as a fraction of the median scene depth.
+        distance: an absolute distance (scene units) instead; None uses ``distance_fraction``.
+    """
+
+    gt: Path | None = None
+    distance_fraction: float = 0.01
+    distance: float | None = None
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.distance_fraction) and self.distance_fraction > 0):
+            raise AarmvsError(f"--eval-fraction must be positive, got {self.distance_fraction}")
+        if self.distance is not None and not (math.isfinite(self.distance) and self.distance > 0):
+            raise AarmvsError(f"--eval-distance must be positive, got {self.distance}")
+        if self.gt is not None and not Path(self.gt).exists():
+            raise AarmvsError(f"{self.gt}: ground truth not found (give a gt/ folder or a PLY of points)")
+
+
+@dataclass
+class ReconstructOptions:
+    """All settings of one reconstruction (saved as ``settings.json``)."""
+
+    preset: str = "dtu"
+    depth: DepthOptions = field(default_factory=DepthOptions)
+    fusion: object = None  # aarmvs.pipeline.fusion.FusionOptions; None: its defaults
+    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    overwrite: bool = False
+    show_progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.fusion is None:
+            from aarmvs.pipeline.fusion import FusionOptions
+
+            self.fusion = FusionOptions()
+
+    def validate(self) -> None:
+        self.depth.validate()
+        self.fusion.validate()
+        self.evaluation.validate()
+
+    def to_dict(self) -> dict:
+        """JSON-ready effective settings."""
+        fusion = dataclasses.asdict(self.fusion)
+        fusion["levels"] = list(fusion["levels"])
+        evaluation = dataclasses.asdict(self.evaluation)
+        evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
+        return {"preset": self.preset, "depth": self.depth.fingerprint(),
+                "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
+                              "feature_cache_mb": self.depth.feature_cache_mb},
+                "fusion": fusion, "evaluation": evaluation}
+
+
+@dataclass
+class ReconstructSummary:
+    """What a reconstruction produced and where."""
+
+    output: Path
+    views: int
+    computed: int
+    resumed: int
+    points: int
+    seconds: dict[str, float]
+    ply: Path
+    previews: Path
+    evaluation: dict | None = None
+
+    def to_dict(self) -> dict:
+        values = dataclasses.asdict(self)
+        for key in ("output", "ply", "previews"):
+            values[key] = str(values[key])
+        return values
+
+    def describe(self) -> str:
+        """The lines printed at the end of a run."""
+        lines = [
+            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
+            f"points: {self.points}",
+            "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
+            f"point cloud: {self.ply}",
+            f"depth previews: {self.previews}",
+            f"settings: {self.output / 'settings.json'}",
+        ]
+        if self.evaluation:
+            cloud = self.evaluation.get("point_cloud")
+            if cloud:
+                lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
+                             f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
+            lines.append(f"evaluation: {self.output / 'evaluation.json'}")
+        return "\n".join(lines)
+
+
+# Inputs ------------------------------------------------------------------------------------------------
+def is_photo_folder(root: Path) -> bool:
+    """A folder with image files directly in it and no scene layout (images/ or blended_images/)."""
+    from aarmvs.pipeline.photos import list_photos
+
+    return root.is_dir() and not (root / "images").is_dir() and not (root / "blended_images").is_dir() \
+        and bool(list_photos(root))
+
+
+def load_scene(scene_root: Path, output: Path, context: DistributedContext, show_progress: bool):
+    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0)."""
+    from aarmvs.io.scene import read_scene
+
+    scene_root = Path(scene_root)
+    if not scene_root.exists():
+        raise AarmvsError(f"{scene_root}: scene folder does not exist")
+    if is_photo_folder(scene_root):
+        from aarmvs.pipeline.photos import photos_to_scene
+
+        scene_dir = output / "sfm_scene"
+        error: BaseException | None = None
+        if context.is_main:
+            try:
+                photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
+            except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
+                error = caught
+        if not context.agree(error is None):
+            if error is not None:
+                raise error
+            raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
+        scene_root = scene_dir
+    return read_scene(scene_root)
+
+
+# Stages ------------------------------------------------------------------------------------------------
+def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
+    """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
+    settings_match = can_resume(outputs, options.depth)
+    context.agree(True)  # every rank has read the old settings before rank 0 replaces them
+    if context.is_main:
+        if not settings_match:
+            discard_stale_depths(outputs, options.show_progress)
+        save_settings(outputs.settings, options.to_dict())
+        write_pairs_for(outputs, scene)
+    context.agree(True)
+
+
+def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+                    context: DistributedContext):
+    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+    from aarmvs.pipeline.predict import build_predictor
+
+    error: BaseException | None = None
+    run = None
+    try:
+        mine = context.shard(ids)
+        pending = [v for v in mine if options.overwrite or not outputs.is_finished(v)]
+        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context)) if pending else None
+        run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
+                             resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+    except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
+        error = caught
+    if not context.agree(error is None):
+        if error is not None:
+            raise error
+        raise AarmvsError("another rank failed while computing depth maps (see its message above)")
+    return run
+
+
+def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
+    """The depth maps, confidences, cameras and images of the finished views, for fusion."""
+    from aarmvs.geometry.camera import Camera
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.images import read_image
+    from aarmvs.io.pfm import read_pfm
+
+    depths, confidences, cameras, images = {}, {}, {}, {}
+    for view_id in ids:
+        depth = read_pfm(outputs.depth(view_id))
+        cam = read_cam(outputs.cam(view_id))
+        depths[view_id] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).to(device)
+        confidences[view_id] = torch.from_numpy(
+            np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
+        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
+        images[view_id] = read_image(outputs.image(view_id))
+    return depths, confidences, cameras, images
+
+
+def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
+    """Filters and fuses the depth maps; writes ``fused.ply`` and ``masks/%08d.png``."""
+    from aarmvs.io.images import write_image
+    from aarmvs.pipeline.fusion import fuse_scene
+
+    device = resolve_device(options.depth.device)
+    depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    for view_id, masks in result.masks.items():
+        write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
+    with atomic_path(outputs.root / "fused.ply") as path:
+        result.write_ply(path)
+    return result
+
+
+# Evaluation ---------------------------------------------------------------------------------------------
+def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | None:
+    """The ground truth to use: ``--gt``, else the scene's own ``gt/`` folder, else None."""
+    if options.gt is not None:
+        return Path(options.gt)
+    candidate = Path(scene_root) / "gt"
+    return candidate if candidate.is_dir() else None
+
+
+def median_gt_depth(gt_root: Path, ids: list[int], fallback: dict[int, np.ndarray]) -> float:
+    """The median ground-truth depth over the reference views (the predicted depths without gt depth)."""
+    from aarmvs.io.pfm import read_pfm
+
+    values = []
+    for view_id in ids:
+        path = gt_root / "depth" / f"{view_id:08d}.pfm"
+        depth = read_pfm(path) if path.is_file() else fallback.get(view_id)
+        if depth is not None:
+            depth = np.asarray(depth)
+            values.append(depth[np.isfinite(depth) & (depth > 0)])
+    values = np.concatenate(values) if values else np.zeros(0)
+    if values.size == 0:
+        raise AarmvsError(f"{gt_root}: no valid depth to set the evaluation distance; give --eval-distance")
+    return float(np.median(values))
+
+
+def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
+    """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
+    from aarmvs.pipeline.prepare import plan_geometry
+
+    prepare = options.prepare_options()
+    return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
+
+
+def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], fused_points: np.ndarray,
+             options: ReconstructOptions) -> dict:
+    """Depth metrics (when gt depth maps are given) and point-cloud precision/recall."""
+    from aarmvs.evaluation.pointcloud import precision_recall_fscore
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.io.ply import read_ply
+
+    report: dict = {"ground_truth": str(gt)}
+    gt_folder = gt if gt.is_dir() else None
+    if gt_folder is not None and (gt_folder / "depth").is_dir():
+        if crops_or_pads(scene, ids, options.depth):
+            report["depth_maps"] = "skipped: the network input was cropped or padded, so the maps do not align"
+        else:
+            from aarmvs.evaluation.depth import evaluate_depth_maps
+
+            mask_dir = gt_folder / "mask" if (gt_folder / "mask").is_dir() else None
+            report["depth_maps"] = evaluate_depth_maps(outputs.root / "depth", gt_folder / "depth", mask_dir).to_dict()
+    ply = gt if gt.suffix.lower() == ".ply" else (gt_folder / "points.ply" if gt_folder else None)
+    if ply is not None and ply.is_file():
+        evaluation = options.evaluation
+        if evaluation.distance is not None:
+            threshold = evaluation.distance
+        else:
+            predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
+            threshold = evaluation.distance_fraction * median_gt_depth(gt_folder or gt.parent, ids, predicted)
+        scores = precision_recall_fscore(fused_points, read_ply(ply).points, threshold)
+        report["point_cloud"] = scores.to_dict()
+    return report
+
+
+# The command ---------------------------------------------------------------------------------------------
+def reconstruct(scene_root: str | Path, output: str | Path, options: ReconstructOptions) -> ReconstructSummary | None:
+    """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
+    options.validate()
+    output = Path(output)
+    context = setup_distributed(options.depth.device)
+    try:
+        return _reconstruct(Path(scene_root), output, options, context)
+    finally:
+        context.close()
+
+
+def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
+                 context: DistributedContext) -> ReconstructSummary | None:
+    timer = StageTimer()
+    show = options.show_progress and context.is_main
+    with timer.stage("scene"):
+        scene = load_scene(scene_root, output, context, show)
+        outputs = DepthOutputs(output)
+        ids = reference_views(scene, options.depth)
+        prepare_output(outputs, scene, options, context)
+        finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+    with timer.stage("depth"):
+        log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
+        run_depth_stage(scene, outputs, ids, options, context)
+    if not context.is_main:
+        return None
+    with timer.stage("fusion"):
+        log("filtering and fusion", show)
+        fused = fuse_outputs(outputs, scene, ids, options)
+    evaluation = None
+    gt = ground_truth_folder(scene_root, options.evaluation)
+    if gt is not None:
+        with timer.stage("evaluation"):
+            evaluation = evaluate(gt, scene, outputs, ids, fused.points, options)
+            atomic_write_text(output / "evaluation.json", json.dumps(evaluation, indent=2, default=float) + "\n")
+    summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
+                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
+    summary.seconds["total"] = timer.total
+    atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
+    return summary

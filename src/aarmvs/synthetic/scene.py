@@ -1,0 +1,289 @@
+"""Synthetic multi-view scenes with exact ground truth, written in the MVSNet layout.
+
+``generate_scene(out_dir)`` renders a DTU-like table-top scene (:mod:`aarmvs.synthetic.layout`) and
+writes::
+
+    images/%08d.png        the views (2x2 supersampled colour)
+    cams/%08d_cam.txt      MVSNet cam files (K at the image size, world-to-camera, depth range)
+    pair.txt               view selection (see select_sources)
+    gt/depth/%08d.pfm      camera-frame z of the surface hit at each pixel centre (mm; 0 = none)
+    gt/mask/%08d.png       255 where the pixel-centre ray hits a surface, else 0
+    gt/points.ply          visible surface points with colours and normals (all views, deduplicated)
+    gt/scene.json          the objects, materials, light, cameras and options
+
+Everything is deterministic for a seed. The folder appears atomically: it is rendered into a
+temporary sibling folder that is renamed onto ``out_dir`` at the end.
+
+Depth range in the cam files: DTU's standard ``425 mm, 2.5 mm x 192`` when it covers the view's
+ground-truth depths with a 2-3% margin; otherwise the interval (and, if needed, the minimum) grows
+until 192 hypotheses cover them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import Camera
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.cams import write_cam
+from aarmvs.io.images import write_image
+from aarmvs.io.pairs import Pairs, write_pairs
+from aarmvs.io.pfm import write_pfm
+from aarmvs.io.ply import write_ply
+from aarmvs.synthetic.layout import RigOptions, build_scene_model, camera_rig
+from aarmvs.synthetic.render import RenderedView, SceneModel, render_view, srgb_encode, surface_colour
+
+#: DTU's standard cam-file depth range.
+DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL = 425.0, 2.5
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """Options of ``generate_scene`` (all lengths in mm)."""
+
+    views: int = 7
+    size: tuple[int, int] = (640, 512)
+    seed: int = 0
+    supersample: int = 2
+    num_depth: int = 192
+    max_sources: int = 10
+    #: Ground-truth point deduplication voxel, in median pixel footprints.
+    point_voxel: float = 0.5
+    rig: RigOptions = dataclasses.field(default_factory=RigOptions)
+
+    def validate(self) -> "SynthOptions":
+        """Raises :class:`AarmvsError` for an unusable option; returns ``self``."""
+        width, height = self.size
+        checks = [
+            (self.views >= 2, f"--views must be at least 2, got {self.views}"),
+            (width >= 16 and height >= 16, f"--size must be at least 16x16, got {width}x{height}"),
+            (width * height <= 4096 * 4096, f"--size {width}x{height} is too large (at most 16 Mpixel)"),
+            (1 <= self.supersample <= 4, f"supersample must be 1 to 4, got {self.supersample}"),
+            (self.num_depth >= 2, f"num_depth must be at least 2, got {self.num_depth}"),
+            (self.max_sources >= 1, f"max_sources must be at least 1, got {self.max_sources}"),
+            (self.point_voxel > 0, f"point_voxel must be positive, got {self.point_voxel}"),
+            (self.rig.distance > 300, f"camera distance must exceed 300 mm, got {self.rig.distance}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise AarmvsError(message)
+        return self
+
+
+#: The small default of fast tests.
+SMALL = SynthOptions(views=5, size=(320, 256))
+
+
+def generate_scene(
+    out_dir: str | Path,
+    views: int = 7,
+    size: tuple[int, int] = (640, 512),
+    seed: int = 0,
+    options: SynthOptions | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Renders and writes a synthetic scene (see the module docstring); returns ``out_dir``.
+
+    ``options`` overrides ``views``, ``size`` and ``seed`` when given. Raises :class:`AarmvsError`
+    when ``out_dir`` exists and is not an empty folder, unless ``overwrite``.
+    """
+    options = (options or SynthOptions(views=views, size=tuple(size), seed=seed)).validate()
+    out_dir = Path(out_dir)
+    _check_target(out_dir, overwrite)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        _write_scene(staging, options)
+        _replace_folder(staging, out_dir)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging)
+    return out_dir
+
+
+def _check_target(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise AarmvsError(f"{out_dir}: exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
+        raise AarmvsError(f"{out_dir}: folder exists and is not empty (use --overwrite to replace it)")
+
+
+def _replace_folder(staging: Path, out_dir: Path) -> None:
+    """Renames ``staging`` onto ``out_dir``, removing an old ``out_dir`` only after the swap."""
+    old = None
+    if out_dir.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
+        os.replace(out_dir, old / out_dir.name)
+    os.replace(staging, out_dir)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def _write_scene(root: Path, options: SynthOptions) -> None:
+    model = build_scene_model(options.seed)
+    cameras = camera_rig(options.views, options.size, options.seed, options.rig)
+    rendered = [render_view(model, camera, options.supersample) for camera in cameras]
+    for view_id, (camera, view) in enumerate(zip(cameras, rendered)):
+        name = f"{view_id:08d}"
+        write_image(root / "images" / f"{name}.png", view.image)
+        depth_min, interval = cam_depth_range(view.depth[view.mask], options.num_depth)
+        write_cam(root / "cams" / f"{name}_cam.txt", camera.extrinsic, camera.K, depth_min, interval,
+                  num_depth=options.num_depth)
+        write_pfm(root / "gt" / "depth" / f"{name}.pfm", view.depth)
+        write_image(root / "gt" / "mask" / f"{name}.png", (view.mask * 255).astype(np.uint8))
+    depths = [view.depth for view in rendered]
+    write_pairs(root / "pair.txt", select_sources(cameras, depths, options.max_sources))
+    points, colours, normals = ground_truth_points(model, cameras, rendered, options.point_voxel)
+    write_ply(root / "gt" / "points.ply", points, colours, normals)
+    atomic_write_text(root / "gt" / "scene.json", json.dumps(describe(model, cameras, options), indent=1) + "\n")
+
+
+def cam_depth_range(depths: np.ndarray, num_depth: int) -> tuple[float, float]:
+    """``(depth_min, interval)`` for a cam file whose ``num_depth`` hypotheses cover ``depths``."""
+    if depths.size == 0:
+        return DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL
+    low = min(DTU_DEPTH_MIN, 5.0 * math.floor(0.97 * float(depths.min()) / 5.0))
+    high = 1.02 * float(depths.max())
+    interval = max(DTU_DEPTH_INTERVAL, 0.05 * math.ceil((high - low) / (num_depth - 1) / 0.05))
+    return low, round(interval, 2)
+
+
+# View selection -------------------------------------------------------------------------------------
+def triangulation_weight(angle_deg: np.ndarray, theta0: float = 5.0, sigma1: float = 1.0, sigma2: float = 10.0):
+    """MVSNet's view-selection weight of a triangulation angle: a Gaussian peaked at ``theta0``,
+    narrow (``sigma1``) below it and wide (``sigma2``) above it."""
+    sigma = np.where(angle_deg <= theta0, sigma1, sigma2)
+    return np.exp(-((angle_deg - theta0) ** 2) / (2 * sigma**2))
+
+
+def covisible(
+    camera_i: Camera, depth_i: np.ndarray, camera_j: Camera, depth_j: np.ndarray, stride: int = 1,
+    tolerance: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth surface points of view ``i`` (every ``stride``-th pixel) that view ``j`` sees.
+
+    Returns the world points ``(N, 3)`` of ``i`` and a boolean ``(N,)``: the point projects inside
+    ``j`` and ``j``'s depth at the nearest pixel agrees within ``tolerance`` (relative).
+    """
+    sub_depth = depth_i[::stride, ::stride]
+    uv = camera_i.pixel_grid()[::stride, ::stride]
+    valid = sub_depth > 0
+    points = camera_i.unproject(uv[valid], sub_depth[valid])
+    projected, z = camera_j.project(points)
+    cols, rows = np.round(projected[:, 0]).astype(int), np.round(projected[:, 1]).astype(int)
+    inside = (z > 0) & (cols >= 0) & (rows >= 0) & (cols < camera_j.width) & (rows < camera_j.height)
+    seen = np.zeros(len(points), dtype=bool)
+    observed = depth_j[rows[inside], cols[inside]]
+    seen[inside] = (observed > 0) & (np.abs(observed - z[inside]) <= tolerance * z[inside])
+    return points, seen
+
+
+def select_sources(cameras: list[Camera], depths: list[np.ndarray], max_sources: int, stride: int = 8) -> Pairs:
+    """Source views per reference view, best first, by MVSNet's score.
+
+    The score of ``(i, j)`` sums :func:`triangulation_weight` of the angle between the rays from
+    both camera centres over the ground-truth points of ``i`` (every ``stride``-th pixel) that
+    ``j`` sees too. Views without a shared point are left out; at most ``max_sources`` are kept.
+    """
+    pairs: Pairs = {}
+    for i, camera_i in enumerate(cameras):
+        scores = []
+        for j, camera_j in enumerate(cameras):
+            if j == i:
+                continue
+            points, seen = covisible(camera_i, depths[i], camera_j, depths[j], stride)
+            ray_i = camera_i.center - points[seen]
+            ray_j = camera_j.center - points[seen]
+            cosine = np.einsum("ij,ij->i", ray_i, ray_j) / (
+                np.linalg.norm(ray_i, axis=1) * np.linalg.norm(ray_j, axis=1)
+            )
+            angle = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+            score = float(triangulation_weight(angle).sum())
+            if score > 0:
+                scores.append((j, round(score, 3)))
+        scores.sort(key=lambda item: (-item[1], item[0]))
+        pairs[i] = scores[:max_sources]
+    return pairs
+
+
+# Ground-truth points -------------------------------------------------------------------------------
+def ground_truth_points(
+    model: SceneModel, cameras: list[Camera], rendered: list[RenderedView], voxel_footprints: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Visible surface points of all views, one per voxel: ``(points, sRGB colours uint8, normals)``.
+
+    Every view's pixel centres are back-projected at their ground-truth depth; points are
+    deduplicated on a grid of ``voxel_footprints`` median pixel footprints (the first view wins);
+    colours are the shaded texture at the point (not the anti-aliased pixel).
+    """
+    points, ids, normals, footprints = [], [], [], []
+    for camera, view in zip(cameras, rendered):
+        points.append(camera.unproject(camera.pixel_grid()[view.mask], view.depth[view.mask].astype(np.float64)))
+        ids.append(view.object_ids[view.mask])
+        normals.append(view.normals[view.mask])
+        footprints.append(view.footprint[view.mask])
+    all_points = np.concatenate(points)
+    if len(all_points) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros((0, 3))
+    all_footprints = np.concatenate(footprints)
+    voxel = voxel_footprints * float(np.median(all_footprints))
+    cells = np.floor(all_points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    key = (cells[:, 0] * (cells[:, 1].max() + 1) + cells[:, 1]) * (cells[:, 2].max() + 1) + cells[:, 2]
+    _, first = np.unique(key, return_index=True)
+    first.sort()
+    kept_points = all_points[first]
+    kept_ids = np.concatenate(ids)[first]
+    kept_normals = np.concatenate(normals)[first].astype(np.float64)
+    kept_footprints = all_footprints[first]
+    colours = np.zeros((len(first), 3), dtype=np.uint8)
+    for index in np.unique(kept_ids):
+        where = kept_ids == index
+        linear = surface_colour(model, int(index), kept_points[where], kept_normals[where], kept_footprints[where])
+        colours[where] = srgb_encode(linear)
+    return kept_points, colours, kept_normals
+
+
+# Description -------------------------------------------------------------------------------------
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return np.round(value, 9).tolist()
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def describe(model: SceneModel, cameras: list[Camera], options: SynthOptions) -> dict:
+    """A JSON-ready description of the scene: units, options, light, objects and camera centres."""
+    objects = []
+    for obj in model.objects:
+        geometry = {field.name: _jsonable(getattr(obj.primitive, field.name)) for field in dataclasses.fields(obj.primitive)}
+        objects.append(
+            {
+                "name": obj.name,
+                "role": obj.role,
+                "type": type(obj.primitive).__name__.lower(),
+                "geometry": geometry,
+                "material": obj.material.to_json(),
+                "casts_shadow": obj.casts_shadow,
+            }
+        )
+    return {
+        "units": "mm",
+        "world": "z up; table top z = 0; x_local -> rotation @ x_local + centre",
+        "options": _jsonable(dataclasses.asdict(options)),
+        "lighting": _jsonable(dataclasses.asdict(model.lighting)),
+        "background": list(model.background),
+        "objects": objects,
+        "camera_centres": [_jsonable(camera.center) for camera in cameras],
+    }
