@@ -27,6 +27,20 @@ def make_clouds(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return pred, gt
 
 
+class Stopwatch:
+    """Wall-clock and process CPU seconds (all threads) of a block; the CPU time is less load-dependent."""
+
+    def __enter__(self) -> "Stopwatch":
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+    def __str__(self) -> str:
+        return f"{self.wall:.2f} s wall, {self.cpu:.2f} s CPU"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--points", type=int, default=1_000_000, help="points per cloud")
@@ -39,23 +53,23 @@ def main() -> None:
     pred, gt = make_clouds(args.points)
     print(f"prediction {len(pred)} points, ground truth {len(gt)} points")
 
-    started = time.perf_counter()
-    result = accuracy_completeness(pred, gt, max_dist=20.0)
-    scores = fscore_from_distances(result.pred_distances, result.gt_distances, 1.0)
-    print(f"generic accuracy/completeness + F-score: {time.perf_counter() - started:.2f} s "
+    with Stopwatch() as watch:
+        result = accuracy_completeness(pred, gt, max_dist=20.0)
+        scores = fscore_from_distances(result.pred_distances, result.gt_distances, 1.0)
+    print(f"generic accuracy/completeness + F-score: {watch} "
           f"(acc {result.accuracy.mean:.4f}, comp {result.completeness.mean:.4f}, F@1 {scores.fscore:.4f})")
 
     low, high = np.minimum(pred.min(0), gt.min(0)) - 1, np.maximum(pred.max(0), gt.max(0)) + 1
     shape = tuple(int(v) for v in np.ceil((high - low) / 1.0) + 1)
     mask = ObservationMask(np.ones(shape, dtype=bool), np.stack([low, high]), 1.0)
-    started = time.perf_counter()
-    dtu = evaluate_dtu(pred, gt, mask, np.array([0.0, 0.0, 1.0, 0.0]))
-    print(f"DTU protocol (thinning 0.2 mm, mask, plane, 20 mm): {time.perf_counter() - started:.2f} s "
+    with Stopwatch() as watch:
+        dtu = evaluate_dtu(pred, gt, mask, np.array([0.0, 0.0, 1.0, 0.0]))
+    print(f"DTU protocol (thinning 0.2 mm, mask, plane, 20 mm): {watch} "
           f"(thinned to {len(dtu.pred_points)}, acc {dtu.accuracy.mean:.4f}, comp {dtu.completeness.mean:.4f})")
 
-    started = time.perf_counter()
-    tanks = evaluate_tanks(pred, gt, TanksOptions(tau=1.0))
-    print(f"Tanks and Temples (voxel 0.5, tau 1.0, curves): {time.perf_counter() - started:.2f} s "
+    with Stopwatch() as watch:
+        tanks = evaluate_tanks(pred, gt, TanksOptions(tau=1.0))
+    print(f"Tanks and Temples (voxel 0.5, tau 1.0, curves): {watch} "
           f"(F {tanks.scores.fscore:.4f})")
 
 

@@ -102,7 +102,7 @@ def main() -> None:
         write_scene(folder, cameras)
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         depths = {v: torch.from_numpy(read_pfm(folder / f"{v:08d}_depth.pfm")).to(args.device) for v in pairs}
         confidences = {
             v: torch.from_numpy(read_pfm(folder / f"{v:08d}_confidence.pfm")).to(args.device) for v in pairs
@@ -112,13 +112,15 @@ def main() -> None:
                             progress=False)
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
-        done = time.perf_counter()
+        done, done_cpu = time.perf_counter(), time.process_time()
 
     kept = sum(s.final for s in result.stats.values()) / sum(s.pixels for s in result.stats.values())
     print(f"device {args.device}, torch threads {torch.get_num_threads()}, {args.views} views at {width}x{height}")
     print(f"read depth + confidence maps: {loaded - start:.2f} s")
     print(f"filter + fuse: {done - loaded:.2f} s ({(done - loaded) / args.views:.3f} s per view)")
     print(f"total: {done - start:.2f} s ({(done - start) / args.views:.3f} s per view)")
+    print(f"process CPU time (all threads): {done_cpu - start_cpu:.2f} s (wall time above includes waiting "
+          "for a shared CPU)")
     print(f"points: {len(result.points)} ({100 * kept:.1f}% of pixels kept)")
 
 

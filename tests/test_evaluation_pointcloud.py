@@ -37,7 +37,8 @@ def sphere_points(count: int, radius: float, centre: tuple[float, float, float])
 
 
 def planes_and_sphere() -> np.ndarray:
-    return np.concatenate([plane_grid(150, 0.01), plane_grid(100, 0.01, z=0.5), sphere_points(20000, 0.3, (0.7, 0.7, 1.2))])
+    planes = [plane_grid(150, 0.01), plane_grid(100, 0.01, z=0.5)]
+    return np.concatenate(planes + [sphere_points(20000, 0.3, (0.7, 0.7, 1.2))])
 
 
 def test_cloud_against_itself_has_zero_accuracy_and_completeness():
@@ -175,3 +176,17 @@ def test_voxel_downsample_averages_points_and_colours_per_voxel():
 def test_cumulative_curve_is_the_share_strictly_below():
     distances = np.array([0.0, 0.1, 0.2, np.inf])
     np.testing.assert_allclose(cumulative_curve(distances, [0.05, 0.1, 0.25]), [0.25, 0.25, 0.75])
+
+
+@pytest.mark.slow
+def test_a_million_points_each_way_evaluate_quickly():
+    import time
+
+    rng = np.random.default_rng(0)
+    gt = plane_grid(1000, 0.2)  # 1 million points, DTU-like spacing (mm)
+    pred = gt[rng.permutation(len(gt))] + rng.normal(0.0, 0.3, size=gt.shape)
+    started = time.perf_counter()
+    result = accuracy_completeness(pred, gt, max_dist=20.0)
+    elapsed = time.perf_counter() - started
+    assert result.accuracy.used == len(pred)
+    assert elapsed < 60.0, f"1M vs 1M took {elapsed:.1f} s (benchmarks/bench_evaluation.py prints the stages)"

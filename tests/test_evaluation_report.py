@@ -39,7 +39,8 @@ def test_generic_point_cloud_report(tmp_path):
     write_ply(tmp_path / "gt.ply", gt, dtype=np.float64)
     write_ply(tmp_path / "pred.ply", gt + [0, 0, 0.003], dtype=np.float64)
     out = tmp_path / "report"
-    assert main(["evaluate", str(tmp_path / "pred.ply"), "--gt", str(tmp_path / "gt.ply"), "-o", str(out), "--threshold", "0.005"]) == 0
+    arguments = ["evaluate", str(tmp_path / "pred.ply"), "--gt", str(tmp_path / "gt.ply"), "-o", str(out)]
+    assert main(arguments + ["--threshold", "0.005"]) == 0
     report = json.loads((out / "report.json").read_text())
     metrics = report["point_cloud"]["metrics"]
     assert report["point_cloud"]["protocol"] == "generic"
@@ -56,7 +57,8 @@ def test_generic_point_cloud_report(tmp_path):
 
 
 def test_dtu_report_through_the_cli(tmp_path):
-    savemat(tmp_path / "ObsMask1_10.mat", {"ObsMask": np.ones((41, 41, 41), bool), "BB": np.array([[0.0, 0, 0], [40, 40, 40]]), "Res": 1.0})
+    box = np.array([[0.0, 0, 0], [40, 40, 40]])
+    savemat(tmp_path / "ObsMask1_10.mat", {"ObsMask": np.ones((41, 41, 41), bool), "BB": box, "Res": 1.0})
     savemat(tmp_path / "Plane1.mat", {"P": np.array([0.0, 0.0, 1.0, -1.0])})
     x, y = np.meshgrid(np.arange(1.0, 11.0), np.arange(1.0, 11.0), indexing="ij")
     gt = np.stack([x.ravel(), y.ravel(), np.full(x.size, 2.0)], axis=1)

@@ -74,7 +74,8 @@ def test_crop_volume_keeps_the_prism(tmp_path):
 def test_crop_removes_far_ground_truth_so_recall_is_full(tmp_path):
     gt = plane_grid(51, 0.02)
     far = plane_grid(10, 0.02) + [5.0, 5.0, 0.0]  # ground truth the prediction does not cover
-    crop = CropVolume.from_json(write_crop(tmp_path / "crop.json", [(-0.1, -0.1), (1.1, -0.1), (1.1, 1.1), (-0.1, 1.1)], (-1, 1)))
+    square = [(-0.1, -0.1), (1.1, -0.1), (1.1, 1.1), (-0.1, 1.1)]
+    crop = CropVolume.from_json(write_crop(tmp_path / "crop.json", square, (-1, 1)))
     options = TanksOptions(tau=0.01, voxel_factor=0.0)
     uncropped = evaluate_tanks(gt, np.concatenate([gt, far]), options)
     cropped = evaluate_tanks(gt, np.concatenate([gt, far]), options, crop=crop)

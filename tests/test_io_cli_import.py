@@ -80,3 +80,16 @@ def test_missing_depth_range_message(tmp_path, capsys):
     assert main(["import", str(copy), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert f"no depth range known for {copy}" in err and "pass --depth-min and --depth-max" in err
+
+
+def test_output_must_differ_from_source(tmp_path, capsys):
+    src = DATA / "middlebury_templeSR"
+    if not src.exists():
+        pytest.skip("shared Middlebury templeSR data not available")
+    copy = tmp_path / "temple"  # links, so a regression cannot write into the shared data
+    copy.mkdir()
+    for path in src.iterdir():
+        (copy / path.name).symlink_to(path)
+    assert main(["import", str(copy / "templeSR_par.txt"), "-o", str(copy)]) == 2
+    assert "the output folder must differ from the source folder" in capsys.readouterr().err
+    assert not (copy / "cams").exists()

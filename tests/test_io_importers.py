@@ -21,7 +21,6 @@ from aarmvs.io.importers.colmap import (
     write_model,
 )
 from aarmvs.io.importers.common import ImportOptions
-from aarmvs.io.pairs import read_pairs
 from aarmvs.io.scene import read_scene
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -102,7 +101,8 @@ def test_middlebury_temple(tmp_path):
     assert max(v.depth_max for v in back.views.values()) == pytest.approx(0.6499 * 1.05, abs=2e-4)
     # The best source of each view is one of its two nearest viewing directions.
     centre = np.array([-0.022357, 0.10181, 0.0251455])
-    directions = np.stack([(v.camera.center - centre) / np.linalg.norm(v.camera.center - centre) for v in back.views.values()])
+    directions = np.stack([v.camera.center - centre for v in back.views.values()])
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     for k in back.view_ids:
         nearest = np.argsort(-(directions @ directions[k]))[1:3]
         assert back.sources(k, 1)[0] in nearest
@@ -153,16 +153,19 @@ def _synthetic_colmap(root: Path, distorted: bool = False) -> tuple[ColmapModel,
         write_image(root / "images" / name, np.full((48, 64, 3), 40 * k, np.uint8))
     points = {
         i + 100: ColmapPoint(i + 100, xyz[i], np.array([i % 256, 7, 9], np.uint8), 0.5,
-                             np.array([a for a, _ in tracks[i]], np.int64), np.array([b for _, b in tracks[i]], np.int64))
+                             np.array([a for a, _ in tracks[i]], np.int64),
+                             np.array([b for _, b in tracks[i]], np.int64))
         for i in range(len(xyz)) if tracks[i]
     }  # fmt: skip
     return ColmapModel(cameras, images, points), truth
 
 
 def _assert_same_model(a: ColmapModel, b: ColmapModel) -> None:
-    assert a.cameras.keys() == b.cameras.keys() and a.images.keys() == b.images.keys() and a.points.keys() == b.points.keys()
+    assert a.cameras.keys() == b.cameras.keys() and a.images.keys() == b.images.keys()
+    assert a.points.keys() == b.points.keys()
     for k in a.cameras:
-        assert (a.cameras[k].model, a.cameras[k].width, a.cameras[k].height) == (b.cameras[k].model, b.cameras[k].width, b.cameras[k].height)
+        x, y = a.cameras[k], b.cameras[k]
+        assert (x.model, x.width, x.height) == (y.model, y.width, y.height)
         assert np.array_equal(a.cameras[k].params, b.cameras[k].params)
     for k in a.images:
         x, y = a.images[k], b.images[k]
@@ -275,3 +278,17 @@ def test_given_pairs_are_checked(tmp_path):
 def test_options_validate(options, message):
     with pytest.raises(AarmvsError, match=message):
         options.validate()
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_colmap_files_interoperate_with_pycolmap(tmp_path, binary):
+    pycolmap = pytest.importorskip("pycolmap", reason="pycolmap (optional extra aarmvs[colmap]) not installed")
+    model, truth = _synthetic_colmap(tmp_path)
+    write_model(tmp_path / "ours", model, binary=binary)
+    reconstruction = pycolmap.Reconstruction(str(tmp_path / "ours"))
+    assert reconstruction.num_images() == 6 and reconstruction.num_points3D() == len(model.points)
+    pose = reconstruction.images[10].cam_from_world()
+    assert np.allclose(pose.rotation.matrix(), truth[0].R) and np.allclose(pose.translation, truth[0].t)
+    (tmp_path / "theirs").mkdir()
+    (reconstruction.write_binary if binary else reconstruction.write_text)(str(tmp_path / "theirs"))
+    _assert_same_model(model, read_model(tmp_path / "theirs"))

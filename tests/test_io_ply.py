@@ -63,7 +63,10 @@ def test_reads_ascii_and_faces(tmp_path):
 
 
 def test_reads_big_endian_binary(tmp_path):
-    header = b"ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+    header = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 2\n"
+        b"property double x\nproperty double y\nproperty double z\nend_header\n"
+    )
     body = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], dtype=">f8").tobytes()
     (tmp_path / "b.ply").write_bytes(header + body)
     assert read_ply(tmp_path / "b.ply").points.tolist() == [[1, 2, 3], [4, 5, 6]]

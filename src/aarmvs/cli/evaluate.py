@@ -27,25 +27,39 @@ def register(subparsers) -> None:
     cloud = p.add_argument_group("point clouds")
     cloud.add_argument("--dtu-mask", default=None, help="DTU ObsMask<scan>_10.mat (DTU protocol)")
     cloud.add_argument("--dtu-plane", default=None, help="DTU Plane<scan>.mat (DTU protocol)")
-    cloud.add_argument("--dtu-thin", type=float, default=0.2, help="DTU: minimum distance between kept predicted points (mm)")
-    cloud.add_argument("--dtu-max-dist", type=float, default=20.0, help="DTU: distances at or above this are discarded (mm)")
+    cloud.add_argument("--dtu-thin", type=float, default=0.2, help="DTU: minimum spacing of kept predicted points (mm)")
+    cloud.add_argument("--dtu-max-dist", type=float, default=20.0, help="DTU: discard distances at or above this (mm)")
     cloud.add_argument("--tau", type=float, default=None, help="Tanks and Temples: the scene's distance threshold")
     cloud.add_argument("--tanks-scene", default=None, help="Tanks and Temples training scene name (sets --tau)")
     cloud.add_argument("--tanks-crop", default=None, help="Tanks and Temples crop volume JSON")
     cloud.add_argument("--tanks-align", default=None, help="4x4 alignment (text) applied to the prediction")
-    cloud.add_argument("--tanks-voxel-factor", type=float, default=0.5, help="Tanks: voxel size as a fraction of tau (0 = no downsampling)")
+    cloud.add_argument(
+        "--tanks-voxel-factor", type=float, default=0.5, help="Tanks: voxel size as a fraction of tau (0 = none)"
+    )
     cloud.add_argument("--threshold", type=float, default=None, help="generic: F-score distance")
     cloud.add_argument("--max-dist", type=float, default=None, help="generic: discard distances at or above this")
-    cloud.add_argument("--bbox", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
-                       help="generic: evaluate only points inside this box")
-    cloud.add_argument("--thin", type=float, default=None, help="generic: thin the prediction to this minimum spacing first")
+    cloud.add_argument(
+        "--bbox", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+        help="generic: evaluate only points inside this box",
+    )
+    cloud.add_argument("--thin", type=float, default=None, help="generic: thin the prediction to this spacing first")
     cloud.add_argument("--seed", type=int, default=0, help="seed of the random thinning order (DTU and generic)")
-    cloud.add_argument("--color-max", type=float, default=None, help="top of the error colour scale of the PLYs (default per protocol)")
-    cloud.add_argument("--pred-cloud", default=None, help="folder mode: the fused cloud to compare (default: the only PLY in PRED)")
+    cloud.add_argument(
+        "--color-max", type=float, default=None,
+        help="top of the PLY error colour scale (unset: DTU 10%% of the cut-off, Tanks tau, "
+        "generic the threshold or half the plotted range)",
+    )
+    cloud.add_argument(
+        "--pred-cloud", default=None, help="folder mode: the fused cloud to compare (unset: the only PLY in PRED)"
+    )
     depth = p.add_argument_group("depth maps")
-    depth.add_argument("--abs-thresholds", type=float, nargs="+", default=[2.0, 4.0, 8.0], help="absolute error thresholds (scene units)")
-    depth.add_argument("--rel-thresholds", type=float, nargs="+", default=[0.01, 0.02], help="relative error thresholds (fractions)")
-    depth.add_argument("--gt-mask", default=None, help="folder of GT mask images (default: found beside the GT depth maps)")
+    depth.add_argument(
+        "--abs-thresholds", type=float, nargs="+", default=[2.0, 4.0, 8.0], help="absolute error thresholds"
+    )
+    depth.add_argument(
+        "--rel-thresholds", type=float, nargs="+", default=[0.01, 0.02], help="relative error thresholds (fractions)"
+    )
+    depth.add_argument("--gt-mask", default=None, help="folder of GT masks (unset: mask/ beside the GT depth maps)")
     depth.add_argument("--depth-subdir", default="depth", help="folder of predicted PFMs inside PRED")
     out = p.add_argument_group("report")
     out.add_argument("--no-plots", action="store_true", help="write no PNG figures")
@@ -68,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         evaluate_point_cloud,
         evaluate_reconstruction,
         find_ground_truth,
+        json_ready,
     )
     from aarmvs.evaluation.tanks import TanksOptions
 
@@ -98,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         report = evaluate_reconstruction(pred, gt, args.output, depth_options, cloud_options, report_options,
                                          pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
-    print(json.dumps(_summary(report), indent=2))
+    print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
     return 0
 

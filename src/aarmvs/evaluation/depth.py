@@ -278,7 +278,8 @@ def load_view(view: DepthView, options: DepthOptions | None = None) -> LoadedVie
     from aarmvs.io.pfm import read_pfm
 
     options = options or DepthOptions()
-    pred, gt = _single_channel(read_pfm(view.pred_path), view.pred_path), _single_channel(read_pfm(view.gt_path), view.gt_path)
+    pred = _single_channel(read_pfm(view.pred_path), view.pred_path)
+    gt = _single_channel(read_pfm(view.gt_path), view.gt_path)
     pred_size = (pred.shape[1], pred.shape[0])
     if pred.shape != gt.shape:
         pred = resample_nearest(pred, gt.shape)

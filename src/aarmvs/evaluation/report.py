@@ -22,7 +22,7 @@ import io
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -66,16 +66,20 @@ class PointCloudOptions:
 
     def validate(self) -> "PointCloudOptions":
         if (self.dtu_mask is None) != (self.dtu_plane is None):
-            raise AarmvsError("the DTU protocol needs both the observation mask (ObsMask .mat) and the plane (Plane .mat)")
-        if self.protocol == "dtu" and any(x is not None for x in (self.tau, self.tanks_scene, self.tanks_crop, self.tanks_align)):
-            raise AarmvsError("give either DTU options (mask, plane) or Tanks and Temples options (tau, crop, alignment), not both")
+            raise AarmvsError("the DTU protocol needs both the observation mask (ObsMask .mat) and the plane (.mat)")
+        tanks_given = (self.tau, self.tanks_scene, self.tanks_crop, self.tanks_align)
+        if self.protocol == "dtu" and any(x is not None for x in tanks_given):
+            raise AarmvsError(
+                "give either DTU options (mask, plane) or Tanks and Temples options (tau, crop, alignment), not both"
+            )
         if self.tanks_scene is not None:
             if self.tanks_scene not in SCENE_TAU:
-                raise AarmvsError(f"unknown Tanks and Temples scene {self.tanks_scene!r}; known: {', '.join(SCENE_TAU)}")
+                known = ", ".join(SCENE_TAU)
+                raise AarmvsError(f"unknown Tanks and Temples scene {self.tanks_scene!r}; known: {known}")
             if self.tau is None:
                 self.tau = SCENE_TAU[self.tanks_scene]
         if self.protocol == "tanks" and self.tau is None:
-            raise AarmvsError("the Tanks and Temples protocol needs tau (the scene's threshold) or a training scene name")
+            raise AarmvsError("the Tanks and Temples protocol needs tau (the scene's threshold) or a scene name")
         for name in ("dtu_mask", "dtu_plane", "tanks_crop", "tanks_align"):
             value = getattr(self, name)
             if value is not None:
@@ -129,15 +133,29 @@ def evaluate_point_cloud(
     options = (options or PointCloudOptions()).validate()
     report_options = (report_options or ReportOptions()).validate()
     started = time.perf_counter()
-    pred, gt = read_ply(pred_ply).points, read_ply(gt_ply).points
+    warnings: list[str] = []
+    pred = _finite_points(read_ply(pred_ply).points, pred_ply, warnings)
+    gt = _finite_points(read_ply(gt_ply).points, gt_ply, warnings)
     section, artefacts = _compare_clouds(pred, gt, options)
     section["inputs"] = {"prediction": str(pred_ply), "ground_truth": str(gt_ply)}
+    section["warnings"] = warnings
     section["seconds"] = round(time.perf_counter() - started, 3)
     report = _report_header({"point_cloud": _settings(options)}) | {"point_cloud": section}
     if report_dir is not None:
         _write_point_cloud_outputs(Path(report_dir), artefacts, report_options, report)
         write_report(report_dir, report)
     return report
+
+
+def _finite_points(points: np.ndarray, path: str | Path, warnings: list[str]) -> np.ndarray:
+    """Drops points with non-finite coordinates (noting it); an empty cloud is an error."""
+    finite = np.all(np.isfinite(points), axis=1)
+    if not finite.all():
+        warnings.append(f"{path}: ignored {int((~finite).sum())} point(s) with non-finite coordinates")
+        points = points[finite]
+    if len(points) == 0:
+        raise file_error(path, "the point cloud has no (finite) points")
+    return points
 
 
 @dataclass
@@ -156,6 +174,7 @@ class _CloudArtefacts:
     curve_distances: np.ndarray | None = None
     precision_curve: np.ndarray | None = None
     recall_curve: np.ndarray | None = None
+    curve_title: str = ""
 
 
 def _compare_clouds(pred: np.ndarray, gt: np.ndarray, options: PointCloudOptions) -> tuple[dict, _CloudArtefacts]:
@@ -197,7 +216,10 @@ def _compare_tanks(pred, gt, options):
     return section, _CloudArtefacts(
         "tanks", "scene units", result.pred_points, result.pred_distances, result.gt_points, result.gt_distances,
         histogram_max=options.tanks.curve_stretch * tau, color_max=options.error_color_max or tau, threshold=tau,
-        curve_distances=result.curve_distances, precision_curve=result.precision_curve, recall_curve=result.recall_curve,
+        curve_distances=result.curve_distances,
+        precision_curve=result.precision_curve,
+        recall_curve=result.recall_curve,
+        curve_title=_scores_title(result.scores),
     )
 
 
@@ -206,32 +228,37 @@ def _compare_generic(pred, gt, options):
         accuracy_completeness,
         cumulative_curve,
         fscore_from_distances,
+        inside_box,
         thin_points,
     )
 
     if options.thin_distance is not None:
         pred = pred[thin_points(pred, options.thin_distance, options.seed)]
-    bbox = None
     if options.bbox is not None:
         bbox = (np.asarray(options.bbox[:3]), np.asarray(options.bbox[3:]))
-        from aarmvs.evaluation.pointcloud import inside_box
-
         pred, gt = pred[inside_box(pred, *bbox)], gt[inside_box(gt, *bbox)]
     result = accuracy_completeness(pred, gt, max_dist=options.max_distance)
     metrics = result.to_dict()
+    histogram_max = _histogram_top(result.pred_distances, result.gt_distances, options)
     artefacts = _CloudArtefacts(
         "generic", "scene units", pred, result.pred_distances, gt, result.gt_distances,
-        histogram_max=_histogram_top(result.pred_distances, result.gt_distances, options),
-        color_max=options.error_color_max or options.threshold or _histogram_top(result.pred_distances, result.gt_distances, options) / 4,
+        histogram_max=histogram_max, color_max=options.error_color_max or options.threshold or histogram_max / 2,
     )
     if options.threshold is not None:
-        metrics.update(fscore_from_distances(result.pred_distances, result.gt_distances, options.threshold).to_dict())
+        scores = fscore_from_distances(result.pred_distances, result.gt_distances, options.threshold)
+        metrics.update(scores.to_dict())
+        artefacts.curve_title = _scores_title(scores)
         distances = options.threshold / 100 * np.arange(1, 501)
         artefacts.threshold = options.threshold
         artefacts.curve_distances = distances
         artefacts.precision_curve = cumulative_curve(result.pred_distances, distances)
         artefacts.recall_curve = cumulative_curve(result.gt_distances, distances)
     return {"protocol": "generic", "unit": "scene units", "metrics": metrics}, artefacts
+
+
+def _scores_title(scores) -> str:
+    return (f"precision {100 * scores.precision:.2f} %, recall {100 * scores.recall:.2f} %, "
+            f"F-score {100 * scores.fscore:.2f} % at {scores.threshold:g}")
 
 
 def _histogram_top(pred_distances: np.ndarray, gt_distances: np.ndarray, options: PointCloudOptions) -> float:
@@ -246,7 +273,9 @@ def _histogram_top(pred_distances: np.ndarray, gt_distances: np.ndarray, options
     return top if top > 0 else 1.0
 
 
-def _write_point_cloud_outputs(report_dir: Path, artefacts: _CloudArtefacts, options: ReportOptions, report: dict) -> None:
+def _write_point_cloud_outputs(
+    report_dir: Path, artefacts: _CloudArtefacts, options: ReportOptions, report: dict
+) -> None:
     from aarmvs.evaluation import plots
 
     written: list[str] = report.setdefault("files", [])
@@ -254,7 +283,10 @@ def _write_point_cloud_outputs(report_dir: Path, artefacts: _CloudArtefacts, opt
         label = f"distance ({artefacts.unit})"
         path = plots.plot_histograms(
             report_dir / "plots" / "distance_histogram.png",
-            {"accuracy (prediction to GT)": artefacts.pred_distances, "completeness (GT to prediction)": artefacts.gt_distances},
+            {
+                "accuracy (prediction to GT)": artefacts.pred_distances,
+                "completeness (GT to prediction)": artefacts.gt_distances,
+            },
             artefacts.histogram_max, label, artefacts.threshold,
             title=f"{artefacts.protocol}: distances used in the means",
         )
@@ -263,6 +295,7 @@ def _write_point_cloud_outputs(report_dir: Path, artefacts: _CloudArtefacts, opt
             path = plots.plot_cumulative(
                 report_dir / "plots" / "precision_recall.png", artefacts.curve_distances,
                 {"precision": artefacts.precision_curve, "recall": artefacts.recall_curve}, label, artefacts.threshold,
+                title=artefacts.curve_title,
             )
             written.append(str(path.relative_to(report_dir)))
     if options.error_ply:
@@ -305,7 +338,8 @@ def evaluate_depth(
 
 
 def _depth_section(evaluation: DepthEvaluation, pred_dir, gt_dir, mask_dir) -> dict:
-    section = {"inputs": {"prediction": str(pred_dir), "ground_truth": str(gt_dir), "mask": str(mask_dir) if mask_dir else None}}
+    inputs = {"prediction": str(pred_dir), "ground_truth": str(gt_dir), "mask": str(mask_dir) if mask_dir else None}
+    section = {"inputs": inputs}
     section.update(evaluation.to_dict())
     warnings = []
     if section["resampled_views"]:
@@ -316,16 +350,22 @@ def _depth_section(evaluation: DepthEvaluation, pred_dir, gt_dir, mask_dir) -> d
     for view in evaluation.views:
         (pw, ph), (gw, gh) = view.pred_size, view.gt_size
         if abs(pw / ph - gw / gh) > 0.01 * (gw / gh):
-            warnings.append(f"view {view.view.name}: aspect ratio {pw}x{ph} vs ground truth {gw}x{gh}: a cropped prediction is misaligned")
+            warnings.append(
+                f"view {view.view.name}: prediction {pw}x{ph} and ground truth {gw}x{gh} differ in aspect ratio: "
+                "a prediction of a cropped image is misaligned by the resampling"
+            )
     section["warnings"] = warnings
     return section
 
 
-def _write_depth_outputs(report_dir: Path, evaluation: DepthEvaluation, options: ReportOptions, report: dict, scene_root) -> None:
+def _write_depth_outputs(
+    report_dir: Path, evaluation: DepthEvaluation, options: ReportOptions, report: dict, scene_root
+) -> None:
     from aarmvs.evaluation import plots
 
     written: list[str] = report.setdefault("files", [])
-    _write_csv(report_dir / "depth_views.csv", [view.to_dict() for view in evaluation.views] + [{"view": "scene", **evaluation.scene.to_dict()}])
+    rows = [view.to_dict() for view in evaluation.views] + [{"view": "scene", **evaluation.scene.to_dict()}]
+    _write_csv(report_dir / "depth_views.csv", rows)
     written.append("depth_views.csv")
     error_top = max(evaluation.options.abs_thresholds)
     if options.plots:
@@ -338,7 +378,8 @@ def _write_depth_outputs(report_dir: Path, evaluation: DepthEvaluation, options:
             loaded = load_view(view.view, evaluation.options)
             path = plots.plot_depth_view(
                 report_dir / "plots" / f"depth_{view.view.name}.png", loaded.pred, loaded.gt, error_map(loaded),
-                f"view {view.view.name}: mean |error| {view.metrics.mean_abs_error:.4g}, completeness {view.metrics.completeness:.3f}",
+                f"view {view.view.name}: mean |error| {view.metrics.mean_abs_error:.4g}, "
+                f"completeness {view.metrics.completeness:.3f}",
                 error_top,
             )
             written.append(str(path.relative_to(report_dir)))
@@ -400,7 +441,7 @@ def find_ground_truth(gt_root: str | Path) -> dict[str, Path | None]:
     depth = base / "depth" if (base / "depth").is_dir() else (base if any(base.glob("*.pfm")) else None)
     mask = depth.parent / "mask" if depth is not None and (depth.parent / "mask").is_dir() else None
     cloud = base / "points.ply" if (base / "points.ply").is_file() else None
-    scene = next((p for p in (root, base.parent) if (p / "cams").is_dir()), None)
+    scene = next((p for p in (root, base.parent, root.parent, root.parent.parent) if (p / "cams").is_dir()), None)
     return {"depth": depth, "mask": mask, "cloud": cloud, "scene": scene}
 
 
@@ -461,7 +502,8 @@ def _single_ply(folder: Path) -> Path | None:
 
 
 def _report_header(settings: dict) -> dict:
-    return {"aarmvs_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "settings": settings}
+    created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return {"aarmvs_version": __version__, "created": created, "settings": settings}
 
 
 def _settings(options: Any) -> dict:
@@ -477,12 +519,12 @@ def _settings(options: Any) -> dict:
     return options
 
 
-def _json_ready(value: Any) -> Any:
+def json_ready(value: Any) -> Any:
     """Replaces NaN/inf by None and numpy scalars by Python numbers, recursively."""
     if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
+        return {str(k): json_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
+        return [json_ready(v) for v in value]
     if isinstance(value, (np.floating, float)):
         value = float(value)
         return value if math.isfinite(value) else None
@@ -508,7 +550,8 @@ def metric_rows(report: dict) -> list[dict]:
     if cloud:
         for metric, value in cloud["metrics"].items():
             if not isinstance(value, dict):
-                rows.append({"section": f"point_cloud:{cloud['protocol']}", "item": "scene", "metric": metric, "value": value})
+                section = f"point_cloud:{cloud['protocol']}"
+                rows.append({"section": section, "item": "scene", "metric": metric, "value": value})
     return rows
 
 
@@ -520,7 +563,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: ("" if v is None else v) for k, v in _json_ready(row).items()})
+        writer.writerow({k: ("" if v is None else v) for k, v in json_ready(row).items()})
     atomic_write_text(path, buffer.getvalue())
 
 
@@ -534,5 +577,5 @@ def write_report(report_dir: str | Path, report: dict) -> Path:
     report["files"] = sorted(set(report["files"]))
     _write_csv(report_dir / "metrics.csv", metric_rows(report))
     path = report_dir / "report.json"
-    atomic_write_text(path, json.dumps(_json_ready(report), indent=2) + "\n")
+    atomic_write_text(path, json.dumps(json_ready(report), indent=2) + "\n")
     return path

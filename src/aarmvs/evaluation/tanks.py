@@ -150,7 +150,9 @@ class TanksOptions:
         if not (math.isfinite(self.curve_stretch) and self.curve_stretch >= 1):
             raise AarmvsError(f"Tanks option curve_stretch must be >= 1, got {self.curve_stretch!r}")
         if not (isinstance(self.curve_steps_per_tau, int) and self.curve_steps_per_tau >= 1):
-            raise AarmvsError(f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}")
+            raise AarmvsError(
+                f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}"
+            )
         return self
 
     def to_dict(self) -> dict:
@@ -204,9 +206,9 @@ def evaluate_tanks(
         voxel = options.voxel_factor * options.tau
         pred, _ = voxel_downsample(pred, voxel)
         gt, _ = voxel_downsample(gt, voxel)
-    reach = options.curve_stretch * options.tau * (1.0 + 1e-9)
-    pred_distances = nearest_distances(pred, gt, reach)
-    gt_distances = nearest_distances(gt, pred, reach)
+    # Unbounded searches: every point counts (a far one as a miss), and the figures show all of them.
+    pred_distances = nearest_distances(pred, gt)
+    gt_distances = nearest_distances(gt, pred)
     distances = curve_distances(options)
     return TanksResult(
         scores=fscore_from_distances(pred_distances, gt_distances, options.tau),

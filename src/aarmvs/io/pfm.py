@@ -41,7 +41,8 @@ def read_pfm(path: str | Path) -> np.ndarray:
     expected = width * height * channels * 4
     payload = data[match.end() :]
     if len(payload) < expected:
-        raise file_error(path, f"truncated PFM data: {len(payload)} bytes, expected {expected} for {width}x{height}x{channels}")
+        shape = f"{width}x{height}x{channels}"
+        raise file_error(path, f"truncated PFM data: {len(payload)} bytes, expected {expected} for {shape}")
     dtype = np.dtype("<f4") if scale < 0 else np.dtype(">f4")
     values = np.frombuffer(payload, dtype=dtype, count=width * height * channels)
     shape = (height, width, 3) if channels == 3 else (height, width)

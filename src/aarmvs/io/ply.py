@@ -176,8 +176,10 @@ def _cloud_from_records(records: np.ndarray, path: Path) -> PointCloud:
     names = records.dtype.names or ()
     if not all(axis in names for axis in "xyz"):
         raise file_error(path, "PLY vertex element lacks x, y, z")
-    points = _stack(records, ("x", "y", "z"))
-    normals = _stack(records, ("nx", "ny", "nz")) if all(n in names for n in ("nx", "ny", "nz")) else None
+    points = _as_float(_stack(records, ("x", "y", "z")))
+    normals = None
+    if all(n in names for n in ("nx", "ny", "nz")):
+        normals = _as_float(_stack(records, ("nx", "ny", "nz")))
     colors = None
     if all(n in names for n in ("red", "green", "blue")):
         colors = _as_uint8(_stack(records, ("red", "green", "blue")))
@@ -185,13 +187,17 @@ def _cloud_from_records(records: np.ndarray, path: Path) -> PointCloud:
 
 
 def _stack(records: np.ndarray, names: tuple[str, str, str]) -> np.ndarray:
+    """Three fields side by side ``(N, 3)``, in their common type and native byte order."""
     dtype = np.result_type(*(records.dtype[name] for name in names)).newbyteorder("=")
-    if dtype.kind != "f" and names[0] != "red":
-        dtype = np.dtype(np.float64)
     out = np.empty((len(records), 3), dtype=dtype)
     for axis, name in enumerate(names):
         out[:, axis] = records[name]
     return out
+
+
+def _as_float(values: np.ndarray) -> np.ndarray:
+    """Floats stay as stored (float32 or float64); integer coordinates become float64."""
+    return values if values.dtype.kind == "f" else values.astype(np.float64)
 
 
 def _as_uint8(colors: np.ndarray) -> np.ndarray:

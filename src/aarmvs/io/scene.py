@@ -138,9 +138,11 @@ def _numbered_files(folder: Path, pattern: re.Pattern) -> dict[int, Path]:
 
 def _check_matching_views(root: Path, image_dir: Path, images: dict[int, Path], cams: dict[int, Path]) -> None:
     for view_id in sorted(set(images) - set(cams)):
-        raise file_error(root, f"view {view_id} has an image ({image_dir.name}/{images[view_id].name}) but no cams/{view_id:08d}_cam.txt")
+        image = f"{image_dir.name}/{images[view_id].name}"
+        raise file_error(root, f"view {view_id} has an image ({image}) but no cams/{view_id:08d}_cam.txt")
     for view_id in sorted(set(cams) - set(images)):
-        raise file_error(root, f"view {view_id} has a cam file ({cams[view_id].name}) but no image in {image_dir.name}/")
+        cam = cams[view_id].name
+        raise file_error(root, f"view {view_id} has a cam file ({cam}) but no image in {image_dir.name}/")
 
 
 def _read_view(view_id: int, image_path: Path, cam_path: Path) -> View:
@@ -197,7 +199,8 @@ def _refuse_foreign_views(root: Path, scene: Scene) -> None:
         for path in folder.iterdir():
             match = pattern.match(path.name)
             if match and int(match.group(1)) not in scene.views:
-                raise file_error(folder, f"already holds {path.name}, which is not a view of this scene; use an empty folder")
+                problem = f"already holds {path.name}, which is not a view of this scene; use an empty folder"
+                raise file_error(folder, problem)
 
 
 def _write_view_image(root: Path, view: View, array: np.ndarray | None) -> None:
@@ -218,7 +221,8 @@ def _write_image_file(target: Path, view: View, array: np.ndarray | None) -> Non
         return
     width, height = image_size(view.image_path)
     if (width, height) != view.camera.size:
-        raise file_error(view.image_path, f"image is {width}x{height}, camera is {view.camera.width}x{view.camera.height}")
+        camera = f"{view.camera.width}x{view.camera.height}"
+        raise file_error(view.image_path, f"image is {width}x{height}, camera is {camera}")
     if target.exists() and target.resolve() == view.image_path.resolve():
         return
     if target.suffix == _COPIED_SUFFIXES.get(view.image_path.suffix.lower()):

@@ -49,9 +49,6 @@ from aarmvs.geometry.camera import Camera
 AverageLevel = Literal["strictest", "loosest"]
 DEFAULT_LEVELS: tuple[int, ...] = tuple(range(2, 11))
 
-# A bilinear sample is trusted only when the interpolated validity is 1 (all taps valid).
-_FULL_VALIDITY = 1.0 - 1e-4
-
 
 @dataclass
 class FilterOptions:
@@ -94,6 +91,11 @@ class FilterOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
+        if max(levels) * self.depth_factor >= 1.0:
+            raise AarmvsError(
+                f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
+                "(a relative depth difference of 100%)"
+            )
         if not (isinstance(self.max_sources, int) and self.max_sources >= 1):
             raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
         if self.average_level not in ("strictest", "loosest"):
@@ -101,7 +103,7 @@ class FilterOptions:
 
 
 class Reprojection(NamedTuple):
-    """The reference -> source -> reference round trip, per source ``(S, H, W)``."""
+    """The reference -> source -> reference round trip, per source ``(S, H, W)``; NaN where invalid."""
 
     depth: torch.Tensor
     """Reprojected depth ``d'`` in the reference camera."""
@@ -128,9 +130,9 @@ class ConsistencyResult(NamedTuple):
 class SourceStack:
     """Source depth maps prepared for batched bilinear sampling.
 
-    ``samples`` is ``(S, 2, H, W)``: channel 0 the depth with invalid pixels zeroed, channel 1 the
-    validity (1.0 / 0.0). Maps of different sizes are zero-padded right and bottom (padding is
-    invalid, and pads do not move pixel coordinates).
+    ``samples`` is ``(S, 1, H + 2, W + 2)``: each depth map with invalid pixels set to NaN inside a
+    one-pixel NaN border (so any sample touching "no depth" or leaving the image is NaN). Maps of
+    different sizes are NaN-padded right and bottom, which moves no pixel coordinate.
     """
 
     samples: torch.Tensor
@@ -148,20 +150,20 @@ def photometric_mask(confidence: torch.Tensor, threshold: float) -> torch.Tensor
 
 
 def depth_samples(depth: torch.Tensor) -> torch.Tensor:
-    """``(H, W)`` depth to the ``(2, H, W)`` [zeroed depth, validity] pair that :class:`SourceStack` holds."""
-    valid = valid_depth_mask(depth)
-    return torch.stack([torch.where(valid, depth, torch.zeros_like(depth)), valid.to(depth.dtype)])
+    """``(H, W)`` depth to the ``(1, H + 2, W + 2)`` NaN-bordered map a :class:`SourceStack` holds."""
+    clean = torch.where(valid_depth_mask(depth), depth, torch.full_like(depth, math.nan))
+    return F.pad(clean, (1, 1, 1, 1), value=math.nan).unsqueeze(0)
 
 
 def stack_sources(samples: Sequence[torch.Tensor], cameras: Sequence[Camera]) -> SourceStack:
-    """Stacks per-source ``(2, H, W)`` samples (from :func:`depth_samples`), padding to a common size."""
+    """Stacks per-source samples (from :func:`depth_samples`), NaN-padding them to a common size."""
     if len(samples) != len(cameras):
         raise ValueError(f"{len(samples)} source depth maps but {len(cameras)} cameras")
     if not samples:
-        return SourceStack(torch.zeros(0, 2, 1, 1), tuple(cameras))
+        return SourceStack(torch.zeros(0, 1, 3, 3), tuple(cameras))
     height = max(s.shape[-2] for s in samples)
     width = max(s.shape[-1] for s in samples)
-    padded = [F.pad(s, (0, width - s.shape[-1], 0, height - s.shape[-2])) for s in samples]
+    padded = [F.pad(s, (0, width - s.shape[-1], 0, height - s.shape[-2]), value=math.nan) for s in samples]
     return SourceStack(torch.stack(padded), tuple(cameras))
 
 
@@ -175,142 +177,177 @@ def check_depth_matches_camera(depth: torch.Tensor, camera: Camera, name: str) -
         )
 
 
-def _tensor(array: np.ndarray, like: torch.Tensor) -> torch.Tensor:
-    """A float64 numpy array as a tensor with ``like``'s dtype and device."""
-    return torch.as_tensor(np.ascontiguousarray(array), dtype=like.dtype, device=like.device)
-
-
 def pixel_coordinates(camera: Camera, like: torch.Tensor) -> torch.Tensor:
-    """``(H*W, 2)`` pixel-centre coordinates ``(u, v)`` in row-major order."""
+    """``(2, H*W)`` pixel-centre coordinates ``(u, v)`` in row-major pixel order."""
     v, u = torch.meshgrid(
         torch.arange(camera.height, dtype=like.dtype, device=like.device),
         torch.arange(camera.width, dtype=like.dtype, device=like.device),
         indexing="ij",
     )
-    return torch.stack([u.reshape(-1), v.reshape(-1)], dim=-1)
+    return torch.stack([u.reshape(-1), v.reshape(-1)])
 
 
-def camera_rays(pixels: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Camera-frame rays ``K^-1 (u, v, 1)`` (z = 1) of ``(..., N, 2)`` pixels; ``K^-1`` as ``(..., 3, 3)``."""
-    homogeneous = torch.cat([pixels, torch.ones_like(pixels[..., :1])], dim=-1)
-    return homogeneous @ K.transpose(-1, -2)
+def _to_grid_matrix(width: int, height: int) -> np.ndarray:
+    """Pixel ``(u, v)`` of a NaN-bordered map to ``grid_sample`` coordinates (align_corners=True)."""
+    # The border shifts pixels by +1; the padded map spans 0 .. size + 1.
+    sx, sy = 2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)
+    return np.array([[sx, 0.0, sx - 1.0], [0.0, sy, sy - 1.0], [0.0, 0.0, 1.0]])
 
 
-def _relative_poses(ref_cam: Camera, src_cams: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
-    """``(S, 3, 3)`` rotations and ``(S, 3)`` translations from reference to source camera frames."""
-    rotations = np.stack([cam.R @ ref_cam.R.T for cam in src_cams])
-    translations = np.stack([cam.t - rot @ ref_cam.t for cam, rot in zip(src_cams, rotations)])
-    return rotations, translations
+def _round_trip_matrices(
+    ref_cam: Camera, src_cams: Sequence[Camera], grid_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Float64 matrices of the round trip, per source.
+
+    ``forward (S, 3, 4)``: reference ``(u d, v d, d, 1)`` to ``(g_x z, g_y z, z)`` in the source, with
+    ``g`` the grid_sample coordinates and ``z`` the source depth. ``backward (S, 3, 4)``: source
+    ``(g_x z, g_y z, z, 1)`` to reference ``(u' d', v' d', d')`` (so ``backward[:, :, :3] @ (g_x, g_y, 1)``
+    times ``z`` plus ``backward[:, :, 3]``).
+    """
+    to_grid = _to_grid_matrix(*grid_size)
+    ref_inverse = np.eye(4)
+    ref_inverse[:3, :3] = np.linalg.inv(ref_cam.K)
+    forward, backward = [], []
+    for cam in src_cams:
+        rotation = cam.R @ ref_cam.R.T
+        relative = np.eye(4)
+        relative[:3, :3], relative[:3, 3] = rotation, cam.t - rotation @ ref_cam.t
+        src_to_grid = np.eye(4)
+        src_to_grid[:3, :3] = to_grid @ cam.K
+        pixels_forward = src_to_grid @ relative @ ref_inverse
+        forward.append(pixels_forward[:3])
+        backward.append(np.linalg.inv(pixels_forward)[:3])
+    return np.stack(forward), np.stack(backward)
 
 
-def _project(points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(S, N, 3)`` camera points through ``(S, 3, 3)`` intrinsics: pixels ``(S, N, 2)``, depths ``(S, N)``."""
-    homogeneous = points @ K.transpose(1, 2)
-    depth = homogeneous[..., 2]
-    return homogeneous[..., :2] / depth.unsqueeze(-1), depth
+def _round_trip(
+    ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(S, H*W)`` reprojected depths, pixel errors and relative depth errors; NaN where invalid.
+
+    Planar layout throughout (one contiguous ``(S, N)`` plane per coordinate), which keeps every
+    step a plain vectorised pass.
+    """
+    check_depth_matches_camera(ref_depth, ref_cam, "reference view")
+    count = len(sources.cameras)
+    depth = ref_depth.reshape(-1)
+    depth = torch.where(valid_depth_mask(depth), depth, torch.zeros_like(depth))  # 0: fails at the end
+    pixels = pixel_coordinates(ref_cam, ref_depth)
+    grid_size = (sources.samples.shape[-1], sources.samples.shape[-2])
+    forward, backward = (
+        torch.as_tensor(m, dtype=ref_depth.dtype, device=ref_depth.device)
+        for m in _round_trip_matrices(ref_cam, sources.cameras, grid_size)
+    )
+
+    # Reference pixels into every source at once: planes (g_x z, g_y z, z) per source.
+    scaled = torch.cat([pixels * depth, depth.unsqueeze(0), torch.ones_like(depth).unsqueeze(0)])  # (4, N)
+    projected = (forward.reshape(count * 3, 4) @ scaled).view(count, 3, -1)
+    z = projected[:, 2]
+    inverse_z = z.clamp_min(1e-20).reciprocal_()  # finite even behind the camera (rejected below)
+    grid = torch.empty_like(projected)  # planes (g_x, g_y, 1)
+    torch.mul(projected[:, 0], inverse_z, out=grid[:, 0])
+    torch.mul(projected[:, 1], inverse_z, out=grid[:, 1])
+    grid[:, 2] = 1.0
+    sampled = F.grid_sample(
+        sources.samples,
+        grid[:, :2].transpose(1, 2).view(count, ref_cam.height, ref_cam.width, 2),
+        mode="bilinear",
+        padding_mode="border",  # the border is NaN: anything outside the map samples NaN
+        align_corners=True,
+    ).view(count, -1)  # NaN wherever a tap had no depth or the point left the map
+    sampled = torch.where(z > 0, sampled, torch.full_like(sampled[:1, :1], math.nan))
+
+    # Back with the sampled depth: reference planes (u' d', v' d', d').
+    back = torch.addcmul(backward[:, :, 3:], backward[:, :, :3] @ grid, sampled.unsqueeze(1))
+    reprojected_depth = back[:, 2]
+    inverse_depth = reprojected_depth.reciprocal()
+    offset_u = torch.addcmul(-pixels[0], back[:, 0], inverse_depth)
+    offset_v = torch.addcmul(-pixels[1], back[:, 1], inverse_depth)
+    pixel_error = torch.hypot(offset_u, offset_v)
+    relative_error = (reprojected_depth - depth).abs_().div_(depth)  # inf / NaN where depth was 0
+    return reprojected_depth, pixel_error, relative_error
 
 
 def reproject(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack) -> Reprojection:
     """The reference -> source -> reference round trip of every reference pixel, all sources at once."""
-    check_depth_matches_camera(ref_depth, ref_cam, "reference view")
-    height, width = ref_depth.shape
-    count = len(sources.cameras)
-    ref_valid = valid_depth_mask(ref_depth)
-    depth = torch.where(ref_valid, ref_depth, torch.ones_like(ref_depth)).reshape(-1)
-
-    pixels = pixel_coordinates(ref_cam, ref_depth)
-    rays = camera_rays(pixels, _tensor(np.linalg.inv(ref_cam.K), ref_depth))
-    ref_points = rays * depth.unsqueeze(-1)  # (N, 3) reference camera frame
-    rotations, translations = _relative_poses(ref_cam, sources.cameras)
-    rotation = _tensor(rotations, ref_depth)
-    translation = _tensor(translations, ref_depth).unsqueeze(1)
-    src_K = _tensor(np.stack([cam.K for cam in sources.cameras]), ref_depth)
-    src_K_inv = _tensor(np.stack([np.linalg.inv(cam.K) for cam in sources.cameras]), ref_depth)
-
-    # Reference pixels into each source.
-    src_points = ref_points.unsqueeze(0) @ rotation.transpose(1, 2) + translation  # (S, N, 3)
-    src_pixels, src_z = _project(src_points, src_K)
-    in_front = torch.isfinite(src_pixels).all(-1) & (src_z > 0)
-
-    sampled_depth, sampled_valid = _sample_bilinear(sources.samples, src_pixels, in_front, height, width)
-    usable = in_front & sampled_valid
-
-    # Source pixels with the sampled source depth, back into the reference.
-    src_rays = camera_rays(src_pixels, src_K_inv)
-    back_points = (src_rays * sampled_depth.unsqueeze(-1) - translation) @ rotation  # R^T (x - t)
-    ref_K = _tensor(ref_cam.K, ref_depth).expand(count, 3, 3)
-    reprojected_pixels, reprojected_depth = _project(back_points, ref_K)
-
-    pixel_error = torch.linalg.vector_norm(reprojected_pixels - pixels, dim=-1)
-    relative_error = (reprojected_depth - depth).abs() / depth
-    valid = usable & ref_valid.reshape(1, -1) & (reprojected_depth > 0) & torch.isfinite(pixel_error)
-    shape = (count, height, width)
-    return Reprojection(
-        reprojected_depth.reshape(shape),
-        pixel_error.reshape(shape),
-        relative_error.reshape(shape),
-        valid.reshape(shape),
-    )
+    depth, pixel_error, relative_error = _round_trip(ref_depth, ref_cam, sources)
+    shape = (len(sources.cameras), *ref_depth.shape)
+    valid = torch.isfinite(pixel_error) & torch.isfinite(relative_error) & (depth > 0)
+    return Reprojection(depth.reshape(shape), pixel_error.reshape(shape), relative_error.reshape(shape),
+                        valid.reshape(shape))
 
 
-def _sample_bilinear(
-    samples: torch.Tensor, pixels: torch.Tensor, usable: torch.Tensor, height: int, width: int
+def required_levels(
+    pixel_error: torch.Tensor, relative_error: torch.Tensor, options: FilterOptions
+) -> torch.Tensor:
+    """Per source: the source agrees at level ``i`` exactly when ``i > required`` (NaN: never).
+
+    ``required = max(pixel_error / pixel_factor, relative_error / depth_factor)``.
+    """
+    required = pixel_error / options.pixel_factor
+    return torch.maximum(required, relative_error / options.depth_factor, out=required)
+
+
+def agreement_counts(
+    required: torch.Tensor, depths: torch.Tensor, max_level: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Bilinear source depths at ``(S, N, 2)`` pixels and whether every contributing tap was valid."""
-    src_height, src_width = samples.shape[-2:]
-    scale = pixels.new_tensor([2.0 / max(src_width - 1, 1), 2.0 / max(src_height - 1, 1)])
-    grid = pixels * scale - 1.0
-    grid = torch.where(usable.unsqueeze(-1), grid, torch.full_like(grid, -2.0))  # far outside: zeros
-    grid = grid.reshape(samples.shape[0], height, width, 2)
-    sampled = F.grid_sample(samples, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-    sampled = sampled.reshape(samples.shape[0], 2, -1)
-    validity = sampled[:, 1]
-    full = validity >= _FULL_VALIDITY
-    depth = sampled[:, 0] / validity.clamp_min(_FULL_VALIDITY)
-    return depth, full
+    """Cumulative agreement per level: ``(max_level, ...)`` counts and depth sums.
 
-
-def required_levels(reprojection: Reprojection, options: FilterOptions) -> torch.Tensor:
-    """Per source ``(S, H, W)``: the source agrees at level ``i`` exactly when ``i > required``.
-
-    ``required = max(pixel_error / pixel_factor, relative_depth_error / depth_factor)``; ``inf`` where
-    the round trip is invalid.
+    Row ``k`` holds, per pixel, how many sources agree at level ``k + 1`` (``required < k + 1``) and
+    the sum of their reprojected depths. Non-finite ``required`` never agrees.
     """
-    required = torch.maximum(
-        reprojection.pixel_error / options.pixel_factor,
-        reprojection.relative_depth_error / options.depth_factor,
-    )
-    return torch.where(reprojection.valid, required, torch.full_like(required, math.inf))
+    bins = torch.nan_to_num(required, nan=max_level, posinf=max_level).clamp_(max=max_level).long()
+    shape = (max_level + 1, *required.shape[1:])
+    counts = torch.zeros(shape, dtype=required.dtype, device=required.device)
+    counts.scatter_add_(0, bins, torch.ones_like(required))
+    sums = torch.zeros(shape, dtype=depths.dtype, device=depths.device)
+    sums.scatter_add_(0, bins, depths)  # non-finite depths only reach the unread last row
+    return counts.cumsum_(0)[:max_level], sums.cumsum_(0)[:max_level]
 
 
-def select_level(required: torch.Tensor, options: FilterOptions) -> torch.Tensor:
-    """Per pixel ``(H, W)`` the level used for averaging (see ``average_level``), 0 where none passes.
+def select_level(counts: torch.Tensor, options: FilterOptions) -> torch.Tensor:
+    """Per pixel the level used for averaging (see ``average_level``), 0 where no level passes.
 
-    A pixel passes level ``i`` when at least ``i`` sources have ``required < i``; with fewer than ``i``
-    sources, level ``i`` never passes.
+    Level ``i`` passes when ``counts[i - 1] >= i`` (at least ``i`` sources agree at level ``i``); with
+    fewer than ``i`` sources it never does.
     """
-    chosen = torch.zeros(required.shape[1:], dtype=torch.int64, device=required.device)
-    order = options.levels if options.average_level == "strictest" else options.levels[::-1]
-    for level in order:
-        if level > required.shape[0]:
-            continue  # cannot have `level` agreeing sources
-        passes = (required < level).sum(0) >= level
-        chosen = torch.where((chosen == 0) & passes, torch.full_like(chosen, level), chosen)
-    return chosen
+    levels = torch.tensor(options.levels, dtype=torch.int64, device=counts.device)
+    shape = (-1, *([1] * (counts.ndim - 1)))
+    passes = counts[levels - 1] >= levels.to(counts.dtype).view(shape)  # (L, ...)
+    if options.average_level == "loosest":
+        return torch.where(passes, levels.view(shape), 0).amax(0)
+    beyond = int(levels[-1]) + 1
+    strictest = torch.where(passes, levels.view(shape), beyond).amin(0)
+    return torch.where(strictest == beyond, 0, strictest)
+
+
+def consistency_from_errors(
+    ref_depth: torch.Tensor,
+    reprojected_depth: torch.Tensor,
+    pixel_error: torch.Tensor,
+    relative_error: torch.Tensor,
+    options: FilterOptions,
+) -> ConsistencyResult:
+    """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths."""
+    required = required_levels(pixel_error, relative_error, options)
+    counts, sums = agreement_counts(required, reprojected_depth, max(options.levels))
+    level = select_level(counts, options)
+    mask = level > 0
+    index = (level - 1).clamp_(min=0).unsqueeze(0)
+    n_agreeing = torch.where(mask, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
+    averaged = (ref_depth + sums.gather(0, index)[0]) / (1 + n_agreeing).to(ref_depth.dtype)
+    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing)
 
 
 def consistency_from_reprojection(
     ref_depth: torch.Tensor, reprojection: Reprojection, options: FilterOptions
 ) -> ConsistencyResult:
-    """Applies the level rule and averages the agreeing depths."""
-    required = required_levels(reprojection, options)
-    level = select_level(required, options)
-    mask = level > 0
-    used = required < level.unsqueeze(0).to(required.dtype)  # level 0 -> nothing used
-    n_agreeing = used.sum(0)
-    depth_sum = torch.where(used, reprojection.depth, torch.zeros_like(reprojection.depth)).sum(0)
-    averaged = (ref_depth + depth_sum) / (1 + n_agreeing).to(ref_depth.dtype)
-    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing)
+    """:func:`consistency_from_errors` on a :class:`Reprojection` (its ``valid`` is honoured)."""
+    nan = torch.full_like(reprojection.pixel_error, math.nan)
+    pixel_error = torch.where(reprojection.valid, reprojection.pixel_error, nan)
+    return consistency_from_errors(
+        ref_depth, reprojection.depth, pixel_error, reprojection.relative_depth_error, options
+    )
 
 
 def geometric_consistency(
@@ -344,5 +381,8 @@ def consistency_for_sources(
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
         nothing = torch.zeros_like(ref_depth, dtype=torch.bool)
         return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64))
-    reprojection = reproject(ref_depth, ref_cam, sources)
-    return consistency_from_reprojection(ref_depth, reprojection, options)
+    depth, pixel_error, relative_error = _round_trip(ref_depth, ref_cam, sources)
+    shape = (len(sources.cameras), *ref_depth.shape)
+    return consistency_from_errors(
+        ref_depth, depth.reshape(shape), pixel_error.reshape(shape), relative_error.reshape(shape), options
+    )

@@ -25,7 +25,6 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.filtering import (
     FilterOptions,
     SourceStack,
-    camera_rays,
     check_depth_matches_camera,
     consistency_for_sources,
     depth_samples,
@@ -147,8 +146,9 @@ def _reference_colors(image: np.ndarray, view_id: int, depth_shape: tuple[int, i
 def _camera_points(depth: torch.Tensor, camera: Camera) -> torch.Tensor:
     """``(H, W, 3)`` camera-frame points of a depth map."""
     inverse_K = torch.as_tensor(np.linalg.inv(camera.K), dtype=depth.dtype, device=depth.device)
-    rays = camera_rays(pixel_coordinates(camera, depth), inverse_K)
-    return (rays * depth.reshape(-1, 1)).reshape(camera.height, camera.width, 3)
+    pixels = pixel_coordinates(camera, depth)
+    rays = inverse_K[:, :2] @ pixels + inverse_K[:, 2:]  # (3, N), z = 1
+    return (rays * depth.reshape(1, -1)).T.reshape(camera.height, camera.width, 3)
 
 
 def _to_world(camera_points: torch.Tensor, camera: Camera) -> torch.Tensor:

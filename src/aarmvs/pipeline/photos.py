@@ -125,6 +125,7 @@ def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: Photo
 
     options = options or PhotoOptions()
     options.validate()
+    require_pycolmap()
     photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
     work_dir = scene_dir.parent / "sfm_work"
     log(f"structure from motion on {len(list_photos(photo_dir))} photos (pycolmap)", show_progress)

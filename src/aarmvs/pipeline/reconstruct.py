@@ -306,6 +306,23 @@ def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], fused_point
     return report
 
 
+def mask_coverage(points: np.ndarray, cameras: dict, masks: dict) -> dict[int, float]:
+    """Per view, the share of mask pixels that some point projects into (in front of the camera).
+
+    ``cameras`` and ``masks`` (bool ``(H, W)``) per view at the same resolution.
+    """
+    coverage = {}
+    for view_id, camera in cameras.items():
+        mask = masks[view_id]
+        uv, z = camera.project(points)
+        columns, rows = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        inside = (z > 0) & (columns >= 0) & (columns < camera.width) & (rows >= 0) & (rows < camera.height)
+        hit = np.zeros(mask.shape, dtype=bool)
+        hit[rows[inside], columns[inside]] = True
+        coverage[view_id] = float((hit & mask).sum() / max(int(mask.sum()), 1))
+    return coverage
+
+
 # The command ---------------------------------------------------------------------------------------------
 def reconstruct(scene_root: str | Path, output: str | Path, options: ReconstructOptions) -> ReconstructSummary | None:
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""

@@ -59,7 +59,8 @@ def _material(rng: np.random.Generator, colours, **overrides) -> Material:
         base_cell=float(rng.uniform(25.0, 60.0)),
         octaves=8,
         contrast=float(rng.uniform(0.8, 1.0)),
-        chroma=float(rng.uniform(0.08, 0.2)),
+        chroma=float(rng.uniform(0.1, 0.25)),
+        detail=float(rng.uniform(0.8, 1.2)),
         pattern=str(rng.choice(["noise", "noise", "marble"])),
         noise_seed=int(rng.integers(0, 2**31 - 1)),
     )
@@ -96,8 +97,8 @@ def build_scene_model(seed: int) -> SceneModel:
         SceneObject(
             "low_texture_box",
             Box(centre=(-40.0 + jitter(20), 140.0, low_half[2]), rotation=rotation_z(-12 + jitter(8)), half=low_half),
-            Material((0.70, 0.68, 0.62), (0.72, 0.70, 0.64), base_cell=80.0, octaves=3, contrast=0.3,
-                     chroma=0.005, noise_seed=int(rng.integers(0, 2**31 - 1))),
+            Material((0.70, 0.68, 0.62), (0.73, 0.71, 0.65), base_cell=80.0, octaves=3, contrast=0.5,
+                     chroma=0.01, detail=0.03, noise_seed=int(rng.integers(0, 2**31 - 1))),
             role="low_texture",
         )
     )

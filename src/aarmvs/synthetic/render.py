@@ -1,8 +1,10 @@
 """A small ray caster: per-pixel visibility, Lambertian shading with shadows, supersampled colour.
 
 For each view it casts one ray through every pixel centre (the ground-truth depth, mask and object
-index: the surface hit at the pixel centre) and ``supersample x supersample`` rays per pixel for the
-colour, which is the average of the sub-samples in linear light, then sRGB-encoded. Rays are built
+index: the surface hit at the pixel centre) and ``supersample x supersample`` rays per pixel. A
+pixel whose sub-samples all hit the centre's object is shaded once at its centre, with the texture
+filtered to the pixel footprint; an edge pixel's colour is the average of its sub-samples (in linear
+light). Colours are then sRGB-encoded. Rays are built
 with a camera-frame ``z`` of 1, so the ray parameter of a hit is its depth. Objects are culled per
 view by the screen rectangle of their bounding box. Shading is view-independent (Lambertian, a point
 light with inverse-square fall-off, hard shadows, ambient), so the scenes are photo-consistent.
@@ -69,12 +71,14 @@ class SceneModel:
 class RenderedView:
     """One rendered view: ``image`` uint8 (H, W, 3) and, per pixel centre, the surface hit there:
     ``depth`` float32 (0 where nothing is hit), ``mask`` bool, ``object_ids`` int16 (-1 for none),
-    world ``normals`` float32 (H, W, 3) and the pixel ``footprint`` on the surface (world units)."""
+    world ``points`` float64 and ``normals`` float32 (H, W, 3) and the pixel ``footprint`` on the
+    surface (world units)."""
 
     image: np.ndarray
     depth: np.ndarray
     mask: np.ndarray
     object_ids: np.ndarray
+    points: np.ndarray
     normals: np.ndarray
     footprint: np.ndarray
 
@@ -181,19 +185,22 @@ def _hit_geometry(
     ray_length = np.linalg.norm(directions, axis=1)
     cosine = np.abs(np.einsum("ij,ij->i", normals, directions)) / ray_length
     focal = 0.5 * (grid.camera.K[0, 0] + grid.camera.K[1, 1])
-    footprint = depth * ray_length * pixel_step / focal / np.maximum(cosine, _MIN_FOOTPRINT_COSINE)
+    # Geometric mean of the foreshortened footprint axes (1 and 1/cos pixel steps).
+    footprint = depth * ray_length * pixel_step / focal / np.sqrt(np.maximum(cosine, _MIN_FOOTPRINT_COSINE))
     return points, normals, footprint
 
 
-def _shade(model: SceneModel, grid: _RayGrid, t: np.ndarray, ids: np.ndarray, pixel_step: float) -> np.ndarray:
-    """Linear RGB ``(H', W', 3)`` of the grid hits (background colour where none).
+def _shade(
+    model: SceneModel, grid: _RayGrid, t: np.ndarray, ids: np.ndarray, pixel_step: float, select: np.ndarray
+) -> np.ndarray:
+    """Linear RGB ``(H', W', 3)`` of the grid hits where ``select`` (background colour elsewhere).
 
     ``pixel_step`` is the grid spacing in pixels (sets the texture footprint).
     """
     colour = np.empty(t.shape + (3,), dtype=np.float32)
     colour[...] = np.asarray(model.background, dtype=np.float32)
-    for index in np.unique(ids[ids >= 0]):
-        where = ids == index
+    for index in np.unique(ids[select & (ids >= 0)]):
+        where = (ids == index) & select
         points, normals, footprint = _hit_geometry(model, grid, t, where, int(index), pixel_step)
         colour[where] = surface_colour(model, int(index), points, normals, footprint)
     return colour
@@ -212,12 +219,16 @@ def render_view(model: SceneModel, camera: Camera, supersample: int = 2) -> Rend
     centres = _RayGrid(camera, np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     depth, ids = _cast(model, centres)
     mask = ids >= 0
+    points = np.zeros((height, width, 3), dtype=np.float64)
     normals = np.zeros((height, width, 3), dtype=np.float32)
     footprint = np.zeros((height, width), dtype=np.float32)
     for index in np.unique(ids[mask]):
         where = ids == index
-        _, normals[where], footprint[where] = _hit_geometry(model, centres, depth, where, int(index), 1.0)
+        points[where], normals[where], footprint[where] = _hit_geometry(model, centres, depth, where, int(index), 1.0)
 
+    # Adaptive supersampling: pixels whose s x s sub-samples all hit the centre's object are shaded
+    # once at the centre (the texture is already filtered to the pixel footprint); the others (object
+    # and mask edges) are the average of their sub-samples.
     s = int(supersample)
     offsets = (np.arange(s) + 0.5) / s - 0.5
     sub = _RayGrid(
@@ -226,13 +237,18 @@ def render_view(model: SceneModel, camera: Camera, supersample: int = 2) -> Rend
         (np.arange(height)[:, None] + offsets[None, :]).ravel(),
     )
     sub_t, sub_ids = _cast(model, sub)
-    sub_colour = _shade(model, sub, sub_t, sub_ids, pixel_step=1.0 / s)
-    averaged = sub_colour.reshape(height, s, width, s, 3).mean(axis=(1, 3))
+    blocks = sub_ids.reshape(height, s, width, s)
+    edge = np.any(blocks != ids[:, None, :, None], axis=(1, 3))
+    colour = _shade(model, centres, depth, ids, 1.0, select=~edge)
+    sub_select = np.repeat(np.repeat(edge, s, axis=0), s, axis=1)
+    sub_colour = _shade(model, sub, sub_t, sub_ids, 1.0 / s, select=sub_select)
+    colour[edge] = sub_colour.reshape(height, s, width, s, 3).mean(axis=(1, 3))[edge]
     return RenderedView(
-        image=srgb_encode(averaged),
+        image=srgb_encode(colour),
         depth=np.where(mask, depth, 0.0).astype(np.float32),
         mask=mask,
         object_ids=ids,
+        points=points,
         normals=normals,
         footprint=footprint,
     )

@@ -41,7 +41,7 @@ from aarmvs.io.pairs import Pairs, write_pairs
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.ply import write_ply
 from aarmvs.synthetic.layout import RigOptions, build_scene_model, camera_rig
-from aarmvs.synthetic.render import RenderedView, SceneModel, render_view, srgb_encode, surface_colour
+from aarmvs.synthetic.render import RenderedView, SceneModel, render_view
 
 #: DTU's standard cam-file depth range.
 DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL = 425.0, 2.5
@@ -102,6 +102,7 @@ def generate_scene(
     _check_target(out_dir, overwrite)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the scene is an ordinary folder
     try:
         _write_scene(staging, options)
         _replace_folder(staging, out_dir)
@@ -109,6 +110,12 @@ def generate_scene(
         if staging.exists():
             shutil.rmtree(staging)
     return out_dir
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _check_target(out_dir: Path, overwrite: bool) -> None:
@@ -143,7 +150,7 @@ def _write_scene(root: Path, options: SynthOptions) -> None:
         write_image(root / "gt" / "mask" / f"{name}.png", (view.mask * 255).astype(np.uint8))
     depths = [view.depth for view in rendered]
     write_pairs(root / "pair.txt", select_sources(cameras, depths, options.max_sources))
-    points, colours, normals = ground_truth_points(model, cameras, rendered, options.point_voxel)
+    points, colours, normals = ground_truth_points(rendered, options.point_voxel)
     write_ply(root / "gt" / "points.ply", points, colours, normals)
     atomic_write_text(root / "gt" / "scene.json", json.dumps(describe(model, cameras, options), indent=1) + "\n")
 
@@ -218,40 +225,28 @@ def select_sources(cameras: list[Camera], depths: list[np.ndarray], max_sources:
 
 # Ground-truth points -------------------------------------------------------------------------------
 def ground_truth_points(
-    model: SceneModel, cameras: list[Camera], rendered: list[RenderedView], voxel_footprints: float
+    rendered: list[RenderedView], voxel_footprints: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Visible surface points of all views, one per voxel: ``(points, sRGB colours uint8, normals)``.
 
-    Every view's pixel centres are back-projected at their ground-truth depth; points are
-    deduplicated on a grid of ``voxel_footprints`` median pixel footprints (the first view wins);
-    colours are the shaded texture at the point (not the anti-aliased pixel).
+    Every view's pixel-centre hits are taken (the ground-truth depth back-projected); points are
+    deduplicated on a grid of ``voxel_footprints`` median pixel footprints (the first view wins).
+    A point's colour is its pixel's (the texture filtered to the pixel footprint there; the
+    sub-sample average at object edges).
     """
-    points, ids, normals, footprints = [], [], [], []
-    for camera, view in zip(cameras, rendered):
-        points.append(camera.unproject(camera.pixel_grid()[view.mask], view.depth[view.mask].astype(np.float64)))
-        ids.append(view.object_ids[view.mask])
-        normals.append(view.normals[view.mask])
-        footprints.append(view.footprint[view.mask])
-    all_points = np.concatenate(points)
-    if len(all_points) == 0:
+    points = np.concatenate([view.points[view.mask] for view in rendered])
+    if len(points) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros((0, 3))
-    all_footprints = np.concatenate(footprints)
-    voxel = voxel_footprints * float(np.median(all_footprints))
-    cells = np.floor(all_points / voxel).astype(np.int64)
+    colours = np.concatenate([view.image[view.mask] for view in rendered])
+    normals = np.concatenate([view.normals[view.mask] for view in rendered])
+    footprint = float(np.median(np.concatenate([view.footprint[view.mask] for view in rendered])))
+    cells = np.floor(points / (voxel_footprints * footprint)).astype(np.int64)
     cells -= cells.min(axis=0)
-    key = (cells[:, 0] * (cells[:, 1].max() + 1) + cells[:, 1]) * (cells[:, 2].max() + 1) + cells[:, 2]
+    spans = cells.max(axis=0) + 1
+    key = (cells[:, 0] * spans[1] + cells[:, 1]) * spans[2] + cells[:, 2]
     _, first = np.unique(key, return_index=True)
     first.sort()
-    kept_points = all_points[first]
-    kept_ids = np.concatenate(ids)[first]
-    kept_normals = np.concatenate(normals)[first].astype(np.float64)
-    kept_footprints = all_footprints[first]
-    colours = np.zeros((len(first), 3), dtype=np.uint8)
-    for index in np.unique(kept_ids):
-        where = kept_ids == index
-        linear = surface_colour(model, int(index), kept_points[where], kept_normals[where], kept_footprints[where])
-        colours[where] = srgb_encode(linear)
-    return kept_points, colours, kept_normals
+    return points[first], colours[first], normals[first]
 
 
 # Description -------------------------------------------------------------------------------------

@@ -209,13 +209,13 @@ class Cylinder(Primitive):
             side_near = (-b - root) / a
             side_far = (-b + root) / a
             caps = [(z - oz) / dz for z in (-self.half_height, self.half_height)]
-        candidates = []
-        for t in (side_near, side_far):
-            z = oz + t * dz
-            candidates.append(np.where(np.abs(z) <= self.half_height, t, np.inf))
-        for t in caps:
-            x, y = ox + t * dx, oy + t * dy
-            candidates.append(np.where(x * x + y * y <= self.radius**2, t, np.inf))
+            candidates = []
+            for t in (side_near, side_far):
+                z = oz + t * dz
+                candidates.append(np.where(np.abs(z) <= self.half_height, t, np.inf))
+            for t in caps:  # inf * 0 (rays parallel to the caps) gives nan: no hit
+                x, y = ox + t * dx, oy + t * dy
+                candidates.append(np.where(x * x + y * y <= self.radius**2, t, np.inf))
         return _nearest_positive(*candidates)
 
     def local_normals(self, points: np.ndarray) -> np.ndarray:

@@ -26,10 +26,15 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
     return q
 
 
+#: Standard deviation of one octave: uniform values (1/sqrt(12)) after trilinear interpolation
+#: (variance factor (2/3)**3).
+_OCTAVE_STD = (1.0 / 12.0 * (2.0 / 3.0) ** 3) ** 0.5
+
+
 class SolidNoise:
     """Value noise with ``channels`` independent channels, as a band-limited fractal sum."""
 
-    def __init__(self, seed: int, channels: int = 3, table_size: int = 48, max_octaves: int = 8) -> None:
+    def __init__(self, seed: int, channels: int = 4, table_size: int = 48, max_octaves: int = 8) -> None:
         rng = np.random.default_rng(seed)
         lattice = rng.random((channels, table_size, table_size, table_size), dtype=np.float32)
         # Pad by one cell (periodic copy) so trilinear sampling of [0, N] wraps exactly.
@@ -41,87 +46,89 @@ class SolidNoise:
         self.offsets = [rng.random(3) * table_size for _ in range(max_octaves)]
 
     def fractal(
-        self, points: np.ndarray, base_cell: float, octaves: int, footprint: np.ndarray, gain: float = 0.7
+        self, points: np.ndarray, base_cell: float, octaves: int, footprint: np.ndarray, gains: tuple[float, ...]
     ) -> np.ndarray:
-        """Zero-mean fractal sum at world-unit ``points`` ``(N, 3)``: ``(N, C)``, roughly in [-0.5, 0.5].
+        """Fractal sums at world-unit ``points`` ``(N, 3)``: ``(N, C)``, zero mean, about unit variance.
 
-        Octave ``k`` has cells of ``base_cell / 2**k`` and amplitude ``gain**k``; its weight falls
-        linearly from 1 to 0 as its cell shrinks from two to one ``footprint`` (the sample spacing on
-        the surface, in world units, per point). All octaves are sampled in one ``grid_sample`` call.
+        Octave ``k`` has cells of ``base_cell / 2**k``; channel ``c`` weights it by ``gains[c]**k``
+        (a larger gain keeps more fine detail). An octave's weight also falls linearly from 1 to 0
+        as its cell shrinks from two to one ``footprint`` (the sample spacing on the surface, in
+        world units, per point). All octaves are sampled in one ``grid_sample`` call.
         """
         if octaves > len(self.rotations):
             raise ValueError(f"at most {len(self.rotations)} octaves, got {octaves}")
+        if len(gains) != self.channels:
+            raise ValueError(f"need one gain per channel ({self.channels}), got {len(gains)}")
         cells = base_cell / 2.0 ** np.arange(octaves)
         # Octaves finer than every point's footprint have zero weight: skip them.
         octaves = max(1, int(np.count_nonzero(cells > float(np.min(footprint))))) if len(points) else 1
         cells = cells[:octaves]
-        amplitudes = gain ** np.arange(octaves)
+        amplitudes = np.asarray(gains, dtype=np.float64)[:, None] ** np.arange(octaves)  # (C, K)
         # Per octave: lattice coordinates = rotation / cell applied to the point, plus an offset.
-        transforms = torch.from_numpy(
-            np.stack([self.rotations[k].T / cells[k] for k in range(octaves)]).astype(np.float32)
-        )
-        offsets = torch.from_numpy(np.stack(self.offsets[:octaves]).astype(np.float32))
-        local = torch.from_numpy(np.asarray(points, dtype=np.float32))
-        lattice = torch.matmul(local[None], transforms) + offsets[:, None, :]  # (K, N, 3)
-        lattice = torch.remainder(lattice, float(self.table_size)).mul_(2.0 / self.table_size).sub_(1.0)
+        # (numpy, not torch, for the elementwise work: torch's thread pool stalls on a busy machine.)
+        transforms = np.stack([self.rotations[k].T / cells[k] for k in range(octaves)]).astype(np.float32)
+        offsets = np.stack(self.offsets[:octaves]).astype(np.float32)
+        local = np.asarray(points, dtype=np.float32)
+        lattice = offsets[:, None, :] + local[None, :, 0:1] * transforms[:, None, 0, :]  # (K, N, 3)
+        lattice += local[None, :, 1:2] * transforms[:, None, 1, :]
+        lattice += local[None, :, 2:3] * transforms[:, None, 2, :]
+        lattice = np.mod(lattice, np.float32(self.table_size))
+        lattice *= np.float32(2.0 / self.table_size)
+        lattice -= np.float32(1.0)
         # grid_sample's (x, y, z) index (W, H, D); align_corners=True maps -1..1 onto 0..N.
         values = F.grid_sample(
-            self.table, lattice[None, None], mode="bilinear", padding_mode="border", align_corners=True
-        )[0, :, 0]  # (C, K, N)
-        footprint_t = torch.from_numpy(np.asarray(footprint, dtype=np.float32))
-        cells_t = torch.from_numpy(cells.astype(np.float32))
-        weights = torch.clamp(cells_t[:, None] / footprint_t[None, :] - 1.0, 0.0, 1.0)
-        weights *= torch.from_numpy(amplitudes.astype(np.float32))[:, None]  # (K, N)
-        total = torch.einsum("ckn,kn->nc", values - 0.5, weights) / float(amplitudes.sum())
-        return total.numpy()
+            self.table, torch.from_numpy(lattice)[None, None], mode="bilinear", padding_mode="border",
+            align_corners=True,
+        )[0, :, 0].numpy()  # (C, K, N)
+        weights = np.clip(cells[:, None].astype(np.float32) / np.asarray(footprint, np.float32)[None] - 1.0, 0.0, 1.0)
+        # Normalise so the full sum has unit variance (one octave has variance ~_OCTAVE_STD**2).
+        scale = amplitudes / (np.sqrt((amplitudes**2).sum(axis=1, keepdims=True)) * _OCTAVE_STD)
+        values -= np.float32(0.5)
+        values *= weights[None] * scale.astype(np.float32)[:, :, None]
+        return values.sum(axis=1).T
 
 
 @dataclass(frozen=True)
 class Material:
-    """A procedural Lambertian albedo: two colours mixed by noise, plus chroma variation.
+    """A procedural Lambertian albedo: two colours mixed by noise, chroma variation and fine detail.
 
     ``pattern`` is ``"noise"`` (blotches at all scales) or ``"marble"`` (noise-warped stripes).
-    ``contrast`` scales the mix (use ~0.02 for an almost uniform, low-texture surface).
+    ``contrast`` scales the colour mix, ``chroma`` the hue variation and ``detail`` the fine,
+    flat-spectrum brightness texture (use small values for an almost uniform, low-texture surface).
     """
 
     colour_a: tuple[float, float, float]
     colour_b: tuple[float, float, float]
     base_cell: float = 40.0
-    octaves: int = 7
+    octaves: int = 8
     contrast: float = 1.0
     chroma: float = 0.15
+    detail: float = 1.0
     pattern: str = "noise"
     noise_seed: int = 0
 
     def to_json(self) -> dict:
         """A JSON-ready description."""
-        return {
-            "colour_a": list(self.colour_a),
-            "colour_b": list(self.colour_b),
-            "base_cell": self.base_cell,
-            "octaves": self.octaves,
-            "contrast": self.contrast,
-            "chroma": self.chroma,
-            "pattern": self.pattern,
-            "noise_seed": self.noise_seed,
-        }
+        return {name: (list(value) if isinstance(value, tuple) else value) for name, value in vars(self).items()}
 
 
+# Per channel: colour mix, two chroma channels, fine detail (flat spectrum).
+_CHANNEL_GAINS = (0.65, 0.6, 0.6, 0.95)
 # Hue directions for the two chroma channels (roughly opponent colours, zero-sum).
 _CHROMA_BASIS = np.array([[1.0, -0.5, -0.5], [0.0, 0.87, -0.87]], dtype=np.float32)
 
 
 def albedo(material: Material, noise: SolidNoise, points: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """Linear RGB albedo in ``[0, 1]`` at local surface points ``(N, 3)`` -> ``(N, 3)``."""
-    values = noise.fractal(points, material.base_cell, material.octaves, footprint)
-    signal = values[:, 0] * 2.0  # ~[-1, 1]
+    values = noise.fractal(points, material.base_cell, material.octaves, footprint, _CHANNEL_GAINS)
     if material.pattern == "marble":
-        stripes = np.sin(points[:, 0] * (2 * np.pi / material.base_cell) + 9.0 * signal)
-        mix = 0.5 + 0.5 * material.contrast * stripes * (0.6 + 0.4 * np.abs(signal))
+        phase = points[:, 0].astype(np.float32) * (2 * np.pi / material.base_cell) + 2.5 * values[:, 0]
+        mix = 0.5 + 0.5 * material.contrast * np.sin(phase)
     else:
-        mix = 0.5 + 0.5 * material.contrast * np.clip(1.6 * signal, -1.0, 1.0)
+        mix = 0.5 + 0.5 * material.contrast * np.tanh(0.9 * values[:, 0])
     colour_a = np.asarray(material.colour_a, dtype=np.float32)
     colour_b = np.asarray(material.colour_b, dtype=np.float32)
-    rgb = colour_a + (colour_b - colour_a) * mix[:, None].astype(np.float32)
-    rgb += material.chroma * 2.0 * (values[:, 1:3] @ _CHROMA_BASIS)
+    rgb = colour_a + (colour_b - colour_a) * mix[:, None]
+    rgb += (0.3 * material.chroma) * (values[:, 1:3] @ _CHROMA_BASIS)
+    rgb *= 1.0 + (0.18 * material.detail) * np.tanh(values[:, 3:4])
     return np.clip(rgb, 0.0, 1.0)

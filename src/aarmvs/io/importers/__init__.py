@@ -12,12 +12,13 @@ Formats: ``idr`` (IDR/NeuS ``cameras_sphere.npz``), ``middlebury`` (``*_par.txt`
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.importers.common import ImportOptions
-from aarmvs.io.scene import Scene, write_scene
+from aarmvs.io.scene import Scene, read_scene, write_scene
 
 FORMATS = ("idr", "middlebury", "colmap")
 
@@ -52,17 +53,19 @@ def load_source(src: str | Path, options: ImportOptions | None = None) -> Scene:
 
     src = Path(src)
     options = (options or ImportOptions()).validate()
-    fmt = detect_format(src) if options.format == "auto" else options.format
     if not src.exists():
         raise file_error(src, "does not exist")
+    fmt = detect_format(src) if options.format == "auto" else options.format
     loaders = {"idr": load_idr, "middlebury": load_middlebury, "colmap": load_colmap}
     return loaders[fmt](src, options)
 
 
 def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None = None) -> Scene:
-    """Imports ``src`` into an MVSNet-layout folder ``out``; returns the imported scene."""
+    """Imports ``src`` into an MVSNet-layout folder ``out``; returns the written scene, read back."""
     options = (options or ImportOptions()).validate()
     src, out = Path(src), Path(out)
+    if out.exists() and src.exists() and out.resolve() == (src if src.is_dir() else src.parent).resolve():
+        raise file_error(out, "the output folder must differ from the source folder")
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = load_source(src, _with_format(options, fmt))
     write_scene(out, scene)
@@ -73,12 +76,10 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
         "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
     }
     atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
-    return scene
+    return read_scene(out)
 
 
 def _with_format(options: ImportOptions, fmt: str) -> ImportOptions:
-    from dataclasses import replace
-
     return replace(options, format=fmt)
 
 

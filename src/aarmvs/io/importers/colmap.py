@@ -314,7 +314,8 @@ def write_model(folder: str | Path, model: ColmapModel, binary: bool = True) -> 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     if binary:
-        for name, data in (("cameras", _cameras_bin(model)), ("images", _images_bin(model)), ("points3D", _points_bin(model))):
+        parts = (("cameras", _cameras_bin(model)), ("images", _images_bin(model)), ("points3D", _points_bin(model)))
+        for name, data in parts:
             with atomic_path(folder / f"{name}.bin") as temporary:
                 temporary.write_bytes(data)
     else:
@@ -332,8 +333,11 @@ def _cameras_txt(model: ColmapModel) -> str:
 
 
 def _images_txt(model: ColmapModel) -> str:
-    lines = ["# Image list with two lines of data per image:",
-             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME", "#   POINTS2D[] as (X, Y, POINT3D_ID)"]  # fmt: skip
+    lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+    ]
     for im in model.images.values():
         pose = [repr(float(v)) for v in (*im.qvec, *im.tvec)]
         lines.append(" ".join([str(im.id), *pose, str(im.camera_id), im.name]))
@@ -381,8 +385,9 @@ def _points_bin(model: ColmapModel) -> bytes:
 
 
 # Import ----------------------------------------------------------------------------------------------------
-def load_colmap(src: Path, options: ImportOptions) -> Scene:
+def load_colmap(src: str | Path, options: ImportOptions | None = None) -> Scene:
     """Reads a COLMAP workspace or model folder into a :class:`Scene` (views in image-name order)."""
+    src, options = Path(src), (options or ImportOptions()).validate()
     folder = find_model_folder(src)
     if folder is None:
         raise file_error(src, "no COLMAP model (cameras.txt or cameras.bin in it or in sparse/ or sparse/0/)")
@@ -423,14 +428,17 @@ def _camera(model: ColmapModel, image: ColmapImage, image_dir: Path, folder: Pat
         raise file_error(folder, f"image {image.name} uses camera {image.camera_id}, which is not in the model")
     colmap_camera = model.cameras[image.camera_id]
     if colmap_camera.is_distorted():
-        log.warning("%s: camera %d is %s with distortion; only its pinhole part is used, so the images must be "
-                    "undistorted (colmap image_undistorter)", folder, colmap_camera.id, colmap_camera.model)  # fmt: skip
+        log.warning(
+            "%s: camera %d is %s with distortion; only its pinhole part is used, so the images must be "
+            "undistorted (colmap image_undistorter)", folder, colmap_camera.id, colmap_camera.model,
+        )  # fmt: skip
     path = image_dir / image.name
     if not path.is_file():
         raise file_error(image_dir, f"COLMAP image {image.name} is not in this folder")
     width, height = image_size(path)
     if (width, height) != (colmap_camera.width, colmap_camera.height):
-        raise file_error(path, f"image is {width}x{height}, its COLMAP camera is {colmap_camera.width}x{colmap_camera.height}")
+        expected = f"{colmap_camera.width}x{colmap_camera.height}"
+        raise file_error(path, f"image is {width}x{height}, its COLMAP camera is {expected}")
     return Camera(colmap_camera.intrinsic(), image.rotation(), image.tvec, width, height)
 
 

@@ -22,7 +22,8 @@ projects into (inside the image, in front of the camera).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,8 @@ class ImportOptions:
         for name in ("depth_min", "depth_interval", "depth_max"):
             if getattr(self, name) == 0:
                 raise AarmvsError(f"--{name.replace('_', '-')} must be positive")
+        if self.depth_margin is not None and self.depth_margin >= 1:
+            raise AarmvsError(f"--depth-margin must be below 1, got {self.depth_margin}")
         if self.num_depth is not None and self.num_depth < 2:
             raise AarmvsError(f"--num-depth must be at least 2, got {self.num_depth}")
         if self.num_sources < 1:
@@ -182,7 +185,9 @@ def principal_ray_points(cameras: list[Camera], ranges: list[DepthRange], sample
     """Points along each camera's principal ray (through ``(cx, cy)``) over its depth range."""
     points = []
     for camera, depth in zip(cameras, ranges):
-        far = depth.far if math.isfinite(depth.far) else depth.depth_min + (DEFAULT_NUM_DEPTH - 1) * depth.depth_interval
+        far = depth.far
+        if not math.isfinite(far):
+            far = depth.depth_min + (DEFAULT_NUM_DEPTH - 1) * depth.depth_interval
         depths = np.linspace(depth.depth_min, far, samples)
         centre = np.array([[camera.K[0, 2], camera.K[1, 2]]])
         points.append(camera.unproject(np.repeat(centre, samples, axis=0), depths))
@@ -209,7 +214,8 @@ def geometric_pairs(
     volume_points: np.ndarray | None = None,
 ) -> Pairs:
     """View selection from camera geometry alone (volume samples, else principal rays)."""
-    points = volume_points if volume_points is not None and len(volume_points) else principal_ray_points(cameras, ranges)
+    use_volume = volume_points is not None and len(volume_points) > 0
+    points = volume_points if use_volume else principal_ray_points(cameras, ranges)
     centers = np.stack([camera.center for camera in cameras])
     return pairs_from_scores(view_ids, triangulation_scores(centers, points, visibility(cameras, points)), num_sources)
 
@@ -219,7 +225,8 @@ def given_pairs(path: Path, view_ids: list[int]) -> Pairs:
     pair_file = read_pair_file(path)
     known = set(view_ids)
     for ref, sources in pair_file.pairs.items():
-        for view_id, line in [(ref, pair_file.ref_lines[ref])] + [(s, pair_file.source_lines[ref]) for s, _ in sources]:
+        named = [(ref, pair_file.ref_lines[ref])] + [(src, pair_file.source_lines[ref]) for src, _ in sources]
+        for view_id, line in named:
             if view_id not in known:
                 raise AarmvsError(
                     f"{path}: line {line} names view {view_id}, which the imported scene does not have "
@@ -228,6 +235,15 @@ def given_pairs(path: Path, view_ids: list[int]) -> Pairs:
     return pair_file.pairs
 
 
-def with_options(options: ImportOptions | None, **changes) -> ImportOptions:
-    """Validated options (defaults when None), with ``changes`` applied."""
-    return replace(options or ImportOptions(), **changes).validate()
+def volume_depth_ranges(
+    source: Path, cameras: list[Camera], extent: Callable[[int, Camera], tuple[float, float]], options: ImportOptions
+) -> list[DepthRange]:
+    """Per camera, the bounding volume's depth extent ``extent(index, camera) -> (near, far)``, widened."""
+    margin = VOLUME_MARGIN if options.depth_margin is None else options.depth_margin
+    ranges = []
+    for index, camera in enumerate(cameras):
+        near, far = extent(index, camera)
+        if far <= 0:
+            raise AarmvsError(f"{source}: view {index} looks away from the bounding volume")
+        ranges.append(widened_range(max(near, 0.0), far, margin, options))
+    return ranges

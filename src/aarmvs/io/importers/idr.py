@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError, file_error
+from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import IMAGE_SUFFIXES, image_size
 from aarmvs.io.importers.common import (
-    VOLUME_MARGIN,
     DepthRange,
     ImportOptions,
     geometric_pairs,
@@ -26,7 +25,7 @@ from aarmvs.io.importers.common import (
     no_depth_range_error,
     sphere_points,
     user_depth_range,
-    widened_range,
+    volume_depth_ranges,
 )
 from aarmvs.io.scene import Scene, View
 
@@ -41,8 +40,9 @@ def find_camera_file(src: Path) -> Path | None:
     return next((src / name for name in CAMERA_FILES if (src / name).is_file()), None)
 
 
-def load_idr(src: Path, options: ImportOptions) -> Scene:
+def load_idr(src: str | Path, options: ImportOptions | None = None) -> Scene:
     """Reads an IDR/NeuS scene into a :class:`Scene` whose images are the source files."""
+    src, options = Path(src), (options or ImportOptions()).validate()
     camera_file = find_camera_file(src)
     if camera_file is None:
         raise file_error(src, f"no IDR camera file ({', '.join(CAMERA_FILES)})")
@@ -117,11 +117,11 @@ def _depth_ranges(
         return [user_depth_range(options)] * len(cameras)
     if not spheres:
         raise no_depth_range_error(src, "the camera file has no scale_mat")
-    margin = VOLUME_MARGIN if options.depth_margin is None else options.depth_margin
-    ranges = []
-    for index, (camera, (center, radius)) in enumerate(zip(cameras, spheres)):
+
+    def extent(index: int, camera: Camera) -> tuple[float, float]:
+        # The depth z is linear with unit gradient, so a sphere spans exactly centre depth +- radius.
+        center, radius = spheres[index]
         center_depth = float(camera.world_to_camera(center)[2])
-        if center_depth + radius <= 0:
-            raise AarmvsError(f"{src}: image {index} looks away from the bounding sphere (scale_mat)")
-        ranges.append(widened_range(center_depth - radius, center_depth + radius, margin, options))
-    return ranges
+        return center_depth - radius, center_depth + radius
+
+    return volume_depth_ranges(src, cameras, extent, options)

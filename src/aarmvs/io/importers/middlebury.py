@@ -8,6 +8,7 @@ projection ``K [R | t]``. The depth range comes from the bounding box that the d
 
 from __future__ import annotations
 
+import itertools
 import re
 from pathlib import Path
 
@@ -17,7 +18,6 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
-    VOLUME_MARGIN,
     DepthRange,
     ImportOptions,
     box_points,
@@ -25,7 +25,7 @@ from aarmvs.io.importers.common import (
     given_pairs,
     no_depth_range_error,
     user_depth_range,
-    widened_range,
+    volume_depth_ranges,
 )
 from aarmvs.io.scene import Scene, View
 
@@ -80,8 +80,9 @@ def read_bounding_box(readme: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return np.minimum(values[:3], values[3:]), np.maximum(values[:3], values[3:])
 
 
-def load_middlebury(src: Path, options: ImportOptions) -> Scene:
+def load_middlebury(src: str | Path, options: ImportOptions | None = None) -> Scene:
     """Reads a Middlebury scene into a :class:`Scene` whose images are the source files."""
+    src, options = Path(src), (options or ImportOptions()).validate()
     par_file = find_par_file(src)
     if par_file is None:
         raise file_error(src, "no Middlebury *_par.txt file")
@@ -115,13 +116,11 @@ def _depth_ranges(
         return [user_depth_range(options)] * len(cameras)
     if box is None:
         raise no_depth_range_error(src, "no bounding box in README.txt")
-    corners = np.array([[x, y, z] for x in box[0][:1].tolist() + box[1][:1].tolist()
-                        for y in (box[0][1], box[1][1]) for z in (box[0][2], box[1][2])])  # fmt: skip
-    margin = VOLUME_MARGIN if options.depth_margin is None else options.depth_margin
-    ranges = []
-    for index, camera in enumerate(cameras):
+    # Depth is linear, so a box's depth extent is that of its eight corners.
+    corners = np.array(list(itertools.product(*zip(box[0], box[1]))))
+
+    def extent(index: int, camera: Camera) -> tuple[float, float]:
         depths = camera.world_to_camera(corners)[:, 2]
-        if depths.max() <= 0:
-            raise file_error(src, f"image {index} looks away from the README bounding box")
-        ranges.append(widened_range(max(float(depths.min()), 0.0), float(depths.max()), margin, options))
-    return ranges
+        return float(depths.min()), float(depths.max())
+
+    return volume_depth_ranges(src, cameras, extent, options)

@@ -1,0 +1,131 @@
+"""``aarmvs demo`` (what ``make demo`` runs): two small reconstructions end to end.
+
+1. A generated synthetic scene (7 views, 640x512, exact ground truth) reconstructed with the DTU
+   weights at a 160x128 network input: prints the points, precision and recall at 1% of the median
+   depth, and where the PLY and previews are.
+2. Where ``../shared/data`` is present, real DTU scan 24 (8 views at 160x120): points and the share of
+   the object masks that the fused points cover.
+
+Both use the ``fast`` preset with smaller inputs so the whole demo takes a few minutes on two CPU
+cores. Re-running resumes finished work.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from aarmvs.cli._common import add_command
+
+
+def default_data_dir() -> Path:
+    """``../shared/data`` beside the repository (or beside the working directory)."""
+    candidates = [Path(__file__).resolve().parents[3].parent / "shared" / "data", Path.cwd().parent / "shared" / "data"]
+    return next((folder for folder in candidates if folder.is_dir()), candidates[0])
+
+SYNTHETIC = dict(views=7, size=(640, 512), seed=0)
+SYNTHETIC_INPUT = (160, 128)
+DTU_INPUT = (160, 120)
+# Views whose pair lists point mostly at one another, so eight of them make a consistent small set.
+DTU_VIEWS = [0, 1, 2, 9, 10, 11, 12, 13]
+
+
+def register(subparsers) -> None:
+    parser = add_command(subparsers, "demo", "reconstruct a generated scene (and DTU scan 24 when present) end to end",
+                         description=__doc__)
+    parser.add_argument("-o", "--output", default="demo_output", help="output folder")
+    parser.add_argument("--weights", default="dtu", help="'dtu' (found locally or downloaded) or a checkpoint path")
+    parser.add_argument("--data", type=Path, default=default_data_dir(), help="folder holding dtu_scan24_mvsnet and dtu_scan24")
+    parser.add_argument("--no-dtu", action="store_true", help="only the synthetic scene")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where the network runs")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def resolve_weights(spec: str) -> str:
+    """A local path of the weights: a given path, the released file found locally, or downloaded."""
+    from aarmvs.errors import AarmvsError
+    from aarmvs.model.weights import RELEASED, download_weights, find_released
+
+    if spec not in RELEASED:
+        return spec
+    try:
+        return str(find_released(spec))
+    except AarmvsError:
+        print(f"released weights '{spec}' not found locally; downloading them")
+        return str(download_weights(spec))
+
+
+def demo_options(weights: str, max_size: tuple[int, int], device: str, quiet: bool, ref_views=None):
+    """The fast preset at a small input size."""
+    from aarmvs.pipeline.presets import preset_depth_options, preset_fusion_options, with_overrides
+    from aarmvs.pipeline.reconstruct import ReconstructOptions
+
+    depth = with_overrides(preset_depth_options("fast"), dict(weights=weights, max_size=max_size, device=device,
+                                                              ref_views=ref_views))
+    return ReconstructOptions(preset="fast", depth=depth, fusion=preset_fusion_options("fast"), show_progress=not quiet)
+
+
+def synthetic_demo(output: Path, weights: str, args: argparse.Namespace):
+    """Generates (once) and reconstructs the synthetic scene; returns its summary."""
+    from aarmvs.pipeline.reconstruct import reconstruct
+    from aarmvs.synthetic.scene import generate_scene
+
+    scene = output / "synthetic_scene"
+    if not (scene / "gt" / "points.ply").is_file():
+        print(f"generating a synthetic scene ({SYNTHETIC['views']} views, {SYNTHETIC['size'][0]}x{SYNTHETIC['size'][1]})")
+        generate_scene(scene, overwrite=True, **SYNTHETIC)
+    options = demo_options(weights, SYNTHETIC_INPUT, args.device, args.quiet)
+    return reconstruct(scene, output / "synthetic", options)
+
+
+def dtu_demo(output: Path, weights: str, args: argparse.Namespace):
+    """Reconstructs eight views of DTU scan 24; returns the summary and the mask coverage per view."""
+    from aarmvs.pipeline.reconstruct import reconstruct
+
+    options = demo_options(weights, DTU_INPUT, args.device, args.quiet, ref_views=DTU_VIEWS)
+    summary = reconstruct(args.data / "dtu_scan24_mvsnet", output / "dtu_scan24", options)
+    coverage = dtu_mask_coverage(summary.output, args.data / "dtu_scan24" / "mask", DTU_VIEWS, options.depth)
+    return summary, coverage
+
+
+def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> dict[int, float] | None:
+    """The share of each view's object mask (IDR ``mask/%03d.png``) covered by the fused points."""
+    from aarmvs.geometry.camera import Camera
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.images import read_image
+    from aarmvs.io.ply import read_ply
+    from aarmvs.pipeline.prepare import plan_geometry, preview_image
+    from aarmvs.pipeline.reconstruct import mask_coverage
+
+    if not mask_dir.is_dir():
+        return None
+    cameras, masks = {}, {}
+    for view_id in view_ids:
+        mask = read_image(mask_dir / f"{view_id:03d}.png")
+        geometry = plan_geometry(mask.shape[1], mask.shape[0], depth_options.prepare_options())
+        masks[view_id] = preview_image(mask, geometry)[..., 0] > 127
+        cam = read_cam(output / "cams" / f"{view_id:08d}_cam.txt")
+        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)
+    return mask_coverage(read_ply(output / "fused.ply").points, cameras, masks)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    output = Path(args.output)
+    weights = resolve_weights(args.weights)
+    summary = synthetic_demo(output, weights, args)
+    print("== synthetic scene ==")
+    print(summary.describe())
+    if args.no_dtu:
+        return 0
+    if not (args.data / "dtu_scan24_mvsnet").is_dir():
+        print(f"DTU scan 24 skipped: {args.data / 'dtu_scan24_mvsnet'} not found")
+        return 0
+    dtu_summary, coverage = dtu_demo(output, weights, args)
+    print("== DTU scan 24 ==")
+    print(dtu_summary.describe())
+    if coverage:
+        print(f"object mask coverage: mean {100 * np.mean(list(coverage.values())):.1f}% over {len(coverage)} views")
+    return 0

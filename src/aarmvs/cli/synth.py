@@ -1,0 +1,36 @@
+"""``aarmvs synth OUT``: render a synthetic DTU-like scene with exact ground truth."""
+
+from __future__ import annotations
+
+from aarmvs.cli._common import add_command, parse_size
+
+
+def register(subparsers) -> None:
+    p = add_command(
+        subparsers,
+        "synth",
+        "render a synthetic table-top scene (MVSNet layout) with exact ground-truth depth and points",
+    )
+    p.add_argument("out", metavar="OUT", help="folder to create (must not exist or be empty)")
+    p.add_argument("--views", type=int, default=7, help="number of views (cameras on arcs, ~12 degrees apart)")
+    p.add_argument("--size", type=parse_size, default="640x512", help="image size WIDTHxHEIGHT")
+    p.add_argument("--seed", type=int, default=0, help="random seed (layout, textures, cameras)")
+    p.add_argument("--supersample", type=int, default=2, help="colour samples per pixel along each axis")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists and is not empty")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    from aarmvs.synthetic.scene import SynthOptions, generate_scene
+
+    options = SynthOptions(views=args.views, size=tuple(args.size), seed=args.seed, supersample=args.supersample)
+    start = time.perf_counter()
+    out = generate_scene(args.out, options=options, overwrite=args.overwrite)
+    elapsed = time.perf_counter() - start
+    width, height = options.size
+    print(f"wrote {out}: {options.views} views {width}x{height} (seed {options.seed}) in {elapsed:.1f} s")
+    print(f"  {out / 'images'}/%08d.png, {out / 'cams'}/%08d_cam.txt, {out / 'pair.txt'}")
+    print(f"  ground truth: {out / 'gt'}/depth/%08d.pfm, mask/%08d.png, points.ply, scene.json")
+    return 0

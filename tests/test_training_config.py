@@ -1,0 +1,91 @@
+"""Training options: defaults, validation, config files (JSON/TOML) with flag overrides, the CLI,
+the learning-rate schedules and the deterministic sharded data order."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aarmvs.errors import AarmvsError
+from aarmvs.training import distributed as dist_utils
+from aarmvs.training.config import TrainConfig, load_config, option_help
+from aarmvs.training.schedule import LearningRateSchedule
+
+
+def test_defaults_are_the_papers_setting() -> None:
+    config = TrainConfig(root="data")
+    config.validate()
+    assert (config.views, config.num_depth, config.width, config.height) == (7, 192, 160, 128)
+    assert (config.lr, config.schedule, config.lr_gamma) == (1e-3, "exponential", 0.9)
+    assert config.lightings is None and config.reversed_copies is False
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"layout": "kitti"}, "layout"), ({"views": 1}, "views"), ({"precision": "fp8"}, "precision"),
+    ({"lightings": [7]}, "lightings"), ({"depth_min": 900.0, "depth_max": 400.0}, "depth_max"),
+    ({"root": None}, "root"), ({"max_steps": 0}, "max_steps"), ({"lr": 0.0}, "lr"),
+])
+def test_validate_names_the_bad_option(change: dict, message: str) -> None:
+    config = TrainConfig(root="data").updated(change)
+    with pytest.raises(AarmvsError, match=message):
+        config.validate()
+
+
+def test_toml_sections_then_flags(tmp_path: Path) -> None:
+    path = tmp_path / "run.toml"
+    path.write_text('[data]\nroot = "dtu"\nviews = 5\n[optim]\nlr = 5e-4\nschedule = "cosine"\n')
+    config = load_config(path, {"views": 3})
+    assert (config.root, config.views, config.lr, config.schedule) == ("dtu", 3, 5e-4, "cosine")
+    json_path = tmp_path / "run.json"
+    json_path.write_text(json.dumps({"root": "x", "bogus": 1}))
+    with pytest.raises(AarmvsError, match=r"run\.json.*bogus"):
+        load_config(json_path)
+    (tmp_path / "bad.toml").write_text("root = ")
+    with pytest.raises(AarmvsError, match="bad.toml"):
+        load_config(tmp_path / "bad.toml")
+
+
+def test_every_option_has_help() -> None:
+    import dataclasses
+
+    helps = option_help()
+    assert {f.name for f in dataclasses.fields(TrainConfig)} == set(helps)
+
+
+def test_cli_flags_map_onto_the_config() -> None:
+    from aarmvs.cli import build_parser
+    from aarmvs.cli.train import _overrides
+
+    args = build_parser().parse_args(["train", "--root", "d", "--lightings", "all", "--val-lightings", "0", "3",
+                                      "--no-validation", "--init", "none", "--num-depth", "48"])
+    overrides = _overrides(args)
+    assert overrides == {"root": "d", "lightings": None, "val_lightings": [0, 3], "validation": False,
+                         "init": None, "num_depth": 48}
+    assert load_config(None, overrides).num_depth == 48
+
+
+def test_schedules() -> None:
+    paper = LearningRateSchedule("exponential", lr=1e-3, gamma=0.9)
+    assert [round(paper.at(e), 12) for e in range(3)] == [1e-3, 9e-4, 8.1e-4]
+    cosine = LearningRateSchedule("cosine", lr=1e-3, lr_min=2e-6, epochs=6)
+    assert cosine.at(0) == pytest.approx(1e-3) and cosine.at(6) == pytest.approx(2e-6)
+    assert cosine.at(3) == pytest.approx((1e-3 + 2e-6) / 2)
+    assert all(cosine.at(e) > cosine.at(e + 1) for e in range(6))
+
+
+def test_rank_indices_split_each_global_batch_and_resume_mid_epoch() -> None:
+    ranks = [dist_utils.ProcessInfo(r, 2) for r in range(2)]
+    order = dist_utils.epoch_order(23, seed=5, epoch=1)
+    assert sorted(order) == list(range(23))
+    assert not np.array_equal(order, dist_utils.epoch_order(23, seed=5, epoch=2))
+    per_rank = [dist_utils.rank_indices(23, 3, 5, 1, info) for info in ranks]
+    assert dist_utils.steps_in_epoch(23, 3, ranks[0]) == 3 and all(len(p) == 9 for p in per_rank)
+    for step in range(3):  # step s of the two ranks together is the global slice s
+        together = per_rank[0][3 * step:3 * step + 3] + per_rank[1][3 * step:3 * step + 3]
+        assert together == list(order[6 * step:6 * step + 6])
+    assert dist_utils.rank_indices(23, 3, 5, 1, ranks[1], first_step=2) == per_rank[1][6:]
+    assert sorted(dist_utils.shard(5, ranks[0]) + dist_utils.shard(5, ranks[1])) == list(range(5))
