@@ -101,3 +101,13 @@ def test_torchvision_path_equals_plain_path():
         torchvision_deform_conv3x3(x, offset, mask, weight, bias), modulated_deform_conv3x3(x, offset, mask, weight, bias),
         atol=1e-4, rtol=1e-4,
     )
+
+
+def test_row_blocks_give_the_same_result():
+    x, weight, bias = random_inputs(batch=2, channels=3, out_channels=4, height=11, width=6)
+    generator = torch.Generator().manual_seed(3)
+    offset = 1.5 * torch.randn(2, 18, 11, 6, generator=generator)
+    mask = torch.rand(2, 9, 11, 6, generator=generator)
+    whole = modulated_deform_conv3x3(x, offset, mask, weight, bias)
+    blocked = modulated_deform_conv3x3(x, offset, mask, weight, bias, max_tap_elements=2 * 3 * 9 * 6 * 4)  # 4 rows
+    torch.testing.assert_close(blocked, whole, atol=1e-5, rtol=1e-5)

@@ -25,6 +25,15 @@ from test_pipeline_filtering import (
 VIEWS = 5
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on a shared CPU, waiting for a second thread costs more than it gives."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def coded_image(camera, view: int) -> np.ndarray:
     """An image whose colour encodes the pixel (u, v) and the view."""
     v, u = np.mgrid[0 : camera.height, 0 : camera.width]
@@ -138,8 +147,9 @@ def test_max_sources_limits_the_check():
     depths, confidences, cameras, images, pairs = plane_scene()
     result = fuse_scene(depths, confidences, cameras, images, pairs, FusionOptions(max_sources=2), progress=False)
     assert all(len(stats.sources) == 2 for stats in result.stats.values())
-    seen = seen_count(cameras[0], plane_depth(cameras[0]), [cameras[1], cameras[2]], 0.01)
-    assert result.masks[0].geometric[seen == 2].all() and not result.masks[0].geometric[seen < 2].any()
+    surely = seen_count(cameras[0], plane_depth(cameras[0]), [cameras[1], cameras[2]], 0.01)
+    maybe = seen_count(cameras[0], plane_depth(cameras[0]), [cameras[1], cameras[2]], -0.01)
+    assert result.masks[0].geometric[surely == 2].all() and not result.masks[0].geometric[maybe < 2].any()
 
 
 def test_inputs_that_do_not_belong_together_are_named():
@@ -172,11 +182,11 @@ def test_normals_do_not_bridge_a_depth_step():
     far = plane_depth(camera, tilted, tilted @ np.array([0.0, 0.0, 100.0]))  # about 700 away, tilted
     depth = np.where(camera.pixel_grid()[..., 0] < 80, near, far)
     R = camera.R
-    points_camera = torch.tensor(camera.backproject(depth) @ R.T + camera.t, dtype=torch.float32)
+    points_camera = torch.tensor(camera.backproject(depth) @ R.T + camera.t, dtype=torch.float32).permute(2, 0, 1)
     mask = torch.ones(depth.shape, dtype=torch.bool)
     mask[0, 0] = False
     normals = depth_normals(points_camera, mask, (camera.K[0, 0], camera.K[1, 1])).numpy().astype(np.float64)
-    world = normals @ R  # camera to world
+    world = np.moveaxis(normals, 0, -1) @ R  # camera to world
     expected = np.where(camera.pixel_grid()[..., :1] < 80, near_normal, tilted)
     angles = np.degrees(np.arccos(np.clip((world * expected).sum(-1), -1, 1)))
     assert angles[mask.numpy()].max() < 1.0  # including both columns beside the step
@@ -186,13 +196,13 @@ def test_normals_do_not_bridge_a_depth_step():
 def test_isolated_pixels_face_the_camera():
     camera = look_at((0, 0, -600), (0, 0, 0))
     depth = plane_depth(camera, np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0]), 0.0)
-    points = torch.tensor(camera.backproject(depth) @ camera.R.T + camera.t, dtype=torch.float32)
+    points = torch.tensor(camera.backproject(depth) @ camera.R.T + camera.t, dtype=torch.float32).permute(2, 0, 1)
     mask = torch.zeros(depth.shape, dtype=torch.bool)
     mask[10, 10] = mask[50, 70] = True  # no usable neighbours
     normals = depth_normals(points, mask, (camera.K[0, 0], camera.K[1, 1]))
     for row, col in ((10, 10), (50, 70)):
-        towards = -points[row, col] / points[row, col].norm()
-        assert torch.allclose(normals[row, col], towards, atol=1e-6)
+        towards = -points[:, row, col] / points[:, row, col].norm()
+        assert torch.allclose(normals[:, row, col], towards, atol=1e-6)
 
 
 def test_the_fused_cloud_writes_one_binary_ply(tmp_path):

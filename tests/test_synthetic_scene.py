@@ -117,20 +117,25 @@ def test_pairs_rank_neighbouring_views_first(small_scene):
         assert sources[0][0] in (ref - 1, ref + 1)
 
 
-def test_ground_truth_points_lie_on_the_visible_surfaces(small_scene):
+def test_ground_truth_points_lie_on_surfaces_seen_by_two_views(small_scene):
     cloud = read_ply(small_scene / "gt" / "points.ply")
     assert len(cloud) > 100_000 and cloud.colors is not None and cloud.normals is not None
     assert cloud.colors.std(axis=0).min() > 10  # coloured, not constant
-    camera, depth = _view(small_scene, 2)
-    uv, z = camera.project(cloud.points.astype(np.float64))
-    col, row = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-    inside = (col >= 0) & (row >= 0) & (col < 320) & (row < 256) & (z > 0)
-    observed = depth[row[inside], col[inside]]
-    # The points seen by view 2 (within 1%) sit on its surface to a fraction of a pixel footprint.
-    relative = np.abs(observed - z[inside]) / z[inside]
-    seen = relative < 0.01
-    assert seen.mean() > 0.5
-    assert np.median(relative[seen]) < 1e-3
+    np.testing.assert_allclose(np.linalg.norm(cloud.normals, axis=1), 1.0, atol=1e-5)
+    seen_by = np.zeros(len(cloud), dtype=int)
+    relatives = []
+    for view_id in range(SMALL.views):
+        camera, depth = _view(small_scene, view_id)
+        uv, z = camera.project(cloud.points.astype(np.float64))
+        col, row = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        inside = (col >= 0) & (row >= 0) & (col < 320) & (row < 256) & (z > 0)
+        relative = np.full(len(cloud), np.inf)
+        relative[inside] = np.abs(depth[row[inside], col[inside]] - z[inside]) / z[inside]
+        seen_by += relative < 0.01
+        relatives.append(relative[relative < 0.01])
+    # Every point is on a surface at least two views see, within a fraction of a pixel footprint.
+    assert np.all(seen_by >= 2)
+    assert np.median(np.concatenate(relatives)) < 1e-3
 
 
 def test_same_seed_same_bytes_other_seed_other_images(tmp_path):

@@ -4,7 +4,6 @@ the learning-rate schedules and the deterministic sharded data order."""
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np

@@ -142,3 +142,45 @@ def test_nearest_resample_keeps_values_and_halves_exactly() -> None:
     array = np.arange(16, dtype=np.float32).reshape(4, 4)
     assert np.array_equal(nearest_resample(array, (2, 2)), array[[1, 3]][:, [1, 3]])  # the centres 1.5 -> 1, 3.5 -> 3
     assert np.array_equal(nearest_resample(array, (8, 8))[::2, ::2], array)
+
+
+@pytest.fixture(scope="module")
+def synthetic_scene(tmp_path_factory) -> Path:
+    from aarmvs.training.datasets import synthetic_scene_folders
+
+    return synthetic_scene_folders(tmp_path_factory.mktemp("scenes"), 1, 3, (32, 24), 0)[0]
+
+
+def test_synthetic_scene_samples_match_the_generated_ground_truth(synthetic_scene: Path) -> None:
+    from aarmvs.io.pfm import read_pfm
+
+    config = TrainConfig(layout="synthetic", root=str(synthetic_scene.parent), synthetic_scenes=1,
+                         synthetic_views=3, synthetic_size=[32, 24], views=3, width=32, height=24, num_depth=8, seed=0)
+    train, val = build_datasets(config)
+    assert len(train) == 3 and len(val) == 3
+    assert train.samples[0].depth_path.parent.parent.parent == synthetic_scene  # reused, not regenerated
+    item = train[0]
+    truth = read_pfm(synthetic_scene / "gt" / "depth" / "00000000.pfm")
+    assert np.array_equal(item["depth"].numpy(), truth)
+    assert train.samples[0].mask_path is not None
+    # linear hypotheses over the cam file's range: depth_min + interval * (num_depth - 1)
+    assert float(item["depth_values"][0]) == 425.0 and float(item["depth_values"][-1]) == 425.0 + 2.5 * 191
+
+
+def test_blendedmvs_layout_uses_rendered_depths_and_inverse_depth(synthetic_scene: Path, tmp_path: Path) -> None:
+    scene = tmp_path / "blended" / "scene_a"
+    (scene / "blended_images").mkdir(parents=True)
+    (scene / "rendered_depth_maps").mkdir()
+    shutil.copytree(synthetic_scene / "cams", scene / "cams")
+    shutil.copy(synthetic_scene / "pair.txt", scene / "cams" / "pair.txt")
+    for path in (synthetic_scene / "images").iterdir():
+        shutil.copy(path, scene / "blended_images" / path.name)
+    for path in (synthetic_scene / "gt" / "depth").iterdir():
+        shutil.copy(path, scene / "rendered_depth_maps" / path.name)
+    config = TrainConfig(layout="blended", root=str(tmp_path / "blended"), views=3, width=32, height=24,
+                         num_depth=8)
+    train, _ = build_datasets(config)
+    assert [s.name for s in train.samples] == ["scene_a/view00", "scene_a/view01", "scene_a/view02"]
+    values = train[0]["depth_values"].double().numpy()
+    np.testing.assert_allclose(np.diff(1.0 / values), (1.0 / values[-1] - 1.0 / values[0]) / 7, rtol=1e-5)
+    assert train.samples[0].mask_path is None

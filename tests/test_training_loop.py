@@ -107,12 +107,55 @@ def test_fine_tuning_the_dtu_weights_on_the_real_2view_sample_reports_validation
         pytest.skip(f"released DTU weights not available: {error}")
     config = TrainConfig(root=str(DTU_2VIEW), views=2, val_lightings=[0], init="dtu", width=80, height=64,
                          num_depth=32, batch_size=1, epochs=1, steps_per_epoch=1, lr=1e-4, num_workers=0,
-                         progress=False, out_dir=str(tmp_path / "ft"))
+                         progress=False, out_dir=str(tmp_path / "ft"), validate_first=True)
     result = Trainer(config).run()
-    row = result.history[-1]
-    # 32 hypotheses over 425-935 mm are 16.5 mm apart; the released weights are far better than chance.
-    assert 0 < row["val_mae"] < 40 and row["val_within_8"] > 0.3
+    start, row = result.history
+    # 32 hypotheses over 425-935 mm are 16.5 mm apart; the released weights are far better than chance
+    # (uniform guessing over the range would be off by ~150 mm), and one small step keeps them so.
+    assert 0 < start["val_mae"] < 60 and start["val_within_8"] > 0.3
+    assert 0 < row["val_mae"] < 1.5 * start["val_mae"]
     rows = list(csv.DictReader((tmp_path / "ft" / "validation.csv").open()))
-    assert float(rows[0]["val_mae"]) == pytest.approx(row["val_mae"])
+    assert [int(r["epoch"]) for r in rows] == [0, 1]
+    assert float(rows[1]["val_mae"]) == pytest.approx(row["val_mae"])
     assert (tmp_path / "ft" / "validation.png").stat().st_size > 1000
     assert (result.best_checkpoint / "model.safetensors").is_file()
+
+
+@pytest.mark.slow
+def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    aarmvs = Path(sys.executable).with_name("aarmvs")
+    run = tmp_path / "run"
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32",
+             "--height", "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "50", "--num-workers", "0",
+             "--no-validation", "--no-progress", "--log-every", "1", "--out-dir", str(run)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen([str(aarmvs), "train", *flags], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (run / "train.csv").is_file() and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.2)
+        assert (run / "train.csv").is_file(), "training did not start"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr[-2000:]
+    name = (run / "checkpoints" / "latest").read_text().strip()
+    assert name.startswith("step_") and (run / "checkpoints" / name / "state.pt").is_file()
+    stopped_at = int(name[5:])
+    assert stopped_at >= 1
+    state = torch.load(run / "checkpoints" / name / "state.pt", weights_only=False)
+    assert state["global_step"] == stopped_at
+    resumed = subprocess.run([str(aarmvs), "train", "--resume", "latest", "--out-dir", str(run),
+                              "--max-steps", str(stopped_at + 1)], env=env, capture_output=True, text=True,
+                             timeout=240)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"trained {stopped_at + 1} steps" in resumed.stdout

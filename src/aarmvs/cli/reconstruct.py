@@ -46,6 +46,7 @@ def register(subparsers) -> None:
     evaluation.add_argument("--eval-fraction", type=float, default=0.01,
                             help="precision/recall distance as a fraction of the median gt depth")
     evaluation.add_argument("--eval-distance", type=float, default=None, help="an absolute distance instead")
+    evaluation.add_argument("--no-eval-plots", action="store_true", help="only the numbers: no plots or error PLYs")
     parser.set_defaults(func=run)
 
 
@@ -58,7 +59,8 @@ def options_from_args(args: argparse.Namespace):
     depth = with_overrides(preset_depth_options(args.preset, args.tanks_size), depth_overrides(args))
     fusion = with_overrides(preset_fusion_options(args.preset),
                             {field: getattr(args, flag) for flag, field in FUSION_FLAGS.items()})
-    evaluation = EvaluationOptions(gt=args.gt, distance_fraction=args.eval_fraction, distance=args.eval_distance)
+    evaluation = EvaluationOptions(gt=args.gt, distance_fraction=args.eval_fraction, distance=args.eval_distance,
+                                   plots=not args.no_eval_plots)
     return ReconstructOptions(preset=args.preset, depth=depth, fusion=fusion, evaluation=evaluation,
                               overwrite=args.overwrite, show_progress=not args.quiet)
 

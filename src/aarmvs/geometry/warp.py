@@ -4,7 +4,9 @@ For a reference pixel ``x = (u, v, 1)`` and a fronto-parallel plane at reference
 source pixel is the de-homogenised ``p(d) = rot @ x * d + trans`` with ``[rot | trans]`` the top 3x4
 of ``src_proj @ inv(ref_proj)`` (both 4x4 world-to-pixel ``[[K [R|t]], [0 0 0 1]]``). The rays
 ``rot @ x`` do not depend on the depth, so :func:`plane_sweep_geometry` computes them once per view
-pair and every further depth costs one multiply-add, a division and one ``grid_sample``.
+pair and every further depth costs one multiply-add, a division and one ``grid_sample``. The
+arithmetic runs in the features' precision (float32 normally, as in the authors' code, whose
+rounding the released weights' reference outputs carry; float64 for a double sweep).
 
 Pixel convention: integer coordinates are pixel centres, so normalised sampling coordinates are
 ``2 u / (W - 1) - 1`` with ``align_corners=True`` (the authors' homography warp, see
@@ -29,9 +31,8 @@ _OUTSIDE = 4.0
 class SweepGeometry:
     """Depth-independent part of the warp of ``B`` source views into their reference views.
 
-    ``rays`` is ``(B, 3, H*W)``: ``rot @ (u, v, 1)`` with its first two rows pre-scaled by
-    ``2/(W-1)`` and ``2/(H-1)``; ``trans`` is ``(B, 3, 1)``, scaled the same way. The normalised
-    sampling coordinate at depth ``d`` is then ``(rays * d + trans)[:2] / (...)[2] - 1``.
+    ``rays`` is ``(B, 3, H*W)``: ``rot @ (u, v, 1)`` for every reference pixel; ``trans`` is ``(B, 3, 1)``.
+    The source point at depth ``d`` is ``rays * d + trans``.
     """
 
     rays: torch.Tensor
@@ -44,9 +45,15 @@ class SweepGeometry:
         return self.rays.shape[0]
 
 
-def relative_projection(src_proj: torch.Tensor, ref_proj: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(rot (B,3,3), trans (B,3,1))`` of ``src_proj @ inv(ref_proj)``, computed in float64."""
-    proj = src_proj.double() @ torch.linalg.inv(ref_proj.double())
+def relative_projection(
+    src_proj: torch.Tensor, ref_proj: torch.Tensor, dtype: torch.dtype = torch.float32
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(rot (B,3,3), trans (B,3,1))`` of ``src_proj @ inv(ref_proj)``, computed in ``dtype``.
+
+    float32 (as the authors' code does) keeps the rounding of the reference outputs; pass float64 for
+    a double-precision sweep.
+    """
+    proj = src_proj.to(dtype) @ torch.linalg.inv(ref_proj.to(dtype))
     return proj[:, :3, :3], proj[:, :3, 3:4]
 
 
@@ -57,19 +64,13 @@ def plane_sweep_geometry(
 
     ``src_proj`` and ``ref_proj`` are ``(B, 4, 4)`` world-to-pixel matrices at the feature resolution.
     """
-    rot, trans = relative_projection(src_proj, ref_proj)
+    rot, trans = relative_projection(src_proj, ref_proj, dtype)
     device = src_proj.device
     rows, cols = torch.meshgrid(
-        torch.arange(height, dtype=torch.float64, device=device),
-        torch.arange(width, dtype=torch.float64, device=device),
-        indexing="ij",
+        torch.arange(height, dtype=dtype, device=device), torch.arange(width, dtype=dtype, device=device), indexing="ij"
     )
-    pixels = torch.stack([cols.reshape(-1), rows.reshape(-1), torch.ones(height * width, dtype=torch.float64, device=device)])
-    scale = torch.tensor(
-        [2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1), 1.0], dtype=torch.float64, device=device
-    ).view(1, 3, 1)
-    rays = scale * (rot @ pixels)
-    return SweepGeometry(rays.to(dtype).contiguous(), (scale * trans).to(dtype).contiguous(), height, width)
+    pixels = torch.stack([cols.reshape(-1), rows.reshape(-1), torch.ones(height * width, dtype=dtype, device=device)])
+    return SweepGeometry((rot @ pixels).contiguous(), trans.contiguous(), height, width)
 
 
 def _depth_planes(depth: torch.Tensor, geometry: SweepGeometry) -> torch.Tensor:
@@ -89,14 +90,19 @@ def _depth_planes(depth: torch.Tensor, geometry: SweepGeometry) -> torch.Tensor:
 def sampling_grid(geometry: SweepGeometry, depth: torch.Tensor) -> torch.Tensor:
     """Normalised ``grid_sample`` coordinates ``(B, K*H, W, 2)`` of ``K`` depth planes (``K=1`` for 1D/3D depth)."""
     depth = _depth_planes(depth.to(geometry.rays.dtype), geometry)
-    points = torch.addcmul(geometry.trans.unsqueeze(1), geometry.rays.unsqueeze(1), depth)  # (B,K,3,HW)
+    # Same operation order as the authors' warp (multiply, add, divide, normalise), so that float32
+    # rounding matches the reference outputs as closely as possible.
+    points = geometry.rays.unsqueeze(1) * depth + geometry.trans.unsqueeze(1)  # (B, K, 3, H*W)
     z = points[:, :, 2:3]
     in_front = z > _MIN_SOURCE_DEPTH
-    xy = torch.where(in_front, points[:, :, :2] / torch.where(in_front, z, 1.0) - 1.0, _OUTSIDE)
-    planes = xy.shape[1]
-    return xy.view(geometry.batch, planes, 2, geometry.height, geometry.width).permute(0, 1, 3, 4, 2).reshape(
-        geometry.batch, planes * geometry.height, geometry.width, 2
-    )
+    xy = points[:, :, :2] / torch.where(in_front, z, 1.0)
+    half_size = torch.tensor(
+        [(geometry.width - 1) / 2 or 1.0, (geometry.height - 1) / 2 or 1.0], dtype=xy.dtype, device=xy.device
+    ).view(1, 1, 2, 1)
+    normalised = torch.where(in_front, xy / half_size - 1.0, _OUTSIDE)
+    planes = normalised.shape[1]
+    grid = normalised.view(geometry.batch, planes, 2, geometry.height, geometry.width).permute(0, 1, 3, 4, 2)
+    return grid.reshape(geometry.batch, planes * geometry.height, geometry.width, 2)
 
 
 def warp_with_geometry(src_feat: torch.Tensor, geometry: SweepGeometry, depth: torch.Tensor) -> torch.Tensor:

@@ -54,5 +54,5 @@ def aggregate_costs(costs: torch.Tensor, reweighting: ViewReweighting | None) ->
         return costs.mean(dim=1)
     batch, views = costs.shape[:2]
     weights = reweighting(costs.flatten(0, 1)).view(batch, views, 1, *costs.shape[-2:])
-    # (1 + w) c summed over views, divided by the number of views, in one pass.
-    return torch.addcmul(costs, weights, costs).mean(dim=1)
+    # (1 + w) c summed over the views in order, divided by their number (the authors' rounding).
+    return ((weights + 1.0) * costs).sum(dim=1) / views

@@ -19,6 +19,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 KERNEL_TAPS = 9
+# Largest sampled-tap tensor (elements) built at once; bigger images are processed in row blocks.
+MAX_TAP_ELEMENTS = 1 << 24
 
 try:  # torchvision is optional; it often does not import beside a CPU-only torch build.
     from torchvision.ops import deform_conv2d as _torchvision_deform_conv2d
@@ -55,22 +57,36 @@ def deformable_sampling_grid(offset: torch.Tensor) -> torch.Tensor:
 
 
 def modulated_deform_conv3x3(
-    x: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None
+    x: torch.Tensor,
+    offset: torch.Tensor,
+    mask: torch.Tensor,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None,
+    max_tap_elements: int = MAX_TAP_ELEMENTS,
 ) -> torch.Tensor:
     """Plain-PyTorch DCNv2, stride 1, padding 1, dilation 1.
 
     ``x (B,C,H,W)``, ``offset (B,18,H,W)`` (rows then columns), ``mask (B,9,H,W)``,
-    ``weight (O,C,3,3)``, ``bias (O,)`` -> ``(B,O,H,W)``.
+    ``weight (O,C,3,3)``, ``bias (O,)`` -> ``(B,O,H,W)``. Output rows are processed in blocks so that
+    the sampled ``(B, C, 9, rows, W)`` tensor stays below ``max_tap_elements``.
     """
     batch, channels, height, width = x.shape
     # Sampling positions need at least float32 (bf16 cannot address pixels beyond ~256).
     sample_dtype = torch.promote_types(x.dtype, torch.float32)
-    grid = deformable_sampling_grid(offset.to(sample_dtype))
-    taps = F.grid_sample(x.to(sample_dtype), grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-    taps = taps.view(batch, channels, KERNEL_TAPS, height, width).to(x.dtype) * mask.to(x.dtype).unsqueeze(1)
-    # (O, C*9) @ (B, C*9, H*W): weight's (C, 3, 3) flattening matches the (C, tap) order of ``taps``.
-    out = torch.matmul(weight.reshape(weight.shape[0], -1).to(taps.dtype), taps.view(batch, channels * KERNEL_TAPS, -1))
-    out = out.view(batch, -1, height, width)
+    grid = deformable_sampling_grid(offset.to(sample_dtype)).view(batch, KERNEL_TAPS, height, width, 2)
+    source = x.to(sample_dtype)
+    kernel = weight.reshape(weight.shape[0], -1).to(x.dtype)
+    rows_per_block = max(1, min(height, max_tap_elements // max(1, batch * channels * KERNEL_TAPS * width)))
+    blocks = []
+    for top in range(0, height, rows_per_block):
+        rows = min(rows_per_block, height - top)
+        block_grid = grid[:, :, top : top + rows].reshape(batch, KERNEL_TAPS * rows, width, 2)
+        taps = F.grid_sample(source, block_grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        taps = taps.view(batch, channels, KERNEL_TAPS, rows, width).to(x.dtype)
+        taps = taps * mask[:, :, top : top + rows].to(x.dtype).unsqueeze(1)
+        # (O, C*9) @ (B, C*9, rows*W): weight's (C, 3, 3) flattening matches the (C, tap) order of ``taps``.
+        blocks.append(torch.matmul(kernel, taps.view(batch, channels * KERNEL_TAPS, rows * width)).view(batch, -1, rows, width))
+    out = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=2)
     if bias is not None:
         out = out + bias.to(out.dtype).view(1, -1, 1, 1)
     return out

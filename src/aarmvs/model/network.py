@@ -52,7 +52,9 @@ class _Sweep:
         self.source_features = features[:, 1:].reshape(batch * self.sources, channels, height, width)
         ref_proj = projections[:, :1].expand(batch, self.sources, 4, 4).reshape(-1, 4, 4)
         src_proj = projections[:, 1:].reshape(-1, 4, 4)
-        self.geometry: SweepGeometry = plane_sweep_geometry(src_proj, ref_proj, height, width)
+        # Sampling positions in at least float32 (also under bf16 autocast), float64 for a double model.
+        dtype = torch.promote_types(features.dtype, torch.float32)
+        self.geometry: SweepGeometry = plane_sweep_geometry(src_proj, ref_proj, height, width, dtype=dtype)
 
     def costs(self, depth: torch.Tensor) -> torch.Tensor:
         """Per-view costs ``(B, N-1, C, H, W)`` at reference depth ``(B,)`` or ``(B,H,W)``."""
@@ -75,9 +77,16 @@ class AARMVSNet(nn.Module):
         return contextlib.nullcontext() if self.training else torch.no_grad()
 
     def extract_features(self, images: torch.Tensor) -> torch.Tensor:
-        """``(B,V,3,H,W)`` -> ``(B,V,32,H,W)`` (the same encoder for every view)."""
+        """``(B,V,3,H,W)`` -> ``(B,V,32,H,W)`` (the same encoder for every view).
+
+        Without autograd the images go through one at a time, which bounds the peak memory.
+        """
         batch, views = images.shape[:2]
-        features = self.feature(images.flatten(0, 1))
+        flat = images.flatten(0, 1)
+        if torch.is_grad_enabled():
+            features = self.feature(flat)
+        else:
+            features = torch.cat([self.feature(image[None]) for image in flat])
         return features.view(batch, views, *features.shape[1:])
 
     def _scores(self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor) -> Iterator[torch.Tensor]:

@@ -10,8 +10,9 @@ script uses ``> 0.35`` and their Tanks and Temples script ``> 0.2``.
 1. back-project every reference pixel ``p`` with its depth ``d_r(p)`` and project the point into ``s``
    (pixel ``q``);
 2. sample the source depth map at ``q`` **bilinearly** (as the authors' ``cv2.remap(INTER_LINEAR)``);
-   the sample counts only when all four taps with non-zero weight hold a valid depth (finite, > 0),
-   so "no depth" pixels (0 or NaN) and the image border never blend into a sample;
+   the sample counts only when the four pixels around ``q`` all hold a valid depth (finite, > 0), so
+   "no depth" pixels (0 or NaN) never blend into a sample, and a ``q`` outside the source image (or a
+   point behind the source camera) gives no sample;
 3. back-project ``q`` with the sampled depth and project that point into ``r``: pixel ``p'`` and
    depth ``d'`` in the reference camera.
 
@@ -29,13 +30,15 @@ the sources agreeing at one of the levels it passes: by default the *loosest* pa
 sources; closest to the authors, who average over the sources agreeing at level 10), or the
 *strictest* one (``average_level="strictest"``).
 
-All tensors are float32 on one device (CPU or CUDA); camera matrices are composed in float64 and
-applied as relative rigid motions so pixel coordinates stay accurate to ~1e-4 px in float32.
+All tensors are float32 on one device (CPU or CUDA); the camera matrices of each reference/source pair
+are composed in float64 first, so exact depth maps round-trip to ~1e-4 px in float32. Invalid values
+travel as NaN (invalid reference depths as 0) and simply never agree.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, Sequence
 
@@ -76,7 +79,7 @@ class FilterOptions:
 
     def validate(self) -> None:
         """Raises :class:`AarmvsError` naming the first bad option."""
-        if not (isinstance(self.confidence_threshold, (int, float)) and 0.0 <= self.confidence_threshold <= 1.0):
+        if not (isinstance(self.confidence_threshold, numbers.Real) and 0.0 <= self.confidence_threshold <= 1.0):
             raise AarmvsError(f"confidence threshold must be in [0, 1], got {self.confidence_threshold!r}")
         levels = self.levels
         if (
@@ -89,7 +92,7 @@ class FilterOptions:
             raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
         for name in ("pixel_factor", "depth_factor"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
         if max(levels) * self.depth_factor >= 1.0:
             raise AarmvsError(

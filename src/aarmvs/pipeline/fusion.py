@@ -7,11 +7,15 @@ colours from the reference image at the depth-map resolution, and normals from t
 (:mod:`aarmvs.pipeline.normals`, oriented towards the reference camera). Each depth map is prepared once
 per scene; everything stays on the depth maps' device; one reference's sources go through one batched
 call. The caller writes the PLY (:meth:`FusionResult.write_ply`) and the per-view mask PNGs.
+
+Each kept pixel gives one point, on its own pixel ray at the fused depth (as the authors' mean
+average fusion); points of different views are not merged.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -48,7 +52,7 @@ class FusionOptions(FilterOptions):
         """Raises :class:`AarmvsError` naming the first bad option."""
         super().validate()
         tilt = self.normal_max_tilt
-        if not (isinstance(tilt, (int, float)) and 0 < tilt < 90):
+        if not (isinstance(tilt, numbers.Real) and 0 < tilt < 90):
             raise AarmvsError(f"normal max tilt must be between 0 and 90 degrees, got {tilt!r}")
 
 
@@ -144,18 +148,20 @@ def _reference_colors(image: np.ndarray, view_id: int, depth_shape: tuple[int, i
 
 
 def _camera_points(depth: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """``(H, W, 3)`` camera-frame points of a depth map."""
+    """``(3, H, W)`` camera-frame points of a depth map (planes x, y, z)."""
     inverse_K = torch.as_tensor(np.linalg.inv(camera.K), dtype=depth.dtype, device=depth.device)
     pixels = pixel_coordinates(camera, depth)
     rays = inverse_K[:, :2] @ pixels + inverse_K[:, 2:]  # (3, N), z = 1
-    return (rays * depth.reshape(1, -1)).T.reshape(camera.height, camera.width, 3)
+    return (rays * depth.reshape(1, -1)).view(3, camera.height, camera.width)
 
 
-def _to_world(camera_points: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """``(N, 3)`` camera-frame points to world points: ``R^T x + C``."""
-    rotation = torch.as_tensor(camera.R, dtype=camera_points.dtype, device=camera_points.device)
-    center = torch.as_tensor(camera.center, dtype=camera_points.dtype, device=camera_points.device)
-    return camera_points @ rotation + center
+def _to_world(camera_points: torch.Tensor, camera: Camera, translate: bool = True) -> torch.Tensor:
+    """``(3, N)`` camera-frame points (or, without ``translate``, directions) to world ``(N, 3)``."""
+    rotation = torch.as_tensor(camera.R.T, dtype=camera_points.dtype, device=camera_points.device)
+    world = (rotation @ camera_points).T
+    if translate:
+        world = world + torch.as_tensor(camera.center, dtype=camera_points.dtype, device=camera_points.device)
+    return world
 
 
 def _describe_views(view_ids: Sequence[int]) -> str:
@@ -167,7 +173,7 @@ def _describe_views(view_ids: Sequence[int]) -> str:
 
 @dataclass
 class _ViewPoints:
-    """The kept points of one view, still on the device."""
+    """The kept points of one view (world frame, on the CPU)."""
 
     points: torch.Tensor
     normals: torch.Tensor
@@ -196,7 +202,8 @@ def fuse_scene(
     view_ids = [int(v) for v in depths]
     if not view_ids:
         raise AarmvsError("no depth maps to fuse")
-    prepared = _prepare_depths(depths, confidences, cameras, images)
+    prepared = _prepare_depths(depths, confidences, cameras)
+    colors = None if images is None else _prepare_images(images, depths)
 
     pieces: list[_ViewPoints] = []
     piece_views: list[int] = []
@@ -205,8 +212,9 @@ def fuse_scene(
     for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
         sources = source_ids(ref_id, pairs, depths, options.max_sources)
         stack = stack_sources([prepared[s] for s in sources], [cameras[s] for s in sources])
-        view_masks, view_stats, piece = _fuse_view(ref_id, depths, confidences, cameras, images, stack, sources,
-                                                  options, normal_tilt)
+        view_masks, view_stats, piece = _fuse_view(
+            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt
+        )
         masks[ref_id], stats[ref_id] = view_masks, view_stats
         if piece.points.shape[0]:
             pieces.append(piece)
@@ -221,11 +229,20 @@ def fuse_scene(
     return _assemble(pieces, piece_views, images is not None, masks, stats)
 
 
+def _prepare_images(images: Mapping[int, np.ndarray], depths: Mapping[int, torch.Tensor]) -> dict[int, np.ndarray]:
+    """Every view's image as ``(H, W, 3)`` uint8, checked against its depth map."""
+    prepared = {}
+    for view_id, depth in depths.items():
+        if view_id not in images:
+            raise AarmvsError(f"view {view_id}: no image")
+        prepared[view_id] = _reference_colors(images[view_id], view_id, tuple(depth.shape))
+    return prepared
+
+
 def _prepare_depths(
     depths: Mapping[int, torch.Tensor],
     confidences: Mapping[int, torch.Tensor] | None,
     cameras: Mapping[int, Camera],
-    images: Mapping[int, np.ndarray] | None,
 ) -> dict[int, torch.Tensor]:
     """Checks every view's inputs once and prepares its depth map for sampling."""
     device = next(iter(depths.values())).device
@@ -241,8 +258,6 @@ def _prepare_depths(
                 raise AarmvsError(f"view {view_id}: no confidence map")
             if confidences[view_id].shape != depth.shape:
                 raise AarmvsError(f"view {view_id}: confidence map and depth map differ in size")
-        if images is not None and view_id not in images:
-            raise AarmvsError(f"view {view_id}: no image")
         prepared[view_id] = depth_samples(depth.float())
     return prepared
 
@@ -252,7 +267,7 @@ def _fuse_view(
     depths: Mapping[int, torch.Tensor],
     confidences: Mapping[int, torch.Tensor] | None,
     cameras: Mapping[int, Camera],
-    images: Mapping[int, np.ndarray] | None,
+    colors: Mapping[int, np.ndarray] | None,
     stack: SourceStack,
     sources: list[int],
     options: FilterOptions,
@@ -271,14 +286,11 @@ def _fuse_view(
 
     camera_points = _camera_points(consistency.fused_depth, camera)
     normals = depth_normals(camera_points, final, (camera.K[0, 0], camera.K[1, 1]), normal_tilt)
-    rotation = torch.as_tensor(camera.R, dtype=depth.dtype, device=depth.device)
-    kept_points = _to_world(camera_points[final], camera)
-    kept_normals = normals[final] @ rotation
+    kept_points = _to_world(camera_points[:, final], camera)
+    kept_normals = _to_world(normals[:, final], camera, translate=False)
 
     final_np = final.cpu().numpy()
-    colors = None
-    if images is not None:
-        colors = _reference_colors(images[ref_id], ref_id, tuple(depth.shape))[final_np]
+    kept_colors = None if colors is None else colors[ref_id][final_np]
     view_masks = ViewMasks(photometric.cpu().numpy(), consistency.mask.cpu().numpy(), final_np)
     view_stats = ViewStats(
         view_id=ref_id,
@@ -289,7 +301,8 @@ def _fuse_view(
         geometric=int(view_masks.geometric.sum()),
         final=int(final_np.sum()),
     )
-    return view_masks, view_stats, _ViewPoints(kept_points, kept_normals, colors)
+    # Points leave the device view by view, so device memory holds one view's worth.
+    return view_masks, view_stats, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)
 
 
 def _assemble(
@@ -299,9 +312,9 @@ def _assemble(
     masks: dict[int, ViewMasks],
     stats: dict[int, ViewStats],
 ) -> FusionResult:
-    """Concatenates the per-view points into the result (moved to the CPU)."""
-    points = torch.cat([p.points for p in pieces]).cpu().numpy().astype(np.float32, copy=False)
-    normals = torch.cat([p.normals for p in pieces]).cpu().numpy().astype(np.float32, copy=False)
+    """Concatenates the per-view points into the result."""
+    points = torch.cat([p.points for p in pieces]).numpy().astype(np.float32, copy=False)
+    normals = torch.cat([p.normals for p in pieces]).numpy().astype(np.float32, copy=False)
     colors = np.concatenate([p.colors for p in pieces]) if with_colors else None
     point_views = np.concatenate(
         [np.full(p.points.shape[0], view, dtype=np.int64) for p, view in zip(pieces, piece_views)]

@@ -20,30 +20,26 @@ DEFAULT_MAX_TILT_DEGREES = 85.0
 
 
 def _pad_along(tensor: torch.Tensor, dim: int, before: int, after: int) -> torch.Tensor:
-    """Zero-pads image axis ``dim`` (0: rows, 1: columns) of an ``(H, W)`` or ``(H, W, 3)`` tensor."""
-    pads = [0, 0] * (tensor.ndim - 1 - dim) + [before, after]
+    """Zero-pads dimension ``dim`` (counted from the end: -1 columns, -2 rows)."""
+    pads = [0, 0] * (-1 - dim) + [before, after]
     return torch.nn.functional.pad(tensor, pads)
 
 
 def _tangent(points: torch.Tensor, usable: torch.Tensor, dim: int, max_step: float) -> torch.Tensor:
-    """``(H, W, 3)`` tangent along image axis ``dim`` (0: rows, 1: columns); zeros where there is none.
+    """``(3, H, W)`` tangent along image axis ``dim`` (-1: columns, -2: rows); zeros where there is none.
 
     Neighbours are linked when their depth step is at most ``max_step`` times the smaller depth.
     """
     length = points.shape[dim]
-    depth = points[..., 2]
     step = points.narrow(dim, 1, length - 1) - points.narrow(dim, 0, length - 1)  # P[x+1] - P[x]
-    near = step[..., 2].abs() <= max_step * torch.minimum(
-        depth.narrow(dim, 1, length - 1), depth.narrow(dim, 0, length - 1)
-    )
-    linked = usable.narrow(dim, 1, length - 1) & usable.narrow(dim, 0, length - 1) & near  # pair (x, x+1)
-
-    ahead, ahead_ok = _pad_along(step, dim, 0, 1), _pad_along(linked, dim, 0, 1)  # at x: P[x+1] - P[x]
-    behind, behind_ok = _pad_along(step, dim, 1, 0), _pad_along(linked, dim, 1, 0)  # at x: P[x] - P[x-1]
-    one_sided = torch.where(
-        ahead_ok.unsqueeze(-1), ahead, torch.where(behind_ok.unsqueeze(-1), behind, torch.zeros_like(ahead))
-    )
-    return torch.where((ahead_ok & behind_ok).unsqueeze(-1), ahead + behind, one_sided)
+    depth = points[2]
+    near = step[2].abs() <= max_step * torch.minimum(depth.narrow(dim, 1, length - 1), depth.narrow(dim, 0, length - 1))
+    linked = (usable.narrow(dim, 1, length - 1) & usable.narrow(dim, 0, length - 1) & near).to(points.dtype)
+    # Forward step where linked ahead plus backward step where linked behind: the central difference
+    # P[x+1] - P[x-1] with both, the one-sided difference with one, zero with none.
+    ahead = _pad_along(step * linked, dim, 0, 1)
+    behind = _pad_along(step * linked, dim, 1, 0)
+    return ahead + behind
 
 
 def depth_normals(
@@ -52,27 +48,34 @@ def depth_normals(
     focal: tuple[float, float],
     max_tilt_degrees: float = DEFAULT_MAX_TILT_DEGREES,
 ) -> torch.Tensor:
-    """Unit normals ``(H, W, 3)`` in the camera frame of ``(H, W, 3)`` camera-frame points.
+    """Unit normals ``(3, H, W)`` in the camera frame of ``(3, H, W)`` camera-frame points (planes x, y, z).
 
-    ``focal`` is ``(fx, fy)`` in pixels (the steps a tilted surface gives scale with ``z / f``).
-    ``mask`` ``(H, W)`` marks the pixels whose points exist; outside it the result is meaningless
-    (but finite).
+    ``mask`` ``(H, W)`` marks the pixels whose points exist; ``focal`` is ``(fx, fy)`` in pixels (the
+    steps a tilted surface gives scale with ``z / f``). Outside the mask the result is finite but
+    meaningless.
     """
-    depth = points[..., 2]
-    usable = mask & torch.isfinite(points).all(-1) & (depth > 0)
-    safe_points = torch.where(usable.unsqueeze(-1), points, torch.zeros_like(points))
+    usable = mask & torch.isfinite(points).all(0) & (points[2] > 0)
+    safe = torch.where(usable, points, torch.zeros_like(points))
     slope = math.tan(math.radians(max_tilt_degrees))
-    along_u = _tangent(safe_points, usable, 1, slope / abs(focal[0]))
-    along_v = _tangent(safe_points, usable, 0, slope / abs(focal[1]))
-    normals = torch.linalg.cross(along_u, along_v, dim=-1)
-    length = torch.linalg.vector_norm(normals, dim=-1, keepdim=True)
+    along_u = _tangent(safe, usable, -1, slope / abs(focal[0]))
+    along_v = _tangent(safe, usable, -2, slope / abs(focal[1]))
+    normals = torch.stack([
+        along_u[1] * along_v[2] - along_u[2] * along_v[1],
+        along_u[2] * along_v[0] - along_u[0] * along_v[2],
+        along_u[0] * along_v[1] - along_u[1] * along_v[0],
+    ])
+    length = normals.square().sum(0).sqrt_()
 
-    towards_camera = -safe_points
-    view_length = torch.linalg.vector_norm(towards_camera, dim=-1, keepdim=True)
-    fallback = torch.where(
-        view_length > 0, towards_camera / view_length.clamp_min(1e-30), points.new_tensor([0.0, 0.0, -1.0])
-    )
-    degenerate = length <= 1e-12 * view_length.square()
-    normals = torch.where(degenerate, fallback, normals / length.clamp_min(1e-30))
-    facing = (normals * towards_camera).sum(-1, keepdim=True) < 0
-    return torch.where(facing, -normals, normals)
+    distance = safe.square().sum(0).sqrt_()
+    degenerate = length <= 1e-12 * distance.square()  # no tangent in some direction (or parallel ones)
+    towards_camera = torch.where(distance > 0, -safe / distance.clamp_min(1e-30), _backwards(safe))
+    normals = torch.where(degenerate, towards_camera, normals / length.clamp_min(1e-30))
+    facing_away = (normals * safe).sum(0) > 0
+    return torch.where(facing_away, -normals, normals)
+
+
+def _backwards(points: torch.Tensor) -> torch.Tensor:
+    """The unit vector towards the camera along the optical axis, in the shape of ``points``."""
+    axis = torch.zeros_like(points)
+    axis[2] = -1.0
+    return axis

@@ -56,14 +56,16 @@ def list_photos(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
 
 
-def require_pycolmap():
-    """The pycolmap module, or an AarmvsError telling how to install it."""
+def require_pycolmap(verbose: bool = False):
+    """The pycolmap module, or an AarmvsError telling how to install it; COLMAP's log kept to warnings."""
     try:
         import pycolmap
     except ImportError:
         raise AarmvsError(
             "reconstructing a folder of photos needs pycolmap for structure from motion: pip install aarmvs[colmap]"
         ) from None
+    if not verbose and hasattr(pycolmap, "logging"):
+        pycolmap.logging.minloglevel = 1  # warnings and errors only
     return pycolmap
 
 

@@ -5,7 +5,7 @@ reference view (:mod:`aarmvs.pipeline.predict`, sharded over ranks under torchru
 fusion (:func:`aarmvs.pipeline.fusion.fuse_scene`, rank 0) -> evaluation when ground truth is
 available. Output folder::
 
-    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation.json (with ground truth)
+    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation/ (with ground truth: report.json, CSV, plots)
     depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
@@ -50,11 +50,13 @@ class EvaluationOptions:
             scene's ``gt/``) or a PLY of ground-truth points; None: the scene's own ``gt/`` if present.
         distance_fraction: the precision/recall distance as a fraction of the median scene depth.
         distance: an absolute distance (scene units) instead; None uses ``distance_fraction``.
+        plots: also write the report's plots and error-coloured PLYs (not only the numbers).
     """
 
     gt: Path | None = None
     distance_fraction: float = 0.01
     distance: float | None = None
+    plots: bool = True
 
     def validate(self) -> None:
         if not (math.isfinite(self.distance_fraction) and self.distance_fraction > 0):
@@ -130,12 +132,25 @@ class ReconstructSummary:
             f"settings: {self.output / 'settings.json'}",
         ]
         if self.evaluation:
-            cloud = self.evaluation.get("point_cloud")
-            if cloud:
-                lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
-                             f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
-            lines.append(f"evaluation: {self.output / 'evaluation.json'}")
+            lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
         return "\n".join(lines)
+
+
+def describe_evaluation(report: dict, path: Path) -> list[str]:
+    """Summary lines of an evaluation report."""
+    if "skipped" in report:
+        return [f"evaluation skipped: {report['skipped']}"]
+    lines = []
+    cloud = report.get("point_cloud", {}).get("metrics", {})
+    if "precision" in cloud:
+        lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
+                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
+    depth = report.get("depth", {}).get("scene", {})
+    if "median_abs_error" in depth:
+        lines.append(f"depth maps: median abs error {depth['median_abs_error']:.4g}, "
+                     f"completeness {100 * depth['completeness']:.1f}%")
+    lines.append(f"evaluation report: {path}")
+    return lines
 
 
 # Inputs ------------------------------------------------------------------------------------------------
@@ -251,20 +266,18 @@ def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | 
     return candidate if candidate.is_dir() else None
 
 
-def median_gt_depth(gt_root: Path, ids: list[int], fallback: dict[int, np.ndarray]) -> float:
-    """The median ground-truth depth over the reference views (the predicted depths without gt depth)."""
+def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
+    """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
     from aarmvs.io.pfm import read_pfm
 
     values = []
     for view_id in ids:
-        path = gt_root / "depth" / f"{view_id:08d}.pfm"
-        depth = read_pfm(path) if path.is_file() else fallback.get(view_id)
-        if depth is not None:
-            depth = np.asarray(depth)
-            values.append(depth[np.isfinite(depth) & (depth > 0)])
+        path = gt_depth_dir / f"{view_id:08d}.pfm" if gt_depth_dir is not None else None
+        depth = np.asarray(read_pfm(path) if path is not None and path.is_file() else predicted[view_id])
+        values.append(depth[np.isfinite(depth) & (depth > 0)])
     values = np.concatenate(values) if values else np.zeros(0)
     if values.size == 0:
-        raise AarmvsError(f"{gt_root}: no valid depth to set the evaluation distance; give --eval-distance")
+        raise AarmvsError("no valid depth to set the evaluation distance from; give --eval-distance")
     return float(np.median(values))
 
 
@@ -276,33 +289,32 @@ def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
-def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], fused_points: np.ndarray,
-             options: ReconstructOptions) -> dict:
-    """Depth metrics (when gt depth maps are given) and point-cloud precision/recall."""
-    from aarmvs.evaluation.pointcloud import precision_recall_fscore
+def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
+    """The evaluation engineer's report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
+
+    The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
+    ground-truth depth. Depth maps are skipped when the input was cropped or padded (they would not
+    align with the full-resolution ground truth).
+    """
+    from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
     from aarmvs.io.pfm import read_pfm
-    from aarmvs.io.ply import read_ply
 
-    report: dict = {"ground_truth": str(gt)}
-    gt_folder = gt if gt.is_dir() else None
-    if gt_folder is not None and (gt_folder / "depth").is_dir():
-        if crops_or_pads(scene, ids, options.depth):
-            report["depth_maps"] = "skipped: the network input was cropped or padded, so the maps do not align"
-        else:
-            from aarmvs.evaluation.depth import evaluate_depth_maps
-
-            mask_dir = gt_folder / "mask" if (gt_folder / "mask").is_dir() else None
-            report["depth_maps"] = evaluate_depth_maps(outputs.root / "depth", gt_folder / "depth", mask_dir).to_dict()
-    ply = gt if gt.suffix.lower() == ".ply" else (gt_folder / "points.ply" if gt_folder else None)
-    if ply is not None and ply.is_file():
-        evaluation = options.evaluation
-        if evaluation.distance is not None:
-            threshold = evaluation.distance
-        else:
-            predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
-            threshold = evaluation.distance_fraction * median_gt_depth(gt_folder or gt.parent, ids, predicted)
-        scores = precision_recall_fscore(fused_points, read_ply(ply).points, threshold)
-        report["point_cloud"] = scores.to_dict()
+    truth = find_ground_truth(gt)
+    aligned = not crops_or_pads(scene, ids, options.depth)
+    if truth["cloud"] is None and not (aligned and truth["depth"] is not None):
+        return {"skipped": f"{gt}: no ground-truth points, and no depth maps that align with the input"}
+    evaluation = options.evaluation
+    threshold = evaluation.distance
+    if threshold is None:
+        predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
+        threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
+    report = evaluate_reconstruction(
+        outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
+        pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
+        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots),
+    )
+    if not aligned:
+        report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
     return report
 
 
@@ -357,8 +369,8 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     gt = ground_truth_folder(scene_root, options.evaluation)
     if gt is not None:
         with timer.stage("evaluation"):
-            evaluation = evaluate(gt, scene, outputs, ids, fused.points, options)
-            atomic_write_text(output / "evaluation.json", json.dumps(evaluation, indent=2, default=float) + "\n")
+            log("evaluation against the ground truth", show)
+            evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
     summary.seconds["total"] = timer.total

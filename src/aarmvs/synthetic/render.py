@@ -4,9 +4,9 @@ For each view it casts one ray through every pixel centre (the ground-truth dept
 index: the surface hit at the pixel centre) and ``supersample x supersample`` rays per pixel. A
 pixel whose sub-samples all hit the centre's object is shaded once at its centre, with the texture
 filtered to the pixel footprint; an edge pixel's colour is the average of its sub-samples (in linear
-light). Colours are then sRGB-encoded. Rays are built
-with a camera-frame ``z`` of 1, so the ray parameter of a hit is its depth. Objects are culled per
-view by the screen rectangle of their bounding box. Shading is view-independent (Lambertian, a point
+light). Colours are then sRGB-encoded. Rays are built with a camera-frame ``z`` of 1, so the ray
+parameter of a hit is its depth. Objects are culled per view by the screen rectangle of their
+bounding box. Shading is view-independent (Lambertian, a point
 light with inverse-square fall-off, hard shadows, ambient), so the scenes are photo-consistent.
 """
 

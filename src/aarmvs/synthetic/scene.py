@@ -8,7 +8,7 @@ writes::
     pair.txt               view selection (see select_sources)
     gt/depth/%08d.pfm      camera-frame z of the surface hit at each pixel centre (mm; 0 = none)
     gt/mask/%08d.png       255 where the pixel-centre ray hits a surface, else 0
-    gt/points.ply          visible surface points with colours and normals (all views, deduplicated)
+    gt/points.ply          surface points seen by >= 2 views, with colours and normals (deduplicated)
     gt/scene.json          the objects, materials, light, cameras and options
 
 Everything is deterministic for a seed. The folder appears atomically: it is rendered into a
@@ -42,6 +42,7 @@ from aarmvs.io.pfm import write_pfm
 from aarmvs.io.ply import write_ply
 from aarmvs.synthetic.layout import RigOptions, build_scene_model, camera_rig
 from aarmvs.synthetic.render import RenderedView, SceneModel, render_view
+from aarmvs.synthetic.shapes import right_multiply
 
 #: DTU's standard cam-file depth range.
 DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL = 425.0, 2.5
@@ -59,6 +60,8 @@ class SynthOptions:
     max_sources: int = 10
     #: Ground-truth point deduplication voxel, in median pixel footprints.
     point_voxel: float = 0.5
+    #: Ground-truth points are those seen by at least this many views.
+    point_min_views: int = 2
     rig: RigOptions = dataclasses.field(default_factory=RigOptions)
 
     def validate(self) -> "SynthOptions":
@@ -72,6 +75,8 @@ class SynthOptions:
             (self.num_depth >= 2, f"num_depth must be at least 2, got {self.num_depth}"),
             (self.max_sources >= 1, f"max_sources must be at least 1, got {self.max_sources}"),
             (self.point_voxel > 0, f"point_voxel must be positive, got {self.point_voxel}"),
+            (1 <= self.point_min_views <= self.views,
+             f"point_min_views must be 1 to the number of views, got {self.point_min_views}"),
             (self.rig.distance > 300, f"camera distance must exceed 300 mm, got {self.rig.distance}"),
         ]
         for ok, message in checks:
@@ -150,7 +155,7 @@ def _write_scene(root: Path, options: SynthOptions) -> None:
         write_image(root / "gt" / "mask" / f"{name}.png", (view.mask * 255).astype(np.uint8))
     depths = [view.depth for view in rendered]
     write_pairs(root / "pair.txt", select_sources(cameras, depths, options.max_sources))
-    points, colours, normals = ground_truth_points(rendered, options.point_voxel)
+    points, colours, normals = ground_truth_points(cameras, rendered, options.point_voxel, options.point_min_views)
     write_ply(root / "gt" / "points.ply", points, colours, normals)
     atomic_write_text(root / "gt" / "scene.json", json.dumps(describe(model, cameras, options), indent=1) + "\n")
 
@@ -173,26 +178,26 @@ def triangulation_weight(angle_deg: np.ndarray, theta0: float = 5.0, sigma1: flo
     return np.exp(-((angle_deg - theta0) ** 2) / (2 * sigma**2))
 
 
-def covisible(
-    camera_i: Camera, depth_i: np.ndarray, camera_j: Camera, depth_j: np.ndarray, stride: int = 1,
-    tolerance: float = 0.01,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth surface points of view ``i`` (every ``stride``-th pixel) that view ``j`` sees.
-
-    Returns the world points ``(N, 3)`` of ``i`` and a boolean ``(N,)``: the point projects inside
-    ``j`` and ``j``'s depth at the nearest pixel agrees within ``tolerance`` (relative).
-    """
-    sub_depth = depth_i[::stride, ::stride]
-    uv = camera_i.pixel_grid()[::stride, ::stride]
-    valid = sub_depth > 0
-    points = camera_i.unproject(uv[valid], sub_depth[valid])
-    projected, z = camera_j.project(points)
-    cols, rows = np.round(projected[:, 0]).astype(int), np.round(projected[:, 1]).astype(int)
-    inside = (z > 0) & (cols >= 0) & (rows >= 0) & (cols < camera_j.width) & (rows < camera_j.height)
+def seen_by(points: np.ndarray, camera: Camera, depth: np.ndarray, tolerance: float = 0.01) -> np.ndarray:
+    """Whether ``camera`` sees each world point ``(N, 3)``: it projects inside the image and the
+    ground-truth ``depth`` at the nearest pixel agrees with its depth within ``tolerance`` (relative)."""
+    pixels = right_multiply(right_multiply(points, camera.R.T) + camera.t, camera.K.T)
+    z = pixels[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cols, rows = np.round(pixels[:, 0] / z), np.round(pixels[:, 1] / z)
+    inside = (z > 0) & (cols >= 0) & (rows >= 0) & (cols < camera.width) & (rows < camera.height)
+    observed = depth[rows[inside].astype(int), cols[inside].astype(int)]
     seen = np.zeros(len(points), dtype=bool)
-    observed = depth_j[rows[inside], cols[inside]]
     seen[inside] = (observed > 0) & (np.abs(observed - z[inside]) <= tolerance * z[inside])
-    return points, seen
+    return seen
+
+
+def views_seeing(points: np.ndarray, cameras: list[Camera], depths: list[np.ndarray]) -> np.ndarray:
+    """How many of the views see each world point (:func:`seen_by`)."""
+    count = np.zeros(len(points), dtype=np.int32)
+    for camera, depth in zip(cameras, depths):
+        count += seen_by(points, camera, depth)
+    return count
 
 
 def select_sources(cameras: list[Camera], depths: list[np.ndarray], max_sources: int, stride: int = 8) -> Pairs:
@@ -204,11 +209,14 @@ def select_sources(cameras: list[Camera], depths: list[np.ndarray], max_sources:
     """
     pairs: Pairs = {}
     for i, camera_i in enumerate(cameras):
+        sub_depth = depths[i][::stride, ::stride]
+        valid = sub_depth > 0
+        points = camera_i.unproject(camera_i.pixel_grid()[::stride, ::stride][valid], sub_depth[valid])
         scores = []
         for j, camera_j in enumerate(cameras):
             if j == i:
                 continue
-            points, seen = covisible(camera_i, depths[i], camera_j, depths[j], stride)
+            seen = seen_by(points, camera_j, depths[j])
             ray_i = camera_i.center - points[seen]
             ray_j = camera_j.center - points[seen]
             cosine = np.einsum("ij,ij->i", ray_i, ray_j) / (
@@ -225,14 +233,15 @@ def select_sources(cameras: list[Camera], depths: list[np.ndarray], max_sources:
 
 # Ground-truth points -------------------------------------------------------------------------------
 def ground_truth_points(
-    rendered: list[RenderedView], voxel_footprints: float
+    cameras: list[Camera], rendered: list[RenderedView], voxel_footprints: float, min_views: int = 2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Visible surface points of all views, one per voxel: ``(points, sRGB colours uint8, normals)``.
 
     Every view's pixel-centre hits are taken (the ground-truth depth back-projected); points are
-    deduplicated on a grid of ``voxel_footprints`` median pixel footprints (the first view wins).
-    A point's colour is its pixel's (the texture filtered to the pixel footprint there; the
-    sub-sample average at object edges).
+    deduplicated on a grid of ``voxel_footprints`` median pixel footprints (the first view wins)
+    and kept where at least ``min_views`` views see them (:func:`views_seeing`): the surfaces
+    multi-view stereo can reconstruct. A point's colour is its pixel's (the texture filtered to
+    the pixel footprint there; the sub-sample average at object edges).
     """
     points = np.concatenate([view.points[view.mask] for view in rendered])
     if len(points) == 0:
@@ -246,7 +255,9 @@ def ground_truth_points(
     key = (cells[:, 0] * spans[1] + cells[:, 1]) * spans[2] + cells[:, 2]
     _, first = np.unique(key, return_index=True)
     first.sort()
-    return points[first], colours[first], normals[first]
+    seen = views_seeing(points[first], cameras, [view.depth for view in rendered]) >= min_views
+    keep = first[seen]
+    return points[keep], colours[keep], normals[keep]
 
 
 # Description -------------------------------------------------------------------------------------

@@ -122,6 +122,8 @@ class TrainConfig:
     """Write the training loss to train.csv (and TensorBoard) every this many steps."""
     validation: bool = True
     """Validate after every epoch."""
+    validate_first: bool = False
+    """Also validate before the first step (epoch 0: the starting point of a fine-tuning)."""
     val_thresholds: list[float] = field(default_factory=lambda: [2.0, 4.0, 8.0])
     """Report the share of pixels within these absolute depth errors (scene units: mm on DTU)."""
     progress: bool = True

@@ -234,6 +234,7 @@ class Trainer:
         self.out_dir = Path(config.out_dir)
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.device = choose_device(config.device, env_local_rank)
+        autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
         self.info = dist_utils.init_distributed(self.device)
         seed_everything(config.seed)
         from aarmvs.training.datasets import build_datasets
@@ -248,6 +249,8 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.train_log: list[dict[str, float]] = []
         self.last_checkpoint: Path | None = None
+        self._interrupt_requested = False
+        self._in_step = False
         if config.resume:
             self._resume(resolve_checkpoint(config.resume, self.out_dir))
         forward = TrainingForward(self.network, config.checkpoint_chunk)
@@ -295,16 +298,14 @@ class Trainer:
         if self.info.is_main:
             save_config(self.config, self.out_dir / "config.json")
         try:
-            while self.epoch < self.config.epochs and not self._reached_max_steps():
-                finished_epoch = self._train_epoch()
-                if not finished_epoch:
-                    break
-                self._end_epoch()
-            if self.step_in_epoch > 0:  # stopped mid-epoch by max_steps
-                self._checkpoint(f"step_{self.global_step:06d}")
+            with self._stop_after_step_on_ctrl_c():
+                self._loop()
         except KeyboardInterrupt:
-            self._say(f"interrupted at global step {self.global_step}; writing a checkpoint")
-            self._checkpoint(f"step_{self.global_step:06d}")
+            if self._in_step:  # a second Ctrl-C mid-step: the weights may be half-updated, keep the last one
+                self._say(f"interrupted inside a step; the last checkpoint is {self.last_checkpoint}")
+            else:
+                self._say(f"interrupted at global step {self.global_step}; writing a checkpoint")
+                self._checkpoint(f"step_{self.global_step:06d}")
             raise
         finally:
             if self.writer is not None:
@@ -312,6 +313,41 @@ class Trainer:
         best = self.out_dir / "checkpoints" / "best"
         return TrainResult(self.global_step, self.epoch, self.step_in_epoch, self.last_checkpoint,
                            best if best.is_dir() else None, self.history, self.train_log)
+
+    @contextlib.contextmanager
+    def _stop_after_step_on_ctrl_c(self):
+        """The first Ctrl-C lets the running step finish (so the checkpoint is a clean step boundary and
+        all ranks stop at the same one); a second one interrupts at once."""
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def request_stop(signum, frame):
+            if self._interrupt_requested:
+                raise KeyboardInterrupt
+            self._interrupt_requested = True
+            self._say("Ctrl-C: stopping after this step (press again to stop at once)")
+
+        previous = signal.signal(signal.SIGINT, request_stop)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def _loop(self) -> None:
+        """Epochs until done or ``max_steps``."""
+        if self.config.validate_first and self.val_set is not None and self.global_step == 0 and not self.history:
+            self._record_validation({"epoch": 0, "global_step": 0, "lr": self.schedule.at(0),
+                                     "train_loss": float("nan")})
+        while self.epoch < self.config.epochs and not self._reached_max_steps():
+            if not self._train_epoch():
+                break
+            self._end_epoch()
+        if self.step_in_epoch > 0:  # stopped mid-epoch by max_steps
+            self._checkpoint(f"step_{self.global_step:06d}")
 
     def _reached_max_steps(self) -> bool:
         return self.config.max_steps is not None and self.global_step >= self.config.max_steps
@@ -336,20 +372,26 @@ class Trainer:
                    dynamic_ncols=True)
         started = time.perf_counter()
         for batch in bar:
-            loss, train_mae = self._step(batch)
+            self._in_step = True
+            loss, train_mae, stop = self._step(batch)
             self.step_in_epoch += 1
             self.global_step += 1
+            self._in_step = False
             bar.set_postfix(loss=f"{loss:.3f}", mae=f"{train_mae:.2f}", lr=f"{lr:.2e}")
             if self.global_step % config.log_every == 0 or self.step_in_epoch == self.steps_per_epoch:
                 self._log_train(loss, train_mae, lr, time.perf_counter() - started)
+            if stop:
+                bar.close()
+                raise KeyboardInterrupt
             if self._reached_max_steps() and self.step_in_epoch < self.steps_per_epoch:
                 bar.close()
                 return False
         bar.close()
         return True
 
-    def _step(self, batch: dict[str, torch.Tensor]) -> tuple[float, float]:
-        """One optimiser step; returns (loss, train depth error) averaged over ranks."""
+    def _step(self, batch: dict[str, torch.Tensor]) -> tuple[float, float, bool]:
+        """One optimiser step; returns the loss and train depth error averaged over ranks, and whether
+        any rank was asked to stop (Ctrl-C)."""
         config = self.config
         moved = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         with autocast_context(config.precision, self.device):
@@ -364,11 +406,13 @@ class Trainer:
         self.scaler.update()
         errors = DepthErrorSums(tuple(config.val_thresholds))
         errors.add(depth, moved["depth"], moved["mask"])
-        summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels], dtype=torch.float64,
+        # One collective per step carries the logged values and the Ctrl-C flag: every rank stops together.
+        summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
+                                float(self._interrupt_requested)], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = dist_utils.all_reduce_sum(summary, self.info).cpu().tolist()
         pixels = summary[2] if summary[2] > 0 else float("nan")
-        return summary[0] / self.info.world_size, summary[1] / pixels
+        return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
 
     def _log_train(self, loss: float, train_mae: float, lr: float, seconds: float) -> None:
         row = {"global_step": self.global_step, "epoch": self.epoch, "lr": lr, "loss": loss,
@@ -389,26 +433,32 @@ class Trainer:
                                  "lr": self.schedule.at(completed - 1)}
         epoch_losses = [r["loss"] for r in self.train_log if r["epoch"] == completed - 1]
         row["train_loss"] = float(np.mean(epoch_losses)) if epoch_losses else float("nan")
-        if self.val_set is not None:
-            row.update({f"val_{k}": v for k, v in self.validate().items()})
-            self._say("epoch {}: validation mean abs error {:.3f}, ".format(completed, row["val_mae"]) + ", ".join(
-                f"within {t:g}: {100 * row[f'val_within_{t:g}']:.1f}%" for t in self.config.val_thresholds))
-        self.history.append(row)
-        is_best = self.val_set is not None and row["val_mae"] < self.best["mae"]
-        if is_best:
-            self.best = {"mae": row["val_mae"], "epoch": completed}
+        is_best = self._record_validation(row)
         name = f"epoch_{completed:03d}"
         self._checkpoint(name)
+        if self.info.is_main and is_best:
+            copy_checkpoint(self.out_dir / "checkpoints" / name, self.out_dir / "checkpoints" / "best")
+
+    def _record_validation(self, row: dict[str, float]) -> bool:
+        """Validates (when there is a validation set), appends ``row`` to the history, writes the CSV,
+        the plot and TensorBoard; True when this is the best validation so far."""
+        if self.val_set is not None:
+            row.update({f"val_{k}": v for k, v in self.validate().items()})
+            self._say("epoch {}: validation mean abs error {:.3f}, ".format(row["epoch"], row["val_mae"]) + ", ".join(
+                f"within {t:g}: {100 * row[f'val_within_{t:g}']:.1f}%" for t in self.config.val_thresholds))
+        self.history.append(row)
+        is_best = self.val_set is not None and row["epoch"] > 0 and row["val_mae"] < self.best["mae"]
+        if is_best:
+            self.best = {"mae": row["val_mae"], "epoch": row["epoch"]}
         if self.info.is_main:
             write_csv(self.out_dir / "validation.csv", self.history)
             if self.val_set is not None:
                 plot_validation(self.history, self.out_dir / "validation.png")
-            if is_best:
-                copy_checkpoint(self.out_dir / "checkpoints" / name, self.out_dir / "checkpoints" / "best")
             if self.writer is not None:
                 for key, value in row.items():
                     if key.startswith("val_"):
                         self.writer.add_scalar(f"val/{key[4:]}", value, self.global_step)
+        return is_best
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
