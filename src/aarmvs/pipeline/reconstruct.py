@@ -32,7 +32,6 @@ from aarmvs.pipeline.predict import (
     DepthOutputs,
     can_resume,
     discard_stale_depths,
-    load_settings,
     predict_depths,
     reference_views,
     save_settings,
@@ -247,12 +246,15 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
     from aarmvs.pipeline.fusion import fuse_scene
 
     device = resolve_device(options.depth.device)
+    cloud_path = outputs.root / "fused.ply"
+    if cloud_path.exists():
+        cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
     depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
     result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
-    with atomic_path(outputs.root / "fused.ply") as path:
+    with atomic_path(cloud_path) as path:
         result.write_ply(path)
     return result
 

@@ -18,7 +18,7 @@ from functools import cached_property
 import numpy as np
 
 from aarmvs.geometry.camera import Camera
-from aarmvs.synthetic.shapes import MIN_T, Primitive, right_multiply
+from aarmvs.synthetic.shapes import MIN_T, Primitive
 from aarmvs.synthetic.texture import Material, SolidNoise, albedo
 
 #: Smallest cosine between ray and surface used for the texture footprint (grazing views).
@@ -93,11 +93,10 @@ class _RayGrid:
 
     @cached_property
     def directions(self) -> np.ndarray:
-        u, v = np.meshgrid(self.us, self.vs)
-        pixels = np.stack([u, v, np.ones_like(u)], axis=-1)
-        camera_rays = right_multiply(pixels, np.linalg.inv(self.camera.K).T)
-        camera_rays /= camera_rays[..., 2:3]
-        return right_multiply(camera_rays, self.camera.R)  # camera-frame z stays 1
+        # World direction of pixel (u, v): R^T K^-1 (u, v, 1), as an outer sum over the grid axes.
+        # K's last row is (0, 0, 1), so the camera-frame z of every direction is 1.
+        M = self.camera.R.T @ np.linalg.inv(self.camera.K)
+        return M[:, 0] * self.us[None, :, None] + (M[:, 1] * self.vs[:, None, None] + M[:, 2])
 
     def window(self, primitive: Primitive) -> tuple[slice, slice]:
         """Rows and columns of the grid whose rays can hit ``primitive`` (its projected bounding box)."""

@@ -40,10 +40,12 @@ from aarmvs.io.images import write_image
 from aarmvs.io.pairs import Pairs, write_pairs
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.ply import write_ply
-from aarmvs.synthetic.layout import RigOptions, build_scene_model, camera_rig
+from aarmvs.synthetic.layout import MAX_VIEWS_PER_ROW, RigOptions, build_scene_model, camera_rig
 from aarmvs.synthetic.render import RenderedView, SceneModel, render_view
 from aarmvs.synthetic.shapes import right_multiply
 
+#: Most views: five rows of the camera rig (the fifth at ~80 degrees elevation).
+MAX_VIEWS = 5 * MAX_VIEWS_PER_ROW
 #: DTU's standard cam-file depth range.
 DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL = 425.0, 2.5
 
@@ -68,7 +70,7 @@ class SynthOptions:
         """Raises :class:`AarmvsError` for an unusable option; returns ``self``."""
         width, height = self.size
         checks = [
-            (self.views >= 2, f"--views must be at least 2, got {self.views}"),
+            (2 <= self.views <= MAX_VIEWS, f"--views must be 2 to {MAX_VIEWS}, got {self.views}"),
             (width >= 16 and height >= 16, f"--size must be at least 16x16, got {width}x{height}"),
             (width * height <= 4096 * 4096, f"--size {width}x{height} is too large (at most 16 Mpixel)"),
             (1 <= self.supersample <= 4, f"supersample must be 1 to 4, got {self.supersample}"),
@@ -79,6 +81,9 @@ class SynthOptions:
              f"point_min_views must be 1 to the number of views, got {self.point_min_views}"),
             (self.rig.distance > 300, f"camera distance must exceed 300 mm, got {self.rig.distance}"),
         ]
+        rows = -(-self.views // MAX_VIEWS_PER_ROW)
+        top = self.rig.elevation_deg + (rows - 1) * self.rig.row_step_deg + 2.0 + self.rig.jitter_deg
+        checks.append((0 < self.rig.elevation_deg and top < 89.0, f"camera rows reach {top:.0f} degrees elevation (< 89)"))
         for ok, message in checks:
             if not ok:
                 raise AarmvsError(message)

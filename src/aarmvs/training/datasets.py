@@ -155,13 +155,13 @@ def load_network_image(path: Path, size: tuple[int, int]) -> torch.Tensor:
 
 
 def nearest_resample(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resampling of ``(h, w)`` to ``size = (W, H)`` on pixel centres."""
-    height, width = array.shape[:2]
-    if (width, height) == size:
+    """Nearest-neighbour resampling of ``(h, w)`` to ``size = (W, H)`` on pixel centres (the
+    evaluation's ``resample_nearest``, which takes ``(H, W)``)."""
+    from aarmvs.evaluation.depth import resample_nearest
+
+    if (array.shape[1], array.shape[0]) == tuple(size):
         return array
-    cols = np.minimum(((np.arange(size[0]) + 0.5) * width / size[0]).astype(np.int64), width - 1)
-    rows = np.minimum(((np.arange(size[1]) + 0.5) * height / size[1]).astype(np.int64), height - 1)
-    return array[rows[:, None], cols[None, :]]
+    return resample_nearest(array, (size[1], size[0]))
 
 
 def load_depth(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -245,7 +245,9 @@ def dtu_samples(root: str | Path, scans: Sequence[str] | None, views: int, light
         for ref, sources in sorted(pairs.items()):
             view_ids = [ref] + list(sources[: views - 1])
             if len(view_ids) < views:
-                raise AarmvsError(f"{pair_path}: view {ref} has {len(sources)} source views, {views - 1} needed")
+                where = pair_path if pair_path.is_file() else root
+                raise AarmvsError(f"{where}: view {ref} has {len(sources)} source views, {views - 1} needed "
+                                  f"(lower --views)")
             depth_path = depth_dir / f"depth_map_{ref:04d}.pfm"
             for light in wanted:
                 keys = [(view + 1, light) for view in view_ids]
