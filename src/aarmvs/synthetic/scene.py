@@ -24,9 +24,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +31,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.cams import write_cam
 from aarmvs.io.images import write_image
 from aarmvs.io.pairs import Pairs, write_pairs
@@ -110,22 +107,9 @@ def generate_scene(
     options = (options or SynthOptions(views=views, size=tuple(size), seed=seed)).validate()
     out_dir = Path(out_dir)
     _check_target(out_dir, overwrite)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the scene is an ordinary folder
-    try:
+    with atomic_folder(out_dir) as staging:
         _write_scene(staging, options)
-        _replace_folder(staging, out_dir)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging)
     return out_dir
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _check_target(out_dir: Path, overwrite: bool) -> None:
@@ -133,17 +117,6 @@ def _check_target(out_dir: Path, overwrite: bool) -> None:
         raise AarmvsError(f"{out_dir}: exists and is not a folder")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
         raise AarmvsError(f"{out_dir}: folder exists and is not empty (use --overwrite to replace it)")
-
-
-def _replace_folder(staging: Path, out_dir: Path) -> None:
-    """Renames ``staging`` onto ``out_dir``, removing an old ``out_dir`` only after the swap."""
-    old = None
-    if out_dir.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
-        os.replace(out_dir, old / out_dir.name)
-    os.replace(staging, out_dir)
-    if old is not None:
-        shutil.rmtree(old)
 
 
 def _write_scene(root: Path, options: SynthOptions) -> None:
