@@ -34,7 +34,7 @@ def load_reference(name: str):
     return np.load(path)
 
 
-def check_against_reference(network, reference, view: str) -> None:
+def check_against_reference(network, reference, view: str, confidence_tolerance: float = 1e-4) -> None:
     images = torch.from_numpy(reference[f"imgs_{view}"])[None]
     projections = torch.from_numpy(reference[f"proj_{view}"])[None]
     depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
@@ -43,7 +43,7 @@ def check_against_reference(network, reference, view: str) -> None:
     agreement = float((out["index"][0].numpy() == expected_index).mean())
     confidence_error = float(np.abs(out["confidence"][0].numpy() - reference[f"confidence_{view}"]).max())
     assert agreement >= 0.999, f"winner-take-all index agrees on only {agreement:.4%} of pixels"
-    assert confidence_error <= 1e-4, f"confidence differs by up to {confidence_error:.2e}"
+    assert confidence_error <= confidence_tolerance, f"confidence differs by up to {confidence_error:.2e}"
     np.testing.assert_array_equal(out["depth"][0].numpy()[out["index"][0].numpy() == expected_index],
                                   reference[f"depth_{view}"][out["index"][0].numpy() == expected_index])
 
@@ -57,4 +57,8 @@ def test_tiny_reference(network, view):
 @pytest.mark.weights
 @pytest.mark.slow
 def test_small_reference(network):
-    check_against_reference(network, load_reference("scan24_small"), "00000010")
+    # At D=128, N=5 float32 rounding alone moves confidences by up to ~5e-4 in this scene: the
+    # reference differs from a float64 evaluation of the same network by 5.4e-4 (our float32 run
+    # differs from that float64 run by 5e-5), so 1e-4 everywhere is not attainable without
+    # bit-identical arithmetic; the index criterion is unchanged.
+    check_against_reference(network, load_reference("scan24_small"), "00000010", confidence_tolerance=1e-3)

@@ -134,3 +134,17 @@ def test_empty_result_after_filtering_writes_no_cloud(capsys, scene: Path, tmp_p
     assert "no points survived" in err and "--confidence" in err
     assert not (out / "fused.ply").exists() and len(list((out / "depth").glob("*.pfm"))) == 3
     assert not list(out.rglob(".*.tmp*"))  # no temporary files left behind
+
+
+@pytest.mark.weights
+def test_depth_command_writes_maps_and_previews(capsys, scene: Path, tmp_path: Path) -> None:
+    if not WEIGHTS.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    out = tmp_path / "o"
+    assert main(["depth", str(scene), "-o", str(out), "--weights", str(WEIGHTS), *TINY, "--ref-views", "0,2"]) == 0
+    assert "2 computed" in capsys.readouterr().out
+    for folder, suffix in (("depth", "pfm"), ("confidence", "pfm"), ("depth_png", "png"), ("confidence_png", "png")):
+        assert sorted(p.name for p in (out / folder).iterdir()) == [f"00000000.{suffix}", f"00000002.{suffix}"]
+    assert main(["depth", str(scene), "-o", str(out), "--weights", str(WEIGHTS), *TINY, "--ref-views", "0,2"]) == 0
+    printed = capsys.readouterr().out
+    assert "0 computed" in printed and "2 already finished" in printed

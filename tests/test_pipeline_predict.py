@@ -95,6 +95,7 @@ def _views(rng: np.random.Generator, count: int, size=(40, 32)) -> list[Prepared
     return views
 
 
+@pytest.mark.slow
 def test_cached_features_give_the_plain_forward() -> None:
     from aarmvs.model.config import NetworkConfig
     from aarmvs.model.network import AARMVSNet

@@ -45,7 +45,9 @@ class ViewReweighting(nn.Module):
 
 def matching_costs(reference: torch.Tensor, warped_sources: torch.Tensor) -> torch.Tensor:
     """Per-view costs ``(B,S,C,H,W)`` from reference ``(B,C,H,W)`` and warped sources ``(B,S,C,H,W)``."""
-    return (warped_sources - reference.unsqueeze(1)).square()
+    difference = warped_sources - reference.unsqueeze(1)
+    # Without autograd, square in place (one buffer less in the per-hypothesis hot path).
+    return difference.square() if torch.is_grad_enabled() else difference.square_()
 
 
 def aggregate_costs(costs: torch.Tensor, reweighting: ViewReweighting | None) -> torch.Tensor:

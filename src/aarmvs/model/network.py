@@ -19,14 +19,14 @@ from aarmvs.geometry.warp import SweepGeometry, plane_sweep_geometry, warp_with_
 from aarmvs.model.aggregation import ViewReweighting, aggregate_costs, matching_costs
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.features import FeatureNet
-from aarmvs.model.regularization import RecurrentRegularization
+from aarmvs.model.regularization import CellState, RecurrentRegularization
 from aarmvs.model.streaming import OnlineSoftmaxArgmax
 
 # The two max-pools and transposed convs of the regulariser need H and W divisible by 4.
 SIZE_MULTIPLE = 4
 
 
-def _check_inputs(images_or_features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor) -> None:
+def check_inputs(images_or_features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor) -> None:
     if images_or_features.dim() != 5 or images_or_features.shape[1] < 2:
         raise AarmvsError(
             f"network input must be (B, V>=2, C, H, W) with the reference first, got {tuple(images_or_features.shape)}"
@@ -42,18 +42,22 @@ def _check_inputs(images_or_features: torch.Tensor, projections: torch.Tensor, d
         raise AarmvsError(f"per-pixel depth_values must be ({batch}, D, {height}, {width}), got {tuple(depth_values.shape)}")
 
 
-class _Sweep:
-    """Everything a hypothesis step needs: reference features, stacked sources and their geometry."""
+class PlaneSweep:
+    """Everything a hypothesis step needs: reference features, stacked sources and their geometry.
+
+    Built once per reference view from features ``(B,V,C,H,W)`` and projections ``(B,V,4,4)``.
+    """
 
     def __init__(self, features: torch.Tensor, projections: torch.Tensor) -> None:
         batch, views, channels, height, width = features.shape
         self.batch, self.sources = batch, views - 1
+        # Sampling in at least float32 (also under bf16 autocast), float64 for a double model; the
+        # sources are converted once here rather than at every hypothesis.
+        dtype = torch.promote_types(features.dtype, torch.float32)
         self.reference = features[:, 0]
-        self.source_features = features[:, 1:].reshape(batch * self.sources, channels, height, width)
+        self.source_features = features[:, 1:].reshape(batch * self.sources, channels, height, width).to(dtype)
         ref_proj = projections[:, :1].expand(batch, self.sources, 4, 4).reshape(-1, 4, 4)
         src_proj = projections[:, 1:].reshape(-1, 4, 4)
-        # Sampling positions in at least float32 (also under bf16 autocast), float64 for a double model.
-        dtype = torch.promote_types(features.dtype, torch.float32)
         self.geometry: SweepGeometry = plane_sweep_geometry(src_proj, ref_proj, height, width, dtype=dtype)
 
     def costs(self, depth: torch.Tensor) -> torch.Tensor:
@@ -89,20 +93,29 @@ class AARMVSNet(nn.Module):
             features = torch.cat([self.feature(image[None]) for image in flat])
         return features.view(batch, views, *features.shape[1:])
 
+    def hypothesis_step(
+        self, sweep: PlaneSweep, depth: torch.Tensor, states: list[CellState] | None
+    ) -> tuple[torch.Tensor, list[CellState]]:
+        """One hypothesis: warp, cost, inter-view AA, one recurrent step -> ``(score (B,H,W), states)``.
+
+        ``depth`` is ``(B,)`` or ``(B,H,W)``; ``states=None`` for the first hypothesis.
+        """
+        cost = aggregate_costs(sweep.costs(depth), self.omega)
+        return self.cost_regularization(cost, states)
+
     def _scores(self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor) -> Iterator[torch.Tensor]:
         """Yields the score slice ``(B,H,W)`` of each hypothesis in order."""
-        sweep = _Sweep(features, projections)
+        sweep = PlaneSweep(features, projections)
         states = None
         for d in range(depth_values.shape[1]):
-            cost = aggregate_costs(sweep.costs(depth_values[:, d]), self.omega)
-            score, states = self.cost_regularization(cost, states)
+            score, states = self.hypothesis_step(sweep, depth_values[:, d], states)
             yield score
 
     def infer_from_features(
         self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor
     ) -> dict[str, torch.Tensor]:
         """Streaming winner-take-all: ``dict(depth, confidence, index)``, each ``(B,H,W)``."""
-        _check_inputs(features, projections, depth_values)
+        check_inputs(features, projections, depth_values)
         with self._inference_context():
             accumulator = OnlineSoftmaxArgmax()
             for score in self._scores(features, projections, depth_values):
@@ -116,7 +129,7 @@ class AARMVSNet(nn.Module):
     ) -> dict[str, torch.Tensor]:
         """``images (B,V,3,H,W)`` (reference first), ``projections (B,V,4,4)`` world-to-pixel at the input
         resolution, ``depth_values (B,D)`` or ``(B,D,H,W)`` -> ``dict(depth, confidence, index)``."""
-        _check_inputs(images, projections, depth_values)
+        check_inputs(images, projections, depth_values)
         with self._inference_context():
             features = self.extract_features(images)
         return self.infer_from_features(features, projections, depth_values)
@@ -125,10 +138,15 @@ class AARMVSNet(nn.Module):
         self, images: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor
     ) -> torch.Tensor:
         """Training forward: ``(B,D,H,W)`` log-softmax over the hypotheses (float32)."""
-        _check_inputs(images, projections, depth_values)
+        check_inputs(images, projections, depth_values)
         features = self.extract_features(images)
         scores = torch.stack(list(self._scores(features, projections, depth_values)), dim=1)
         return torch.log_softmax(scores.float(), dim=1)
+
+
+# Former private names, kept for callers that used them.
+_Sweep = PlaneSweep
+_check_inputs = check_inputs
 
 
 def _select_depth(depth_values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

@@ -209,7 +209,8 @@ class FeatureCache:
         if size > self.budget_bytes:
             return
         if view_id in self._items:
-            self._bytes -= self._items.pop(view_id).numel() * features.element_size()
+            replaced = self._items.pop(view_id)
+            self._bytes -= replaced.numel() * replaced.element_size()
         while self._items and self._bytes + size > self.budget_bytes:
             _, oldest = self._items.popitem(last=False)
             self._bytes -= oldest.numel() * oldest.element_size()
@@ -389,14 +390,17 @@ def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)
-    settings_match = can_resume(outputs, options)
-    if not settings_match:
+    refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
+    return predict_depths(scene, out_dir, options, view_ids=ids, resume=not overwrite, show_progress=show_progress)
+
+
+def refresh_output(outputs: DepthOutputs, scene, options: DepthOptions, settings: dict,
+                   show_progress: bool = True) -> None:
+    """Before computing: drops depth maps of other settings, saves ``settings`` and the pair list."""
+    if not can_resume(outputs, options):
         discard_stale_depths(outputs, show_progress)
-    settings = (load_settings(outputs.settings) if settings_match else None) or {}
-    settings["depth"] = options.fingerprint()
     save_settings(outputs.settings, settings)
     write_pairs_for(outputs, scene)
-    return predict_depths(scene, out_dir, options, view_ids=ids, resume=not overwrite, show_progress=show_progress)
 
 
 def discard_stale_depths(outputs: DepthOutputs, show_progress: bool = True) -> None:

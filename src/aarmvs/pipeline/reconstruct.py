@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,12 +29,9 @@ from aarmvs.pipeline.distributed import DistributedContext, resolve_device, setu
 from aarmvs.pipeline.predict import (
     DepthOptions,
     DepthOutputs,
-    can_resume,
-    discard_stale_depths,
     predict_depths,
     reference_views,
-    save_settings,
-    write_pairs_for,
+    refresh_output,
 )
 from aarmvs.pipeline.progress import StageTimer, log
 
@@ -189,14 +185,9 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, show
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
-    settings_match = can_resume(outputs, options.depth)
-    context.agree(True)  # every rank has read the old settings before rank 0 replaces them
     if context.is_main:
-        if not settings_match:
-            discard_stale_depths(outputs, options.show_progress)
-        save_settings(outputs.settings, options.to_dict())
-        write_pairs_for(outputs, scene)
-    context.agree(True)
+        refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
+    context.agree(True)  # the other ranks look for finished views only after this
 
 
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,

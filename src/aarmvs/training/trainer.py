@@ -526,11 +526,13 @@ def plot_validation(history: list[dict[str, float]], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     epochs = [row["epoch"] for row in history]
     figure, error_axis = plt.subplots(figsize=(6, 4), dpi=120)
     error_axis.plot(epochs, [row["val_mae"] for row in history], "o-", color="tab:red", label="mean abs error")
     error_axis.set_xlabel("epoch")
+    error_axis.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     error_axis.set_ylabel("mean absolute depth error")
     share_axis = error_axis.twinx()
     for key in (k for k in history[0] if k.startswith("val_within_")):
