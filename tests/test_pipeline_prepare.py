@@ -123,32 +123,28 @@ def test_inputs_equal_the_authors(ref_id: int) -> None:
 
 
 def test_view_loader_prepares_in_background_and_reports_errors(tmp_path: Path) -> None:
-    from aarmvs.io.images import write_image
+    from aarmvs.io.scene import read_scene
+    from aarmvs.synthetic.scene import generate_scene
 
-    rng = np.random.default_rng(2)
-    views = {}
-    for view_id in range(3):
-        path = tmp_path / f"{view_id}.png"
-        write_image(path, rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8))
-        views[view_id] = SimpleNamespace(image_path=path, camera=Camera(np.diag([50.0, 50.0, 1.0]), np.eye(3), np.zeros(3), 64, 48))
-
-    class Scene:
-        root = tmp_path
-
-        def __init__(self):
-            self.views = dict(views)
-
-        def load_image(self, view_id):
-            from aarmvs.io.images import read_image
-
-            return read_image(self.views[view_id].image_path)
-
-    scene = Scene()
-    scene.views[7] = SimpleNamespace(image_path=tmp_path / "missing.png", camera=views[0].camera)
+    root = generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=2)
+    scene = read_scene(root)
+    (root / "images" / "00000002.png").write_bytes(b"broken after the scene was read")
     with ViewLoader(scene, PrepareOptions(max_size=(32, 24)), keep=2) as loader:
         loader.prefetch([0, 1, 2])
         prepared = loader.get(1)
         assert tuple(prepared.image.shape) == (3, 24, 32) and prepared.colors.shape == (24, 32, 3)
-        assert prepared.camera.K[0, 0] == pytest.approx(25.0)
-        with pytest.raises(AarmvsError, match="missing.png"):
-            loader.get(7)
+        assert prepared.camera.K[0, 0] == pytest.approx(scene.views[1].camera.K[0, 0] / 2)
+        with pytest.raises(AarmvsError, match="00000002.png"):
+            loader.get(2)
+
+
+@pytest.mark.skipif(not DTU.exists(), reason="needs ../shared/data/dtu_scan24_mvsnet")
+def test_prepare_view_of_a_scene_matches_the_reference() -> None:
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.prepare import prepare_view
+
+    reference = _reference()
+    view = prepare_view(read_scene(DTU), 24, PrepareOptions(max_size=(160, 120)))
+    np.testing.assert_allclose(view.image.numpy(), reference["imgs_00000024"][0], atol=1e-4)
+    np.testing.assert_allclose(view.camera.projection, reference["proj_00000024"][0], rtol=1e-5, atol=1e-2)
+    assert view.colors.shape == (120, 160, 3) and view.colors.dtype == np.uint8

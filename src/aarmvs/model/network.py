@@ -27,6 +27,7 @@ SIZE_MULTIPLE = 4
 
 
 def check_inputs(images_or_features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor) -> None:
+    """Raises :class:`AarmvsError` unless the shapes fit ``(B,V>=2,C,H,W)``, ``(B,V,4,4)``, ``(B,D[,H,W])``."""
     if images_or_features.dim() != 5 or images_or_features.shape[1] < 2:
         raise AarmvsError(
             f"network input must be (B, V>=2, C, H, W) with the reference first, got {tuple(images_or_features.shape)}"
