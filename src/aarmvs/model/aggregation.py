@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
-from aarmvs.model.layers import conv_gn_relu, group_norm
+from aarmvs.model.layers import conv_gn_relu, group_norm, nchw_view, pixel_group_norm, pixel_view
 
 
 class ResidualBlock(nn.Module):
@@ -58,3 +59,29 @@ def aggregate_costs(costs: torch.Tensor, reweighting: ViewReweighting | None) ->
     weights = reweighting(costs.flatten(0, 1)).view(batch, views, 1, *costs.shape[-2:])
     # (1 + w) c summed over the views in order, divided by their number (the authors' rounding).
     return ((weights + 1.0) * costs).sum(dim=1) / views
+
+
+class FastReweighting:
+    """Inference-only :class:`ViewReweighting` on one pixel-major cost map ``(H*W, 32)``.
+
+    The 3x3 convolution runs channels-last on the map as it lies in memory; the three 1x1
+    convolutions of 4 channels are matrix products on the ``(H*W, 4)`` pixel rows. Parameters are
+    converted once to the engine's ``dtype``.
+    """
+
+    def __init__(self, module: ViewReweighting, dtype: torch.dtype, device: torch.device) -> None:
+        first, residual, last = module.reweight_network[0], module.reweight_network[1], module.reweight_network[2]
+        inner, second, second_norm = residual.stem
+        as_type = lambda p: p.detach().to(device, dtype)  # noqa: E731
+        self.conv_weight = as_type(first[0].weight).contiguous(memory_format=torch.channels_last)
+        self.conv_bias = as_type(first[0].bias)
+        self.norms = [(n.num_groups, as_type(n.weight), as_type(n.bias), n.eps) for n in (first[1], inner[1], second_norm)]
+        self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias)) for c in (inner[0], second, last)]
+
+    def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
+        """Attention ``(H*W, 1)`` in (0, 1) of a pixel-major cost ``(H*W, 32)``."""
+        hidden = pixel_view(F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1))
+        hidden = pixel_group_norm(hidden, *self.norms[0]).relu_()
+        stem = pixel_group_norm(F.linear(hidden, *self.linears[0]), *self.norms[1]).relu_()
+        stem = pixel_group_norm(F.linear(stem, *self.linears[1]), *self.norms[2])
+        return F.linear(stem.add_(hidden).relu_(), *self.linears[2]).sigmoid_()

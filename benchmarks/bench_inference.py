@@ -1,0 +1,302 @@
+"""Inference speed of the fused engine against the machine's own convolution speed (issue 7).
+
+Measured as ratios within one run (the machine may be shared; every timing is the best of
+``--repeats`` runs, the plain-convolution baseline is re-measured beside each network run):
+
+1. fp32 FLOP efficiency: the depth sweep of one reference view (``--size``, ``--views``, ``--depths``;
+   the released v2 weights on DTU scan 24 from ``../shared/reference/scan24_small.npz`` when present,
+   else random weights and inputs), FLOPs counted with ``torch.utils.flop_counter.FlopCounterMode``
+   on the reference engine, divided by its time, against a plain 3x3 convolution 48->64 at the same
+   size (fp32, channels-last). Target >= 0.60.
+2. bf16 speed-up (autocast) over fp32 on the same inputs (target >= 3), with the share of pixels
+   whose winner is within one hypothesis of fp32 (target >= 99%) and the confidence difference
+   (target <= 0.02 on those pixels).
+   Also timed: the module-by-module reference engine on ``--reference-depths`` hypotheses (the
+   implementation before the fused engine). Timings use process CPU time with one thread (see
+   :func:`clock`), wall time otherwise.
+3. Peak resident memory of the whole process at ``--memory-size``, ``--memory-views`` for two
+   hypothesis counts, each in a fresh subprocess (target: within 5% of each other, < 1.5 GB fp32).
+
+    python benchmarks/bench_inference.py                      # all three, threads = torch default
+    python benchmarks/bench_inference.py --threads 1 --depths 32 --skip-memory
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+REFERENCE = SHARED / "reference" / "scan24_small.npz"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    width, height = (int(part) for part in text.lower().split("x"))
+    return width, height
+
+
+def best_time(function, repeats: int) -> float:
+    """Best time of ``repeats`` calls (seconds), see :func:`clock`."""
+    times = []
+    for _ in range(repeats):
+        start = clock()
+        function()
+        times.append(clock() - start)
+    return min(times)
+
+
+def clock() -> float:
+    """Process CPU time with one torch thread, else wall time.
+
+    On a shared machine a single-threaded run's CPU time is the time it computed, not the time it
+    waited for a core; the wall time is reported beside it. With several threads CPU time adds up
+    over the threads (and spinning), so wall time is the only honest measure there.
+    """
+    return time.process_time() if torch.get_num_threads() == 1 else time.perf_counter()
+
+
+def conv_baseline(width: int, height: int, repeats: int, dtype: torch.dtype = torch.float32) -> float:
+    """FLOP rate (FLOP/s) of a plain 3x3 convolution 48 -> 64 channels, channels-last, no autograd."""
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 48, height, width, generator=generator).to(dtype).contiguous(memory_format=torch.channels_last)
+    weight = torch.randn(64, 48, 3, 3, generator=generator).to(dtype).contiguous(memory_format=torch.channels_last)
+    bias = torch.randn(64, generator=generator).to(dtype)
+    flops = 2 * 48 * 64 * 9 * width * height
+    with torch.no_grad():
+        F.conv2d(x, weight, bias, padding=1)
+        seconds = best_time(lambda: F.conv2d(x, weight, bias, padding=1), max(5, 3 * repeats))
+    return flops / seconds
+
+
+def load_inputs(args: argparse.Namespace):
+    """``(network, images, projections, depth_values, source)``; scan 24 with the DTU weights if present."""
+    from aarmvs.model.network import AARMVSNet
+    from aarmvs.model.weights import load_network
+
+    width, height = args.size
+    if REFERENCE.is_file() and args.size == (320, 240) and args.views == 5:
+        reference = np.load(REFERENCE)
+        view = "00000010"
+        images = torch.from_numpy(reference[f"imgs_{view}"])[None]
+        projections = torch.from_numpy(reference[f"proj_{view}"])[None]
+        hypotheses = torch.from_numpy(reference[f"depth_values_{view}"])
+        if args.depths != hypotheses.numel():
+            hypotheses = torch.linspace(float(hypotheses[0]), float(hypotheses[-1]), args.depths)
+        try:
+            network = load_network(args.weights)
+            return network.eval(), images, projections, hypotheses[None], f"DTU scan 24 view 10, weights {args.weights}"
+        except Exception as error:  # noqa: BLE001 - fall back to random weights, say so
+            print(f"(weights unavailable: {error}; random weights)")
+            torch.manual_seed(0)
+            return AARMVSNet().eval(), images, projections, hypotheses[None], "DTU scan 24 view 10, random weights"
+    torch.manual_seed(0)
+    images, projections, hypotheses = synthetic_inputs(width, height, args.views, args.depths)
+    return AARMVSNet().eval(), images, projections, hypotheses, "random images, random weights"
+
+
+def synthetic_inputs(width: int, height: int, views: int, depths: int):
+    """Random images and a rig of cameras translated along x looking at depths 2..6."""
+    images = torch.randn(1, views, 3, height, width)
+    projections = torch.eye(4).repeat(1, views, 1, 1)
+    intrinsics = torch.tensor([[0.8 * width, 0, width / 2], [0, 0.8 * width, height / 2], [0, 0, 1.0]])
+    for view in range(views):
+        extrinsic = torch.eye(4)
+        extrinsic[0, 3] = -0.1 * view
+        projections[0, view, :3, :4] = intrinsics @ extrinsic[:3, :4]
+    return images, projections, torch.linspace(2.0, 6.0, depths)[None]
+
+
+def count_flops(network, features, projections, depth_values) -> tuple[float, float]:
+    """``(sweep FLOPs for all hypotheses, feature FLOPs per image)`` by FlopCounterMode on the reference engine.
+
+    The sweep is counted at one and two hypotheses (it is linear in D) to keep the count quick.
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    def sweep_flops(count: int) -> int:
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            network.infer_from_features(features, projections, depth_values[:, :count], engine="reference")
+        return counter.get_total_flops()
+
+    one, two = sweep_flops(1), sweep_flops(2)
+    per_hypothesis = two - one
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        network.extract_features(features.new_zeros(1, 1, 3, *features.shape[-2:]))
+    return one + per_hypothesis * (depth_values.shape[1] - 1), float(counter.get_total_flops())
+
+
+def efficiency_and_bf16(args: argparse.Namespace) -> dict:
+    network, images, projections, depth_values, source = load_inputs(args)
+    width, height = args.size
+    with torch.no_grad():
+        features = network.extract_features(images)
+        feature_seconds = best_time(lambda: network.extract_features(images[:, :1]), args.repeats)
+    sweep_flops, feature_flops = count_flops(network, features, projections, depth_values)
+    # The module-by-module reference engine (the implementation before the fused engine), on a few
+    # hypotheses: the per-hypothesis speed-up of the fused engine.
+    few = depth_values[:, : args.reference_depths]
+    with torch.no_grad():
+        reference_seconds = best_time(
+            lambda: network.infer_from_features(features, projections, few, engine="reference"), 1
+        ) / few.shape[1]
+
+    results: dict[str, dict] = {}
+    baselines = []
+    for name, autocast in (("fp32", False), ("bf16", True)):
+        outputs = {}
+
+        def run():
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+                outputs["result"] = network.infer_from_features(features, projections, depth_values)
+
+        times, walls = [], []
+        for _ in range(args.repeats):
+            baselines.append(conv_baseline(width, height, 1))
+            start = time.perf_counter()
+            times.append(best_time(run, 1))
+            walls.append(time.perf_counter() - start)
+        baselines.append(conv_baseline(width, height, 1))
+        results[name] = {"seconds": min(times), "wall": min(walls), "output": outputs["result"]}
+    baseline = max(baselines)
+    fp32, bf16 = results["fp32"], results["bf16"]
+    index32, index16 = fp32["output"]["index"], bf16["output"]["index"]
+    close = (index32 - index16).abs() <= 1
+    confidence_error = (fp32["output"]["confidence"] - bf16["output"]["confidence"]).abs()[close]
+    report = {
+        "source": source,
+        "threads": torch.get_num_threads(),
+        "clock": "process CPU time" if torch.get_num_threads() == 1 else "wall time",
+        "size": f"{width}x{height}",
+        "views": images.shape[1],
+        "depths": depth_values.shape[1],
+        "conv_baseline_gflops": baseline / 1e9,
+        "sweep_gflop": sweep_flops / 1e9,
+        "feature_gflop_per_image": feature_flops / 1e9,
+        "feature_seconds_per_image": feature_seconds,
+        "fp32_sweep_seconds": fp32["seconds"],
+        "fp32_sweep_wall_seconds": fp32["wall"],
+        "fp32_ms_per_hypothesis": 1e3 * fp32["seconds"] / depth_values.shape[1],
+        "reference_engine_ms_per_hypothesis": 1e3 * reference_seconds,
+        "fused_speedup_over_reference_engine": reference_seconds * depth_values.shape[1] / fp32["seconds"],
+        "fp32_sweep_gflops": sweep_flops / fp32["seconds"] / 1e9,
+        "fp32_efficiency": sweep_flops / fp32["seconds"] / baseline,
+        "fp32_view_seconds_with_one_new_image": fp32["seconds"] + feature_seconds,
+        "bf16_sweep_seconds": bf16["seconds"],
+        "bf16_sweep_wall_seconds": bf16["wall"],
+        "bf16_ms_per_hypothesis": 1e3 * bf16["seconds"] / depth_values.shape[1],
+        "bf16_speedup": fp32["seconds"] / bf16["seconds"],
+        "bf16_within_one_hypothesis": float(close.float().mean()),
+        "bf16_confidence_max_error": float(confidence_error.max()) if confidence_error.numel() else float("nan"),
+        "bf16_confidence_p99_error": float(confidence_error.quantile(0.99)) if confidence_error.numel() else float("nan"),
+    }
+    if source.startswith("DTU scan 24 view 10, weights") and depth_values.shape[1] == 128:
+        reference = np.load(REFERENCE)
+        expected = np.abs(reference["depth_values_00000010"][:, None, None] - reference["depth_00000010"][None]).argmin(0)
+        report["fp32_reference_index_agreement"] = float((index32[0].numpy() == expected).mean())
+        report["fp32_reference_confidence_max_error"] = float(
+            np.abs(fp32["output"]["confidence"][0].numpy() - reference["confidence_00000010"]).max()
+        )
+    return report
+
+
+def memory_child(args: argparse.Namespace) -> dict:
+    """One streaming forward in this (fresh) process; prints peak RSS."""
+    from aarmvs.model.network import AARMVSNet
+    from aarmvs.model.weights import load_network
+
+    width, height = args.memory_size
+    torch.manual_seed(0)
+    try:
+        network = load_network(args.weights).eval()
+    except Exception:  # noqa: BLE001 - memory does not depend on the weights' values
+        network = AARMVSNet().eval()
+    images, projections, depth_values = synthetic_inputs(width, height, args.memory_views, args.child)
+    start = time.perf_counter()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+        network(images, projections, depth_values)
+    seconds = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return {"depths": args.child, "peak_bytes": peak, "seconds": seconds}
+
+
+def memory(args: argparse.Namespace) -> dict:
+    report = {}
+    for bf16 in (False, True) if args.memory_bf16 else (False,):
+        peaks = []
+        for depths in args.memory_depths:
+            command = [sys.executable, __file__, "--child", str(depths), "--memory-size",
+                       f"{args.memory_size[0]}x{args.memory_size[1]}", "--memory-views", str(args.memory_views),
+                       "--weights", args.weights, "--threads", str(torch.get_num_threads())] + (["--bf16"] if bf16 else [])
+            result = subprocess.run(command, capture_output=True, text=True, check=False)
+            if result.returncode != 0:
+                raise SystemExit(f"memory child D={depths} failed:\n{result.stderr}")
+            peaks.append(json.loads(result.stdout.strip().splitlines()[-1]))
+        name = "bf16" if bf16 else "fp32"
+        sizes = [peak["peak_bytes"] for peak in peaks]
+        report[name] = {
+            "peaks_mb": {str(peak["depths"]): round(peak["peak_bytes"] / 2**20, 1) for peak in peaks},
+            "seconds": {str(peak["depths"]): round(peak["seconds"], 1) for peak in peaks},
+            "ratio": max(sizes) / min(sizes),
+        }
+    return report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--size", type=parse_size, default=(320, 240), help="WxH of the efficiency run")
+    parser.add_argument("--views", type=int, default=5, help="views N of the efficiency run")
+    parser.add_argument("--depths", type=int, default=128, help="hypotheses D of the efficiency run")
+    parser.add_argument("--reference-depths", type=int, default=8, help="hypotheses timed on the reference engine")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per measurement (best is kept)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--weights", default="dtu", help="weights spec for load_network")
+    parser.add_argument("--skip-efficiency", action="store_true", help="only the memory part")
+    parser.add_argument("--skip-memory", action="store_true", help="only the efficiency and bf16 parts")
+    parser.add_argument("--memory-size", type=parse_size, default=(800, 600), help="WxH of the memory runs")
+    parser.add_argument("--memory-views", type=int, default=7, help="views N of the memory runs")
+    parser.add_argument("--memory-depths", type=int, nargs="+", default=[8, 64], help="hypothesis counts compared")
+    parser.add_argument("--memory-bf16", action="store_true", help="also measure the memory under bf16 autocast")
+    parser.add_argument("--child", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--bf16", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.child:
+        print(json.dumps(memory_child(args)))
+        return
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, cpus {os.cpu_count()}, "
+          f"load {os.getloadavg()[0]:.1f}, capability {torch.backends.cpu.get_cpu_capability()}")
+    if not args.skip_efficiency:
+        report = efficiency_and_bf16(args)
+        for key, value in report.items():
+            print(f"{key:40s} {value:.4g}" if isinstance(value, float) else f"{key:40s} {value}")
+        print(f"TARGET fp32 efficiency >= 0.60: {report['fp32_efficiency']:.2f} "
+              f"({'met' if report['fp32_efficiency'] >= 0.6 else 'NOT met'})")
+        met = report["bf16_speedup"] >= 3 and report["bf16_within_one_hypothesis"] >= 0.99 \
+            and report["bf16_confidence_max_error"] <= 0.02
+        print(f"TARGET bf16 >= 3x, >= 99% within one hypothesis, confidence within 0.02: "
+              f"{report['bf16_speedup']:.2f}x, {report['bf16_within_one_hypothesis']:.2%}, "
+              f"{report['bf16_confidence_max_error']:.3f} ({'met' if met else 'NOT met'})")
+    if not args.skip_memory:
+        report = memory(args)
+        for name, values in report.items():
+            print(f"memory {name}: peak RSS MB by D {values['peaks_mb']}, seconds {values['seconds']}, "
+                  f"ratio {values['ratio']:.3f}")
+        fp32 = report["fp32"]
+        met = fp32["ratio"] <= 1.05 and max(fp32["peaks_mb"].values()) < 1536
+        print(f"TARGET memory D-independent within 5% and < 1.5 GB fp32: ratio {fp32['ratio']:.3f}, "
+              f"peak {max(fp32['peaks_mb'].values()):.0f} MB ({'met' if met else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()
