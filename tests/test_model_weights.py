@@ -117,3 +117,12 @@ def test_cli_info_params_and_convert(dtu_checkpoint, tmp_path, capsys):
     assert cli_main(["weights", "convert", str(dtu_checkpoint), str(output)]) == 0
     assert output.is_file()
     assert cli_main(["weights", "info", str(tmp_path / "absent.ckpt")]) == 2
+
+
+def test_a_checkpoint_folder_loads_its_model_safetensors(tmp_path):
+    torch.manual_seed(1)
+    model = AARMVSNet(NetworkConfig("paper"))
+    W.save_network(model, tmp_path / "best" / "model.safetensors")
+    loaded = W.load_network(tmp_path / "best")
+    assert loaded.config == model.config
+    assert all(torch.equal(loaded.state_dict()[k], v) for k, v in model.state_dict().items())

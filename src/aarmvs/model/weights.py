@@ -169,7 +169,8 @@ def build_loaded(state: dict[str, torch.Tensor], config: NetworkConfig, source: 
 
 
 def load_network(spec: str | Path, device: str | torch.device = "cpu", config: NetworkConfig | None = None) -> AARMVSNet:
-    """The network for ``spec``: ``"dtu"``, ``"blended"``, a ``.ckpt``/``.pth`` or a ``.safetensors`` path.
+    """The network for ``spec``: ``"dtu"``, ``"blended"``, a ``.ckpt``/``.pth`` or a ``.safetensors`` path,
+    or a training checkpoint folder holding ``model.safetensors``.
 
     Legacy checkpoints use ``config`` (default: the released v2 layout). Returned in eval mode.
     """
@@ -178,6 +179,8 @@ def load_network(spec: str | Path, device: str | torch.device = "cpu", config: N
         path = find_released(spec_text)
     else:
         path = Path(spec_text)
+        if path.is_dir():
+            path = path / "model.safetensors"
         if not path.is_file():
             raise file_error(path, f"no such weights file (or use one of: {', '.join(RELEASED)})")
     if path.suffix == ".safetensors":
