@@ -50,7 +50,7 @@ def test_preset_values_and_overrides() -> None:
     assert options.fusion.confidence_threshold == 0.5
     dtu = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O"]))
     assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, 0.4)
-    assert dtu.fusion.confidence_threshold == 0.35 and not dtu.depth.inverse_depth
+    assert dtu.fusion.confidence_threshold == 0.3 and not dtu.depth.inverse_depth
     assert json.dumps(dtu.to_dict())  # the settings are JSON-ready
 
 

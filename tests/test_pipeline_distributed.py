@@ -10,8 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-from aarmvs.pipeline.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.errors import AarmvsError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
@@ -32,6 +34,14 @@ def test_single_process_context_without_torchrun(monkeypatch) -> None:
     context = setup_distributed("cpu")
     assert context.is_main and not context.initialized and context.agree(False) is False
     assert resolve_device("cpu").type == "cpu"
+    values = torch.ones(3)
+    context.barrier()
+    assert not context.distributed and context.all_reduce_sum(values) is values
+
+
+def test_unknown_device_is_refused() -> None:
+    with pytest.raises(AarmvsError, match="unknown device"):
+        resolve_device("tpu")
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aarmvs.distributed import DistributedContext
 from aarmvs.errors import AarmvsError
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, load_config, option_help
@@ -77,7 +78,7 @@ def test_schedules() -> None:
 
 
 def test_rank_indices_split_each_global_batch_and_resume_mid_epoch() -> None:
-    ranks = [dist_utils.ProcessInfo(r, 2) for r in range(2)]
+    ranks = [DistributedContext(r, 2) for r in range(2)]
     order = dist_utils.epoch_order(23, seed=5, epoch=1)
     assert sorted(order) == list(range(23))
     assert not np.array_equal(order, dist_utils.epoch_order(23, seed=5, epoch=2))

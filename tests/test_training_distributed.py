@@ -21,7 +21,7 @@ WORKER = textwrap.dedent('''
     torch.set_num_threads(1)
     from aarmvs.training.config import TrainConfig
     from aarmvs.training.trainer import Trainer
-    from aarmvs.training.distributed import close_distributed
+    from aarmvs.distributed import close_distributed
 
     out = Path(sys.argv[1])
     config = TrainConfig(layout="synthetic", root=str(out / "scenes"), synthetic_scenes=1, synthetic_views=3,

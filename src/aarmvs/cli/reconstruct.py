@@ -18,6 +18,7 @@ FUSION_FLAGS = {
 
 def register(subparsers) -> None:
     from aarmvs.cli.depth import add_depth_arguments
+    from aarmvs.pipeline import presets
     from aarmvs.pipeline.presets import PRESETS, TANKS_SIZES
 
     parser = add_command(
@@ -26,6 +27,7 @@ def register(subparsers) -> None:
         "goes through structure from motion with pycolmap) into OUT/fused.ply. Re-running resumes finished views. "
         "Under `torchrun --nproc-per-node K` the views are shared among K processes.",
     )
+    parser.epilog = presets.__doc__.replace("``", "")  # the preset table: what each "None" default becomes
     parser.add_argument("scene", help="scene folder, or a folder of photos")
     parser.add_argument("-o", "--output", required=True, help="output folder")
     parser.add_argument("--preset", choices=tuple(PRESETS), default="dtu", help="settings to start from")

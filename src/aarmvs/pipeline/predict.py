@@ -374,7 +374,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
     """Loads the weights onto the device."""
     from aarmvs.model.weights import load_network
-    from aarmvs.pipeline.distributed import resolve_device
+    from aarmvs.distributed import resolve_device
 
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))

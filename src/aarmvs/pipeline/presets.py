@@ -2,12 +2,13 @@
 
 | preset | input | N | D | hypotheses | weights | confidence |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear, interval x 0.4 | DTU | 0.35 |
+| ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear, interval x 0.4 | DTU | 0.3 |
 | ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``fast`` (ours) | fit in 320x256, crop to /8 | 5 | 64 | linear, interval x 3.0 | DTU | 0.3 |
 
-The confidence thresholds are those of the authors' fusion scripts (DTU ``> 0.35``, Tanks ``> 0.2``);
+The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
+``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
 the other filtering options keep the :class:`aarmvs.pipeline.fusion.FusionOptions` defaults, except
 in ``fast``: with 64 hypotheses a winner-take-all depth is quantised to ~1% of the depth, far coarser
 than the geometric test's 1/1300 per level, so ``fast`` allows 1/250 and 0.5 px per level (on a
@@ -39,7 +40,7 @@ PRESETS: dict[str, dict] = {
 
 
 PRESET_FUSION: dict[str, dict] = {
-    "dtu": dict(confidence_threshold=0.35),
+    "dtu": dict(confidence_threshold=0.3),
     "tanks": dict(confidence_threshold=0.2),
     "blendedmvs": dict(confidence_threshold=0.2),
     "fast": dict(confidence_threshold=0.3, depth_factor=1.0 / 250.0, pixel_factor=0.5),

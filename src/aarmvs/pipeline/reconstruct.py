@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_path, atomic_write_text
-from aarmvs.pipeline.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.pipeline.predict import (
     DepthOptions,
     DepthOutputs,

@@ -39,6 +39,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path, atomic_write_text
 from aarmvs.training import distributed as dist_utils
@@ -125,12 +126,12 @@ class DepthErrorSums:
         for k, threshold in enumerate(self.thresholds):
             self.within[k] += float((error <= threshold).sum())
 
-    def reduced(self, info: dist_utils.ProcessInfo) -> "DepthErrorSums":
+    def reduced(self, info: DistributedContext) -> "DepthErrorSums":
         """The sums over all ranks."""
         values = torch.tensor([self.absolute_error, self.pixels, *self.within], dtype=torch.float64)
         if info.distributed and torch.distributed.get_backend() == "nccl":
             values = values.cuda()
-        values = dist_utils.all_reduce_sum(values, info).cpu().tolist()
+        values = info.all_reduce_sum(values).cpu().tolist()
         return DepthErrorSums(self.thresholds, values[0], values[1], values[2:])
 
     def metrics(self) -> dict[str, float]:
@@ -235,7 +236,7 @@ class Trainer:
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.device = choose_device(config.device, env_local_rank)
         autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
-        self.info = dist_utils.init_distributed(self.device)
+        self.info = setup_distributed(self.device)
         seed_everything(config.seed)
         from aarmvs.training.datasets import build_datasets
 
@@ -410,7 +411,7 @@ class Trainer:
         summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
                                 float(self._interrupt_requested)], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
-        summary = dist_utils.all_reduce_sum(summary, self.info).cpu().tolist()
+        summary = self.info.all_reduce_sum(summary).cpu().tolist()
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
 
@@ -494,7 +495,7 @@ class Trainer:
             write_checkpoint(folder, self.network, state)
             atomic_write_text(folder.parent / "latest", name + "\n")
         self.last_checkpoint = folder
-        dist_utils.barrier(self.info)
+        self.info.barrier()
 
 
 # Outputs ---------------------------------------------------------------------------------------------
@@ -553,4 +554,4 @@ def train(config: TrainConfig) -> TrainResult:
     try:
         return Trainer(config).run()
     finally:
-        dist_utils.close_distributed()
+        close_distributed()

@@ -1,10 +1,13 @@
-"""Running the pipeline under ``torchrun``: shard the reference views over ranks, then meet.
+"""Running under ``torchrun``: the process group that the pipeline and the training share.
 
-``torchrun --nproc-per-node 2 -m aarmvs.cli reconstruct ...`` (or the ``aarmvs`` script) sets
-``WORLD_SIZE``, ``RANK`` and ``LOCAL_RANK``; :func:`setup_distributed` then joins the process group
-(gloo on the CPU, nccl on CUDA with device ``cuda:LOCAL_RANK``). Each rank computes and writes its
-own share of the views (``views[rank::world_size]``); :meth:`DistributedContext.agree` is the barrier
-after which rank 0 alone fuses. A single process without those variables gets a trivial context.
+``torchrun --nproc-per-node 2 ...`` sets ``WORLD_SIZE``, ``RANK`` and ``LOCAL_RANK``;
+:func:`setup_distributed` then joins the process group (gloo on the CPU, nccl on CUDA with device
+``cuda:LOCAL_RANK``). A single process without those variables gets a trivial context, on which every
+collective is a no-op. Rank 0 alone writes shared outputs (settings, fusion, checkpoints, reports).
+
+The pipeline shards the reference views (``views[rank::world_size]``) and meets at
+:meth:`DistributedContext.agree` before rank 0 fuses; the training's sampler helpers live in
+:mod:`aarmvs.training.distributed`.
 """
 
 from __future__ import annotations
@@ -35,8 +38,13 @@ class DistributedContext:
 
     @property
     def is_main(self) -> bool:
-        """True on the rank that writes shared outputs (settings, fusion, reports)."""
+        """True on the rank that writes shared outputs (settings, fusion, checkpoints, reports)."""
         return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        """True when more than one process takes part."""
+        return self.world_size > 1
 
     def shard(self, items: Sequence[T]) -> list[T]:
         """This rank's share: every ``world_size``-th item starting at ``rank``."""
@@ -52,18 +60,39 @@ class DistributedContext:
         dist.all_reduce(flag, op=dist.ReduceOp.MIN)
         return bool(flag.item())
 
+    def barrier(self) -> None:
+        """Waits for every rank."""
+        if self.initialized:
+            import torch.distributed as dist
+
+            dist.barrier()
+
+    def all_reduce_sum(self, values: torch.Tensor) -> torch.Tensor:
+        """The element-wise sum over ranks (returns ``values`` itself on one process)."""
+        if self.initialized:
+            import torch.distributed as dist
+
+            values = values.clone()
+            dist.all_reduce(values, op=dist.ReduceOp.SUM)
+        return values
+
     def _collective_device(self) -> torch.device:
         import torch.distributed as dist
 
         return torch.device("cuda", self.local_rank) if dist.get_backend() == "nccl" else torch.device("cpu")
 
     def close(self) -> None:
-        """Leaves the process group."""
+        """Leaves the process group, if this context joined one."""
         if self.initialized:
-            import torch.distributed as dist
+            close_distributed()
 
-            if dist.is_initialized():
-                dist.destroy_process_group()
+
+def close_distributed() -> None:
+    """Leaves the process group, if one was joined (also where no context was returned)."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def resolve_device(requested: str, context: DistributedContext | None = None) -> torch.device:
@@ -82,8 +111,12 @@ def resolve_device(requested: str, context: DistributedContext | None = None) ->
     raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda or auto")
 
 
-def setup_distributed(device: str = "auto") -> DistributedContext:
-    """Joins the torchrun process group if this process was started by torchrun; else a single rank."""
+def setup_distributed(device: str | torch.device = "auto") -> DistributedContext:
+    """Joins the torchrun process group if this process was started by torchrun; else a single rank.
+
+    ``device`` is either a name for :func:`resolve_device` or a device already chosen (its type
+    picks the backend; a CUDA device becomes this process's current one).
+    """
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     if world_size <= 1:
         return DistributedContext()
@@ -92,9 +125,12 @@ def setup_distributed(device: str = "auto") -> DistributedContext:
     rank = int(os.environ["RANK"])
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     context = DistributedContext(rank, world_size, local_rank, initialized=True)
-    use_cuda = resolve_device(device, context).type == "cuda"
+    if not isinstance(device, torch.device):
+        device = resolve_device(device, context)
+    use_cuda = device.type == "cuda"
     if use_cuda:
-        torch.cuda.set_device(local_rank)
+        torch.cuda.set_device(device)
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if use_cuda else "gloo", timeout=BARRIER_TIMEOUT)
+        dist.init_process_group("nccl" if use_cuda else "gloo", rank=rank, world_size=world_size,
+                                timeout=BARRIER_TIMEOUT)
     return context
