@@ -23,12 +23,7 @@ from aarmvs.model.regularization import FusedRecurrence, RecurrentRegularization
 WIDTH, HEIGHT = 24, 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def rig(views: int, width: int = WIDTH, height: int = HEIGHT, turn: float = 0.0) -> torch.Tensor:

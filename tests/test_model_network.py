@@ -13,13 +13,7 @@ from aarmvs.model.weights import parameter_counts
 WIDTH, HEIGHT = 24, 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_thread():
-    """Tiny tensors on a shared CPU: one thread avoids oversubscription stalls."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def tiny_inputs(batch=1, views=3, depths=4, seed=0):

@@ -29,13 +29,7 @@ WIDTH, HEIGHT, FOCAL = 160, 120, 150.0
 PLANE_NORMAL = np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0])  # faces the cameras
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared CPU, waiting for a second thread costs more than it gives."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 # Analytic scenes ----------------------------------------------------------------------------------

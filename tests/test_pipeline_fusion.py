@@ -25,13 +25,7 @@ from test_pipeline_filtering import (
 VIEWS = 5
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared CPU, waiting for a second thread costs more than it gives."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def coded_image(camera, view: int) -> np.ndarray:

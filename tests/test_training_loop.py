@@ -17,12 +17,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 DTU_2VIEW = SHARED / "data" / "dtu_train_2view"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
