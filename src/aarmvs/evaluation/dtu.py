@@ -24,7 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
-from aarmvs.evaluation.pointcloud import DistanceSummary, as_points, nearest_distances, thin_points
+from aarmvs.evaluation.pointcloud import (
+    AccuracyCompleteness,
+    DistanceSummary,
+    as_points,
+    nearest_distances,
+    thin_points,
+)
 
 
 @dataclass(frozen=True)
@@ -142,7 +148,7 @@ class DtuOptions:
 
 
 @dataclass(frozen=True)
-class DtuResult:
+class DtuResult(AccuracyCompleteness):
     """Outcome of the DTU protocol.
 
     ``pred_points`` is the thinned prediction; ``pred_distances`` its accuracy distances (``inf`` =
@@ -150,34 +156,19 @@ class DtuResult:
     ground-truth points (``inf`` = below the plane, outside the blocks or >= max distance).
     """
 
-    accuracy: DistanceSummary
-    completeness: DistanceSummary
     pred_points: np.ndarray
-    pred_distances: np.ndarray
-    gt_distances: np.ndarray
     pred_in_mask: int
     gt_above_plane: int
     pred_points_input: int
     options: DtuOptions
 
-    @property
-    def overall(self) -> float:
-        return 0.5 * (self.accuracy.mean + self.completeness.mean)
-
     def to_dict(self) -> dict:
         return {
-            "accuracy": self.accuracy.mean,
-            "completeness": self.completeness.mean,
-            "overall": self.overall,
-            "accuracy_median": self.accuracy.median,
-            "completeness_median": self.completeness.median,
+            **super().to_dict(),
             "pred_points_input": self.pred_points_input,
             "pred_points_thinned": len(self.pred_points),
             "pred_points_in_mask": self.pred_in_mask,
-            "pred_points_used": self.accuracy.used,
-            "gt_points_total": self.completeness.total,
             "gt_points_above_plane": self.gt_above_plane,
-            "gt_points_used": self.completeness.used,
         }
 
 
