@@ -23,6 +23,8 @@ import time
 
 import torch
 
+from bench_inference import synthetic_inputs  # the sibling script (run from benchmarks/ or the repo)
+
 PAPER_MEMORY_GB = 4.25
 
 
@@ -37,17 +39,10 @@ def synchronize(device: torch.device) -> None:
 
 
 def rig(width: int, height: int, views: int, depths: int, device: torch.device):
-    """Random images and cameras translated along x looking at depths 2..6 (the speed does not
-    depend on the content; memory neither)."""
-    generator = torch.Generator().manual_seed(0)
-    images = torch.randn(1, views, 3, height, width, generator=generator)
-    projections = torch.eye(4).repeat(1, views, 1, 1)
-    intrinsics = torch.tensor([[0.8 * width, 0, width / 2], [0, 0.8 * width, height / 2], [0, 0, 1.0]])
-    for view in range(views):
-        extrinsic = torch.eye(4)
-        extrinsic[0, 3] = -0.1 * view
-        projections[0, view, :3, :4] = intrinsics @ extrinsic[:3, :4]
-    return images.to(device), projections.to(device), torch.linspace(2.0, 6.0, depths, device=device)[None]
+    """The CPU benchmark's random images and camera rig (the speed depends on neither), on ``device``."""
+    torch.manual_seed(0)
+    images, projections, depth_values = synthetic_inputs(width, height, views, depths)
+    return images.to(device), projections.to(device), depth_values.to(device)
 
 
 def load_model(spec: str, device: torch.device):

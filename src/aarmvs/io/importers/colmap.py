@@ -23,17 +23,16 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_path, atomic_write_text
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
+    assemble_scene,
     SPARSE_MARGIN,
     DepthRange,
     ImportOptions,
-    given_pairs,
     no_depth_range_error,
-    pairs_from_scores,
     triangulation_scores,
     user_depth_range,
     widened_range,
 )
-from aarmvs.io.scene import Scene, View
+from aarmvs.io.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -401,15 +400,10 @@ def load_colmap(src: str | Path, options: ImportOptions | None = None) -> Scene:
     xyz = np.array([model.points[i].xyz for i in point_ids]).reshape(-1, 3)
     seen = _track_visibility(model, ordered, point_ids)
     ranges = _depth_ranges(src, cameras, ordered, xyz, seen, options)
-    view_ids = list(range(len(ordered)))
-    views = {i: View(i, image_dir / ordered[i].name, cameras[i], r.depth_min, r.depth_interval, r.num_depth,
-                     r.depth_max) for i, r in zip(view_ids, ranges)}  # fmt: skip
-    if options.pairs is not None:
-        pairs = given_pairs(Path(options.pairs), view_ids)
-    else:
-        centers = np.stack([camera.center for camera in cameras])
-        pairs = pairs_from_scores(view_ids, triangulation_scores(centers, xyz, seen), options.num_sources)
-    return Scene(src, views, pairs)
+    centers = np.stack([camera.center for camera in cameras])
+    scores = None if options.pairs is not None else triangulation_scores(centers, xyz, seen)
+    paths = [image_dir / image.name for image in ordered]
+    return assemble_scene(src, paths, cameras, ranges, options, scores=scores)
 
 
 def _image_folder(src: Path, model_folder: Path, options: ImportOptions) -> Path:

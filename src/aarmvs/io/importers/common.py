@@ -31,6 +31,7 @@ import numpy as np
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.pairs import Pairs, read_pair_file
+from aarmvs.io.scene import Scene, View
 
 DEFAULT_NUM_DEPTH = 192
 VOLUME_MARGIN = 0.05
@@ -247,3 +248,27 @@ def volume_depth_ranges(
             raise AarmvsError(f"{source}: view {index} looks away from the bounding volume")
         ranges.append(widened_range(max(near, 0.0), far, margin, options))
     return ranges
+
+
+def assemble_scene(
+    src: Path,
+    image_paths: list[Path],
+    cameras: list[Camera],
+    ranges: list[DepthRange],
+    options: ImportOptions,
+    volume: np.ndarray | None = None,
+    scores: np.ndarray | None = None,
+) -> Scene:
+    """Views numbered 0..n-1 with their depth ranges, and pairs from ``--pairs``, else from ``scores``
+    (view-pair scores from sparse points), else from the geometry (``volume``: points of the scene's
+    bounding volume, if known)."""
+    view_ids = list(range(len(cameras)))
+    views = {i: View(i, image_paths[i], cameras[i], r.depth_min, r.depth_interval, r.num_depth, r.depth_max)
+             for i, r in zip(view_ids, ranges)}  # fmt: skip
+    if options.pairs is not None:
+        pairs = given_pairs(Path(options.pairs), view_ids)
+    elif scores is not None:
+        pairs = pairs_from_scores(view_ids, scores, options.num_sources)
+    else:
+        pairs = geometric_pairs(view_ids, cameras, ranges, options.num_sources, volume)
+    return Scene(src, views, pairs)

@@ -18,16 +18,15 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import IMAGE_SUFFIXES, image_size
 from aarmvs.io.importers.common import (
+    assemble_scene,
     DepthRange,
     ImportOptions,
-    geometric_pairs,
-    given_pairs,
     no_depth_range_error,
     sphere_points,
     user_depth_range,
     volume_depth_ranges,
 )
-from aarmvs.io.scene import Scene, View
+from aarmvs.io.scene import Scene
 
 CAMERA_FILES = ("cameras_sphere.npz", "cameras.npz", "cameras_large.npz")
 IMAGE_FOLDERS = ("image", "images")
@@ -54,15 +53,8 @@ def load_idr(src: str | Path, options: ImportOptions | None = None) -> Scene:
         cameras.append(Camera.from_projection(matrices["world_mat"][index], width, height))
     spheres = [_sphere(camera_file, m) for m in matrices["scale_mat"]] if matrices["scale_mat"] else None
     ranges = _depth_ranges(src, cameras, spheres, options)
-    view_ids = list(range(len(image_paths)))
-    views = {i: View(i, image_paths[i], cameras[i], r.depth_min, r.depth_interval, r.num_depth, r.depth_max)
-             for i, r in zip(view_ids, ranges)}  # fmt: skip
-    if options.pairs is not None:
-        pairs = given_pairs(Path(options.pairs), view_ids)
-    else:
-        volume = sphere_points(*spheres[0]) if spheres else None
-        pairs = geometric_pairs(view_ids, cameras, ranges, options.num_sources, volume)
-    return Scene(src, views, pairs)
+    volume = sphere_points(*spheres[0]) if spheres else None
+    return assemble_scene(src, image_paths, cameras, ranges, options, volume)
 
 
 def _image_paths(folder: Path, options: ImportOptions) -> list[Path]:

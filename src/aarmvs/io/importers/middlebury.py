@@ -18,16 +18,15 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
+    assemble_scene,
     DepthRange,
     ImportOptions,
     box_points,
-    geometric_pairs,
-    given_pairs,
     no_depth_range_error,
     user_depth_range,
     volume_depth_ranges,
 )
-from aarmvs.io.scene import Scene, View
+from aarmvs.io.scene import Scene
 
 _TRIPLE = r"\(\s*([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)\s*\)"
 _BOUNDING_BOX = re.compile(r"bounding box[^(]*" + _TRIPLE + r"\s*" + _TRIPLE, re.IGNORECASE)
@@ -98,15 +97,8 @@ def load_middlebury(src: str | Path, options: ImportOptions | None = None) -> Sc
         paths.append(path)
     box = read_bounding_box(par_file.parent / "README.txt")
     ranges = _depth_ranges(src, cameras, box, options)
-    view_ids = list(range(len(cameras)))
-    views = {i: View(i, paths[i], cameras[i], r.depth_min, r.depth_interval, r.num_depth, r.depth_max)
-             for i, r in zip(view_ids, ranges)}  # fmt: skip
-    if options.pairs is not None:
-        pairs = given_pairs(Path(options.pairs), view_ids)
-    else:
-        volume = box_points(*box) if box is not None else None
-        pairs = geometric_pairs(view_ids, cameras, ranges, options.num_sources, volume)
-    return Scene(src, views, pairs)
+    volume = box_points(*box) if box is not None else None
+    return assemble_scene(src, paths, cameras, ranges, options, volume)
 
 
 def _depth_ranges(
