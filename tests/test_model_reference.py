@@ -58,24 +58,13 @@ def test_tiny_reference(network, view):
 @pytest.mark.weights
 @pytest.mark.slow
 def test_small_reference(network):
-    # Confidence agrees to 4.8e-4 here, not 1e-4 (mean error 1.7e-5; index criterion unchanged). Measured
-    # (float32, 1 thread, this CPU); the cause is localised but not identified:
-    # - The ~1% of pixels above 1e-4 sit in rows ~180-220, cols ~100-160. For those pixels the first ~25
-    #   hypotheses sample source view 1 (the 4th source) across its bottom border (y from 207 to 271).
-    #   Perturbing only view 1's features in rows 225-239 by 1e-3 (relative, random) moves that same
-    #   cluster and nothing else (by 6.7e-4; correlation 0.62 with the reference's error there); its last
-    #   row alone: 4.3e-4.
-    # - Our own rounding is far too small to explain it: float64 features change confidences by <= 4.8e-5
-    #   (1e-6 relative noise on all features: <= 1.8e-5); a float64 sweep by 1.7e-4, spread over the whole
-    #   image, as are other float32 inverses of the reference projection (LAPACK getri, numpy:
-    #   1.6e-4..3.3e-4); none of these brings the reference closer (error 4.7e-4..5.4e-4 each).
-    # - Not the deformable conv: the authors' gather/clamp arithmetic (sampling="authors", equal to
-    #   grid_sample to 1e-12 in float64) gives 5.0e-4 here, 5.9e-5 / 2.4e-5 on the tiny views (grid_sample:
-    #   4.8e-4, 5.7e-5 / 2.2e-5). Not the upsampling (bit-identical to their scale_factor call), not the
-    #   softmax (their exp / sum / max-over-sum: <= 1.1e-6), not the padding mode (border: 0.46).
-    # So the difference has the footprint of a ~1e-3 relative change in how source view 1 is read near
-    # its bottom border (its last feature rows or the warp's samples there); what differs is open. The
-    # 1e-3 bound plus the mean bound still catch structural regressions elsewhere.
+    # Confidence agrees to 4.8e-4 here, not 1e-4 (mean error 1.7e-5; index criterion unchanged). The
+    # authors' own code, replicated op for op and run on this machine and torch, is 5.1e-4 from this
+    # file too, and our engines are within 4.0e-5 of it (docs/model.md, "Reproducing the reference
+    # outputs"): the rest is between their code here and the machine that wrote the file. The pixels
+    # off by more than 1e-4 sit where the first hypotheses sample source view 1 across its bottom
+    # border, the most sensitive place of this view. The 1e-3 bound plus the mean bound still catch
+    # structural regressions anywhere.
     check_against_reference(
         network, load_reference("scan24_small"), "00000010", confidence_tolerance=1e-3, mean_confidence_tolerance=5e-5
     )
