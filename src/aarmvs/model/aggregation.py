@@ -64,23 +64,28 @@ def aggregate_costs(costs: torch.Tensor, reweighting: ViewReweighting | None) ->
 class FastReweighting:
     """Inference-only :class:`ViewReweighting` on one pixel-major cost map ``(H*W, 32)``.
 
-    The 3x3 convolution runs channels-last on the map as it lies in memory; the three 1x1
-    convolutions of 4 channels are matrix products on the ``(H*W, 4)`` pixel rows. Parameters are
-    converted once to the engine's ``dtype``.
+    The 3x3 convolution runs channels-last on the map as it lies in memory, in ``dtype`` (float32 or
+    bfloat16). Everything after it (three GroupNorms and three 1x1 convolutions of 4 channels, as
+    matrix products on the ``(H*W, 4)`` pixel rows, and the sigmoid) runs in float32: those maps are
+    small, bfloat16 element-wise kernels are slower than float32 ones on the CPU, and the weights
+    scale every view's cost. Parameters are converted once.
     """
 
     def __init__(self, module: ViewReweighting, dtype: torch.dtype, device: torch.device) -> None:
         first, residual, last = module.reweight_network[0], module.reweight_network[1], module.reweight_network[2]
         inner, second, second_norm = residual.stem
-        as_type = lambda p: p.detach().to(device, dtype)  # noqa: E731
-        self.conv_weight = as_type(first[0].weight).contiguous(memory_format=torch.channels_last)
-        self.conv_bias = as_type(first[0].bias)
+        precise = torch.promote_types(dtype, torch.float32)
+        as_type = lambda p, to=precise: p.detach().to(device, to)  # noqa: E731
+        self.conv_weight = as_type(first[0].weight, dtype).contiguous(memory_format=torch.channels_last)
+        self.conv_bias = as_type(first[0].bias, dtype)
         self.norms = [(n.num_groups, as_type(n.weight), as_type(n.bias), n.eps) for n in (first[1], inner[1], second_norm)]
         self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias)) for c in (inner[0], second, last)]
+        self.precise = precise
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
-        """Attention ``(H*W, 1)`` in (0, 1) of a pixel-major cost ``(H*W, 32)``."""
+        """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""
         hidden = pixel_view(F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1))
+        hidden = hidden.to(self.precise)
         hidden = pixel_group_norm(hidden, *self.norms[0]).relu_()
         stem = pixel_group_norm(F.linear(hidden, *self.linears[0]), *self.norms[1]).relu_()
         stem = pixel_group_norm(F.linear(stem, *self.linears[1]), *self.norms[2])

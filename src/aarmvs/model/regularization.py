@@ -175,8 +175,12 @@ class FusedRecurrence:
         c1.mirrors.append(c3.inputs[:, 16:])
         c0.mirrors.append(c4.inputs[:, 16:])
         self.deconvs = [self._deconv_params(module.deconv_0, dtype, device), self._deconv_params(module.deconv_1, dtype, device)]
-        self.output_weight = module.conv_0.weight.detach().to(device, dtype).contiguous(memory_format=torch.channels_last)
-        self.output_bias = module.conv_0.bias.detach().to(device, dtype)
+        # The score convolution (8 -> 1, a tiny share of the FLOPs) runs in float32 or wider: a bfloat16
+        # score would round the softmax logits to 8 bits (95.9% of bf16 winners within one hypothesis of
+        # float32 against 98.9% with it in float32; docs/performance.md).
+        precise = torch.promote_types(dtype, torch.float32)
+        self.output_weight = module.conv_0.weight.detach().to(device, precise).contiguous(memory_format=torch.channels_last)
+        self.output_bias = module.conv_0.bias.detach().to(device, precise)
 
     @staticmethod
     def _deconv_params(deconv: Deconv, dtype: torch.dtype, device: torch.device) -> tuple:
@@ -210,5 +214,6 @@ class FusedRecurrence:
         h3 = c3.step()
         self._deconv_into(1, h3, (height // 2, width // 2), c4.inputs[:, :16])
         h4 = c4.step()
+        h4 = h4.to(self.output_weight.dtype)
         score = F.conv2d(nchw_view(h4, height, width), self.output_weight, self.output_bias, padding=1)
         return score.view(height, width)
