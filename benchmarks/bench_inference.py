@@ -11,6 +11,11 @@ Measured as ratios within one run (the machine may be shared; every timing is th
 2. bf16 speed-up (autocast) over fp32 on the same inputs (target >= 3), with the share of pixels
    whose winner is within one hypothesis of fp32 (target >= 99%) and the confidence difference
    (target <= 0.02 on those pixels).
+   Also timed: the convolutions of one hypothesis alone (the five ConvLSTM cells, N-1 reweighting
+   convolutions, the two transposed convolutions and the score convolution, on random inputs of the
+   engine's shapes and layout, in fp32 and bf16). No engine can be faster than its convolutions, so
+   their FLOP rate bounds the fp32 efficiency and the bf16 speed-up any implementation of the
+   network can reach with these convolution kernels.
    Also timed: the module-by-module reference engine on ``--reference-depths`` hypotheses (the
    implementation before the fused engine). Timings use process CPU time with one thread (see
    :func:`clock`), wall time otherwise.
@@ -116,6 +121,37 @@ def synthetic_inputs(width: int, height: int, views: int, depths: int):
     return images, projections, torch.linspace(2.0, 6.0, depths)[None]
 
 
+def convolutions_only(network, width: int, height: int, views: int, dtype: torch.dtype, repeats: int) -> float:
+    """Seconds per hypothesis of the sweep's convolutions alone, channels-last, in ``dtype`` (see module doc)."""
+    generator = torch.Generator().manual_seed(0)
+
+    def channels_last(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=generator).to(dtype).contiguous(memory_format=torch.channels_last)
+
+    regularization = network.cost_regularization
+    sizes = [(height, width), (height // 2, width // 2), (height // 4, width // 4), (height // 2, width // 2), (height, width)]
+    calls = []
+    for cell, (rows, cols) in zip(regularization.cell_list, sizes):
+        calls.append((F.conv2d, channels_last(1, cell.conv.in_channels, rows, cols), cell.conv, {"padding": 1}))
+    if network.omega is not None:
+        conv = network.omega.reweight_network[0][0]
+        calls += [(F.conv2d, channels_last(1, conv.in_channels, height, width), conv, {"padding": 1})] * (views - 1)
+    transposed = {"stride": 2, "padding": 1, "output_padding": 1}
+    for deconv, (rows, cols) in ((regularization.deconv_0, sizes[2]), (regularization.deconv_1, sizes[1])):
+        calls.append((F.conv_transpose2d, channels_last(1, deconv.conv.in_channels, rows, cols), deconv.conv, transposed))
+    calls.append((F.conv2d, channels_last(1, 8, height, width), regularization.conv_0, {"padding": 1}))
+    prepared = [(op, x, conv.weight.detach().to(dtype).contiguous(memory_format=torch.channels_last),
+                 conv.bias.detach().to(dtype), kwargs) for op, x, conv, kwargs in calls]
+
+    def run() -> None:
+        for op, x, weight, bias, kwargs in prepared:
+            op(x, weight, bias, **kwargs)
+
+    with torch.no_grad():
+        run()
+        return best_time(run, max(5, 3 * repeats))
+
+
 def count_flops(network, features, projections, depth_values) -> tuple[float, float]:
     """``(sweep FLOPs for all hypotheses, feature FLOPs per image)`` by FlopCounterMode on the reference engine.
 
@@ -150,6 +186,8 @@ def efficiency_and_bf16(args: argparse.Namespace) -> dict:
             lambda: network.infer_from_features(features, projections, few, engine="reference"), 1
         ) / few.shape[1]
 
+    conv_seconds = {name: convolutions_only(network, width, height, images.shape[1], dtype, args.repeats)
+                    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
     results: dict[str, dict] = {}
     baselines = []
     for name, autocast in (("fp32", False), ("bf16", True)):
@@ -190,6 +228,12 @@ def efficiency_and_bf16(args: argparse.Namespace) -> dict:
         "fused_speedup_over_reference_engine": reference_seconds * depth_values.shape[1] / fp32["seconds"],
         "fp32_sweep_gflops": sweep_flops / fp32["seconds"] / 1e9,
         "fp32_efficiency": sweep_flops / fp32["seconds"] / baseline,
+        "fp32_convolutions_only_ms_per_hypothesis": 1e3 * conv_seconds["fp32"],
+        "bf16_convolutions_only_ms_per_hypothesis": 1e3 * conv_seconds["bf16"],
+        "fp32_efficiency_ceiling": sweep_flops / depth_values.shape[1] / conv_seconds["fp32"] / baseline,
+        "bf16_speedup_of_convolutions_alone": conv_seconds["fp32"] / conv_seconds["bf16"],
+        "fp32_share_of_time_in_convolutions": conv_seconds["fp32"] * depth_values.shape[1] / fp32["seconds"],
+        "bf16_share_of_time_in_convolutions": conv_seconds["bf16"] * depth_values.shape[1] / bf16["seconds"],
         "fp32_view_seconds_with_one_new_image": fp32["seconds"] + feature_seconds,
         "bf16_sweep_seconds": bf16["seconds"],
         "bf16_sweep_wall_seconds": bf16["wall"],
@@ -281,12 +325,14 @@ def main() -> None:
         for key, value in report.items():
             print(f"{key:40s} {value:.4g}" if isinstance(value, float) else f"{key:40s} {value}")
         print(f"TARGET fp32 efficiency >= 0.60: {report['fp32_efficiency']:.2f} "
-              f"({'met' if report['fp32_efficiency'] >= 0.6 else 'NOT met'})")
+              f"({'met' if report['fp32_efficiency'] >= 0.6 else 'NOT met'}); "
+              f"the convolutions alone reach {report['fp32_efficiency_ceiling']:.2f}")
         met = report["bf16_speedup"] >= 3 and report["bf16_within_one_hypothesis"] >= 0.99 \
             and report["bf16_confidence_max_error"] <= 0.02
         print(f"TARGET bf16 >= 3x, >= 99% within one hypothesis, confidence within 0.02: "
               f"{report['bf16_speedup']:.2f}x, {report['bf16_within_one_hypothesis']:.2%}, "
-              f"{report['bf16_confidence_max_error']:.3f} ({'met' if met else 'NOT met'})")
+              f"{report['bf16_confidence_max_error']:.3f} ({'met' if met else 'NOT met'}); "
+              f"the convolutions alone are {report['bf16_speedup_of_convolutions_alone']:.2f}x faster in bf16")
     if not args.skip_memory:
         report = memory(args)
         for name, values in report.items():

@@ -14,9 +14,10 @@ from aarmvs.geometry.warp import (
     plane_sweep_geometry,
     warp_with_geometry,
 )
+from aarmvs.model.aggregation import FastReweighting, ViewReweighting
 from aarmvs.model import network as network_module
 from aarmvs.model.config import NetworkConfig
-from aarmvs.model.layers import nchw_view, pixel_group_norm, pixel_view
+from aarmvs.model.layers import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.regularization import FusedRecurrence, RecurrentRegularization
 
@@ -69,6 +70,16 @@ def test_pixel_group_norm_equals_group_norm():
         got = pixel_group_norm(pixels, groups, weight, bias, 1e-5)
         torch.testing.assert_close(nchw_view(got, 8, 12), expected, atol=1e-5, rtol=1e-5)
         assert torch.equal(pixel_view(nchw_view(got, 8, 12)), got)
+
+
+def test_planar_group_norm_equals_group_norm():
+    generator = torch.Generator().manual_seed(3)
+    image = 3.0 + 2.0 * torch.randn(1, 8, 8, 12, generator=generator)
+    weight, bias = torch.randn(8, generator=generator), torch.randn(8, generator=generator)
+    for groups in (1, 2, 8):
+        expected = F.group_norm(image, groups, weight, bias, 1e-5)
+        got = planar_group_norm(image[0].reshape(8, -1), groups, weight, bias, 1e-5)
+        torch.testing.assert_close(got.view(1, 8, 8, 12), expected, atol=1e-5, rtol=1e-5)
 
 
 def test_fused_recurrence_equals_the_module_over_several_steps():
@@ -165,3 +176,20 @@ def test_per_view_features_equal_stacked_features():
         torch.testing.assert_close(per_view["confidence"], stacked["confidence"], atol=1e-5, rtol=1e-5)
     with pytest.raises(AarmvsError, match="projections"):
         model.infer_from_view_features(list(features[0]), projections[:, :2], depth_values)
+
+
+def test_fast_reweighting_equals_the_module():
+    torch.manual_seed(7)
+    module = ViewReweighting().eval()
+    # Non-trivial GroupNorm affines, so that every parameter matters.
+    for parameter in module.parameters():
+        parameter.data.add_(0.1 * torch.randn_like(parameter))
+    cost = torch.rand(1, 32, HEIGHT, WIDTH)
+    pixels = cost[0].permute(1, 2, 0).reshape(-1, 32).contiguous()
+    with torch.no_grad():
+        expected = module(cost)[0, 0].reshape(-1, 1)
+        got = FastReweighting(module, torch.float32, torch.device("cpu")).weights(pixels, HEIGHT, WIDTH)
+        low = FastReweighting(module, torch.bfloat16, torch.device("cpu")).weights(pixels.bfloat16(), HEIGHT, WIDTH)
+    assert got.shape == (HEIGHT * WIDTH, 1) and got.dtype == torch.float32
+    torch.testing.assert_close(got, expected, atol=2e-6, rtol=1e-5)
+    assert low.dtype == torch.float32 and float((low - expected).abs().max()) < 2e-2

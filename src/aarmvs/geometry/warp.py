@@ -210,21 +210,22 @@ def bilinear_taps(
     corner = torch.minimum(xy.floor(), limits - 1.0)
     fraction = xy - corner  # (B, 2, P): (x, y) weights of the far corners
     near = 1.0 - fraction
-    # grid_sample's weights: nw = (1-wy)(1-wx), ne = (1-wy)wx, sw = wy(1-wx), se = wy wx.
-    row_weights = torch.stack([near[:, 1], fraction[:, 1]], dim=-1)  # (B, P, 2)
-    col_weights = torch.stack([near[:, 0], fraction[:, 0]], dim=-1)
     padded_width = width + 2
     rows = corner.to(torch.long).add_(1)  # padded coordinates, 0 .. W+1 (x) and 0 .. H+1 (y)
     start = rows[:, 1] * padded_width + rows[:, 0]
     views = torch.arange(first_view, first_view + batch, device=start.device)
     start += views.view(-1, 1) * ((height + 2) * padded_width)
-    offsets = torch.tensor([0, 1, padded_width, padded_width + 1], device=start.device)
     if out is None:
-        weight = (row_weights.unsqueeze(-1) * col_weights.unsqueeze(-2)).view(batch, -1, _CORNERS)
-        return start.unsqueeze(-1) + offsets, weight
-    index, weight = out  # index may be int32 (embedding_bag accepts it; half the memory)
-    torch.mul(row_weights.unsqueeze(-1), col_weights.unsqueeze(-2), out=weight.unflatten(-1, (2, 2)))
-    torch.add(start.unsqueeze(-1), offsets, out=index)
+        index = torch.empty(batch, height * width, _CORNERS, dtype=torch.long, device=start.device)
+        weight = torch.empty(batch, height * width, _CORNERS, dtype=xy.dtype, device=xy.device)
+    else:
+        index, weight = out  # index may be int32 (embedding_bag accepts it; half the memory)
+    # grid_sample's weights nw = (1-wy)(1-wx), ne = (1-wy)wx, sw = wy(1-wx), se = wy wx, one corner
+    # column at a time: broadcasting (B,P,2,1) x (B,P,1,2) into the interleaved columns was 6x slower.
+    corners = ((near, near, 0), (near, fraction, 1), (fraction, near, padded_width), (fraction, fraction, padded_width + 1))
+    for column, (along_y, along_x, offset) in enumerate(corners):
+        torch.mul(along_y[:, 1], along_x[:, 0], out=weight[..., column])
+        torch.add(start, offset, out=index[..., column])
     return index, weight
 
 

@@ -10,7 +10,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from aarmvs.model.layers import conv_gn_relu, group_norm, nchw_view, pixel_group_norm, pixel_view
+from aarmvs.model.layers import conv_gn_relu, group_norm, nchw_view, planar_group_norm
 
 
 class ResidualBlock(nn.Module):
@@ -65,9 +65,10 @@ class FastReweighting:
     """Inference-only :class:`ViewReweighting` on one pixel-major cost map ``(H*W, 32)``.
 
     The 3x3 convolution runs channels-last on the map as it lies in memory, in ``dtype`` (float32 or
-    bfloat16). Everything after it (three GroupNorms and three 1x1 convolutions of 4 channels, as
-    matrix products on the ``(H*W, 4)`` pixel rows, and the sigmoid) runs in float32: those maps are
-    small, bfloat16 element-wise kernels are slower than float32 ones on the CPU, and the weights
+    bfloat16). Its 4-channel output is then made planar ``(4, H*W)``, and everything after it (three
+    GroupNorms, three 1x1 convolutions as ``(4, 4) @ (4, H*W)`` products, the sigmoid) runs along
+    whole planes, in float32: pixel rows of 4 values do not vectorise (the planar tail is about 2x
+    faster), bfloat16 element-wise kernels are slower than float32 ones on the CPU, and the weights
     scale every view's cost. Parameters are converted once.
     """
 
@@ -79,14 +80,15 @@ class FastReweighting:
         self.conv_weight = as_type(first[0].weight, dtype).contiguous(memory_format=torch.channels_last)
         self.conv_bias = as_type(first[0].bias, dtype)
         self.norms = [(n.num_groups, as_type(n.weight), as_type(n.bias), n.eps) for n in (first[1], inner[1], second_norm)]
-        self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias)) for c in (inner[0], second, last)]
+        self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias).unsqueeze(1)) for c in (inner[0], second, last)]
         self.precise = precise
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""
-        hidden = pixel_view(F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1))
-        hidden = hidden.to(self.precise)
-        hidden = pixel_group_norm(hidden, *self.norms[0]).relu_()
-        stem = pixel_group_norm(F.linear(hidden, *self.linears[0]), *self.norms[1]).relu_()
-        stem = pixel_group_norm(F.linear(stem, *self.linears[1]), *self.norms[2])
-        return F.linear(stem.add_(hidden).relu_(), *self.linears[2]).sigmoid_()
+        conv = F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1)
+        hidden = conv[0].to(self.precise).contiguous().view(conv.shape[1], -1)  # planar (4, H*W)
+        (first, first_bias), (second, second_bias), (last, last_bias) = self.linears
+        hidden = planar_group_norm(hidden, *self.norms[0]).relu_()
+        stem = planar_group_norm(torch.addmm(first_bias, first, hidden), *self.norms[1]).relu_()
+        stem = planar_group_norm(torch.addmm(second_bias, second, stem), *self.norms[2])
+        return torch.addmm(last_bias, last, stem.add_(hidden).relu_()).sigmoid_().view(-1, 1)

@@ -52,3 +52,21 @@ def pixel_group_norm(pixels: torch.Tensor, groups: int, weight: torch.Tensor, bi
     if out is None:
         return torch.addcmul(shift, pixels, scale)
     return torch.addcmul(shift, pixels, scale, out=out)
+
+
+def planar_group_norm(planes: torch.Tensor, groups: int, weight: torch.Tensor, bias: torch.Tensor, eps: float) -> torch.Tensor:
+    """GroupNorm of one planar image ``(C, H*W)`` (contiguous; channel ``c`` in group ``c // (C / groups)``).
+
+    For maps with few channels (the reweighting net's 4): every pass runs along whole contiguous
+    planes, where pixel-major rows of 4 values would not vectorise. Two-pass statistics (mean, then
+    the mean square deviation as a dot product); ``var_mean`` was 10x slower on the CPU here.
+    """
+    channels = planes.shape[0]
+    grouped = planes.view(groups, -1)
+    mean = grouped.mean(dim=1, keepdim=True)
+    deviation = grouped - mean
+    variance = torch.linalg.vecdot(deviation, deviation) / grouped.shape[1]
+    per_group = channels // groups
+    scale = (variance + eps).rsqrt().repeat_interleave(per_group) * weight
+    shift = bias - mean[:, 0].repeat_interleave(per_group) * scale
+    return torch.addcmul(shift.view(channels, 1), planes, scale.view(channels, 1))
