@@ -60,26 +60,20 @@ def test_gather_warp_equals_grid_sample(turn):
         torch.testing.assert_close(warped, expected, atol=2e-5, rtol=1e-5)
 
 
-def test_pixel_group_norm_equals_group_norm():
+@pytest.mark.parametrize("layout", ["pixel", "planar"])
+def test_fast_group_norms_equal_group_norm(layout):
     generator = torch.Generator().manual_seed(2)
     image = 3.0 + 2.0 * torch.randn(1, 16, 8, 12, generator=generator)
     weight, bias = torch.randn(16, generator=generator), torch.randn(16, generator=generator)
     for groups in (1, 2, 16):
         expected = F.group_norm(image, groups, weight, bias, 1e-5)
-        pixels = image[0].permute(1, 2, 0).reshape(-1, 16)
-        got = pixel_group_norm(pixels, groups, weight, bias, 1e-5)
-        torch.testing.assert_close(nchw_view(got, 8, 12), expected, atol=1e-5, rtol=1e-5)
-        assert torch.equal(pixel_view(nchw_view(got, 8, 12)), got)
-
-
-def test_planar_group_norm_equals_group_norm():
-    generator = torch.Generator().manual_seed(3)
-    image = 3.0 + 2.0 * torch.randn(1, 8, 8, 12, generator=generator)
-    weight, bias = torch.randn(8, generator=generator), torch.randn(8, generator=generator)
-    for groups in (1, 2, 8):
-        expected = F.group_norm(image, groups, weight, bias, 1e-5)
-        got = planar_group_norm(image[0].reshape(8, -1), groups, weight, bias, 1e-5)
-        torch.testing.assert_close(got.view(1, 8, 8, 12), expected, atol=1e-5, rtol=1e-5)
+        if layout == "pixel":
+            got = pixel_group_norm(image[0].permute(1, 2, 0).reshape(-1, 16), groups, weight, bias, 1e-5)
+            assert torch.equal(pixel_view(nchw_view(got, 8, 12)), got)
+            got = nchw_view(got, 8, 12)
+        else:
+            got = planar_group_norm(image[0].reshape(16, -1), groups, weight, bias, 1e-5).view(1, 16, 8, 12)
+        torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
 
 
 def test_fused_recurrence_equals_the_module_over_several_steps():
