@@ -74,7 +74,7 @@ def test_small_reference(network):
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
 def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
     # Issue 7's bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.8% and
-    # is benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.25% / 99.78% of
+    # is benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
     # pixels, confidence within 0.010 on them; a bf16 score convolution gave 96.8% and 0.034.
     reference = load_reference("scan24_tiny")
     images = torch.from_numpy(reference[f"imgs_{view}"])[None]
