@@ -20,7 +20,7 @@ import torch
 
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.pfm import read_pfm, write_pfm
-from aarmvs.pipeline.fusion import FusionOptions, fuse_scene
+from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene
 
 SPHERE_CENTRE = np.array([0.0, 0.0, 0.0])
 SPHERE_RADIUS = 120.0

@@ -7,7 +7,7 @@ size), projects the fused points into every view at the network resolution and r
 on average, the share of the object mask pixels (``../shared/data/dtu_scan24/mask/%03d.png``) they
 cover. The target is a mean coverage >= 80%. Prints one JSON object and writes it to OUT/bench.json.
 Too slow for CI on two CPU cores (see docs/pipeline.md for the recorded time); the demo and
-tests/test_pipeline_demo.py run a smaller version.
+tests/pipeline/run/test_demo.py run a smaller version.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ import torch
 
 from aarmvs.cli._common import parse_id_list, parse_size
 from aarmvs.cli.demo import default_data_dir, demo_options, dtu_mask_coverage, resolve_weights
-from aarmvs.pipeline.presets import with_overrides
-from aarmvs.pipeline.reconstruct import reconstruct
+from aarmvs.pipeline.run.presets import with_overrides
+from aarmvs.pipeline.run.reconstruct import reconstruct
 
 
 def main() -> None:

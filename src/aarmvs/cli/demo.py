@@ -58,8 +58,8 @@ def resolve_weights(spec: str) -> str:
 
 def demo_options(weights: str, max_size: tuple[int, int], device: str, quiet: bool, ref_views=None):
     """The fast preset at a small input size."""
-    from aarmvs.pipeline.presets import preset_depth_options, preset_fusion_options, with_overrides
-    from aarmvs.pipeline.reconstruct import ReconstructOptions
+    from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
+    from aarmvs.pipeline.run.reconstruct import ReconstructOptions
 
     depth = with_overrides(preset_depth_options("fast"), dict(weights=weights, max_size=max_size, device=device,
                                                               ref_views=ref_views))
@@ -68,7 +68,7 @@ def demo_options(weights: str, max_size: tuple[int, int], device: str, quiet: bo
 
 def synthetic_demo(output: Path, weights: str, args: argparse.Namespace):
     """Generates (once) and reconstructs the synthetic scene; returns its summary."""
-    from aarmvs.pipeline.reconstruct import reconstruct
+    from aarmvs.pipeline.run.reconstruct import reconstruct
     from aarmvs.synthetic.scene import generate_scene
 
     scene = output / "synthetic_scene"
@@ -81,7 +81,7 @@ def synthetic_demo(output: Path, weights: str, args: argparse.Namespace):
 
 def dtu_demo(output: Path, weights: str, args: argparse.Namespace):
     """Reconstructs eight views of DTU scan 24; returns the summary and the mask coverage per view."""
-    from aarmvs.pipeline.reconstruct import reconstruct
+    from aarmvs.pipeline.run.reconstruct import reconstruct
 
     options = demo_options(weights, DTU_INPUT, args.device, args.quiet, ref_views=DTU_VIEWS)
     summary = reconstruct(args.data / "dtu_scan24_mvsnet", output / "dtu_scan24", options)
@@ -95,8 +95,8 @@ def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> 
     from aarmvs.io.cams import read_cam
     from aarmvs.io.images import read_image
     from aarmvs.io.ply import read_ply
-    from aarmvs.pipeline.prepare import plan_geometry, preview_image
-    from aarmvs.pipeline.reconstruct import mask_coverage
+    from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
+    from aarmvs.pipeline.run.reconstruct import mask_coverage
 
     if not mask_dir.is_dir():
         return None

@@ -16,7 +16,7 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
     from dataclasses import fields
     from types import SimpleNamespace
 
-    from aarmvs.pipeline.predict import DepthOptions
+    from aarmvs.pipeline.depth.predict import DepthOptions
 
     group = parser.add_argument_group("depth maps")
     defaults = options if options is not None else SimpleNamespace(**{f.name: None for f in fields(DepthOptions)})
@@ -59,7 +59,7 @@ def depth_overrides(args: argparse.Namespace) -> dict:
 
 
 def register(subparsers) -> None:
-    from aarmvs.pipeline.predict import DepthOptions
+    from aarmvs.pipeline.depth.predict import DepthOptions
 
     parser = add_command(
         subparsers, "depth", "depth and confidence maps (PFM + PNG previews) of a scene's reference views",
@@ -73,7 +73,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aarmvs.pipeline.predict import DepthOptions, run_depth
+    from aarmvs.pipeline.depth.predict import DepthOptions, run_depth
 
     options = DepthOptions(**depth_overrides(args))
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)

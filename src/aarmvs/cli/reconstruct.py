@@ -18,8 +18,8 @@ FUSION_FLAGS = {
 
 def register(subparsers) -> None:
     from aarmvs.cli.depth import add_depth_arguments
-    from aarmvs.pipeline import presets
-    from aarmvs.pipeline.presets import PRESETS, TANKS_SIZES
+    from aarmvs.pipeline.run import presets
+    from aarmvs.pipeline.run.presets import PRESETS, TANKS_SIZES
 
     parser = add_command(
         subparsers, "reconstruct", "depth maps, filtering and fusion of a scene (or of a folder of photos)",
@@ -55,8 +55,8 @@ def register(subparsers) -> None:
 def options_from_args(args: argparse.Namespace):
     """The effective ReconstructOptions: the preset, then every flag that was given."""
     from aarmvs.cli.depth import depth_overrides
-    from aarmvs.pipeline.presets import preset_depth_options, preset_fusion_options, with_overrides
-    from aarmvs.pipeline.reconstruct import EvaluationOptions, ReconstructOptions
+    from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
+    from aarmvs.pipeline.run.reconstruct import EvaluationOptions, ReconstructOptions
 
     depth = with_overrides(preset_depth_options(args.preset, args.tanks_size), depth_overrides(args))
     fusion = with_overrides(preset_fusion_options(args.preset),
@@ -68,7 +68,7 @@ def options_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from aarmvs.pipeline.reconstruct import reconstruct
+    from aarmvs.pipeline.run.reconstruct import reconstruct
 
     summary = reconstruct(args.scene, args.output, options_from_args(args))
     if summary is not None:

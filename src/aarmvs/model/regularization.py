@@ -11,7 +11,7 @@ one hypothesis to the next. With ``v_j`` the outputs (``h``) of cell ``j``:
     score = conv_0(h4)                        full,   8 -> 1
 
 The concatenation puts the upsampled map first and the skip second; that order (and using the cells'
-``h`` as skips) reproduces the authors' reference outputs (``tests/test_model_reference.py``).
+``h`` as skips) reproduces the authors' reference outputs (``tests/model/test_reference.py``).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Layout adapters turn a folder into a list of :class:`Sample`; :class:`TrainingSe
 sample at the network resolution:
 
 - images are resized (bicubic with antialiasing, as PIL's default resize in the authors' loader) and
-  standardised per channel (``aarmvs.pipeline.prepare.standardize_image``);
+  standardised per channel (``aarmvs.pipeline.depth.prepare.standardize_image``);
 - cameras follow the resize (``"mvsnet"`` convention by default, as the released weights expect);
 - the depth map is resampled by nearest neighbour when its size differs from the network's;
 - the mask is ``depth_min <= depth <= depth_max`` (and the mask file, when the layout has one);
@@ -145,7 +145,7 @@ def sweep_values(depth_min: float, depth_max: float, num_depth: int, inverse_dep
 def load_network_image(path: Path, size: tuple[int, int]) -> torch.Tensor:
     """``(3, H, W)`` float32: the RGB image resized to ``size`` (bicubic, antialiased), standardised."""
     from aarmvs.io.images import read_image
-    from aarmvs.pipeline.prepare import standardize_image
+    from aarmvs.pipeline.depth.prepare import standardize_image
 
     pixels = torch.from_numpy(np.asarray(read_image(path), dtype=np.float32)).permute(2, 0, 1)
     if (pixels.shape[2], pixels.shape[1]) != size:

@@ -1,0 +1,412 @@
+"""Depth and confidence maps for the reference views of a scene (the ``aarmvs depth`` command).
+
+For each reference view: the reference and its first ``N-1`` source views of pair.txt are prepared
+(:mod:`aarmvs.pipeline.depth.prepare`), their features are extracted once per image and kept in a
+memory-bounded cache, and the network sweeps the hypotheses. Written under the output folder, every
+file atomically, with the cameras and images at the network's input resolution::
+
+    depth/%08d.pfm  confidence/%08d.pfm  depth_png/%08d.png  confidence_png/%08d.png
+    cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
+
+so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
+evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal, Sequence
+
+import numpy as np
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import ResizeConvention
+from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.progress import log, progress_bar
+
+DType = Literal["fp32", "bf16"]
+SETTINGS_FILE = "settings.json"
+
+
+@dataclass
+class DepthOptions:
+    """Everything that decides the depth maps (saved in ``settings.json``).
+
+    Attributes:
+        weights: ``"dtu"``, ``"blended"`` or a checkpoint path (see ``aarmvs.model.weights``).
+        num_views: views per reference (the reference and its first ``num_views - 1`` sources).
+        num_depths: hypotheses ``D``.
+        interval_scale: multiplies the cam file's depth interval (linear sweep).
+        inverse_depth: sample uniformly in inverse depth between depth_min and depth_max instead.
+        max_size: ``(width, height)`` the input is fitted into.
+        fit: ``"crop"`` to a multiple of 8 or ``"pad"`` to ``max_size`` (see ``PrepareOptions``).
+        resize_convention: ``"mvsnet"`` (the authors; default) or ``"exact"`` intrinsics on resize.
+        ref_views: the reference views to compute; ``None`` means every view of pair.txt.
+        dtype: ``"fp32"``, or ``"bf16"`` autocast.
+        device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
+        feature_cache_mb: memory for cached per-image features (0 disables the cache).
+        colormap: matplotlib colormap of the depth previews.
+    """
+
+    weights: str = "dtu"
+    num_views: int = 5
+    num_depths: int = 192
+    interval_scale: float = 1.06
+    inverse_depth: bool = False
+    max_size: tuple[int, int] = (800, 600)
+    fit: FitMode = "crop"
+    resize_convention: ResizeConvention = "mvsnet"
+    ref_views: list[int] | None = None
+    dtype: DType = "fp32"
+    device: str = "auto"
+    feature_cache_mb: int = 2048
+    colormap: str = "viridis"
+
+    def validate(self) -> None:
+        """Raises :class:`AarmvsError` for impossible settings."""
+        if self.num_views < 2:
+            raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
+        if self.num_depths < 2:
+            raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
+        if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
+            raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
+        if self.dtype not in ("fp32", "bf16"):
+            raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        if self.feature_cache_mb < 0:
+            raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
+        self.prepare_options().validate()
+
+    def prepare_options(self) -> PrepareOptions:
+        """The image preparation part."""
+        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
+
+    def fingerprint(self) -> dict:
+        """The settings a finished depth map depends on (device and caching do not change results)."""
+        values = asdict(self)
+        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
+            values.pop(key)
+        values["max_size"] = list(self.max_size)
+        return values
+
+
+# Output layout ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DepthOutputs:
+    """Paths of the files the depth stage writes under ``root``."""
+
+    root: Path
+
+    def depth(self, view_id: int) -> Path:
+        return self.root / "depth" / f"{view_id:08d}.pfm"
+
+    def confidence(self, view_id: int) -> Path:
+        return self.root / "confidence" / f"{view_id:08d}.pfm"
+
+    def depth_png(self, view_id: int) -> Path:
+        return self.root / "depth_png" / f"{view_id:08d}.png"
+
+    def confidence_png(self, view_id: int) -> Path:
+        return self.root / "confidence_png" / f"{view_id:08d}.png"
+
+    def cam(self, view_id: int) -> Path:
+        return self.root / "cams" / f"{view_id:08d}_cam.txt"
+
+    def image(self, view_id: int) -> Path:
+        return self.root / "images" / f"{view_id:08d}.png"
+
+    @property
+    def pairs(self) -> Path:
+        return self.root / "pair.txt"
+
+    @property
+    def settings(self) -> Path:
+        return self.root / SETTINGS_FILE
+
+    def is_finished(self, view_id: int) -> bool:
+        """Both PFMs exist (they are written last, so the other files exist too)."""
+        return self.depth(view_id).is_file() and self.confidence(view_id).is_file()
+
+
+def load_settings(path: Path) -> dict | None:
+    """The saved settings, or None when absent or unreadable (then nothing is resumed)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def save_settings(path: Path, settings: dict) -> None:
+    """Writes settings as indented JSON, atomically."""
+    atomic_write_text(path, json.dumps(settings, indent=2, sort_keys=True) + "\n")
+
+
+def can_resume(outputs: DepthOutputs, options: DepthOptions) -> bool:
+    """True when the saved depth settings equal the current ones (finished views may be kept)."""
+    saved = load_settings(outputs.settings)
+    return saved is not None and saved.get("depth") == options.fingerprint()
+
+
+# View sets -------------------------------------------------------------------------------------------
+def reference_views(scene, options: DepthOptions) -> list[int]:
+    """The reference views to compute, checked against the scene."""
+    if options.ref_views is None:
+        ids = [view_id for view_id in scene.pairs if view_id in scene.views] or list(scene.view_ids)
+    else:
+        ids = list(options.ref_views)
+    missing = [view_id for view_id in ids if view_id not in scene.views]
+    if missing:
+        raise AarmvsError(f"{scene.root}: reference view(s) {missing} are not in the scene (it has {len(scene.views)} views)")
+    if len(scene.views) < 2:
+        raise AarmvsError(f"{scene.root}: multi-view stereo needs at least two views, the scene has {len(scene.views)}")
+    return ids
+
+
+def view_set(scene, ref_id: int, num_views: int) -> list[int]:
+    """The reference followed by its first ``num_views - 1`` source views, checked."""
+    sources = scene.sources(ref_id, num_views - 1)
+    if not sources:
+        raise AarmvsError(f"{scene.root}: view {ref_id} has no source views in pair.txt; each reference needs at least one")
+    missing = [view_id for view_id in sources if view_id not in scene.views]
+    if missing:
+        raise AarmvsError(
+            f"{scene.root}: pair.txt names source view(s) {missing} for view {ref_id}, but they have no image "
+            "or cam file; fix pair.txt or add the views"
+        )
+    return [ref_id, *sources]
+
+
+# Features ---------------------------------------------------------------------------------------------
+class FeatureCache:
+    """Per-image features, least recently used first out, within a memory budget in bytes."""
+
+    def __init__(self, budget_bytes: int) -> None:
+        self.budget_bytes = budget_bytes
+        self._items: OrderedDict[int, torch.Tensor] = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, view_id: int) -> torch.Tensor | None:
+        features = self._items.get(view_id)
+        if features is None:
+            self.misses += 1
+            return None
+        self.hits += 1
+        self._items.move_to_end(view_id)
+        return features
+
+    def put(self, view_id: int, features: torch.Tensor) -> None:
+        size = features.numel() * features.element_size()
+        if size > self.budget_bytes:
+            return
+        if view_id in self._items:
+            replaced = self._items.pop(view_id)
+            self._bytes -= replaced.numel() * replaced.element_size()
+        while self._items and self._bytes + size > self.budget_bytes:
+            _, oldest = self._items.popitem(last=False)
+            self._bytes -= oldest.numel() * oldest.element_size()
+        self._items[view_id] = features
+        self._bytes += size
+
+
+class DepthPredictor:
+    """The network with its feature cache: depth and confidence for one view set at a time."""
+
+    def __init__(self, model: torch.nn.Module, device: torch.device, dtype: DType = "fp32",
+                 feature_cache_mb: int = 2048) -> None:
+        self.model = model.to(device).eval()
+        self.device = device
+        self.dtype = dtype
+        self.cache = FeatureCache(feature_cache_mb * 2**20)
+
+    def _autocast(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.dtype == "bf16")
+
+    def _features(self, view: PreparedView) -> torch.Tensor:
+        cached = self.cache.get(view.view_id)
+        if cached is not None:
+            return cached
+        image = view.image.to(self.device)[None, None]
+        with self._autocast():
+            features = self.model.extract_features(image)[0, 0]
+        self.cache.put(view.view_id, features)
+        return features
+
+    @torch.inference_mode()
+    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+        features = torch.stack([self._features(view) for view in views])[None]
+        projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
+        hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
+        with self._autocast():
+            result = self.model.infer_from_features(
+                features, projections[None].to(self.device), hypotheses.to(self.device)
+            )
+        depth = result["depth"][0].float().cpu().numpy()
+        confidence = result["confidence"][0].float().cpu().numpy()
+        return depth, confidence
+
+
+# Writing ------------------------------------------------------------------------------------------------
+def colorize(values: np.ndarray, low: float, high: float, colormap: str) -> np.ndarray:
+    """``(H, W)`` values to RGB uint8 through a matplotlib colormap over ``[low, high]``; non-finite black."""
+    import matplotlib
+
+    finite = np.isfinite(values)
+    scaled = np.clip((np.where(finite, values, low) - low) / max(high - low, 1e-12), 0.0, 1.0)
+    rgb = (matplotlib.colormaps[colormap](scaled)[..., :3] * 255).round().astype(np.uint8)
+    rgb[~finite] = 0
+    return rgb
+
+
+def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndarray, confidence: np.ndarray,
+                       depth_values: np.ndarray, colormap: str) -> None:
+    """Writes one reference view's files, atomically, the two PFMs last."""
+    from aarmvs.io.cams import write_cam
+    from aarmvs.io.images import write_image
+    from aarmvs.io.pfm import write_pfm
+
+    view_id = view.view_id
+    with atomic_path(outputs.image(view_id)) as path:
+        write_image(path, view.colors)
+    with atomic_path(outputs.cam(view_id)) as path:
+        interval = float(depth_values[1] - depth_values[0])
+        write_cam(path, view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
+                  num_depth=len(depth_values), depth_max=float(depth_values[-1]))
+    with atomic_path(outputs.depth_png(view_id)) as path:
+        write_image(path, colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
+    with atomic_path(outputs.confidence_png(view_id)) as path:
+        write_image(path, colorize(confidence, 0.0, 1.0, "magma"))
+    with atomic_path(outputs.confidence(view_id)) as path:
+        write_pfm(path, confidence.astype(np.float32))
+    with atomic_path(outputs.depth(view_id)) as path:
+        write_pfm(path, depth.astype(np.float32))
+
+
+def write_pairs_for(outputs: DepthOutputs, scene) -> None:
+    """Copies the scene's pair list beside the depth maps (so the output is a scene of its own)."""
+    from aarmvs.io.pairs import write_pairs
+
+    with atomic_path(outputs.pairs) as path:
+        write_pairs(path, scene.pairs)
+
+
+# The stage ------------------------------------------------------------------------------------------------
+@dataclass
+class ViewResult:
+    """What happened to one reference view."""
+
+    view_id: int
+    seconds: float
+    skipped: bool
+    depth_path: Path
+
+
+@dataclass
+class DepthRun:
+    """The views computed (or kept) by :func:`predict_depths`."""
+
+    results: list[ViewResult] = field(default_factory=list)
+
+    @property
+    def computed(self) -> int:
+        return sum(not result.skipped for result in self.results)
+
+    @property
+    def skipped(self) -> int:
+        return sum(result.skipped for result in self.results)
+
+
+def check_view_set_sizes(scene, view_ids: Sequence[int]) -> None:
+    """Raises :class:`AarmvsError` when the views of one set have images of different sizes."""
+    sizes = {view_id: (scene.views[view_id].camera.width, scene.views[view_id].camera.height) for view_id in view_ids}
+    if len(set(sizes.values())) > 1:
+        listing = ", ".join(f"view {view_id}: {w}x{h}" for view_id, (w, h) in sizes.items())
+        raise AarmvsError(
+            f"{scene.root}: the views of reference {view_ids[0]} have images of different sizes ({listing}); "
+            "resize them to one size"
+        )
+
+
+def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor: DepthPredictor | None = None,
+                   view_ids: Sequence[int] | None = None, resume: bool = True, show_progress: bool = True) -> DepthRun:
+    """Computes and writes the depth maps of ``view_ids`` (default: the options' reference views).
+
+    ``resume`` keeps views whose PFMs exist; the caller decides it (settings unchanged and no
+    ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
+    """
+    options.validate()
+    outputs = DepthOutputs(Path(out_dir))
+    ids = list(view_ids) if view_ids is not None else reference_views(scene, options)
+    todo = [view_id for view_id in ids if not (resume and outputs.is_finished(view_id))]
+    run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in ids if v not in todo])
+    if not todo:
+        return run
+    sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in todo}
+    hypotheses = {ref_id: depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale,
+                                           options.inverse_depth) for ref_id in todo}
+    for ids_of_set in sets.values():
+        check_view_set_sizes(scene, ids_of_set)
+    if predictor is None:
+        predictor = build_predictor(options)
+    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+        for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
+            start = time.perf_counter()
+            loader.prefetch(sets[ref_id])
+            if position + 1 < len(todo):
+                loader.prefetch(sets[todo[position + 1]])  # prepared in the background meanwhile
+            views = [loader.get(view_id) for view_id in sets[ref_id]]
+            depth, confidence = predictor.predict(views, hypotheses[ref_id])
+            write_view_outputs(outputs, views[0], depth, confidence, hypotheses[ref_id], options.colormap)
+            run.results.append(ViewResult(ref_id, time.perf_counter() - start, False, outputs.depth(ref_id)))
+    return run
+
+
+def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
+    """Loads the weights onto the device."""
+    from aarmvs.model.weights import load_network
+    from aarmvs.distributed import resolve_device
+
+    device = device or resolve_device(options.device)
+    model = load_network(options.weights, device=str(device))
+    return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
+
+
+def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
+              show_progress: bool = True) -> DepthRun:
+    """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings."""
+    from aarmvs.io.scene import read_scene
+
+    options.validate()
+    scene = read_scene(scene_root)
+    outputs = DepthOutputs(Path(out_dir))
+    ids = reference_views(scene, options)
+    refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
+    return predict_depths(scene, out_dir, options, view_ids=ids, resume=not overwrite, show_progress=show_progress)
+
+
+def refresh_output(outputs: DepthOutputs, scene, options: DepthOptions, settings: dict,
+                   show_progress: bool = True) -> None:
+    """Before computing: drops depth maps of other settings, saves ``settings`` and the pair list."""
+    if not can_resume(outputs, options):
+        discard_stale_depths(outputs, show_progress)
+    save_settings(outputs.settings, settings)
+    write_pairs_for(outputs, scene)
+
+
+def discard_stale_depths(outputs: DepthOutputs, show_progress: bool = True) -> None:
+    """Removes depth maps made with other settings, so that no later run mistakes them for finished."""
+    stale = sorted((outputs.root / "depth").glob("*.pfm")) + sorted((outputs.root / "confidence").glob("*.pfm"))
+    if stale:
+        log(f"{outputs.root}: settings changed, recomputing {len(stale) // 2} depth map(s)", show_progress)
+    for path in stale:
+        path.unlink()

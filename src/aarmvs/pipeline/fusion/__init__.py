@@ -1,0 +1,1 @@
+"""Fusion stage: photometric and geometric filtering of the depth maps, normals, fusion into one point cloud."""

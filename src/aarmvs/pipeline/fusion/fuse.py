@@ -1,0 +1,322 @@
+"""Filtering and fusion of a scene's depth maps into one coloured point cloud with normals.
+
+For every reference view (in the order of ``depths``): the photometric mask (confidence), the dynamic
+geometric mask against its first ``max_sources`` pair.txt sources that have depth maps (see
+:mod:`aarmvs.pipeline.fusion.filtering`), the fused (averaged) depth of the kept pixels, their world points,
+colours from the reference image at the depth-map resolution, and normals from the fused depth map
+(:mod:`aarmvs.pipeline.fusion.normals`, oriented towards the reference camera). Each depth map is prepared once
+per scene; everything stays on the depth maps' device; one reference's sources go through one batched
+call. The caller writes the PLY (:meth:`FusionResult.write_ply`) and the per-view mask PNGs.
+
+Each kept pixel gives one point, on its own pixel ray at the fused depth (as the authors' mean
+average fusion); points of different views are not merged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.fusion.filtering import (
+    FilterOptions,
+    SourceStack,
+    check_depth_matches_camera,
+    consistency_for_sources,
+    depth_samples,
+    photometric_mask,
+    pixel_coordinates,
+    stack_sources,
+    valid_depth_mask,
+)
+from aarmvs.pipeline.fusion.normals import DEFAULT_MAX_TILT_DEGREES, depth_normals
+
+
+@dataclass
+class FusionOptions(FilterOptions):
+    """The filter options plus those of point generation."""
+
+    normal_max_tilt: float = DEFAULT_MAX_TILT_DEGREES
+    """Degrees: neighbour depth steps steeper than a surface this far from facing the camera are
+    discontinuities, not used for normals."""
+
+    def validate(self) -> None:
+        """Raises :class:`AarmvsError` naming the first bad option."""
+        super().validate()
+        tilt = self.normal_max_tilt
+        if not (isinstance(tilt, numbers.Real) and 0 < tilt < 90):
+            raise AarmvsError(f"normal max tilt must be between 0 and 90 degrees, got {tilt!r}")
+
+
+@dataclass(frozen=True)
+class ViewMasks:
+    """Per-view bool masks ``(H, W)`` at the depth-map resolution."""
+
+    photometric: np.ndarray
+    geometric: np.ndarray
+    final: np.ndarray
+
+
+@dataclass(frozen=True)
+class ViewStats:
+    """Pixel counts of one reference view's filtering."""
+
+    view_id: int
+    sources: tuple[int, ...]
+    pixels: int
+    valid_depth: int
+    photometric: int
+    geometric: int
+    final: int
+
+    def as_dict(self) -> dict:
+        """JSON-ready."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """The fused cloud (``N`` points) and what filtering did per view."""
+
+    points: np.ndarray
+    """(N, 3) float32 world points."""
+    colors: np.ndarray | None
+    """(N, 3) uint8 RGB from the reference images (None when no images were given)."""
+    normals: np.ndarray
+    """(N, 3) float32 unit world-frame normals, facing the view each point came from."""
+    point_views: np.ndarray
+    """(N,) int64: the reference view of each point."""
+    masks: dict[int, ViewMasks]
+    stats: dict[int, ViewStats]
+
+    def point_cloud(self):
+        """As an :class:`aarmvs.io.ply.PointCloud`."""
+        from aarmvs.io.ply import PointCloud
+
+        return PointCloud(self.points, self.colors, self.normals)
+
+    def write_ply(self, path: str | Path) -> None:
+        """Writes the cloud as one binary PLY (points, colours, normals)."""
+        from aarmvs.io.ply import write_ply
+
+        write_ply(path, self.points, colors=self.colors, normals=self.normals)
+
+
+def source_ids(
+    ref_id: int, pairs: Mapping[int, Sequence], available: Mapping[int, object], max_sources: int
+) -> list[int]:
+    """The first ``max_sources`` sources of ``ref_id`` in pair order that have depth maps.
+
+    ``pairs`` maps a view to source ids, or to ``(id, score)`` tuples as :func:`aarmvs.io.pairs.read_pairs`
+    gives. The reference itself is never its own source.
+    """
+    chosen: list[int] = []
+    for entry in pairs.get(ref_id, ()):
+        src = int(entry[0] if isinstance(entry, (tuple, list)) else entry)
+        if src != ref_id and src in available and src not in chosen:
+            chosen.append(src)
+        if len(chosen) == max_sources:
+            break
+    return chosen
+
+
+def _reference_colors(image: np.ndarray, view_id: int, depth_shape: tuple[int, int]) -> np.ndarray:
+    """The reference image as ``(H, W, 3)`` uint8, checked against the depth-map size."""
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=-1)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise AarmvsError(f"view {view_id}: image must be HxWx3, got shape {image.shape}")
+    if image.shape[:2] != depth_shape:
+        raise AarmvsError(
+            f"view {view_id}: image is {image.shape[1]}x{image.shape[0]} but the depth map is "
+            f"{depth_shape[1]}x{depth_shape[0]}; pass images at the depth-map resolution"
+        )
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise AarmvsError(f"view {view_id}: image must be uint8 or uint16, got {image.dtype}")
+    return image[..., :3]
+
+
+def _camera_points(depth: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """``(3, H, W)`` camera-frame points of a depth map (planes x, y, z)."""
+    inverse_K = torch.as_tensor(np.linalg.inv(camera.K), dtype=depth.dtype, device=depth.device)
+    pixels = pixel_coordinates(camera, depth)
+    rays = inverse_K[:, :2] @ pixels + inverse_K[:, 2:]  # (3, N), z = 1
+    return (rays * depth.reshape(1, -1)).view(3, camera.height, camera.width)
+
+
+def _to_world(camera_points: torch.Tensor, camera: Camera, translate: bool = True) -> torch.Tensor:
+    """``(3, N)`` camera-frame points (or, without ``translate``, directions) to world ``(N, 3)``."""
+    rotation = torch.as_tensor(camera.R.T, dtype=camera_points.dtype, device=camera_points.device)
+    world = (rotation @ camera_points).T
+    if translate:
+        world = world + torch.as_tensor(camera.center, dtype=camera_points.dtype, device=camera_points.device)
+    return world
+
+
+def _describe_views(view_ids: Sequence[int]) -> str:
+    """``0, 1, 2`` or, for many, ``0, 1, ..., 48 (49 views)``."""
+    if len(view_ids) <= 8:
+        return ", ".join(str(v) for v in view_ids)
+    return f"{', '.join(str(v) for v in view_ids[:3])}, ..., {view_ids[-1]} ({len(view_ids)} views)"
+
+
+@dataclass
+class _ViewPoints:
+    """The kept points of one view (world frame, on the CPU)."""
+
+    points: torch.Tensor
+    normals: torch.Tensor
+    colors: np.ndarray | None
+
+
+def fuse_scene(
+    depths: Mapping[int, torch.Tensor],
+    confidences: Mapping[int, torch.Tensor] | None,
+    cameras: Mapping[int, Camera],
+    images: Mapping[int, np.ndarray] | None,
+    pairs: Mapping[int, Sequence],
+    options: FilterOptions | None = None,
+    progress: bool = True,
+) -> FusionResult:
+    """Filters every depth map against its sources and fuses the survivors into one cloud.
+
+    ``depths`` / ``confidences``: per view ``(H, W)`` float tensors on one device (confidences None:
+    no photometric test). ``cameras``: per view at its depth map's resolution. ``images``: per view
+    ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
+    pair order. Raises :class:`AarmvsError` when no point survives.
+    """
+    options = options if options is not None else FusionOptions()
+    options.validate()
+    normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
+    view_ids = [int(v) for v in depths]
+    if not view_ids:
+        raise AarmvsError("no depth maps to fuse")
+    prepared = _prepare_depths(depths, confidences, cameras)
+    colors = None if images is None else _prepare_images(images, depths)
+
+    pieces: list[_ViewPoints] = []
+    piece_views: list[int] = []
+    masks: dict[int, ViewMasks] = {}
+    stats: dict[int, ViewStats] = {}
+    for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
+        sources = source_ids(ref_id, pairs, depths, options.max_sources)
+        stack = stack_sources([prepared[s] for s in sources], [cameras[s] for s in sources])
+        view_masks, view_stats, piece = _fuse_view(
+            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt
+        )
+        masks[ref_id], stats[ref_id] = view_masks, view_stats
+        if piece.points.shape[0]:
+            pieces.append(piece)
+            piece_views.append(ref_id)
+
+    if not pieces:
+        raise AarmvsError(
+            f"no points survived filtering for views {_describe_views(view_ids)}; lower --confidence "
+            f"(now {options.confidence_threshold:g}) or loosen the geometric check (levels, pixel/depth "
+            "factors), and check that the depth maps, cameras and pairs belong together"
+        )
+    return _assemble(pieces, piece_views, images is not None, masks, stats)
+
+
+def _prepare_images(images: Mapping[int, np.ndarray], depths: Mapping[int, torch.Tensor]) -> dict[int, np.ndarray]:
+    """Every view's image as ``(H, W, 3)`` uint8, checked against its depth map."""
+    prepared = {}
+    for view_id, depth in depths.items():
+        if view_id not in images:
+            raise AarmvsError(f"view {view_id}: no image")
+        prepared[view_id] = _reference_colors(images[view_id], view_id, tuple(depth.shape))
+    return prepared
+
+
+def _prepare_depths(
+    depths: Mapping[int, torch.Tensor],
+    confidences: Mapping[int, torch.Tensor] | None,
+    cameras: Mapping[int, Camera],
+) -> dict[int, torch.Tensor]:
+    """Checks every view's inputs once and prepares its depth map for sampling."""
+    device = next(iter(depths.values())).device
+    prepared: dict[int, torch.Tensor] = {}
+    for view_id, depth in depths.items():
+        if view_id not in cameras:
+            raise AarmvsError(f"view {view_id}: no camera")
+        if depth.device != device:
+            raise AarmvsError(f"view {view_id}: depth map is on {depth.device}, the others on {device}")
+        check_depth_matches_camera(depth, cameras[view_id], f"view {view_id}")
+        if confidences is not None:
+            if view_id not in confidences:
+                raise AarmvsError(f"view {view_id}: no confidence map")
+            if confidences[view_id].shape != depth.shape:
+                raise AarmvsError(f"view {view_id}: confidence map and depth map differ in size")
+        prepared[view_id] = depth_samples(depth.float())
+    return prepared
+
+
+def _fuse_view(
+    ref_id: int,
+    depths: Mapping[int, torch.Tensor],
+    confidences: Mapping[int, torch.Tensor] | None,
+    cameras: Mapping[int, Camera],
+    colors: Mapping[int, np.ndarray] | None,
+    stack: SourceStack,
+    sources: list[int],
+    options: FilterOptions,
+    normal_tilt: float,
+) -> tuple[ViewMasks, ViewStats, _ViewPoints]:
+    """Filters one reference view and returns its masks, counts and kept points."""
+    depth = depths[ref_id].float()
+    camera = cameras[ref_id]
+    consistency = consistency_for_sources(depth, camera, stack, options)
+    valid = valid_depth_mask(depth)
+    if confidences is not None:
+        photometric = photometric_mask(confidences[ref_id].to(depth), options.confidence_threshold) & valid
+    else:
+        photometric = valid
+    final = photometric & consistency.mask
+
+    camera_points = _camera_points(consistency.fused_depth, camera)
+    normals = depth_normals(camera_points, final, (camera.K[0, 0], camera.K[1, 1]), normal_tilt)
+    kept_points = _to_world(camera_points[:, final], camera)
+    kept_normals = _to_world(normals[:, final], camera, translate=False)
+
+    final_np = final.cpu().numpy()
+    kept_colors = None if colors is None else colors[ref_id][final_np]
+    view_masks = ViewMasks(photometric.cpu().numpy(), consistency.mask.cpu().numpy(), final_np)
+    view_stats = ViewStats(
+        view_id=ref_id,
+        sources=tuple(sources),
+        pixels=int(depth.numel()),
+        valid_depth=int(valid.sum()),
+        photometric=int(view_masks.photometric.sum()),
+        geometric=int(view_masks.geometric.sum()),
+        final=int(final_np.sum()),
+    )
+    # Points leave the device view by view, so device memory holds one view's worth.
+    return view_masks, view_stats, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)
+
+
+def _assemble(
+    pieces: list[_ViewPoints],
+    piece_views: list[int],
+    with_colors: bool,
+    masks: dict[int, ViewMasks],
+    stats: dict[int, ViewStats],
+) -> FusionResult:
+    """Concatenates the per-view points into the result."""
+    points = torch.cat([p.points for p in pieces]).numpy().astype(np.float32, copy=False)
+    normals = torch.cat([p.normals for p in pieces]).numpy().astype(np.float32, copy=False)
+    colors = np.concatenate([p.colors for p in pieces]) if with_colors else None
+    point_views = np.concatenate(
+        [np.full(p.points.shape[0], view, dtype=np.int64) for p, view in zip(pieces, piece_views)]
+    )
+    return FusionResult(points, colors, normals, point_views, masks, stats)

@@ -1,0 +1,371 @@
+"""A scene (or a folder of photos) to a fused point cloud: ``aarmvs reconstruct``.
+
+Stages: (photos only: structure from motion, :mod:`aarmvs.sfm.colmap`) -> depth maps of every
+reference view (:mod:`aarmvs.pipeline.depth.predict`, sharded over ranks under torchrun) -> filtering and
+fusion (:func:`aarmvs.pipeline.fusion.fuse_scene`, rank 0) -> evaluation when ground truth is
+available. Output folder::
+
+    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation/ (with ground truth: report.json, CSV, plots)
+    depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
+
+Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
+recomputes them); fusion always runs again (it is cheap next to the network).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.errors import AarmvsError
+from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.pipeline.depth.predict import (
+    DepthOptions,
+    DepthOutputs,
+    predict_depths,
+    reference_views,
+    refresh_output,
+)
+from aarmvs.pipeline.progress import StageTimer, log
+
+
+@dataclass
+class EvaluationOptions:
+    """How a reconstruction is compared with ground truth.
+
+    Attributes:
+        gt: a ground-truth folder (``depth/%08d.pfm``, ``mask/%08d.png``, ``points.ply``, as a synthetic
+            scene's ``gt/``) or a PLY of ground-truth points; None: the scene's own ``gt/`` if present.
+        distance_fraction: the precision/recall distance as a fraction of the median scene depth.
+        distance: an absolute distance (scene units) instead; None uses ``distance_fraction``.
+        plots: also write the report's plots and error-coloured PLYs (not only the numbers).
+    """
+
+    gt: Path | None = None
+    distance_fraction: float = 0.01
+    distance: float | None = None
+    plots: bool = True
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.distance_fraction) and self.distance_fraction > 0):
+            raise AarmvsError(f"--eval-fraction must be positive, got {self.distance_fraction}")
+        if self.distance is not None and not (math.isfinite(self.distance) and self.distance > 0):
+            raise AarmvsError(f"--eval-distance must be positive, got {self.distance}")
+        if self.gt is not None and not Path(self.gt).exists():
+            raise AarmvsError(f"{self.gt}: ground truth not found (give a gt/ folder or a PLY of points)")
+
+
+@dataclass
+class ReconstructOptions:
+    """All settings of one reconstruction (saved as ``settings.json``)."""
+
+    preset: str = "dtu"
+    depth: DepthOptions = field(default_factory=DepthOptions)
+    fusion: object = None  # aarmvs.pipeline.fusion.fuse.FusionOptions; None: its defaults
+    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    overwrite: bool = False
+    show_progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.fusion is None:
+            from aarmvs.pipeline.fusion.fuse import FusionOptions
+
+            self.fusion = FusionOptions()
+
+    def validate(self) -> None:
+        self.depth.validate()
+        self.fusion.validate()
+        self.evaluation.validate()
+
+    def to_dict(self) -> dict:
+        """JSON-ready effective settings."""
+        fusion = dataclasses.asdict(self.fusion)
+        fusion["levels"] = list(fusion["levels"])
+        evaluation = dataclasses.asdict(self.evaluation)
+        evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
+        return {"preset": self.preset, "depth": self.depth.fingerprint(),
+                "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
+                              "feature_cache_mb": self.depth.feature_cache_mb},
+                "fusion": fusion, "evaluation": evaluation}
+
+
+@dataclass
+class ReconstructSummary:
+    """What a reconstruction produced and where."""
+
+    output: Path
+    views: int
+    computed: int
+    resumed: int
+    points: int
+    seconds: dict[str, float]
+    ply: Path
+    previews: Path
+    evaluation: dict | None = None
+
+    def to_dict(self) -> dict:
+        values = dataclasses.asdict(self)
+        for key in ("output", "ply", "previews"):
+            values[key] = str(values[key])
+        return values
+
+    def describe(self) -> str:
+        """The lines printed at the end of a run."""
+        lines = [
+            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
+            f"points: {self.points}",
+            "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
+            f"point cloud: {self.ply}",
+            f"depth previews: {self.previews}",
+            f"settings: {self.output / 'settings.json'}",
+        ]
+        if self.evaluation:
+            lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
+        return "\n".join(lines)
+
+
+def describe_evaluation(report: dict, path: Path) -> list[str]:
+    """Summary lines of an evaluation report."""
+    if "skipped" in report:
+        return [f"evaluation skipped: {report['skipped']}"]
+    lines = []
+    cloud = report.get("point_cloud", {}).get("metrics", {})
+    if "precision" in cloud:
+        lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
+                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
+    depth = report.get("depth", {}).get("scene", {})
+    if "median_abs_error" in depth:
+        lines.append(f"depth maps: median abs error {depth['median_abs_error']:.4g}, "
+                     f"completeness {100 * depth['completeness']:.1f}%")
+    lines.append(f"evaluation report: {path}")
+    return lines
+
+
+# Inputs ------------------------------------------------------------------------------------------------
+def is_photo_folder(root: Path) -> bool:
+    """A folder with image files directly in it and no scene layout (images/ or blended_images/)."""
+    from aarmvs.sfm.colmap import list_photos
+
+    return root.is_dir() and not (root / "images").is_dir() and not (root / "blended_images").is_dir() \
+        and bool(list_photos(root))
+
+
+def load_scene(scene_root: Path, output: Path, context: DistributedContext, show_progress: bool):
+    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0)."""
+    from aarmvs.io.scene import read_scene
+
+    scene_root = Path(scene_root)
+    if not scene_root.exists():
+        raise AarmvsError(f"{scene_root}: scene folder does not exist")
+    if is_photo_folder(scene_root):
+        from aarmvs.sfm.colmap import photos_to_scene
+
+        scene_dir = output / "sfm_scene"
+        error: BaseException | None = None
+        if context.is_main:
+            try:
+                photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
+            except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
+                error = caught
+        if not context.agree(error is None):
+            if error is not None:
+                raise error
+            raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
+        scene_root = scene_dir
+    return read_scene(scene_root)
+
+
+# Stages ------------------------------------------------------------------------------------------------
+def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
+    """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
+    if context.is_main:
+        refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
+    context.agree(True)  # the other ranks look for finished views only after this
+
+
+def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+                    context: DistributedContext):
+    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+    from aarmvs.pipeline.depth.predict import build_predictor
+
+    error: BaseException | None = None
+    run = None
+    try:
+        mine = context.shard(ids)
+        pending = [v for v in mine if options.overwrite or not outputs.is_finished(v)]
+        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context)) if pending else None
+        run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
+                             resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+    except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
+        error = caught
+    if not context.agree(error is None):
+        if error is not None:
+            raise error
+        raise AarmvsError("another rank failed while computing depth maps (see its message above)")
+    return run
+
+
+def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
+    """The depth maps, confidences, cameras and images of the finished views, for fusion."""
+    from aarmvs.geometry.camera import Camera
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.images import read_image
+    from aarmvs.io.pfm import read_pfm
+
+    depths, confidences, cameras, images = {}, {}, {}, {}
+    for view_id in ids:
+        depth = read_pfm(outputs.depth(view_id))
+        cam = read_cam(outputs.cam(view_id))
+        depths[view_id] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).to(device)
+        confidences[view_id] = torch.from_numpy(
+            np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
+        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
+        images[view_id] = read_image(outputs.image(view_id))
+    return depths, confidences, cameras, images
+
+
+def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
+    """Filters and fuses the depth maps; writes ``fused.ply`` and ``masks/%08d.png``."""
+    from aarmvs.io.images import write_image
+    from aarmvs.pipeline.fusion.fuse import fuse_scene
+
+    device = resolve_device(options.depth.device)
+    cloud_path = outputs.root / "fused.ply"
+    if cloud_path.exists():
+        cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
+    depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    for view_id, masks in result.masks.items():
+        write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
+    with atomic_path(cloud_path) as path:
+        result.write_ply(path)
+    return result
+
+
+# Evaluation ---------------------------------------------------------------------------------------------
+def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | None:
+    """The ground truth to use: ``--gt``, else the scene's own ``gt/`` folder, else None."""
+    if options.gt is not None:
+        return Path(options.gt)
+    candidate = Path(scene_root) / "gt"
+    return candidate if candidate.is_dir() else None
+
+
+def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
+    """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
+    from aarmvs.io.pfm import read_pfm
+
+    values = []
+    for view_id in ids:
+        path = gt_depth_dir / f"{view_id:08d}.pfm" if gt_depth_dir is not None else None
+        depth = np.asarray(read_pfm(path) if path is not None and path.is_file() else predicted[view_id])
+        values.append(depth[np.isfinite(depth) & (depth > 0)])
+    values = np.concatenate(values) if values else np.zeros(0)
+    if values.size == 0:
+        raise AarmvsError("no valid depth to set the evaluation distance from; give --eval-distance")
+    return float(np.median(values))
+
+
+def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
+    """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
+    from aarmvs.pipeline.depth.prepare import plan_geometry
+
+    prepare = options.prepare_options()
+    return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
+
+
+def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
+    """The evaluation engineer's report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
+
+    The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
+    ground-truth depth. Depth maps are skipped when the input was cropped or padded (they would not
+    align with the full-resolution ground truth).
+    """
+    from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
+    from aarmvs.io.pfm import read_pfm
+
+    truth = find_ground_truth(gt)
+    aligned = not crops_or_pads(scene, ids, options.depth)
+    if truth["cloud"] is None and not (aligned and truth["depth"] is not None):
+        return {"skipped": f"{gt}: no ground-truth points, and no depth maps that align with the input"}
+    evaluation = options.evaluation
+    threshold = evaluation.distance
+    if threshold is None:
+        predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
+        threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
+    report = evaluate_reconstruction(
+        outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
+        pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
+        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots),
+    )
+    if not aligned:
+        report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
+    return report
+
+
+def mask_coverage(points: np.ndarray, cameras: dict, masks: dict) -> dict[int, float]:
+    """Per view, the share of mask pixels that some point projects into (in front of the camera).
+
+    ``cameras`` and ``masks`` (bool ``(H, W)``) per view at the same resolution.
+    """
+    coverage = {}
+    for view_id, camera in cameras.items():
+        mask = masks[view_id]
+        uv, z = camera.project(points)
+        columns, rows = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        inside = (z > 0) & (columns >= 0) & (columns < camera.width) & (rows >= 0) & (rows < camera.height)
+        hit = np.zeros(mask.shape, dtype=bool)
+        hit[rows[inside], columns[inside]] = True
+        coverage[view_id] = float((hit & mask).sum() / max(int(mask.sum()), 1))
+    return coverage
+
+
+# The command ---------------------------------------------------------------------------------------------
+def reconstruct(scene_root: str | Path, output: str | Path, options: ReconstructOptions) -> ReconstructSummary | None:
+    """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
+    options.validate()
+    output = Path(output)
+    context = setup_distributed(options.depth.device)
+    try:
+        return _reconstruct(Path(scene_root), output, options, context)
+    finally:
+        context.close()
+
+
+def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
+                 context: DistributedContext) -> ReconstructSummary | None:
+    timer = StageTimer()
+    show = options.show_progress and context.is_main
+    with timer.stage("scene"):
+        scene = load_scene(scene_root, output, context, show)
+        outputs = DepthOutputs(output)
+        ids = reference_views(scene, options.depth)
+        prepare_output(outputs, scene, options, context)
+        finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+    with timer.stage("depth"):
+        log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
+        run_depth_stage(scene, outputs, ids, options, context)
+    if not context.is_main:
+        return None
+    with timer.stage("fusion"):
+        log("filtering and fusion", show)
+        fused = fuse_outputs(outputs, scene, ids, options)
+    evaluation = None
+    gt = ground_truth_folder(scene_root, options.evaluation)
+    if gt is not None:
+        with timer.stage("evaluation"):
+            log("evaluation against the ground truth", show)
+            evaluation = evaluate(gt, scene, outputs, ids, options)
+    summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
+                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
+    summary.seconds["total"] = timer.total
+    atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
+    return summary

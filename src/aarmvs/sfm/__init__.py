@@ -1,0 +1,1 @@
+"""Structure from motion: calibrating a folder of photos into a scene (pycolmap)."""

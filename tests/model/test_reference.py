@@ -1,0 +1,89 @@
+"""The released DTU weights reproduce the authors' own outputs on DTU scan 24 (../shared/reference)."""
+
+
+import numpy as np
+import pytest
+import torch
+
+from aarmvs.model.weights import load_network
+from tests.support import SHARED
+
+WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+
+
+@pytest.fixture(scope="module")
+def network():
+    if not WEIGHTS.is_file():
+        pytest.skip(f"released weights not found at {WEIGHTS}")
+    return load_network(WEIGHTS)
+
+
+def load_reference(name: str):
+    path = SHARED / "reference" / f"{name}.npz"
+    if not path.is_file():
+        pytest.skip(f"reference outputs not found at {path}")
+    return np.load(path)
+
+
+def check_against_reference(
+    network, reference, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None
+) -> None:
+    images = torch.from_numpy(reference[f"imgs_{view}"])[None]
+    projections = torch.from_numpy(reference[f"proj_{view}"])[None]
+    depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
+    out = network(images, projections, depth_values)
+    expected_index = np.abs(reference[f"depth_values_{view}"][:, None, None] - reference[f"depth_{view}"][None]).argmin(0)
+    agreement = float((out["index"][0].numpy() == expected_index).mean())
+    confidence_errors = np.abs(out["confidence"][0].numpy() - reference[f"confidence_{view}"])
+    confidence_error = float(confidence_errors.max())
+    assert agreement >= 0.999, f"winner-take-all index agrees on only {agreement:.4%} of pixels"
+    assert confidence_error <= confidence_tolerance, f"confidence differs by up to {confidence_error:.2e}"
+    if mean_confidence_tolerance is not None:
+        mean_error = float(confidence_errors.mean())
+        assert mean_error <= mean_confidence_tolerance, f"confidence differs by {mean_error:.2e} on average"
+    np.testing.assert_array_equal(out["depth"][0].numpy()[out["index"][0].numpy() == expected_index],
+                                  reference[f"depth_{view}"][out["index"][0].numpy() == expected_index])
+
+
+@pytest.mark.weights
+@pytest.mark.parametrize("view", ["00000000", "00000024"])
+def test_tiny_reference(network, view):
+    check_against_reference(network, load_reference("scan24_tiny"), view)
+
+
+@pytest.mark.weights
+@pytest.mark.slow
+def test_small_reference(network):
+    # Confidence agrees to 4.8e-4 here, not 1e-4 (mean error 1.7e-5; index criterion unchanged). The
+    # authors' own code, replicated op for op and run on this machine and torch, is 5.1e-4 from this
+    # file too, and our engines are within 4.0e-5 of it (docs/model.md, "Reproducing the reference
+    # outputs"): the rest is between their code here and the machine that wrote the file. The pixels
+    # off by more than 1e-4 sit where the first hypotheses sample source view 1 across its bottom
+    # border, the most sensitive place of this view. The 1e-3 bound plus the mean bound still catch
+    # structural regressions anywhere.
+    check_against_reference(
+        network, load_reference("scan24_small"), "00000010", confidence_tolerance=1e-3, mean_confidence_tolerance=5e-5
+    )
+
+
+@pytest.mark.weights
+@pytest.mark.parametrize("view", ["00000000", "00000024"])
+def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
+    # Issue 7's bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.8% and
+    # is benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
+    # pixels, confidence within 0.010 on them; a bf16 score convolution gave 96.8% and 0.034.
+    reference = load_reference("scan24_tiny")
+    images = torch.from_numpy(reference[f"imgs_{view}"])[None]
+    projections = torch.from_numpy(reference[f"proj_{view}"])[None]
+    depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
+    with torch.no_grad():
+        features = network.extract_features(images)
+        full = network.infer_from_features(features, projections, depth_values)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = network.infer_from_features(features, projections, depth_values)
+    close = (low["index"] - full["index"]).abs() <= 1
+    assert float(close.float().mean()) >= 0.99
+    assert float((low["confidence"] - full["confidence"]).abs()[close].max()) <= 0.02

@@ -1,0 +1,299 @@
+"""Photometric and dynamic geometric filtering on analytic scenes with exact depth maps.
+
+The scenes are a tilted plane or a sphere seen by cameras on an arc; depth maps come from exact
+ray intersection, so every expected outcome is known. The helpers here are shared with
+``tests/pipeline/fusion/test_fuse.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.fusion.filtering import (
+    FilterOptions,
+    consistency_from_errors,
+    depth_samples,
+    geometric_consistency,
+    photometric_mask,
+    reproject,
+    stack_sources,
+)
+from tests.analytic_scenes import (
+    FOCAL, HEIGHT, PLANE_NORMAL, WIDTH, arc_cameras, as_tensor, look_at, perturb_world_region, plane_depth,
+    plane_depths, seen_count, sphere_depth, world_x,
+)
+
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+
+
+# Options ------------------------------------------------------------------------------------------
+def test_defaults_follow_the_paper_and_d2hc():
+    options = FilterOptions()
+    assert options.confidence_threshold == 0.3
+    assert options.levels == tuple(range(2, 11))
+    assert options.pixel_factor == 0.25 and options.depth_factor == pytest.approx(1 / 1300)
+    assert options.max_sources == 10
+    assert FilterOptions(levels=range(2, 5)).levels == (2, 3, 4)
+    options.validate()
+
+
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        ({"confidence_threshold": 1.5}, "confidence threshold"),
+        ({"levels": ()}, "levels"),
+        ({"levels": (3, 2)}, "increasing"),
+        ({"levels": (0, 1)}, "levels"),
+        ({"pixel_factor": 0.0}, "pixel factor"),
+        ({"depth_factor": -1.0}, "depth factor"),
+        ({"depth_factor": 0.2}, "below 1"),
+        ({"max_sources": 0}, "max sources"),
+        ({"average_level": "middle"}, "average level"),
+    ],
+)
+def test_bad_options_are_named(overrides, words):
+    with pytest.raises(AarmvsError, match=words):
+        FilterOptions(**overrides).validate()
+
+
+def test_photometric_mask_keeps_confidence_at_or_above_threshold():
+    confidence = torch.tensor([0.1, 0.3, 0.35, 0.9, math.nan])
+    assert photometric_mask(confidence, 0.3).tolist() == [False, True, True, True, False]
+    assert photometric_mask(confidence, 0.35).tolist() == [False, False, True, True, False]
+
+
+# Round trip ---------------------------------------------------------------------------------------
+def test_round_trip_of_exact_depths_is_exact():
+    cameras = arc_cameras(5)
+    depths = plane_depths(cameras)
+    sources = stack_sources([depth_samples(d) for d in depths[1:]], cameras[1:])
+    result = reproject(depths[0], cameras[0], sources)
+    expected_valid = seen_count(cameras[0], depths[0].double().numpy(), cameras[1:], 0.01) > 0
+    assert result.valid.any(0)[torch.from_numpy(expected_valid)].all()
+    assert result.pixel_error[result.valid].max() < 1e-3
+    assert result.relative_depth_error[result.valid].max() < 1e-5
+    assert torch.allclose(result.depth[result.valid], depths[0].expand(4, -1, -1)[result.valid], rtol=1e-5)
+
+
+def test_interior_plane_pixels_pass_and_keep_their_depth():
+    cameras = arc_cameras(5)
+    depths = plane_depths(cameras)
+    for ref in (0, 2):
+        sources = [i for i in range(5) if i != ref]
+        result = geometric_consistency(depths[ref], cameras[ref], [depths[i] for i in sources],
+                                       [cameras[i] for i in sources])
+        exact = depths[ref].double().numpy()
+        surely_seen = seen_count(cameras[ref], exact, [cameras[i] for i in sources], 0.01)
+        maybe_seen = seen_count(cameras[ref], exact, [cameras[i] for i in sources], -0.01)
+        mask = result.mask.numpy()
+        assert (surely_seen >= 2).sum() > 0.7 * mask.size
+        assert mask[surely_seen >= 2].all()  # every pixel that 2 sources see passes ...
+        assert not mask[maybe_seen < 2].any()  # ... and no other
+        n = result.n_agreeing.numpy()
+        assert (n[mask] >= surely_seen[mask]).all() and (n[mask] <= maybe_seen[mask]).all()
+        relative = np.abs(result.fused_depth.numpy()[mask] - exact[mask]) / exact[mask]
+        assert relative.max() < 1e-5
+
+
+# The level rule -----------------------------------------------------------------------------------
+def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, **options):
+    """Runs the level rule on per-source errors given as rows ``(S, pixels)``."""
+    pixel_error = torch.tensor(pixel_errors, dtype=torch.float32).unsqueeze(1)  # (S, 1, P)
+    relative = torch.zeros_like(pixel_error) if relative_errors is None else torch.tensor(
+        relative_errors, dtype=torch.float32).unsqueeze(1)
+    reprojected = torch.full_like(pixel_error, ref_depth) if depths is None else torch.tensor(
+        depths, dtype=torch.float32).unsqueeze(1)
+    ref = torch.full(pixel_error.shape[1:], ref_depth)
+    return consistency_from_errors(ref, reprojected, pixel_error, relative, FilterOptions(**options))
+
+
+def test_level_rule_with_more_than_ten_sources():
+    nan = math.nan
+    # Pixel 0: 11 of 12 sources within 2.6 px -> level 11 (11 >= 11) passes.
+    # Pixel 1: only 10 such sources -> no level passes.
+    columns = [[2.6] * 11 + [nan], [2.6] * 10 + [nan, nan]]
+    result = _rule(np.array(columns).T.tolist(), levels=tuple(range(2, 13)))
+    assert result.mask[0].tolist() == [True, False]
+    assert result.n_agreeing[0].tolist() == [11, 0]
+
+
+def test_levels_beyond_the_number_of_sources_never_pass():
+    result = _rule([[0.0], [0.0], [0.0]], levels=(4, 5))
+    assert not result.mask.any()
+    assert _rule([[0.0], [0.0], [0.0]], levels=(3, 4)).mask.all()
+
+
+def test_thresholds_are_strict_and_both_criteria_count():
+    # Two sources exactly at 0.5 px do not agree at level 2 (strict <) and two cannot pass level 3.
+    assert not _rule([[0.5], [0.5]]).mask.any()
+    assert _rule([[0.499], [0.499]]).mask.all()
+    # The depth criterion: 2/1300 fails level 2, just below passes.
+    assert not _rule([[0.0], [0.0]], relative_errors=[[2 / 1300 + 1e-7], [2 / 1300 + 1e-7]]).mask.any()
+    assert _rule([[0.0], [0.0]], relative_errors=[[1.99 / 1300], [1.99 / 1300]]).mask.all()
+    # A source failing either criterion does not count.
+    assert not _rule([[0.1], [0.1]], relative_errors=[[0.0], [0.01]]).mask.any()
+
+
+def test_average_over_the_loosest_or_the_strictest_passing_level():
+    # 3 sources agree from level 2 (0.4 px), 2 more from level 3 (0.6 px), 7 never (5 px).
+    errors = [[0.4]] * 3 + [[0.6]] * 2 + [[5.0]] * 7
+    depths = [[101.0], [102.0], [103.0], [104.0], [105.0]] + [[500.0]] * 7
+    loosest = _rule(errors, depths=depths, levels=tuple(range(2, 13)))
+    assert loosest.n_agreeing.item() == 5  # level 5 passes (5 >= 5), level 6 does not
+    assert loosest.fused_depth.item() == pytest.approx((100 + 101 + 102 + 103 + 104 + 105) / 6)
+    strictest = _rule(errors, depths=depths, levels=tuple(range(2, 13)), average_level="strictest")
+    assert strictest.n_agreeing.item() == 3
+    assert strictest.fused_depth.item() == pytest.approx((100 + 101 + 102 + 103) / 4)
+
+
+# Perturbations on the analytic plane --------------------------------------------------------------
+def _consistency(depths, cameras, ref, options=None, sources=None):
+    sources = sources if sources is not None else [i for i in range(len(cameras)) if i != ref]
+    return geometric_consistency(
+        as_tensor(depths[ref]), cameras[ref], [as_tensor(depths[i]) for i in sources],
+        [cameras[i] for i in sources], options,
+    )
+
+
+def test_a_perturbed_region_fails_in_its_own_view_only():
+    cameras = arc_cameras(5)
+    exact = [plane_depth(c) for c in cameras]
+    perturbed = list(exact)
+    box = (slice(30, 80), slice(50, 110))
+    perturbed[2] = exact[2].copy()
+    perturbed[2][box] *= 1.05
+
+    before = _consistency(exact, cameras, 2).mask.numpy()
+    after = _consistency(perturbed, cameras, 2).mask.numpy()
+    assert before[box].all() and not after[box].any()
+    outside = np.ones_like(after)
+    outside[box] = False
+    assert (after[outside] == before[outside]).all()
+
+    # Seen from view 0, view 2 now disagrees where it shows the box: one source fewer, still >= 2.
+    reference = _consistency(exact, cameras, 0)
+    changed = _consistency(perturbed, cameras, 0)
+    points = cameras[0].backproject(exact[0])
+    uv, _ = cameras[2].project(points)
+    in_box = (uv[..., 1] > 31) & (uv[..., 1] < 78) & (uv[..., 0] > 51) & (uv[..., 0] < 108)
+    in_box &= reference.mask.numpy() & (reference.n_agreeing.numpy() == 4)
+    assert in_box.sum() > 500
+    assert (changed.n_agreeing.numpy()[in_box] == 3).all() and changed.mask.numpy()[in_box].all()
+
+
+def test_a_region_fails_when_fewer_sources_agree_than_any_level_needs():
+    cameras = arc_cameras(5)
+    exact = [plane_depth(c) for c in cameras]
+    region = world_x(cameras[0], exact[0]) > 45.0  # away from the perturbation edge
+    interior = seen_count(cameras[0], exact[0], cameras[1:], 2.0) == 4
+
+    # Views 1, 2, 3 disagree (each differently) inside the region: only view 4 agrees -> fail.
+    three = list(exact)
+    for view, factor in zip((1, 2, 3), (1.05, 0.95, 1.08)):
+        three[view] = perturb_world_region(exact[view], cameras[view], factor)
+    result = _consistency(three, cameras, 0)
+    assert (region & interior).sum() > 1000
+    assert not result.mask.numpy()[region & interior].any()
+    assert result.mask.numpy()[~region & (world_x(cameras[0], exact[0]) < 35) & interior].all()
+
+    # Views 1 and 2 disagree: views 3 and 4 still agree -> level 2 passes with 2 sources.
+    two = list(exact)
+    for view, factor in zip((1, 2), (1.05, 0.95)):
+        two[view] = perturb_world_region(exact[view], cameras[view], factor)
+    result = _consistency(two, cameras, 0)
+    assert result.mask.numpy()[region & interior].all()
+    assert (result.n_agreeing.numpy()[region & interior] == 2).all()
+
+
+def test_more_than_ten_sources_on_a_scene():
+    cameras = arc_cameras(13, spread=0.5)
+    exact = [plane_depth(c) for c in cameras]
+    options = FilterOptions(levels=(11,), max_sources=12)
+    interior = seen_count(cameras[6], exact[6], cameras[:6] + cameras[7:], 2.0) == 12
+    region = (world_x(cameras[6], exact[6]) > 45.0) & interior
+    assert region.sum() > 500
+
+    result = _consistency(exact, cameras, 6, options)
+    assert result.mask.numpy()[interior].all() and (result.n_agreeing.numpy()[interior] == 12).all()
+
+    one = list(exact)
+    one[0] = perturb_world_region(exact[0], cameras[0], 1.05)
+    result = _consistency(one, cameras, 6, options)  # 11 agree: level 11 passes
+    assert result.mask.numpy()[region].all() and (result.n_agreeing.numpy()[region] == 11).all()
+
+    two = list(one)
+    two[12] = perturb_world_region(exact[12], cameras[12], 0.95)
+    result = _consistency(two, cameras, 6, options)  # 10 agree: nothing passes
+    assert not result.mask.numpy()[region].any()
+    assert _consistency(two, cameras, 6, FilterOptions(max_sources=12)).mask.numpy()[region].all()
+
+
+# Missing depth ------------------------------------------------------------------------------------
+def test_zero_and_nan_depths_never_pass_and_never_crash():
+    cameras = arc_cameras(5)
+    depths = [plane_depth(c) for c in cameras]
+    depths[0] = depths[0].copy()
+    depths[0][:, :20] = 0.0
+    depths[0][:20, :] = np.nan
+    depths[0][60, 60] = -5.0
+    depths[0][61, 61] = np.inf
+    for view in (1, 2, 3):
+        depths[view] = np.full_like(depths[view], np.nan if view != 2 else 0.0)
+    result = _consistency(depths, cameras, 0)
+    mask = result.mask.numpy()
+    assert not mask[:, :20].any() and not mask[:20, :].any() and not mask[60, 60] and not mask[61, 61]
+    assert not mask.any()  # only view 4 has depths: one source can never pass level 2
+    assert torch.isfinite(result.fused_depth[20:, 20:]).sum() > 0
+
+    holes = [plane_depth(c) for c in cameras]
+    holes[3] = holes[3].copy()
+    holes[3][40:80, 40:120] = np.nan
+    full = _consistency([plane_depth(c) for c in cameras], cameras, 0)
+    with_holes = _consistency(holes, cameras, 0)
+    lost = full.n_agreeing - with_holes.n_agreeing
+    assert set(lost.unique().tolist()) <= {0, 1}
+    assert (lost == 1).sum() > 1000
+
+
+def test_no_sources_keeps_nothing():
+    camera = arc_cameras(1)[0]
+    result = geometric_consistency(as_tensor(plane_depth(camera)), camera, [], [])
+    assert not result.mask.any() and (result.n_agreeing == 0).all()
+
+
+def test_depth_and_camera_sizes_must_match():
+    cameras = arc_cameras(3)
+    depths = plane_depths(cameras)
+    with pytest.raises(AarmvsError, match="source 1: depth map is 80x120 but its camera is 160x120"):
+        geometric_consistency(depths[0], cameras[0], [depths[1], depths[2][:, :80]], cameras[1:])
+
+
+def test_sources_of_other_sizes_are_padded_without_moving_pixels():
+    cameras = arc_cameras(5)
+    small = [c.resized(120, 90) for c in cameras]
+    sizes = [cameras[0], small[1], cameras[2], small[3], cameras[4]]
+    depths = [as_tensor(plane_depth(c)) for c in sizes]
+    mixed = geometric_consistency(depths[0], sizes[0], depths[1:], sizes[1:])
+    seen = seen_count(sizes[0], plane_depth(sizes[0]), sizes[1:], 0.01)
+    assert mixed.mask.numpy()[seen >= 2].all()
+    assert (mixed.n_agreeing.numpy()[seen == 4] == 4).all()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu():
+    cameras = arc_cameras(5)
+    depths = plane_depths(cameras)
+    depths[1][30:60, 30:60] *= 1.05
+    cpu = geometric_consistency(depths[0], cameras[0], depths[1:], cameras[1:])
+    cuda = geometric_consistency(depths[0].cuda(), cameras[0], [d.cuda() for d in depths[1:]], cameras[1:])
+    assert cuda.mask.is_cuda
+    assert (cuda.mask.cpu() != cpu.mask).sum() <= 0.001 * cpu.mask.numel()  # threshold ties only
+    same = cuda.mask.cpu() & cpu.mask
+    assert torch.allclose(cuda.fused_depth.cpu()[same], cpu.fused_depth[same], rtol=1e-5)

@@ -1,0 +1,214 @@
+"""Scene fusion (points, colours, normals, masks, stats) on analytic scenes with exact depth maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.pipeline.fusion.filtering import FilterOptions
+from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene, source_ids
+from aarmvs.pipeline.fusion.normals import depth_normals
+from tests.analytic_scenes import (
+    PLANE_NORMAL,
+    arc_cameras,
+    as_tensor,
+    look_at,
+    plane_depth,
+    seen_count,
+    sphere_depth,
+)
+
+VIEWS = 5
+
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+
+
+def coded_image(camera, view: int) -> np.ndarray:
+    """An image whose colour encodes the pixel (u, v) and the view."""
+    v, u = np.mgrid[0 : camera.height, 0 : camera.width]
+    return np.stack([u % 256, v % 256, np.full_like(u, 40 * view)], -1).astype(np.uint8)
+
+
+def plane_scene(count: int = VIEWS):
+    cameras = dict(enumerate(arc_cameras(count)))
+    depths = {v: as_tensor(plane_depth(c)) for v, c in cameras.items()}
+    confidences = {v: torch.ones_like(d) for v, d in depths.items()}
+    images = {v: coded_image(c, v) for v, c in cameras.items()}
+    pairs = {v: [(s, 1.0) for s in cameras if s != v] for v in cameras}
+    return depths, confidences, cameras, images, pairs
+
+
+def test_plane_points_lie_on_the_plane_with_their_colours_and_normals():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    result = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    assert result.points.dtype == np.float32 and result.normals.dtype == np.float32
+    points = result.points.astype(np.float64)
+    assert len(points) > 0.8 * VIEWS * 160 * 120
+
+    for view, camera in cameras.items():
+        mine = result.point_views == view
+        assert mine.sum() == result.stats[view].final == result.masks[view].final.sum()
+        depth = camera.world_to_camera(points[mine])[:, 2]
+        assert (np.abs(points[mine] @ PLANE_NORMAL) / depth).max() < 1e-4  # on the plane
+        uv, _ = camera.project(points[mine])
+        pixel = np.rint(uv).astype(int)
+        assert np.abs(uv - pixel).max() < 1e-2  # one point per pixel centre ...
+        assert (result.colors[mine] == images[view][pixel[:, 1], pixel[:, 0]]).all()  # ... with its colour
+        assert result.masks[view].final[pixel[:, 1], pixel[:, 0]].all()
+        towards_camera = camera.center - points[mine]
+        assert ((result.normals[mine] * towards_camera).sum(1) > 0).all()
+
+    angles = np.degrees(np.arccos(np.clip(result.normals.astype(np.float64) @ PLANE_NORMAL, -1, 1)))
+    assert angles.max() < 1.0  # PLANE_NORMAL faces the cameras
+    assert np.allclose(np.linalg.norm(result.normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_masks_and_stats_follow_the_confidence_threshold():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    ramp = torch.linspace(0.0, 1.0, 160).expand(120, 160).clone()
+    ramp[:, 48] = 0.3  # exactly at the threshold: kept
+    ramp[:, 100] = math.nan  # never kept
+    confidences = {v: ramp for v in depths}
+    result = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    strict = fuse_scene(depths, confidences, cameras, images, pairs, FusionOptions(confidence_threshold=0.35),
+                        progress=False)
+    expected = (ramp >= 0.3).numpy()
+    assert expected[:, 48].all() and not expected[:, 100].any()
+    for view in depths:
+        masks, stats = result.masks[view], result.stats[view]
+        assert (masks.photometric == expected).all()
+        assert (masks.final == (masks.photometric & masks.geometric)).all()
+        assert stats.photometric == expected.sum() and stats.final == masks.final.sum()
+        assert stats.pixels == 160 * 120 and stats.valid_depth == 160 * 120
+        assert stats.sources == tuple(s for s in range(VIEWS) if s != view)
+        assert (strict.masks[view].photometric == (ramp >= 0.35).numpy()).all()
+        assert strict.stats[view].final < stats.final
+        assert (strict.masks[view].geometric == masks.geometric).all()  # independent of confidence
+    assert result.stats[0].as_dict()["final"] == result.stats[0].final
+
+
+def test_nothing_surviving_is_a_clear_error():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    low = {v: torch.full_like(d, 0.1) for v, d in depths.items()}
+    with pytest.raises(AarmvsError, match=r"no points survived filtering for views 0, 1, 2, 3, 4; lower --confidence"):
+        fuse_scene(depths, low, cameras, images, pairs, progress=False)
+    lonely = {v: [] for v in depths}  # no sources: the geometric test cannot pass
+    with pytest.raises(AarmvsError, match="no points survived filtering"):
+        fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+
+
+def test_sphere_with_missing_depths_and_an_empty_view():
+    centre, radius = np.array([0.0, 0.0, 0.0]), 150.0
+    cameras = dict(enumerate(arc_cameras(6)))
+    depths = {}
+    for view, camera in cameras.items():
+        depth = sphere_depth(camera, centre, radius)
+        depths[view] = as_tensor(np.where(depth > 0, depth, np.nan if view % 2 else 0.0))
+    depths[5] = torch.full_like(depths[5], math.nan)  # a view without any depth
+    pairs = {v: [s for s in cameras if s != v] for v in cameras}
+    result = fuse_scene(depths, None, cameras, None, pairs, progress=False)
+    assert result.colors is None
+    assert result.stats[5].valid_depth == 0 and result.stats[5].final == 0
+    assert not (result.point_views == 5).any()
+
+    distance = np.linalg.norm(result.points.astype(np.float64) - centre, axis=1)
+    depth = np.zeros(len(distance))
+    for view, camera in cameras.items():
+        mine = result.point_views == view
+        depth[mine] = camera.world_to_camera(result.points[mine].astype(np.float64))[:, 2]
+    relative = np.abs(distance - radius) / depth
+    # Bilinear sampling of a curved surface's depth biases the average slightly.
+    assert np.median(relative) < 1e-4 and relative.max() < 1e-3
+    outward = (result.points - centre) / distance[:, None]
+    angles = np.degrees(np.arccos(np.clip((result.normals * outward).sum(1), -1, 1)))
+    assert np.median(angles) < 0.5 and np.percentile(angles, 90) < 2.0
+
+
+def test_sources_are_the_first_pair_entries_with_depth_maps():
+    pairs = {3: [(5, 9.0), (3, 8.0), (7, 7.0), (1, 6.0), (2, 5.0), (4, 4.0)]}
+    available = {1: None, 2: None, 3: None, 4: None, 5: None}
+    assert source_ids(3, pairs, available, 3) == [5, 1, 2]  # itself and the missing 7 skipped
+    assert source_ids(3, {3: [5, 1]}, available, 10) == [5, 1]
+    assert source_ids(9, pairs, available, 10) == []
+
+
+def test_max_sources_limits_the_check():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    result = fuse_scene(depths, confidences, cameras, images, pairs, FusionOptions(max_sources=2), progress=False)
+    assert all(len(stats.sources) == 2 for stats in result.stats.values())
+    surely = seen_count(cameras[0], plane_depth(cameras[0]), [cameras[1], cameras[2]], 0.01)
+    maybe = seen_count(cameras[0], plane_depth(cameras[0]), [cameras[1], cameras[2]], -0.01)
+    assert result.masks[0].geometric[surely == 2].all() and not result.masks[0].geometric[maybe < 2].any()
+
+
+def test_inputs_that_do_not_belong_together_are_named():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    images[3] = images[3][:60]
+    with pytest.raises(AarmvsError, match="view 3: image is 160x60 but the depth map is 160x120"):
+        fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    depths, confidences, cameras, images, pairs = plane_scene()
+    cameras[2] = cameras[2].resized(80, 60)
+    with pytest.raises(AarmvsError, match="view 2: depth map is 160x120 but its camera is 80x60"):
+        fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    del cameras[2]
+    with pytest.raises(AarmvsError, match="view 2: no camera"):
+        fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    with pytest.raises(AarmvsError, match="normal max tilt"):
+        FusionOptions(normal_max_tilt=90).validate()
+
+
+def test_plain_filter_options_are_accepted():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    result = fuse_scene(depths, confidences, cameras, images, pairs, FilterOptions(), progress=False)
+    assert len(result.points) > 0
+
+
+def test_normals_do_not_bridge_a_depth_step():
+    camera = look_at((0, 0, -600), (0, 0, 0))
+    near_normal = np.array([0.0, 0.0, -1.0])
+    tilted = np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0])
+    near = plane_depth(camera, near_normal, 100.0)  # z = -100: 500 from the camera, fronto-parallel
+    far = plane_depth(camera, tilted, tilted @ np.array([0.0, 0.0, 100.0]))  # about 700 away, tilted
+    depth = np.where(camera.pixel_grid()[..., 0] < 80, near, far)
+    R = camera.R
+    points_camera = torch.tensor(camera.backproject(depth) @ R.T + camera.t, dtype=torch.float32).permute(2, 0, 1)
+    mask = torch.ones(depth.shape, dtype=torch.bool)
+    mask[0, 0] = False
+    normals = depth_normals(points_camera, mask, (camera.K[0, 0], camera.K[1, 1])).numpy().astype(np.float64)
+    world = np.moveaxis(normals, 0, -1) @ R  # camera to world
+    expected = np.where(camera.pixel_grid()[..., :1] < 80, near_normal, tilted)
+    angles = np.degrees(np.arccos(np.clip((world * expected).sum(-1), -1, 1)))
+    assert angles[mask.numpy()].max() < 1.0  # including both columns beside the step
+    assert np.isfinite(normals).all()
+
+
+def test_isolated_pixels_face_the_camera():
+    camera = look_at((0, 0, -600), (0, 0, 0))
+    depth = plane_depth(camera, np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0]), 0.0)
+    points = torch.tensor(camera.backproject(depth) @ camera.R.T + camera.t, dtype=torch.float32).permute(2, 0, 1)
+    mask = torch.zeros(depth.shape, dtype=torch.bool)
+    mask[10, 10] = mask[50, 70] = True  # no usable neighbours
+    normals = depth_normals(points, mask, (camera.K[0, 0], camera.K[1, 1]))
+    for row, col in ((10, 10), (50, 70)):
+        towards = -points[:, row, col] / points[:, row, col].norm()
+        assert torch.allclose(normals[:, row, col], towards, atol=1e-6)
+
+
+def test_the_fused_cloud_writes_one_binary_ply(tmp_path):
+    from aarmvs.io.ply import read_ply
+
+    depths, confidences, cameras, images, pairs = plane_scene()
+    result = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    path = tmp_path / "scene.ply"
+    result.write_ply(path)
+    assert b"binary_little_endian" in path.read_bytes()[:200]
+    cloud = read_ply(path)
+    assert np.array_equal(cloud.points, result.points)
+    assert np.array_equal(cloud.colors, result.colors)
+    assert np.allclose(cloud.normals, result.normals)
+    assert len(result.point_cloud()) == len(result.points)

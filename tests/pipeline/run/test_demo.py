@@ -1,0 +1,68 @@
+"""``aarmvs demo``: the synthetic acceptance test (precision/recall) and a small DTU scan 24 coverage test."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from aarmvs.cli import main
+from tests.support import SHARED
+
+DATA = SHARED / "data"
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    from aarmvs.errors import AarmvsError
+    from aarmvs.model.weights import find_released
+
+    try:
+        find_released("dtu")
+    except AarmvsError:
+        pytest.skip("needs the released DTU weights (../shared/weights/model_dtu_v2.ckpt)")
+    out = tmp_path_factory.mktemp("demo") / "demo_output"
+    code = main(["demo", "-o", str(out), "--quiet", "--data", str(DATA)])
+    assert code == 0
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_synthetic_scene_precision_and_recall(demo_run: Path) -> None:
+    """7 views at 640x512 with the DTU weights: precision >= 85%, recall >= 75% at 1% of the median depth."""
+    evaluation = json.loads((demo_run / "synthetic" / "evaluation" / "report.json").read_text())
+    cloud = evaluation["point_cloud"]["metrics"]
+    assert cloud["precision"] >= 0.85 and cloud["recall"] >= 0.75, cloud
+    assert (demo_run / "synthetic_scene" / "images").is_dir()
+    assert len(list((demo_run / "synthetic" / "depth_png").glob("*.png"))) == 7
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_dtu_scan24_mask_coverage(demo_run: Path) -> None:
+    """Eight views at 160x120: the fused points cover >= 75% of the object masks on average.
+
+    (The full criterion, >= 80% over all 49 views at ~400x300, is benchmarks/bench_scan24.py.)
+    """
+    if not (DATA / "dtu_scan24_mvsnet").is_dir() or not (DATA / "dtu_scan24" / "mask").is_dir():
+        pytest.skip("needs ../shared/data/dtu_scan24_mvsnet and dtu_scan24/mask")
+    import numpy as np
+
+    from aarmvs.cli.demo import DTU_VIEWS, demo_options, dtu_mask_coverage
+
+    summary = json.loads((demo_run / "dtu_scan24" / "summary.json").read_text())
+    assert summary["views"] == len(DTU_VIEWS) and summary["points"] > 10000
+    options = demo_options("dtu", (160, 120), "cpu", True, DTU_VIEWS)
+    coverage = dtu_mask_coverage(demo_run / "dtu_scan24", DATA / "dtu_scan24" / "mask", DTU_VIEWS, options.depth)
+    assert np.mean(list(coverage.values())) >= 0.75, coverage
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_rerun_resumes_every_view(demo_run: Path, capsys) -> None:
+    assert main(["demo", "-o", str(demo_run), "--quiet", "--no-dtu"]) == 0
+    printed = capsys.readouterr().out
+    assert "7 resumed" in printed and "points:" in printed and "precision" in printed
+    assert str(demo_run / "synthetic" / "fused.ply") in printed

@@ -1,0 +1,156 @@
+"""The training loop end to end: it learns (synthetic scenes with exact ground truth), resumes exactly,
+writes checkpoints that load for inference, validates and plots; and fine-tuning the released DTU
+weights on the real 2-view DTU sample reports its validation error."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+
+from aarmvs.training.config import TrainConfig
+from aarmvs.training.trainer import Trainer, depth_from_log_probabilities
+from tests.support import SHARED
+
+DTU_2VIEW = SHARED / "data" / "dtu_train_2view"
+
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+
+
+def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
+    """Mean loss and mean absolute depth error of the network on every training sample."""
+    from aarmvs.model.loss import masked_cross_entropy
+
+    losses, errors = [], []
+    with torch.no_grad():
+        for index in range(len(trainer.train_set)):
+            item = {k: v[None] for k, v in trainer.train_set[index].items()}
+            log_probs = trainer.network.log_probabilities(item["images"], item["projections"], item["depth_values"])
+            losses.append(float(masked_cross_entropy(log_probs, item["depth"], item["mask"], item["depth_values"])))
+            depth = depth_from_log_probabilities(log_probs, item["depth_values"])
+            errors.append(float((depth - item["depth"]).abs()[item["mask"]].mean()))
+    return sum(losses) / len(losses), sum(errors) / len(errors)
+
+
+@pytest.mark.slow
+def test_training_on_synthetic_samples_lowers_loss_and_depth_error(tmp_path: Path) -> None:
+    config = TrainConfig(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
+                         synthetic_size=[64, 48], views=3, width=64, height=48, num_depth=16, batch_size=1,
+                         epochs=10, lr=1e-3, lr_gamma=1.0, num_workers=0, validation=False, progress=False,
+                         out_dir=str(tmp_path / "run"), log_every=3, seed=3)
+    trainer = Trainer(config)
+    assert len(trainer.train_set) == 3
+    loss_before, error_before = _loss_and_error(trainer)
+    result = trainer.run()
+    loss_after, error_after = _loss_and_error(trainer)
+    assert result.global_step == 30
+    assert loss_after <= 0.5 * loss_before, (loss_before, loss_after)
+    assert error_after < 0.7 * error_before, (error_before, error_after)
+    rows = list(csv.DictReader((tmp_path / "run" / "train.csv").open()))
+    assert len(rows) == 10 and float(rows[-1]["loss"]) < float(rows[0]["loss"])
+
+
+def _tiny_synthetic(tmp_path: Path, run: str, **changes) -> TrainConfig:
+    values = dict(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
+                  synthetic_size=[32, 24], views=3, width=32, height=24, num_depth=8, batch_size=1, epochs=2,
+                  lr=1e-3, num_workers=0, validation=False, progress=False, out_dir=str(tmp_path / run),
+                  log_every=1, seed=7)
+    values.update(changes)
+    return TrainConfig(**values)
+
+
+@pytest.mark.slow
+def test_stop_and_resume_gives_the_weights_of_an_uninterrupted_run(tmp_path: Path) -> None:
+    from aarmvs.model.weights import load_network
+
+    whole = Trainer(_tiny_synthetic(tmp_path, "whole"))
+    whole_result = whole.run()
+    assert whole_result.global_step == 6 and whole_result.epoch == 2
+
+    first = Trainer(_tiny_synthetic(tmp_path, "split", max_steps=2)).run()
+    assert (first.global_step, first.epoch, first.step_in_epoch) == (2, 0, 2)
+    assert first.last_checkpoint.name == "step_000002"
+    resumed_trainer = Trainer(_tiny_synthetic(tmp_path, "split", resume="latest"))
+    resumed = resumed_trainer.run()
+    assert resumed.global_step == 6
+
+    expected, actual = whole.network.state_dict(), resumed_trainer.network.state_dict()
+    assert expected.keys() == actual.keys()
+    for name in expected:
+        assert torch.equal(expected[name], actual[name]), name
+    assert [r["loss"] for r in resumed.train_log] == [r["loss"] for r in whole_result.train_log]
+    # The epoch checkpoint's network part loads straight into inference.
+    loaded = load_network(tmp_path / "split" / "checkpoints" / "epoch_002" / "model.safetensors")
+    for name, value in loaded.state_dict().items():
+        assert torch.equal(value, actual[name]), name
+    assert (tmp_path / "split" / "checkpoints" / "latest").read_text().strip() == "epoch_002"
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_fine_tuning_the_dtu_weights_on_the_real_2view_sample_reports_validation(tmp_path: Path) -> None:
+    if not (DTU_2VIEW / "depth_map_0000.pfm").is_file():
+        pytest.skip("shared/data/dtu_train_2view is not available")
+    from aarmvs.model.weights import find_released
+
+    try:
+        find_released("dtu")
+    except Exception as error:  # noqa: BLE001 - any lookup failure means the weights are absent here
+        pytest.skip(f"released DTU weights not available: {error}")
+    config = TrainConfig(root=str(DTU_2VIEW), views=2, val_lightings=[0], init="dtu", width=80, height=64,
+                         num_depth=32, batch_size=1, epochs=1, steps_per_epoch=1, lr=1e-4, num_workers=0,
+                         progress=False, out_dir=str(tmp_path / "ft"), validate_first=True)
+    result = Trainer(config).run()
+    start, row = result.history
+    # 32 hypotheses over 425-935 mm are 16.5 mm apart; the released weights are far better than chance
+    # (uniform guessing over the range would be off by ~150 mm), and one small step keeps them so.
+    assert 0 < start["val_mae"] < 60 and start["val_within_8"] > 0.3
+    assert 0 < row["val_mae"] < 1.5 * start["val_mae"]
+    rows = list(csv.DictReader((tmp_path / "ft" / "validation.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [0, 1]
+    assert float(rows[1]["val_mae"]) == pytest.approx(row["val_mae"])
+    assert (tmp_path / "ft" / "validation.png").stat().st_size > 1000
+    assert (result.best_checkpoint / "model.safetensors").is_file()
+
+
+@pytest.mark.slow
+def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    aarmvs = Path(sys.executable).with_name("aarmvs")
+    run = tmp_path / "run"
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32",
+             "--height", "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "50", "--num-workers", "0",
+             "--no-validation", "--no-progress", "--log-every", "1", "--out-dir", str(run)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen([str(aarmvs), "train", *flags], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not (run / "train.csv").is_file() and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.2)
+        assert (run / "train.csv").is_file(), "training did not start"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr[-2000:]
+    name = (run / "checkpoints" / "latest").read_text().strip()
+    assert name.startswith("step_") and (run / "checkpoints" / name / "state.pt").is_file()
+    stopped_at = int(name[5:])
+    assert stopped_at >= 1
+    state = torch.load(run / "checkpoints" / name / "state.pt", weights_only=False)
+    assert state["global_step"] == stopped_at
+    resumed = subprocess.run([str(aarmvs), "train", "--resume", "latest", "--out-dir", str(run),
+                              "--max-steps", str(stopped_at + 1)], env=env, capture_output=True, text=True,
+                             timeout=240)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"trained {stopped_at + 1} steps" in resumed.stdout
