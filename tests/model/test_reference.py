@@ -29,15 +29,18 @@ def load_reference(name: str):
 
 
 def check_against_reference(
-    network, reference, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None
+    network, reference, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None,
+    outputs=None,
 ) -> None:
+    """Our network on ``reference``'s inputs against the outputs in ``outputs`` (default: ``reference``'s own)."""
+    outputs = reference if outputs is None else outputs
     images = torch.from_numpy(reference[f"imgs_{view}"])[None]
     projections = torch.from_numpy(reference[f"proj_{view}"])[None]
     depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
     out = network(images, projections, depth_values)
-    expected_index = np.abs(reference[f"depth_values_{view}"][:, None, None] - reference[f"depth_{view}"][None]).argmin(0)
+    expected_index = np.abs(reference[f"depth_values_{view}"][:, None, None] - outputs[f"depth_{view}"][None]).argmin(0)
     agreement = float((out["index"][0].numpy() == expected_index).mean())
-    confidence_errors = np.abs(out["confidence"][0].numpy() - reference[f"confidence_{view}"])
+    confidence_errors = np.abs(out["confidence"][0].numpy() - outputs[f"confidence_{view}"])
     confidence_error = float(confidence_errors.max())
     assert agreement >= 0.999, f"winner-take-all index agrees on only {agreement:.4%} of pixels"
     assert confidence_error <= confidence_tolerance, f"confidence differs by up to {confidence_error:.2e}"
@@ -45,7 +48,7 @@ def check_against_reference(
         mean_error = float(confidence_errors.mean())
         assert mean_error <= mean_confidence_tolerance, f"confidence differs by {mean_error:.2e} on average"
     np.testing.assert_array_equal(out["depth"][0].numpy()[out["index"][0].numpy() == expected_index],
-                                  reference[f"depth_{view}"][out["index"][0].numpy() == expected_index])
+                                  outputs[f"depth_{view}"][out["index"][0].numpy() == expected_index])
 
 
 @pytest.mark.weights
@@ -55,15 +58,27 @@ def test_tiny_reference(network, view):
 
 
 @pytest.mark.weights
+@pytest.mark.parametrize("view", ["00000000", "00000024"])
+def test_tiny_reference_from_the_stored_arrays(network, view):
+    # The authors' code fed exactly the stored arrays: float32 rounding is the only difference left.
+    outputs = load_reference("scan24_from_arrays")
+    check_against_reference(network, load_reference("scan24_tiny"), view, outputs=outputs)
+
+
+@pytest.mark.weights
+@pytest.mark.slow
+def test_small_reference_from_the_stored_arrays(network):
+    outputs = load_reference("scan24_from_arrays")
+    check_against_reference(network, load_reference("scan24_small"), "00000010", outputs=outputs)
+
+
+@pytest.mark.weights
 @pytest.mark.slow
 def test_small_reference(network):
-    # Confidence agrees to 4.8e-4 here, not 1e-4 (mean error 1.7e-5; index criterion unchanged). The
-    # authors' own code, replicated op for op and run on this machine and torch, is 5.1e-4 from this
-    # file too, and our engines are within 4.0e-5 of it (docs/model.md, "Reproducing the reference
-    # outputs"): the rest is between their code here and the machine that wrote the file. The pixels
-    # off by more than 1e-4 sit where the first hypotheses sample source view 1 across its bottom
-    # border, the most sensitive place of this view. The 1e-3 bound plus the mean bound still catch
-    # structural regressions anywhere.
+    # The file's outputs came through the authors' data loader, whose channels-last strided image
+    # arrays round differently from the stored contiguous ones: their own code on the stored arrays
+    # is 5.1e-4 from this file (../shared/reference/README.md). Hence the looser bounds here; the
+    # 1e-4 bound is checked against scan24_from_arrays above.
     check_against_reference(
         network, load_reference("scan24_small"), "00000010", confidence_tolerance=1e-3, mean_confidence_tolerance=5e-5
     )
@@ -72,8 +87,8 @@ def test_small_reference(network):
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
 def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
-    # Issue 7's bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.8% and
-    # is benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
+    # The bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.9% and is
+    # benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
     # pixels, confidence within 0.010 on them; a bf16 score convolution gave 96.8% and 0.034.
     reference = load_reference("scan24_tiny")
     images = torch.from_numpy(reference[f"imgs_{view}"])[None]

@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from aarmvs.training.config import TrainConfig
-from aarmvs.training.trainer import Trainer, depth_from_log_probabilities
+from aarmvs.model.streaming import depth_at_index
+from aarmvs.training.trainer import Trainer
 from tests.support import SHARED
 
 DTU_2VIEW = SHARED / "data" / "dtu_train_2view"
@@ -30,7 +31,7 @@ def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
             item = {k: v[None] for k, v in trainer.train_set[index].items()}
             log_probs = trainer.network.log_probabilities(item["images"], item["projections"], item["depth_values"])
             losses.append(float(masked_cross_entropy(log_probs, item["depth"], item["mask"], item["depth_values"])))
-            depth = depth_from_log_probabilities(log_probs, item["depth_values"])
+            depth = depth_at_index(item["depth_values"], log_probs.argmax(dim=1))
             errors.append(float((depth - item["depth"]).abs()[item["mask"]].mean()))
     return sum(losses) / len(losses), sum(errors) / len(errors)
 

@@ -44,3 +44,10 @@ class OnlineSoftmaxArgmax:
         if self.running_sum is None:
             raise ValueError("no scores were added")
         return self.index, self.running_sum.reciprocal()
+
+
+def depth_at_index(depth_values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """The hypothesis depth at each pixel's index ``(B,H,W)``, for ``depth_values (B,D)`` or ``(B,D,H,W)``."""
+    if depth_values.dim() == 2:
+        return torch.gather(depth_values, 1, index.flatten(1)).view_as(index).to(depth_values.dtype)
+    return torch.gather(depth_values, 1, index.unsqueeze(1)).squeeze(1)

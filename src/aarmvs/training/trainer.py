@@ -42,6 +42,7 @@ from torch.utils.data import DataLoader
 from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.model.streaming import depth_at_index
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
 from aarmvs.training.schedule import LearningRateSchedule
@@ -96,13 +97,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     random.seed(seed)
-
-
-def depth_from_log_probabilities(log_probs: torch.Tensor, depth_values: torch.Tensor) -> torch.Tensor:
-    """Winner-take-all depth ``(B, H, W)``: the hypothesis of the most probable slice."""
-    index = log_probs.argmax(dim=1, keepdim=True)
-    values = depth_values.to(log_probs.dtype)[:, :, None, None].expand(-1, -1, *log_probs.shape[2:])
-    return torch.gather(values, 1, index)[:, 0]
 
 
 @dataclass
@@ -162,7 +156,7 @@ class TrainingForward(nn.Module):
             log_probs = self.network.log_probabilities(images, projections, depth_values)
         log_probs = log_probs.float()
         loss = masked_cross_entropy(log_probs, depth, mask, depth_values)
-        return loss, depth_from_log_probabilities(log_probs.detach(), depth_values)
+        return loss, depth_at_index(depth_values, log_probs.detach().argmax(dim=1))
 
 
 # Networks and checkpoints ---------------------------------------------------------------------------

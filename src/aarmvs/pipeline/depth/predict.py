@@ -244,11 +244,11 @@ class DepthPredictor:
     @torch.inference_mode()
     def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
-        features = torch.stack([self._features(view) for view in views])[None]
+        features = [self._features(view) for view in views]  # cached per view: no stacked copy
         projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
         hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
         with self._autocast():
-            result = self.model.infer_from_features(
+            result = self.model.infer_from_view_features(
                 features, projections[None].to(self.device), hypotheses.to(self.device)
             )
         depth = result["depth"][0].float().cpu().numpy()

@@ -7,19 +7,15 @@ import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.geometry.warp import (
-    bilinear_taps,
-    gather_warp,
-    padded_feature_table,
-    plane_sweep_geometry,
-    warp_with_geometry,
-)
-from aarmvs.model.aggregation import FastReweighting, ViewReweighting
-from aarmvs.model import network as network_module
+from aarmvs.geometry.warp import plane_sweep_geometry, warp_with_geometry
+from aarmvs.model.aggregation import ViewReweighting
 from aarmvs.model.config import NetworkConfig
-from aarmvs.model.layers import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
+from aarmvs.model.engines import fused as fused_engine
+from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
+from aarmvs.model.engines.gather import bilinear_taps, gather_warp, padded_feature_table
+from aarmvs.model.engines.pixel_major import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
 from aarmvs.model.network import AARMVSNet
-from aarmvs.model.regularization import FusedRecurrence, RecurrentRegularization
+from aarmvs.model.regularization import ConvLSTMCell, RecurrentRegularization
 
 WIDTH, HEIGHT = 24, 16
 
@@ -108,9 +104,9 @@ def test_block_gathering_and_batches_and_per_pixel_hypotheses(monkeypatch):
     whole = model.infer_from_features(features, projections, depth_values, engine="fused")
     # Views bigger than the whole-view limit are gathered in blocks into one buffer, and the taps of
     # the 3 sources computed two views at a time (a group of 2, then of 1): same result.
-    monkeypatch.setattr(network_module, "WHOLE_VIEW_ELEMENTS", 0)
-    monkeypatch.setattr(network_module, "GATHER_BLOCK_ELEMENTS", 32 * 50)
-    monkeypatch.setattr(network_module, "TAP_GROUP_PIXELS", 2 * HEIGHT * WIDTH)
+    monkeypatch.setattr(fused_engine, "WHOLE_VIEW_ELEMENTS", 0)
+    monkeypatch.setattr(fused_engine, "GATHER_BLOCK_ELEMENTS", 32 * 50)
+    monkeypatch.setattr(fused_engine, "TAP_GROUP_PIXELS", 2 * HEIGHT * WIDTH)
     blocks = model.infer_from_features(features, projections, depth_values, engine="fused")
     assert torch.equal(blocks["index"], whole["index"]) and torch.equal(blocks["confidence"], whole["confidence"])
     # A batch of two (the second item different) and per-pixel hypotheses.
@@ -187,3 +183,17 @@ def test_fast_reweighting_equals_the_module():
     assert got.shape == (HEIGHT * WIDTH, 1) and got.dtype == torch.float32
     torch.testing.assert_close(got, expected, atol=2e-6, rtol=1e-5)
     assert low.dtype == torch.float32 and float((low - expected).abs().max()) < 2e-2
+
+
+def test_fused_engine_refuses_a_network_it_cannot_follow():
+    features, projections, depth_values = engine_inputs(depths=2)
+    model = AARMVSNet().eval()
+    model.cost_regularization.cell_list[4] = ConvLSTMCell(32, 4)  # the score conv still reads 8 channels
+    with pytest.raises(AarmvsError, match="cannot follow this network: the score conv"):
+        model.infer_from_features(features, projections, depth_values, engine="fused")
+    model = AARMVSNet().eval()
+    model.omega.reweight_network[2] = torch.nn.Conv2d(4, 1, kernel_size=3, padding=1)
+    with pytest.raises(AarmvsError, match="cannot follow this network: the reweighting residual block and head"):
+        model.infer_from_features(features, projections, depth_values, engine="fused")
+    # The reference engine computes such a network module by module.
+    assert model.infer_from_features(features, projections, depth_values, engine="reference")["depth"].shape == (1, HEIGHT, WIDTH)

@@ -1,0 +1,91 @@
+"""Inference engines: two implementations of the depth sweep, one interface, tested equal.
+
+- ``reference`` (:mod:`.reference`): module by module; training, float64 and ``engine="reference"``.
+- ``fused`` (:mod:`.fused`): pixel-major buffers, a gather warp that also subtracts the reference,
+  fused in-place gates; the default without autograd in float32 or bfloat16.
+
+Each engine gives a sweep object whose ``score(depth)`` runs the next hypothesis and returns its score
+slice ``(B, H, W)``; :func:`sweep_winners` streams those slices through the online softmax, so memory is
+O(H*W) for any number of hypotheses. :func:`choose_engine` decides once per call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.model.engines.fused import FusedSweep
+from aarmvs.model.engines.reference import ReferenceSweep
+from aarmvs.model.streaming import OnlineSoftmaxArgmax
+
+if TYPE_CHECKING:
+    from aarmvs.model.network import AARMVSNet
+
+#: ``engine=`` values: "fused", "reference", or "auto" (fused whenever it applies).
+ENGINES = ("auto", "fused", "reference")
+
+
+def engine_dtype(dtype: torch.dtype, device_type: str) -> torch.dtype:
+    """bfloat16 under CPU/CUDA bfloat16 autocast, else ``dtype`` (the features')."""
+    if torch.is_autocast_enabled(device_type) and torch.get_autocast_dtype(device_type) == torch.bfloat16:
+        return torch.bfloat16
+    return dtype
+
+
+def choose_engine(engine: str, dtype: torch.dtype) -> str:
+    """"fused" or "reference" for the requested ``engine`` and the engine dtype; raises on a bad request."""
+    if engine not in ENGINES:
+        raise AarmvsError(f"inference engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    fused_applies = not torch.is_grad_enabled() and dtype in (torch.float32, torch.bfloat16)
+    if engine == "fused" and not fused_applies:
+        raise AarmvsError("the fused inference engine needs no autograd and float32 or bfloat16 features")
+    return "fused" if fused_applies and engine != "reference" else "reference"
+
+
+@dataclass(frozen=True)
+class ViewFeatures:
+    """The features of ``batch`` reference views with ``views`` views each (reference first), given one
+    view at a time: ``get(item, view) -> (C, H, W)``, so that the fused engine copies each straight into
+    its table (and a caller may compute them on the fly) while the reference engine stacks them."""
+
+    batch: int
+    views: int
+    get: Callable[[int, int], torch.Tensor]
+
+    def stacked(self) -> torch.Tensor:
+        """``(B, V, C, H, W)``."""
+        return torch.stack([torch.stack([self.get(b, v) for v in range(self.views)]) for b in range(self.batch)])
+
+
+def _sweeps(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, engine: str,
+            dtype: torch.dtype) -> Iterator[tuple[slice, object]]:
+    """``(batch items, sweep)`` pairs; the fused engine takes one item at a time, built only when reached."""
+    if engine == "reference":
+        yield slice(None), ReferenceSweep(network, features.stacked(), projections)
+        return
+    for item in range(features.batch):
+        yield slice(item, item + 1), FusedSweep(network, lambda view: features.get(item, view), projections[item].float(), dtype)
+
+
+def sweep_winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
+                  engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """Winner-take-all index ``(B,H,W)`` long and its softmax probability ``(B,H,W)`` over all hypotheses.
+
+    ``engine`` is "fused" or "reference" (:func:`choose_engine`); ``network.step_compiler``, when set,
+    wraps each sweep's per-hypothesis step.
+    """
+    indices, confidences = [], []
+    for items, sweep in _sweeps(network, features, projections, engine, dtype):
+        step = sweep.score if network.step_compiler is None else network.step_compiler(sweep.score)
+        accumulator = OnlineSoftmaxArgmax()
+        for d in range(depth_values.shape[1]):
+            accumulator.update(step(depth_values[items, d]))
+        del sweep, step
+        index, confidence = accumulator.result()
+        indices.append(index)
+        confidences.append(confidence)
+    return torch.cat(indices), torch.cat(confidences)

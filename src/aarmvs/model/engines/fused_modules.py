@@ -1,0 +1,210 @@
+"""The fused engine's forms of the network's inference modules, over pixel-major ``(H*W, C)`` buffers.
+
+:class:`FastReweighting` is :class:`~aarmvs.model.aggregation.ViewReweighting` and
+:class:`FusedRecurrence` is :class:`~aarmvs.model.regularization.RecurrentRegularization`, computed with
+the same operations in another memory layout (``tests/model/engines/test_fused.py`` holds them equal).
+Both are built from the modules' named parts and check the structure they fold when built: a network
+they cannot follow raises :class:`~aarmvs.errors.AarmvsError` instead of computing something else.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from aarmvs.errors import AarmvsError
+from aarmvs.model.aggregation import ViewReweighting
+from aarmvs.model.engines.pixel_major import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
+from aarmvs.model.regularization import ConvLSTMCell, Deconv, RecurrentRegularization
+
+
+def _require(condition: bool, what: str) -> None:
+    if not condition:
+        raise AarmvsError(f"the fused inference engine cannot follow this network: {what} (use engine='reference')")
+
+
+def _is_conv(layer: nn.Module, kernel: int) -> bool:
+    return type(layer) is nn.Conv2d and layer.kernel_size == (kernel, kernel) and layer.stride == (1, 1) and layer.bias is not None
+
+
+def _check_recurrence(module: RecurrentRegularization) -> None:
+    """The U-shape the fused recurrence computes: five cells, two upsamplings with skips, a 3x3 score conv."""
+    cells = list(module.cell_list)
+    _require(len(cells) == 5 and all(type(c) is ConvLSTMCell for c in cells), "the regulariser must have five ConvLSTM cells")
+    _require(all(_is_conv(c.conv, 3) and c.conv.padding == (1, 1) for c in cells), "cell convolutions must be 3x3, padding 1")
+    inputs = [c.conv.in_channels - c.hidden_channels for c in cells]
+    hidden = [c.hidden_channels for c in cells]
+    up0, up1 = module.deconv_0.conv, module.deconv_1.conv
+    _require(type(module.deconv_0) is Deconv and type(module.deconv_1) is Deconv, "upsampling must be Deconv layers")
+    _require(inputs[1] == hidden[0] and inputs[2] == hidden[1], "cells 1 and 2 must read the pooled h of cells 0 and 1")
+    _require(up0.in_channels == hidden[2] and inputs[3] == up0.out_channels + hidden[1], "cell 3 must read [deconv_0(h2), h1]")
+    _require(up1.in_channels == hidden[3] and inputs[4] == up1.out_channels + hidden[0], "cell 4 must read [deconv_1(h3), h0]")
+    _require(_is_conv(module.conv_0, 3) and module.conv_0.in_channels == hidden[4] and module.conv_0.out_channels == 1,
+             "the score conv must be 3x3 from the last cell's h to one channel")
+
+
+class FastReweighting:
+    """Inference-only :class:`ViewReweighting` on one pixel-major cost map ``(H*W, 32)``.
+
+    The 3x3 convolution runs channels-last on the map as it lies in memory, in ``dtype`` (float32 or
+    bfloat16). Its 4-channel output is then made planar ``(4, H*W)``, and everything after it (three
+    GroupNorms, three 1x1 convolutions as ``(4, 4) @ (4, H*W)`` products, the sigmoid) runs along
+    whole planes, in float32: pixel rows of 4 values do not vectorise (the planar tail is about 2x
+    faster), bfloat16 element-wise kernels are slower than float32 ones on the CPU, and the weights
+    scale every view's cost. Parameters are converted once.
+    """
+
+    def __init__(self, module: ViewReweighting, dtype: torch.dtype, device: torch.device) -> None:
+        residual = module.residual
+        _require(_is_conv(module.conv, 3) and module.conv.padding == (1, 1), "the reweighting conv must be 3x3, padding 1")
+        for conv in (residual.inner_conv, residual.outer_conv, module.head):
+            _require(_is_conv(conv, 1), "the reweighting residual block and head must be 1x1 convolutions")
+        _require(module.head.out_channels == 1 and isinstance(module.reweight_network[-1], nn.Sigmoid),
+                 "the reweighting head must give one sigmoid channel")
+        precise = torch.promote_types(dtype, torch.float32)
+        as_type = lambda p, to=precise: p.detach().to(device, to)  # noqa: E731
+        self.conv_weight = as_type(module.conv.weight, dtype).contiguous(memory_format=torch.channels_last)
+        self.conv_bias = as_type(module.conv.bias, dtype)
+        norms = (module.norm, residual.inner_norm, residual.outer_norm)
+        self.norms = [(n.num_groups, as_type(n.weight), as_type(n.bias), n.eps) for n in norms]
+        linears = (residual.inner_conv, residual.outer_conv, module.head)
+        self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias).unsqueeze(1)) for c in linears]
+        self.precise = precise
+
+    def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
+        """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""
+        conv = F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1)
+        hidden = conv[0].to(self.precise).contiguous().view(conv.shape[1], -1)  # planar (4, H*W)
+        (first, first_bias), (second, second_bias), (last, last_bias) = self.linears
+        hidden = planar_group_norm(hidden, *self.norms[0]).relu_()
+        stem = planar_group_norm(torch.addmm(first_bias, first, hidden), *self.norms[1]).relu_()
+        stem = planar_group_norm(torch.addmm(second_bias, second, stem), *self.norms[2])
+        return torch.addmm(last_bias, last, stem.add_(hidden).relu_()).sigmoid_().view(-1, 1)
+
+
+class FusedCell:
+    """One ConvLSTM cell over a preallocated channels-last input buffer ``[inputs..., h]``.
+
+    ``buffer`` is ``(H*W, Cin + Ch)`` pixel-major: the caller writes the cell input into the first
+    ``Cin`` columns, the cell keeps its own ``h`` in the last ``Ch`` (and copies it to ``mirrors``,
+    column slices of other buffers that take it as a skip input).
+
+    Gate arithmetic: element-wise kernels on column slices of the pixel-major gates are several times
+    slower than on whole rows, so one ``sigmoid`` covers all four gates, with the candidate gate
+    taken as ``tanh(z) = 2 sigmoid(2 z) - 1`` (its kernel rows and bias are doubled once here).
+    """
+
+    def __init__(self, cell: ConvLSTMCell, height: int, width: int, dtype: torch.dtype, device: torch.device) -> None:
+        self.height, self.width, self.hidden = height, width, cell.hidden_channels
+        channels = cell.conv.in_channels
+        doubling = torch.ones(4 * self.hidden, dtype=cell.conv.weight.dtype, device=cell.conv.weight.device)
+        doubling[3 * self.hidden :] = 2.0
+        weight = cell.conv.weight.detach() * doubling.view(-1, 1, 1, 1)
+        self.weight = weight.to(device, dtype).contiguous(memory_format=torch.channels_last)
+        self.bias = (cell.conv.bias.detach() * doubling).to(device, dtype)
+        self.buffer = torch.zeros(height * width, channels, dtype=dtype, device=device)
+        # The cell state stays in at least float32 (it accumulates over all hypotheses).
+        self.cell = torch.zeros(height * width, self.hidden, dtype=torch.promote_types(dtype, torch.float32), device=device)
+        self.mirrors: list[torch.Tensor] = []
+
+    @property
+    def inputs(self) -> torch.Tensor:
+        """The input columns ``(H*W, Cin)`` of the buffer (write the cell input here)."""
+        return self.buffer[:, : self.buffer.shape[1] - self.hidden]
+
+    @property
+    def h(self) -> torch.Tensor:
+        """The current hidden state ``(H*W, Ch)`` (a column slice of the buffer)."""
+        return self.buffer[:, self.buffer.shape[1] - self.hidden :]
+
+    def step(self) -> torch.Tensor:
+        """Advances the cell by one hypothesis; returns the new ``h`` (a view of the buffer)."""
+        hidden = self.hidden
+        gates = pixel_view(F.conv2d(nchw_view(self.buffer, self.height, self.width), self.weight, self.bias, padding=1))
+        cell = self.cell
+        # Low-precision convolutions: the gate arithmetic still runs in the cell state's precision.
+        gates = gates.to(cell.dtype).sigmoid_()
+        candidate = gates[:, 3 * hidden :].mul_(2.0).sub_(1.0)
+        cell.mul_(gates[:, hidden : 2 * hidden]).addcmul_(gates[:, :hidden], candidate)
+        h = self.h
+        torch.mul(gates[:, 2 * hidden : 3 * hidden], torch.tanh(cell), out=h)
+        for mirror in self.mirrors:
+            mirror.copy_(h)
+        return h
+
+
+def max_pool_into(source: torch.Tensor, height: int, width: int, target: torch.Tensor) -> None:
+    """2x2 max-pool of pixel-major ``source (H*W, C)`` into pixel-major ``target (H*W/4, C)``.
+
+    Three element-wise maxima over the strided corner views (several times faster on the CPU than
+    ``amax`` over the window dimensions or ``max_pool2d`` plus a copy).
+    """
+    quads = source.unflatten(0, (height // 2, 2, width // 2, 2))
+    pooled = target.view(height // 2, width // 2, source.shape[1])
+    torch.maximum(quads[:, 0, :, 0], quads[:, 0, :, 1], out=pooled)
+    pooled.copy_(torch.maximum(pooled, torch.maximum(quads[:, 1, :, 0], quads[:, 1, :, 1])))
+
+
+class FusedRecurrence:
+    """Inference-only :class:`RecurrentRegularization` over preallocated channels-last buffers.
+
+    Write ``-cost`` (``(H*W, 32)`` pixel-major) into :attr:`cost_input`, call :meth:`step`, get the
+    score ``(H, W)``. Equivalent to the module (same operations; convolution rounding may differ in
+    the last bits because channels-last convolutions sum in another order). States start at zero.
+    """
+
+    def __init__(self, module: RecurrentRegularization, height: int, width: int, dtype: torch.dtype,
+                 device: torch.device) -> None:
+        self.height, self.width, self.dtype = height, width, dtype
+        sizes = [(height, width), (height // 2, width // 2), (height // 4, width // 4), (height // 2, width // 2), (height, width)]
+        _check_recurrence(module)
+        self.cells = [FusedCell(cell, h, w, dtype, device) for cell, (h, w) in zip(module.cell_list, sizes)]
+        c0, c1, _, c3, c4 = self.cells
+        # Skips: cell3 reads cat[deconv_0(h2), h1], cell4 reads cat[deconv_1(h3), h0].
+        self.upsampled = (module.deconv_0.conv.out_channels, module.deconv_1.conv.out_channels)
+        c1.mirrors.append(c3.inputs[:, self.upsampled[0] :])
+        c0.mirrors.append(c4.inputs[:, self.upsampled[1] :])
+        self.deconvs = [self._deconv_params(module.deconv_0, dtype, device), self._deconv_params(module.deconv_1, dtype, device)]
+        # The score convolution (8 -> 1, a tiny share of the FLOPs) runs in float32 or wider: a bfloat16
+        # score would round the softmax logits to 8 bits (95.9% of bf16 winners within one hypothesis of
+        # float32 against 98.9% with it in float32; docs/performance.md).
+        precise = torch.promote_types(dtype, torch.float32)
+        self.output_weight = module.conv_0.weight.detach().to(device, precise).contiguous(memory_format=torch.channels_last)
+        self.output_bias = module.conv_0.bias.detach().to(device, precise)
+
+    @staticmethod
+    def _deconv_params(deconv: Deconv, dtype: torch.dtype, device: torch.device) -> tuple:
+        as_type = lambda p: p.detach().to(device, dtype)  # noqa: E731
+        weight = as_type(deconv.conv.weight).contiguous(memory_format=torch.channels_last)
+        return (weight, as_type(deconv.conv.bias), deconv.gn.num_groups,
+                as_type(deconv.gn.weight), as_type(deconv.gn.bias), deconv.gn.eps)
+
+    @property
+    def cost_input(self) -> torch.Tensor:
+        """``(H*W, 32)`` columns of the first cell's buffer: write minus the aggregated cost here."""
+        return self.cells[0].inputs
+
+    def _deconv_into(self, which: int, source: torch.Tensor, size: tuple[int, int], target: torch.Tensor) -> None:
+        weight, bias, groups, gn_weight, gn_bias, eps = self.deconvs[which]
+        # The h columns are copied out once: the transposed convolution wants a dense channels-last input.
+        dense = nchw_view(source.contiguous(), *size)
+        up = pixel_view(F.conv_transpose2d(dense, weight, bias, stride=2, padding=1, output_padding=1))
+        pixel_group_norm(up, groups, gn_weight, gn_bias, eps, out=target).clamp_(min=0)
+
+    def step(self) -> torch.Tensor:
+        """One hypothesis through the five cells; returns the score ``(H, W)``."""
+        c0, c1, c2, c3, c4 = self.cells
+        height, width = self.height, self.width
+        h0 = c0.step()
+        max_pool_into(h0, height, width, c1.inputs)
+        h1 = c1.step()
+        max_pool_into(h1, height // 2, width // 2, c2.inputs)
+        h2 = c2.step()
+        self._deconv_into(0, h2, (height // 4, width // 4), c3.inputs[:, : self.upsampled[0]])
+        h3 = c3.step()
+        self._deconv_into(1, h3, (height // 2, width // 2), c4.inputs[:, : self.upsampled[1]])
+        h4 = c4.step()
+        h4 = h4.to(self.output_weight.dtype)
+        score = F.conv2d(nchw_view(h4, height, width), self.output_weight, self.output_bias, padding=1)
+        return score.view(height, width)
