@@ -57,6 +57,9 @@ class AARMVSNet(nn.Module):
         #: Optional callable applied to the per-hypothesis step of inference (e.g.
         #: ``functools.partial(torch.compile, dynamic=False)``); ``None`` runs it eagerly.
         self.step_compiler = None
+        #: The fused engine's element-wise backend (:data:`aarmvs.model.engines.compiled.KERNELS`):
+        #: compiled CPU loops when available ("auto"), or "eager" tensor operations, or "numba".
+        self.kernels = "auto"
 
     def _inference_context(self) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if self.training else torch.no_grad()

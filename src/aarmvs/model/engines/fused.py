@@ -13,9 +13,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 from aarmvs.geometry.warp import plane_sweep_geometry
+from aarmvs.model.engines.compiled import as_array, empty_like_rows, resolve_kernels
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
 from aarmvs.model.engines.gather import bilinear_taps, gather_warp, padded_slot, padded_table
 
@@ -47,6 +49,7 @@ class FusedSweep:
     def __init__(self, network: AARMVSNet, view_features: Callable[[int], torch.Tensor], projections: torch.Tensor,
                  dtype: torch.dtype) -> None:
         reference = view_features(0)
+        self.kernels = resolve_kernels(network.kernels, reference.device)
         (channels, height, width), device = reference.shape, reference.device
         self.sources, self.height, self.width = projections.shape[0] - 1, height, width
         self.geometry = plane_sweep_geometry(
@@ -61,6 +64,17 @@ class FusedSweep:
         del reference
         for view in range(1, self.sources + 1):
             padded_slot(self.table, view - 1, height, width).copy_(view_features(view).permute(1, 2, 0))
+        self.dtype = dtype
+        self.reweighting = None if network.omega is None else FastReweighting(network.omega, dtype, device, self.kernels)
+        self.recurrence = FusedRecurrence(network.cost_regularization, height, width, dtype, device, self.kernels)
+        if self.kernels is not None:  # compiled loops: one pass per view into reused buffers
+            self.cost = torch.empty(pixels, channels, dtype=precise, device=device)
+            self.cost_low = None if dtype == precise else torch.empty(pixels, channels, dtype=dtype, device=device)
+            self.total = torch.empty(pixels, channels, dtype=precise, device=device)
+            self.rays, self.trans = self.geometry.rays.numpy(), self.geometry.trans[:, :, 0].contiguous().numpy()
+            self.first_row = np.empty(pixels, np.int64)
+            self.tap_weights = np.empty((4, pixels), np.float32)
+            return
         # Taps of a group of views at a time (all of them at small sizes, one at a time when big).
         self.group = max(1, min(self.sources, TAP_GROUP_PIXELS // pixels))
         self.index = torch.empty(self.group, pixels, 5, dtype=torch.int32, device=device)
@@ -71,13 +85,24 @@ class FusedSweep:
         self.cost = None if self.whole_view else torch.empty(pixels, channels, dtype=precise, device=device)
         # bfloat16 convolutions: the views' costs are summed in float32, then rounded once.
         self.total = None if dtype == precise else torch.empty(pixels, channels, dtype=precise, device=device)
-        self.dtype = dtype
         self.block = max(1, GATHER_BLOCK_ELEMENTS // channels)
-        self.reweighting = None if network.omega is None else FastReweighting(network.omega, dtype, device)
-        self.recurrence = FusedRecurrence(network.cost_regularization, height, width, dtype, device)
 
-    def _view_cost(self, view: int, depth: torch.Tensor) -> torch.Tensor:
-        """Squared difference ``(H*W, C)`` of one warped source and the reference at ``depth``."""
+    def _view_cost(self, view: int, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Squared difference ``(H*W, C)`` float32 of one warped source and the reference at ``depth``, and
+        the same in the convolution dtype when that is not float32 (else ``None``)."""
+        if self.kernels is not None:
+            low = empty_like_rows(self.cost) if self.cost_low is None else as_array(self.cost_low)
+            slot_rows = view * (self.height + 2) * (self.width + 2)
+            self.kernels.bilinear_taps(self.rays[view], self.trans[view], depth.reshape(-1).numpy(), self.width, self.height,
+                                       slot_rows, self.first_row, self.tap_weights)
+            self.kernels.gathered_cost(self.table.numpy(), self.first_row, self.tap_weights, self.width + 2,
+                                       self.table.shape[0] - self.height * self.width, self.cost.numpy(), low)
+            return self.cost, self.cost_low
+        cost = self._gathered_cost(view, depth)
+        return cost, None if self.dtype == torch.float32 else cost.to(self.dtype)
+
+    def _gathered_cost(self, view: int, depth: torch.Tensor) -> torch.Tensor:
+        """The eager form of :meth:`_view_cost`: bilinear taps, then ``embedding_bag``."""
         slot = view % self.group
         if slot == 0:  # the taps of the next group of views
             stop = min(view + self.group, self.sources)
@@ -94,15 +119,19 @@ class FusedSweep:
     def score(self, depth: torch.Tensor) -> torch.Tensor:
         """Score ``(1, H, W)`` of the next hypothesis at reference depth ``(1,)`` or ``(1, H, W)``."""
         depth = depth[0]
-        target = self.recurrence.cost_input
+        target = self.recurrence.cost_input  # minus the mean over the views goes here
         total = target if self.total is None else self.total
         for view in range(self.sources):
-            cost = self._view_cost(view, depth)
+            cost, cost_low = self._view_cost(view, depth)
             if self.reweighting is None:
                 total.copy_(cost) if view == 0 else total.add_(cost)
                 continue
-            factor = self.reweighting.weights(cost.to(self.dtype), self.height, self.width).add_(1.0)
-            torch.mul(factor, cost, out=total) if view == 0 else total.addcmul_(factor, cost)
-        # The regulariser's input is minus the mean over the views.
-        torch.div(total, -self.sources, out=target)
+            # The compiled kernels write the mean of the last view straight into the first cell's buffer.
+            last = self.kernels is not None and view == self.sources - 1
+            mean_into = (self.recurrence.cells[0].buffer, self.sources) if last else None
+            self.reweighting.accumulate(cost, cost_low, total, view == 0, self.height, self.width, mean_into)
+        if self.kernels is None:
+            torch.div(total, -self.sources, out=target)
+        elif self.reweighting is None:
+            self.kernels.mean_cost_into(total.numpy(), np.float32(-self.sources), as_array(self.recurrence.cells[0].buffer))
         return self.recurrence.step()[None]

@@ -9,13 +9,23 @@ they cannot follow raises :class:`~aarmvs.errors.AarmvsError` instead of computi
 
 from __future__ import annotations
 
+from types import ModuleType
+
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
+from aarmvs.model.engines.compiled import as_array
 from aarmvs.model.aggregation import ViewReweighting
-from aarmvs.model.engines.pixel_major import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
+from aarmvs.model.engines.pixel_major import (
+    nchw_view,
+    pixel_group_norm,
+    pixel_group_norm_affine,
+    pixel_view,
+    planar_group_norm,
+)
 from aarmvs.model.regularization import ConvLSTMCell, Deconv, RecurrentRegularization
 
 
@@ -55,7 +65,8 @@ class FastReweighting:
     scale every view's cost. Parameters are converted once.
     """
 
-    def __init__(self, module: ViewReweighting, dtype: torch.dtype, device: torch.device) -> None:
+    def __init__(self, module: ViewReweighting, dtype: torch.dtype, device: torch.device,
+                 kernels: ModuleType | None = None) -> None:
         residual = module.residual
         _require(_is_conv(module.conv, 3) and module.conv.padding == (1, 1), "the reweighting conv must be 3x3, padding 1")
         for conv in (residual.inner_conv, residual.outer_conv, module.head):
@@ -71,6 +82,36 @@ class FastReweighting:
         linears = (residual.inner_conv, residual.outer_conv, module.head)
         self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias).unsqueeze(1)) for c in linears]
         self.precise = precise
+        self.kernels = kernels
+        if kernels is not None:
+            _require(len({(n.num_groups, n.eps) for n in norms}) == 1, "the reweighting GroupNorms must share groups and eps")
+            self.packed = self._packed_parameters()
+
+    def _packed_parameters(self) -> tuple:
+        """The tail's parameters as the compiled :func:`~.numba_kernels.reweight_and_accumulate` takes them."""
+        (first, first_bias), (second, second_bias), (last, last_bias) = self.linears
+        norms = torch.stack([torch.stack([weight, bias]) for _, weight, bias, _ in self.norms]).float().numpy()
+        groups, eps = self.norms[0][0], self.norms[0][3]
+        weights = torch.stack([first, second]).float().contiguous().numpy()
+        biases = torch.stack([first_bias[:, 0], second_bias[:, 0]]).float().contiguous().numpy()
+        return norms, float(eps), int(groups), weights, biases, last[0].float().contiguous().numpy(), np.float32(last_bias[0, 0])
+
+    def accumulate(self, cost: torch.Tensor, cost_low: torch.Tensor | None, total: torch.Tensor, first: bool,
+                   height: int, width: int, mean_into: tuple[torch.Tensor, int] | None = None) -> None:
+        """``total (+)= (1 + w(cost)) * cost`` for pixel-major float32 ``cost``/``total`` (``cost_low``: the
+        cost in the convolution dtype when that is not float32). The compiled kernels take
+        ``mean_into = (buffer, views)`` for the last view and write ``-total / views`` into the first
+        columns of ``buffer`` instead (the eager caller divides afterwards)."""
+        conv_input = cost if cost_low is None else cost_low
+        if self.kernels is None:
+            factor = self.weights(conv_input, height, width).add_(1.0)
+            torch.mul(factor, cost, out=total) if first else total.addcmul_(factor, cost)
+            return
+        conv = pixel_view(F.conv2d(nchw_view(conv_input, height, width), self.conv_weight, self.conv_bias, padding=1))
+        scratch = np.empty((4, conv.shape[1], conv.shape[0]), np.float32)
+        buffer, views = mean_into if mean_into is not None else (total[:0], 1)
+        self.kernels.reweight_and_accumulate(as_array(conv), *self.packed, cost.numpy(), total.numpy(), first,
+                                             np.float32(-views), as_array(buffer), scratch)
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""
@@ -95,8 +136,10 @@ class FusedCell:
     taken as ``tanh(z) = 2 sigmoid(2 z) - 1`` (its kernel rows and bias are doubled once here).
     """
 
-    def __init__(self, cell: ConvLSTMCell, height: int, width: int, dtype: torch.dtype, device: torch.device) -> None:
+    def __init__(self, cell: ConvLSTMCell, height: int, width: int, dtype: torch.dtype, device: torch.device,
+                 kernels: ModuleType | None = None) -> None:
         self.height, self.width, self.hidden = height, width, cell.hidden_channels
+        self.kernels = kernels
         channels = cell.conv.in_channels
         doubling = torch.ones(4 * self.hidden, dtype=cell.conv.weight.dtype, device=cell.conv.weight.device)
         doubling[3 * self.hidden :] = 2.0
@@ -106,7 +149,8 @@ class FusedCell:
         self.buffer = torch.zeros(height * width, channels, dtype=dtype, device=device)
         # The cell state stays in at least float32 (it accumulates over all hypotheses).
         self.cell = torch.zeros(height * width, self.hidden, dtype=torch.promote_types(dtype, torch.float32), device=device)
-        self.mirrors: list[torch.Tensor] = []
+        #: ``(cell, column)``: the cells whose buffers take this cell's ``h`` as a skip input at ``column``.
+        self.mirrors: list[tuple[FusedCell, int]] = []
 
     @property
     def inputs(self) -> torch.Tensor:
@@ -122,6 +166,12 @@ class FusedCell:
         """Advances the cell by one hypothesis; returns the new ``h`` (a view of the buffer)."""
         hidden = self.hidden
         gates = pixel_view(F.conv2d(nchw_view(self.buffer, self.height, self.width), self.weight, self.bias, padding=1))
+        if self.kernels is not None:
+            mirror, column = (self.mirrors[0][0].buffer, self.mirrors[0][1]) if self.mirrors else (self.buffer[:0], 0)
+            _require(len(self.mirrors) <= 1, "a cell's h may feed one skip")
+            self.kernels.lstm_update(as_array(gates), self.cell.numpy(), as_array(self.buffer), self.buffer.shape[1] - hidden,
+                                     as_array(mirror), column)
+            return self.h
         cell = self.cell
         # Low-precision convolutions: the gate arithmetic still runs in the cell state's precision.
         gates = gates.to(cell.dtype).sigmoid_()
@@ -129,8 +179,8 @@ class FusedCell:
         cell.mul_(gates[:, hidden : 2 * hidden]).addcmul_(gates[:, :hidden], candidate)
         h = self.h
         torch.mul(gates[:, 2 * hidden : 3 * hidden], torch.tanh(cell), out=h)
-        for mirror in self.mirrors:
-            mirror.copy_(h)
+        for other, column in self.mirrors:
+            other.buffer[:, column : column + hidden].copy_(h)
         return h
 
 
@@ -155,16 +205,16 @@ class FusedRecurrence:
     """
 
     def __init__(self, module: RecurrentRegularization, height: int, width: int, dtype: torch.dtype,
-                 device: torch.device) -> None:
-        self.height, self.width, self.dtype = height, width, dtype
+                 device: torch.device, kernels: ModuleType | None = None) -> None:
+        self.height, self.width, self.dtype, self.kernels = height, width, dtype, kernels
         sizes = [(height, width), (height // 2, width // 2), (height // 4, width // 4), (height // 2, width // 2), (height, width)]
         _check_recurrence(module)
-        self.cells = [FusedCell(cell, h, w, dtype, device) for cell, (h, w) in zip(module.cell_list, sizes)]
+        self.cells = [FusedCell(cell, h, w, dtype, device, kernels) for cell, (h, w) in zip(module.cell_list, sizes)]
         c0, c1, _, c3, c4 = self.cells
         # Skips: cell3 reads cat[deconv_0(h2), h1], cell4 reads cat[deconv_1(h3), h0].
         self.upsampled = (module.deconv_0.conv.out_channels, module.deconv_1.conv.out_channels)
-        c1.mirrors.append(c3.inputs[:, self.upsampled[0] :])
-        c0.mirrors.append(c4.inputs[:, self.upsampled[1] :])
+        c1.mirrors.append((c3, self.upsampled[0]))
+        c0.mirrors.append((c4, self.upsampled[1]))
         self.deconvs = [self._deconv_params(module.deconv_0, dtype, device), self._deconv_params(module.deconv_1, dtype, device)]
         # The score convolution (8 -> 1, a tiny share of the FLOPs) runs in float32 or wider: a bfloat16
         # score would round the softmax logits to 8 bits (95.9% of bf16 winners within one hypothesis of
@@ -185,25 +235,40 @@ class FusedRecurrence:
         """``(H*W, 32)`` columns of the first cell's buffer: write minus the aggregated cost here."""
         return self.cells[0].inputs
 
-    def _deconv_into(self, which: int, source: torch.Tensor, size: tuple[int, int], target: torch.Tensor) -> None:
+    def _deconv_into(self, which: int, source: torch.Tensor, size: tuple[int, int], target: FusedCell) -> None:
+        """``relu(GN(deconv(source)))`` into the first columns of ``target``'s buffer."""
         weight, bias, groups, gn_weight, gn_bias, eps = self.deconvs[which]
         # The h columns are copied out once: the transposed convolution wants a dense channels-last input.
         dense = nchw_view(source.contiguous(), *size)
         up = pixel_view(F.conv_transpose2d(dense, weight, bias, stride=2, padding=1, output_padding=1))
-        pixel_group_norm(up, groups, gn_weight, gn_bias, eps, out=target).clamp_(min=0)
+        if self.kernels is None:
+            out = target.buffer[:, : up.shape[1]]
+            pixel_group_norm(up, groups, gn_weight, gn_bias, eps, out=out).clamp_(min=0)
+            return
+        scale, shift = pixel_group_norm_affine(up, groups, gn_weight.float(), gn_bias.float(), eps)
+        self.kernels.affine_relu_into(as_array(up), scale.numpy(), shift.numpy(), as_array(target.buffer))
+
+    def _pool_into(self, source: FusedCell, target: FusedCell) -> None:
+        """2x2 max-pool of ``source``'s ``h`` into ``target``'s input columns."""
+        if self.kernels is None:
+            max_pool_into(source.h, source.height, source.width, target.inputs)
+            return
+        column = source.buffer.shape[1] - source.hidden
+        self.kernels.max_pool_into(as_array(source.buffer), column, source.hidden, source.height, source.width,
+                                   as_array(target.buffer))
 
     def step(self) -> torch.Tensor:
         """One hypothesis through the five cells; returns the score ``(H, W)``."""
         c0, c1, c2, c3, c4 = self.cells
         height, width = self.height, self.width
-        h0 = c0.step()
-        max_pool_into(h0, height, width, c1.inputs)
-        h1 = c1.step()
-        max_pool_into(h1, height // 2, width // 2, c2.inputs)
+        c0.step()
+        self._pool_into(c0, c1)
+        c1.step()
+        self._pool_into(c1, c2)
         h2 = c2.step()
-        self._deconv_into(0, h2, (height // 4, width // 4), c3.inputs[:, : self.upsampled[0]])
+        self._deconv_into(0, h2, (height // 4, width // 4), c3)
         h3 = c3.step()
-        self._deconv_into(1, h3, (height // 2, width // 2), c4.inputs[:, : self.upsampled[1]])
+        self._deconv_into(1, h3, (height // 2, width // 2), c4)
         h4 = c4.step()
         h4 = h4.to(self.output_weight.dtype)
         score = F.conv2d(nchw_view(h4, height, width), self.output_weight, self.output_bias, padding=1)

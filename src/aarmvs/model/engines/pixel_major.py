@@ -19,14 +19,15 @@ def pixel_view(image: torch.Tensor) -> torch.Tensor:
     return image[0].permute(1, 2, 0).reshape(-1, image.shape[1])
 
 
-def pixel_group_norm(pixels: torch.Tensor, groups: int, weight: torch.Tensor, bias: torch.Tensor, eps: float,
-                     out: torch.Tensor | None = None) -> torch.Tensor:
-    """GroupNorm of one pixel-major image ``(H*W, C)`` (channel ``c`` in group ``c // (C / groups)``).
+def pixel_group_norm_affine(pixels: torch.Tensor, groups: int, weight: torch.Tensor, bias: torch.Tensor,
+                            eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel ``(scale, shift)`` (at least float32) with ``GroupNorm(x) = x * scale + shift`` for one
+    pixel-major image ``(H*W, C)`` (channel ``c`` in group ``c // (C / groups)``).
 
     The group means and mean squares come from column sums (matrix products with a ones row, far
-    faster on the CPU than ``var_mean`` over the pixel dimension); then one ``x * scale + shift`` pass
-    (into ``out`` if given). Statistics in at least float32 (variance ``E[x^2] - E[x]^2``: accurate
-    for activations whose mean is not orders of magnitude above their spread, as here).
+    faster on the CPU than ``var_mean`` over the pixel dimension). Statistics in at least float32
+    (variance ``E[x^2] - E[x]^2``: accurate for activations whose mean is not orders of magnitude above
+    their spread, as here).
     """
     channels = pixels.shape[1]
     stats_dtype = torch.promote_types(pixels.dtype, torch.float32)
@@ -36,6 +37,14 @@ def pixel_group_norm(pixels: torch.Tensor, groups: int, weight: torch.Tensor, bi
     group_mean, group_variance = moments[0].unsqueeze(1), (moments[1] - moments[0].square()).clamp_(min=0).unsqueeze(1)
     scale = (group_variance + eps).rsqrt().expand(groups, channels // groups).reshape(channels) * weight
     shift = bias - group_mean.expand(groups, channels // groups).reshape(channels) * scale
+    return scale, shift
+
+
+def pixel_group_norm(pixels: torch.Tensor, groups: int, weight: torch.Tensor, bias: torch.Tensor, eps: float,
+                     out: torch.Tensor | None = None) -> torch.Tensor:
+    """GroupNorm of one pixel-major image ``(H*W, C)``: :func:`pixel_group_norm_affine`, then one
+    ``x * scale + shift`` pass in the image's dtype (into ``out`` if given)."""
+    scale, shift = pixel_group_norm_affine(pixels, groups, weight, bias, eps)
     scale, shift = scale.to(pixels.dtype), shift.to(pixels.dtype)
     if out is None:
         return torch.addcmul(shift, pixels, scale)

@@ -1,0 +1,344 @@
+"""Compiled CPU loops (numba) for the fused engine's element-wise work between two convolutions.
+
+Each kernel is one pass over memory that replaces a run of eager tensor operations (see
+:mod:`.kernels`, which holds the eager forms and picks the backend). They read and write the engine's
+pixel-major buffers in place through NumPy views of the tensors; bfloat16 buffers are passed as their
+``uint16`` bit patterns and converted in the loops (round to nearest even, as torch converts).
+
+Transcendentals: without a vector math library numba calls the scalar ``expf`` (about 3 ns each
+here), so ``exp`` is written out (range reduction, a polynomial, the exponent bits), which vectorises
+(AVX2/AVX-512); ``sigmoid(x) = 1 / (1 + exp(-x))``, ``tanh(x) = 1 - 2 / (exp(2x) + 1)``.
+
+Compiled on first use (about 10-20 s for all kernels), cached on disk (numba's ``cache=True``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic, overload
+
+_JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
+
+# exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
+# parts (Cody and Waite) so that n ln 2 is exact; exp(r) from its Taylor series to r^7 / 7!
+# (truncation below 6e-9), 2^n from its exponent bits.
+_LOG2E = np.float32(1.4426950408889634)
+_LN2_HIGH = np.float32(0.693359375)
+_LN2_LOW = np.float32(-2.12194440e-4)
+_EXP_LOW, _EXP_HIGH = np.float32(-87.0), np.float32(88.0)
+_T2, _T3, _T4, _T5, _T6, _T7 = (np.float32(1.0 / f) for f in (2.0, 6.0, 24.0, 120.0, 720.0, 5040.0))
+_HALF = np.float32(0.5)
+_ONE = np.float32(1.0)
+_TWO = np.float32(2.0)
+_MIN_SOURCE_DEPTH = np.float32(1e-6)
+#: Pixels summed in float32 before the partial sums are added in float64.
+_BLOCK = 4096
+
+
+@intrinsic
+def _float_from_bits(typingctx, bits):
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+
+    return types.float32(types.uint32), codegen
+
+
+@intrinsic
+def _bits_from_float(typingctx, value):
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(32))
+
+    return types.uint32(types.float32), codegen
+
+
+@njit(inline="always", **_JIT)
+def _from_bf16(bits):
+    return _float_from_bits(np.uint32(bits) << np.uint32(16))
+
+
+@njit(inline="always", **_JIT)
+def _to_bf16(value):
+    bits = _bits_from_float(value)
+    return np.uint16((bits + np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1))) >> np.uint32(16))
+
+
+# Two-dimensional indexing throughout: flat indices computed by hand kept LLVM from vectorising
+# (4.8 ms against 21.7 ms for the cell update at 320x240).
+def _load(array, row, column):
+    """Element ``[row, column]`` of a float32 array, or of a bfloat16 one given as ``uint16``, as float32."""
+
+
+def _store(array, row, column, value):
+    """Stores float32 ``value`` at ``[row, column]`` of a float32 array, or of a bfloat16 one as ``uint16``."""
+
+
+@overload(_load, inline="always")
+def _load_typed(array, row, column):
+    if array.dtype == types.uint16:
+        return lambda array, row, column: _from_bf16(array[row, column])
+    return lambda array, row, column: np.float32(array[row, column])
+
+
+@overload(_store, inline="always")
+def _store_typed(array, row, column, value):
+    if array.dtype == types.uint16:
+        def store_low(array, row, column, value):
+            array[row, column] = _to_bf16(value)
+
+        return store_low
+
+    def store(array, row, column, value):
+        array[row, column] = value
+
+    return store
+
+
+@njit(inline="always", **_JIT)
+def _exp(x):
+    x = min(max(x, _EXP_LOW), _EXP_HIGH)
+    n = np.floor(x * _LOG2E + _HALF)
+    r = (x - n * _LN2_HIGH) - n * _LN2_LOW
+    taylor = ((((((_T7 * r + _T6) * r + _T5) * r + _T4) * r + _T3) * r + _T2) * r + _ONE) * r + _ONE
+    return taylor * _float_from_bits(np.uint32(np.int32(n) + 127) << np.uint32(23))
+
+
+@njit(inline="always", **_JIT)
+def _sigmoid(x):
+    return _ONE / (_ONE + _exp(-x))
+
+
+@njit(inline="always", **_JIT)
+def _tanh(x):
+    """``1 - 2 / (exp(2x) + 1)``: exactly +-1 where float32 ``tanh`` saturates, absolute error ~1e-7."""
+    return _ONE - _TWO / (_exp(_TWO * x) + _ONE)
+
+
+# Warp and matching cost ------------------------------------------------------------------------------
+@njit(**_JIT)
+def bilinear_taps(rays, trans, depth, width, height, view_rows, first_row, weights):
+    """First corner row ``first_row (P,)`` int64 and weights ``weights (4, P)`` of the warp at ``depth``.
+
+    ``rays (3, P)``, ``trans (3,)`` of the view pair; ``depth`` of size 1 (a plane) or ``P``; the view's
+    slot in the padded table starts at row ``view_rows``. The eager ``gather.bilinear_taps``'s arithmetic:
+    ``align_corners=True`` weights, corners outside the image on the zero border, points behind the
+    source camera at ``(-1, -1)`` (all four corners zero). One pass over the pixels (it vectorises).
+    """
+    pixels = rays.shape[1]
+    padded_width = width + 2
+    far_x, far_y = np.float32(width), np.float32(height)
+    per_pixel = depth.shape[0] > 1
+    for p in range(pixels):
+        d = depth[p] if per_pixel else depth[0]
+        x = rays[0, p] * d + trans[0]
+        y = rays[1, p] * d + trans[1]
+        z = rays[2, p] * d + trans[2]
+        in_front = z > _MIN_SOURCE_DEPTH
+        safe_z = z if in_front else _ONE
+        x = x / safe_z if in_front else np.float32(-1.0)
+        y = y / safe_z if in_front else np.float32(-1.0)
+        x = min(max(x, np.float32(-1.0)), far_x)
+        y = min(max(y, np.float32(-1.0)), far_y)
+        corner_x = min(np.floor(x), far_x - _ONE)
+        corner_y = min(np.floor(y), far_y - _ONE)
+        fx, fy = x - corner_x, y - corner_y
+        nx, ny = _ONE - fx, _ONE - fy
+        weights[0, p] = ny * nx
+        weights[1, p] = ny * fx
+        weights[2, p] = fy * nx
+        weights[3, p] = fy * fx
+        first_row[p] = view_rows + (np.int64(corner_y) + 1) * padded_width + np.int64(corner_x) + 1
+
+
+@njit(**_JIT)
+def gathered_cost(table, first_row, weights, padded_width, reference_rows, cost, cost_low):
+    """``cost[p] = (sum_k weights[k, p] * table[corner_k(p)] - table[reference_rows + p])^2`` (the four
+    bilinear corners from ``first_row``), as ``embedding_bag`` sums them; ``cost_low`` (size 0, or the
+    cost's shape in ``uint16``) also receives it as bfloat16."""
+    pixels, channels = cost.shape
+    write_low = cost_low.shape[0] > 0
+    for p in range(pixels):
+        r0 = first_row[p]
+        r2 = r0 + padded_width
+        w0, w1, w2, w3 = weights[0, p], weights[1, p], weights[2, p], weights[3, p]
+        rr = reference_rows + p
+        for c in range(channels):
+            value = w0 * table[r0, c] + w1 * table[r0 + 1, c] + w2 * table[r2, c] + w3 * table[r2 + 1, c] - table[rr, c]
+            cost[p, c] = value * value
+        if write_low:
+            for c in range(channels):
+                cost_low[p, c] = _to_bf16(cost[p, c])
+
+
+# Reweighting tail and aggregation over the views -----------------------------------------------------
+@njit(inline="always", **_JIT)
+def _group_statistics(planes, groups, eps):
+    """Per-group ``(mean, 1 / sqrt(var + eps))`` of planar ``(C, P)`` float32 data: two passes (mean, then
+    the mean square deviation), float32 sums over blocks of pixels (they vectorise) added in float64."""
+    channels, pixels = planes.shape
+    per_group = channels // groups
+    mean = np.zeros(groups, np.float64)
+    inverse = np.zeros(groups, np.float64)
+    for g in range(groups):
+        total = 0.0
+        for c in range(g * per_group, (g + 1) * per_group):
+            for start in range(0, pixels, _BLOCK):
+                block = np.float32(0.0)
+                for p in range(start, min(start + _BLOCK, pixels)):
+                    block += planes[c, p]
+                total += block
+        mean[g] = total / (per_group * pixels)
+        centre = np.float32(mean[g])
+        square = 0.0
+        for c in range(g * per_group, (g + 1) * per_group):
+            for start in range(0, pixels, _BLOCK):
+                block = np.float32(0.0)
+                for p in range(start, min(start + _BLOCK, pixels)):
+                    deviation = planes[c, p] - centre
+                    block += deviation * deviation
+                square += block
+        inverse[g] = 1.0 / np.sqrt(square / (per_group * pixels) + eps)
+    return mean, inverse
+
+
+@njit(inline="always", **_JIT)
+def _normalise(planes, groups, eps, weight, bias, out, relu):
+    """GroupNorm (+ ReLU) of planar ``(C, P)`` into ``out``."""
+    channels, pixels = planes.shape
+    per_group = channels // groups
+    mean, inverse = _group_statistics(planes, groups, eps)
+    for c in range(channels):
+        scale = np.float32(inverse[c // per_group] * weight[c])
+        shift = np.float32(bias[c] - mean[c // per_group] * inverse[c // per_group] * weight[c])
+        for p in range(pixels):
+            value = planes[c, p] * scale + shift
+            out[c, p] = max(value, np.float32(0.0)) if relu else value
+
+
+@njit(inline="always", **_JIT)
+def _linear(weight, bias, planes, out):
+    """``out = weight @ planes + bias`` for planar ``(C, P)`` data (1x1 convolution)."""
+    out_channels, in_channels = weight.shape
+    for o in range(out_channels):
+        for p in range(planes.shape[1]):
+            out[o, p] = bias[o]
+        for i in range(in_channels):
+            w = weight[o, i]
+            for p in range(planes.shape[1]):
+                out[o, p] += w * planes[i, p]
+
+
+@njit(**_JIT)
+def reweight_and_accumulate(conv, norms, norm_eps, norm_groups, linear_weights, linear_biases, last_weight, last_bias,
+                            cost, total, first, divisor, target, scratch):
+    """``total (+)= (1 + w) * cost`` with ``w`` the reweighting tail on the 3x3 conv output ``conv (P, K)``.
+
+    ``conv`` is float32 or bfloat16 bits; ``norms (3, 2, K)`` the three GroupNorms' weights and biases,
+    ``linear_weights (2, K, K)``/``linear_biases (2, K)`` the residual block's 1x1 convs, ``last_weight
+    (K,)``/``last_bias`` the head; ``first``: the first view (``total`` is overwritten). For the last
+    view pass ``target`` (else an empty array): it receives ``total / divisor`` in its first ``C``
+    columns instead of ``total``. ``scratch (4, K, P)``.
+    """
+    pixels, hidden = conv.shape
+    planar, hidden_a, stem, stem_b = scratch[0], scratch[1], scratch[2], scratch[3]
+    for p in range(pixels):
+        for k in range(hidden):
+            planar[k, p] = _load(conv, p, k)
+    _normalise(planar, norm_groups, norm_eps, norms[0, 0], norms[0, 1], hidden_a, True)
+    _linear(linear_weights[0], linear_biases[0], hidden_a, stem)
+    _normalise(stem, norm_groups, norm_eps, norms[1, 0], norms[1, 1], stem_b, True)
+    _linear(linear_weights[1], linear_biases[1], stem_b, stem)
+    _normalise(stem, norm_groups, norm_eps, norms[2, 0], norms[2, 1], stem_b, False)
+    channels = cost.shape[1]
+    for p in range(pixels):
+        logit = last_bias
+        for k in range(hidden):
+            logit += last_weight[k] * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
+        factor = _ONE + _sigmoid(logit)
+        if target.shape[0] > 0:
+            for c in range(channels):
+                _store(target, p, c, (total[p, c] + factor * cost[p, c]) / divisor)
+        elif first:
+            for c in range(channels):
+                total[p, c] = factor * cost[p, c]
+        else:
+            for c in range(channels):
+                total[p, c] += factor * cost[p, c]
+
+
+@njit(**_JIT)
+def mean_cost_into(total, divisor, buffer):
+    """``buffer[:, :C] = total / divisor`` (minus the mean over the views: ``divisor = -(N - 1)``)."""
+    pixels, channels = total.shape
+    for p in range(pixels):
+        for c in range(channels):
+            _store(buffer, p, c, total[p, c] / divisor)
+
+
+# ConvLSTM cell update --------------------------------------------------------------------------------
+@njit(**_JIT)
+def lstm_update(gates, cell, buffer, column, mirror, mirror_column):
+    """One ConvLSTM state update from the gate convolution ``gates (P, 4h)`` (order i, f, o, g).
+
+    ``c' = sig(f) c + sig(i) tanh(g)``, ``h' = sig(o) tanh(c')``; ``cell (P, h)`` float32 in place; ``h'``
+    into ``buffer[:, column:column+h]`` and, unless ``mirror`` is empty, ``mirror[:, mirror_column:...]``.
+    The candidate gate's kernel rows are doubled by the engine (its eager form uses
+    ``tanh z = 2 sig(2z) - 1``), so ``g`` here is ``tanh(gates / 2)``.
+    """
+    pixels, hidden = cell.shape
+    for p in range(pixels):
+        for j in range(hidden):
+            i = _sigmoid(_load(gates, p, j))
+            f = _sigmoid(_load(gates, p, hidden + j))
+            o = _sigmoid(_load(gates, p, 2 * hidden + j))
+            g = _tanh(_HALF * _load(gates, p, 3 * hidden + j))
+            c = f * cell[p, j] + i * g
+            cell[p, j] = c
+            _store(buffer, p, column + j, o * _tanh(c))
+        if mirror.shape[0] > 0:
+            for j in range(hidden):
+                mirror[p, mirror_column + j] = buffer[p, column + j]
+
+
+# Pooling and the upsampling's GroupNorm --------------------------------------------------------------
+@njit(**_JIT)
+def max_pool_into(source, column, channels, height, width, target):
+    """2x2 max-pool of ``source[:, column:column+channels]`` (an ``H x W`` pixel-major image) into
+    ``target[:, :channels]`` (``H/2 x W/2``)."""
+    half_width = width // 2
+    for y in range(height // 2):
+        for x in range(half_width):
+            top = (2 * y) * width + 2 * x
+            bottom = top + width
+            out = y * half_width + x
+            for c in range(channels):
+                a = max(_load(source, top, column + c), _load(source, top + 1, column + c))
+                b = max(_load(source, bottom, column + c), _load(source, bottom + 1, column + c))
+                _store(target, out, c, max(a, b))
+
+
+@njit(**_JIT)
+def affine_relu_into(values, scale, shift, target):
+    """``target[:, :C] = relu(values * scale + shift)`` for a pixel-major ``values (P, C)`` (a GroupNorm
+    whose per-channel ``scale``/``shift`` come from its statistics)."""
+    pixels, channels = values.shape
+    for p in range(pixels):
+        for c in range(channels):
+            _store(target, p, c, max(_load(values, p, c) * scale[c] + shift[c], np.float32(0.0)))
+
+
+# Checks of the element-wise primitives (used by the tests) -------------------------------------------
+@njit(**_JIT)
+def transcendentals(values, tanh, sigmoid):
+    """``tanh`` and ``sigmoid`` of float32 ``values`` with the kernels' approximations."""
+    for i in range(values.shape[0]):
+        tanh[i] = _tanh(values[i])
+        sigmoid[i] = _sigmoid(values[i])
+
+
+@njit(**_JIT)
+def to_bfloat16_bits(values, bits):
+    """The bfloat16 bit patterns of float32 ``values`` as the kernels round them."""
+    for i in range(values.shape[0]):
+        bits[i] = _to_bf16(values[i])

@@ -1,0 +1,130 @@
+"""The compiled CPU kernels (numba) equal the fused engine's eager tensor operations."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.model.aggregation import ViewReweighting
+from aarmvs.model.engines.compiled import as_array, resolve_kernels
+from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
+from aarmvs.model.network import AARMVSNet
+from aarmvs.model.regularization import RecurrentRegularization
+from tests.model.engines.test_engines import HEIGHT, WIDTH, engine_inputs
+
+pytest.importorskip("numba")
+CPU = torch.device("cpu")
+KERNELS = resolve_kernels("numba", CPU)
+
+pytestmark = pytest.mark.usefixtures("single_thread")
+
+
+def test_tanh_and_sigmoid_are_within_float32_rounding():
+    from aarmvs.model.engines import numba_kernels
+
+    x = np.linspace(-30, 30, 600001, dtype=np.float32)
+    tanh, sigmoid = np.empty_like(x), np.empty_like(x)
+    numba_kernels.transcendentals(x, tanh, sigmoid)
+    exact = np.tanh(x.astype(np.float64))
+    assert np.abs(tanh - exact).max() < 2.5e-7
+    sigmoid_exact = 1 / (1 + np.exp(-x.astype(np.float64)))
+    assert np.abs(sigmoid - sigmoid_exact).max() < 1.5e-7
+    assert (np.abs(sigmoid - sigmoid_exact) / sigmoid_exact).max() < 1e-6  # relative too, for tiny gates
+    assert np.all(np.abs(tanh) <= 1) and tanh[0] == -1 and tanh[-1] == 1
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_compiled_recurrence_equals_eager(dtype):
+    torch.manual_seed(3)
+    module = RecurrentRegularization().eval()
+    eager = FusedRecurrence(module, HEIGHT, WIDTH, dtype, CPU)
+    compiled = FusedRecurrence(module, HEIGHT, WIDTH, dtype, CPU, KERNELS)
+    tolerance = 1e-5 if dtype == torch.float32 else 3e-2
+    with torch.no_grad():
+        for step in range(4):
+            cost = -torch.rand(HEIGHT * WIDTH, 32)
+            eager.cost_input.copy_(cost)
+            compiled.cost_input.copy_(cost)
+            expected, got = eager.step(), compiled.step()
+            torch.testing.assert_close(got, expected, atol=tolerance, rtol=tolerance, msg=f"step {step}")
+            for a, b in zip(eager.cells, compiled.cells):  # every buffer (inputs, skips, h) and cell state
+                torch.testing.assert_close(b.buffer.float(), a.buffer.float(), atol=tolerance, rtol=tolerance)
+                torch.testing.assert_close(b.cell, a.cell, atol=tolerance, rtol=tolerance)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_compiled_reweighting_accumulation_equals_eager(dtype):
+    torch.manual_seed(7)
+    module = ViewReweighting().eval()
+    for parameter in module.parameters():
+        parameter.data.add_(0.1 * torch.randn_like(parameter))
+    costs = torch.rand(3, HEIGHT * WIDTH, 32)
+    low = [None if dtype == torch.float32 else cost.to(dtype) for cost in costs]
+    totals = []
+    for kernels in (None, KERNELS):
+        fast = FastReweighting(module, dtype, CPU, kernels)
+        total = torch.empty(HEIGHT * WIDTH, 32)
+        with torch.no_grad():
+            for view, cost in enumerate(costs):
+                fast.accumulate(cost, low[view], total, view == 0, HEIGHT, WIDTH)
+        totals.append(total)
+    torch.testing.assert_close(totals[1], totals[0], atol=2e-5, rtol=2e-5)
+
+
+@pytest.mark.parametrize("turn", [0.0, 0.9])  # 0.9 rad: part of the plane is behind the source camera
+def test_compiled_engine_equals_eager_engine(turn):
+    torch.manual_seed(4)
+    model = AARMVSNet().eval()
+    features, projections, depth_values = engine_inputs(views=4)
+    dense = depth_values[:, :, None, None].expand(-1, -1, HEIGHT, WIDTH).contiguous()  # per-pixel hypotheses too
+    for hypotheses in (depth_values, dense):
+        outputs = {}
+        for kernels in ("eager", "numba"):
+            model.kernels = kernels
+            outputs[kernels] = model.infer_from_features(features, projections, hypotheses, engine="fused")
+        assert torch.equal(outputs["numba"]["index"], outputs["eager"]["index"])
+        torch.testing.assert_close(outputs["numba"]["confidence"], outputs["eager"]["confidence"], atol=1e-5, rtol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        low = model.infer_from_features(features, projections, depth_values, engine="fused")
+    assert float(((low["index"] - outputs["eager"]["index"]).abs() <= 1).float().mean()) >= 0.95
+
+
+def test_bfloat16_bits_round_like_torch():
+    values = torch.randn(10000) * 30
+    bits = as_array(values.bfloat16())
+    assert bits.dtype == np.uint16
+    from aarmvs.model.engines import numba_kernels
+
+    rounded = np.empty_like(bits)
+    numba_kernels.to_bfloat16_bits(values.numpy(), rounded)
+    assert np.array_equal(rounded, bits)
+
+
+def test_kernel_choice():
+    assert resolve_kernels("eager", CPU) is None
+    assert resolve_kernels("auto", CPU) is KERNELS
+    assert resolve_kernels("auto", torch.device("meta")) is None  # other devices: eager
+    with pytest.raises(AarmvsError, match="kernels must be one of"):
+        resolve_kernels("fast", CPU)
+    with pytest.raises(AarmvsError, match="CPU only"):
+        resolve_kernels("numba", torch.device("meta"))
+
+
+def test_without_numba_the_eager_engine_runs_and_says_so_once():
+    script = (
+        "import sys, logging, torch; sys.modules['numba'] = None\n"
+        "logging.basicConfig(level=logging.WARNING, format='%(message)s')\n"
+        "from aarmvs.model.network import AARMVSNet\n"
+        "from tests.model.engines.test_engines import engine_inputs\n"
+        "model = AARMVSNet().eval(); features, projections, depth_values = engine_inputs(depths=2)\n"
+        "for _ in range(2): out = model.infer_from_features(features, projections, depth_values)\n"
+        "print(tuple(out['depth'].shape))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"(1, {HEIGHT}, {WIDTH})"
+    lines = [line for line in result.stderr.splitlines() if "compiled CPU kernels unavailable" in line]
+    assert len(lines) == 1 and "eager tensor operations" in lines[0]
