@@ -197,3 +197,14 @@ def test_fused_engine_refuses_a_network_it_cannot_follow():
         model.infer_from_features(features, projections, depth_values, engine="fused")
     # The reference engine computes such a network module by module.
     assert model.infer_from_features(features, projections, depth_values, engine="reference")["depth"].shape == (1, HEIGHT, WIDTH)
+
+
+def test_subnormals_are_flushed_only_inside_the_block():
+    from aarmvs.model.engines import flushed_subnormals
+
+    tiny, small = torch.tensor([1e-30]), torch.tensor([1e-10])
+    with flushed_subnormals(True):
+        assert float(tiny * small) == 0.0
+    assert 0.0 < float(tiny * small) < 1.2e-38
+    with flushed_subnormals(False):
+        assert float(tiny * small) > 0.0

@@ -14,10 +14,25 @@ Compiled on first use (about 10-20 s for all kernels), cached on disk (numba's `
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic, overload
+from llvmlite import binding, ir
+
+
+def _prefer_wide_vectors() -> None:
+    """LLVM tunes recent Intel CPUs to 256-bit vectors; these loops run faster with 512-bit ones where the
+    CPU has them (the cell update: 5.5 against 6.1 ms in float32, 7.9 against 10.9 ms in bfloat16).
+    Takes effect when numba is first imported here; ``NUMBA_CPU_FEATURES`` set by the user wins."""
+    features = binding.get_host_cpu_features().flatten()
+    if "+avx512f" in features and "NUMBA_CPU_FEATURES" not in os.environ:
+        os.environ["NUMBA_CPU_FEATURES"] = features + ",-prefer-256-bit"
+
+
+_prefer_wide_vectors()
+
+from numba import njit, types  # noqa: E402  (after the CPU features are set)
+from numba.extending import intrinsic, overload  # noqa: E402
 
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 
