@@ -9,12 +9,12 @@ import pytest
 
 from aarmvs.errors import AarmvsError
 from aarmvs.evaluation.depth import (
-    DepthOptions,
     depth_metrics,
     evaluate_depth_maps,
     match_depth_views,
     resample_nearest,
 )
+from aarmvs.evaluation.options import DepthMetricOptions
 from aarmvs.io.images import write_image
 from aarmvs.io.pfm import write_pfm
 
@@ -60,7 +60,14 @@ def test_no_mask_and_empty_views():
     with pytest.raises(AarmvsError, match="differ in size"):
         depth_metrics(pred[:5], gt)
     with pytest.raises(AarmvsError, match="abs_thresholds"):
-        DepthOptions(abs_thresholds=(2.0, -1.0)).validate()
+        DepthMetricOptions(abs_thresholds=(2.0, -1.0)).validate()
+
+
+def test_validate_returns_a_normalised_copy_and_changes_nothing():
+    given = DepthMetricOptions(abs_thresholds=[2, 4], rel_thresholds=[0.01])
+    checked = given.validate()
+    assert checked.abs_thresholds == (2.0, 4.0) and checked.rel_thresholds == (0.01,)
+    assert given.abs_thresholds == [2, 4] and given.rel_thresholds == [0.01]
 
 
 def test_nearest_resampling_on_pixel_centres():

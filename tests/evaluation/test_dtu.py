@@ -7,8 +7,8 @@ import pytest
 from scipy.io import savemat
 
 from aarmvs.errors import AarmvsError
+from aarmvs.evaluation.options import DtuOptions
 from aarmvs.evaluation.dtu import (
-    DtuOptions,
     above_plane,
     evaluate_dtu,
     in_search_blocks,

@@ -146,3 +146,12 @@ def test_reconstruction_report_on_a_synthetic_scene(tmp_path):
 
     assert np.median(nearest_distances(error_cloud, cloud)) < 3.0
     shutil.rmtree(scene)
+
+
+def test_point_cloud_options_validate_completes_a_copy():
+    from aarmvs.evaluation.options import PointCloudOptions
+
+    given = PointCloudOptions(tanks_scene="Ignatius", bbox=[0, 0, 0, 1, 1, 1])
+    checked = given.validate()
+    assert checked.tau == 0.003 and checked.tanks.tau == 0.003 and checked.bbox == (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+    assert given.tau is None and given.tanks.tau == 0.01 and given.bbox == [0, 0, 0, 1, 1, 1]

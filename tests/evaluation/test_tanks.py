@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from aarmvs.errors import AarmvsError
+from aarmvs.evaluation.options import SCENE_TAU, TanksOptions
 from aarmvs.evaluation.tanks import (
-    SCENE_TAU,
     CropVolume,
-    TanksOptions,
     curve_distances,
     evaluate_tanks,
     load_alignment,

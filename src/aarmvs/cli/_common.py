@@ -5,8 +5,19 @@ from __future__ import annotations
 import argparse
 
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Shows every option's default in ``--help``."""
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Shows each option's default in ``--help``, except where there is none to show.
+
+    No default is written for required arguments, unset (None) and off (False) values, and flags
+    built from options dataclasses, whose help already says it (see :mod:`aarmvs.cli._options`).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        silent = action.required or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings
+        if silent or getattr(action, "shows_default", False) or "%(default)" in text:
+            return text
+        return f"{text} (default: %(default)s)"
 
 
 def add_command(subparsers, name: str, help_text: str, description: str | None = None):

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+from pathlib import Path
+
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import Flag, add_option_flags, given_options
+from aarmvs.evaluation.options import DepthMetricOptions, DtuOptions, PointCloudOptions, ReportOptions, TanksOptions
 
 _DESCRIPTION = """\
 Evaluates a reconstruction and writes REPORT/report.json, metrics.csv, plots/*.png and error-coloured PLYs.
@@ -19,83 +23,63 @@ PRED is either
 """
 
 
+# Flag names that differ from the fields' (--flag-name): kept as the command has always spelled them.
+CLOUD_FLAGS = {
+    "max_distance": Flag(("--max-dist",)),
+    "bbox": Flag(metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX")),
+    "thin_distance": Flag(("--thin",)),
+    "error_color_max": Flag(("--color-max",)),
+}
+DTU_FLAGS = {"thin_distance": Flag(("--dtu-thin",)), "max_distance": Flag(("--dtu-max-dist",)),
+             "block_size": Flag(("--dtu-block-size",))}
+TANKS_FLAGS = {"voxel_factor": Flag(("--tanks-voxel-factor",)), "curve_stretch": Flag(("--tanks-curve-stretch",)),
+               "curve_steps_per_tau": Flag(("--tanks-curve-steps",))}
+REPORT_FLAGS = {"error_ply": Flag(("--ply",)), "max_view_plots": Flag(("--view-plots",))}
+
+
 def register(subparsers) -> None:
     p = add_command(subparsers, "evaluate", "evaluate depth maps or a point cloud against ground truth", _DESCRIPTION)
     p.add_argument("pred", help="predicted PLY file, or an output folder with depth/*.pfm")
     p.add_argument("--gt", required=True, help="ground truth: a PLY (for a PLY prediction) or a folder")
     p.add_argument("-o", "--output", required=True, help="report folder (created)")
     cloud = p.add_argument_group("point clouds")
-    cloud.add_argument("--dtu-mask", default=None, help="DTU ObsMask<scan>_10.mat (DTU protocol)")
-    cloud.add_argument("--dtu-plane", default=None, help="DTU Plane<scan>.mat (DTU protocol)")
-    cloud.add_argument("--dtu-thin", type=float, default=0.2, help="DTU: minimum spacing of kept predicted points (mm)")
-    cloud.add_argument("--dtu-max-dist", type=float, default=20.0, help="DTU: discard distances at or above this (mm)")
-    cloud.add_argument("--tau", type=float, default=None, help="Tanks and Temples: the scene's distance threshold")
-    cloud.add_argument("--tanks-scene", default=None, help="Tanks and Temples training scene name (sets --tau)")
-    cloud.add_argument("--tanks-crop", default=None, help="Tanks and Temples crop volume JSON")
-    cloud.add_argument("--tanks-align", default=None, help="4x4 alignment (text) applied to the prediction")
-    cloud.add_argument(
-        "--tanks-voxel-factor", type=float, default=0.5, help="Tanks: voxel size as a fraction of tau (0 = none)"
-    )
-    cloud.add_argument("--threshold", type=float, default=None, help="generic: F-score distance")
-    cloud.add_argument("--max-dist", type=float, default=None, help="generic: discard distances at or above this")
-    cloud.add_argument(
-        "--bbox", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
-        help="generic: evaluate only points inside this box",
-    )
-    cloud.add_argument("--thin", type=float, default=None, help="generic: thin the prediction to this spacing first")
-    cloud.add_argument("--seed", type=int, default=0, help="seed of the random thinning order (DTU and generic)")
-    cloud.add_argument(
-        "--color-max", type=float, default=None,
-        help="top of the PLY error colour scale (unset: DTU 10%% of the cut-off, Tanks tau, "
-        "generic the threshold or half the plotted range)",
-    )
+    add_option_flags(cloud, PointCloudOptions, base=PointCloudOptions(), flags=CLOUD_FLAGS)
+    add_option_flags(cloud, DtuOptions, base=DtuOptions(), flags=DTU_FLAGS, skip=("seed",), prefix="dtu")
+    add_option_flags(cloud, TanksOptions, base=TanksOptions(), flags=TANKS_FLAGS, skip=("tau",), prefix="tanks")
     cloud.add_argument(
         "--pred-cloud", default=None, help="folder mode: the fused cloud to compare (unset: the only PLY in PRED)"
     )
     depth = p.add_argument_group("depth maps")
-    depth.add_argument(
-        "--abs-thresholds", type=float, nargs="+", default=[2.0, 4.0, 8.0], help="absolute error thresholds"
-    )
-    depth.add_argument(
-        "--rel-thresholds", type=float, nargs="+", default=[0.01, 0.02], help="relative error thresholds (fractions)"
-    )
+    add_option_flags(depth, DepthMetricOptions, base=DepthMetricOptions())
     depth.add_argument("--gt-mask", default=None, help="folder of GT masks (unset: mask/ beside the GT depth maps)")
     depth.add_argument("--depth-subdir", default="depth", help="folder of predicted PFMs inside PRED")
     out = p.add_argument_group("report")
-    out.add_argument("--no-plots", action="store_true", help="write no PNG figures")
-    out.add_argument("--no-ply", action="store_true", help="write no error-coloured PLY")
-    out.add_argument("--view-plots", type=int, default=6, help="number of per-view depth figures")
+    add_option_flags(out, ReportOptions, base=ReportOptions(), flags=REPORT_FLAGS)
     p.set_defaults(func=run)
+
+
+def options_from_args(args: argparse.Namespace) -> tuple[PointCloudOptions, DepthMetricOptions, ReportOptions]:
+    """The evaluation options the flags give (``--seed`` seeds the DTU thinning too)."""
+    cloud = given_options(args, PointCloudOptions)
+    dtu = DtuOptions(**given_options(args, DtuOptions, "dtu"), seed=cloud["seed"])
+    tanks = TanksOptions(**given_options(args, TanksOptions, "tanks"))
+    return (PointCloudOptions(**cloud, dtu=dtu, tanks=tanks), DepthMetricOptions(**given_options(args, DepthMetricOptions)),
+            ReportOptions(**given_options(args, ReportOptions)))
 
 
 def run(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from aarmvs.errors import file_error
-    from aarmvs.evaluation.depth import DepthOptions
-    from aarmvs.evaluation.dtu import DtuOptions
     from aarmvs.evaluation.report import (
-        PointCloudOptions,
-        ReportOptions,
         evaluate_depth,
         evaluate_point_cloud,
         evaluate_reconstruction,
         find_ground_truth,
         json_ready,
     )
-    from aarmvs.evaluation.tanks import TanksOptions
 
-    cloud_options = PointCloudOptions(
-        dtu_mask=args.dtu_mask, dtu_plane=args.dtu_plane,
-        dtu=DtuOptions(thin_distance=args.dtu_thin, max_distance=args.dtu_max_dist, seed=args.seed),
-        tau=args.tau, tanks_scene=args.tanks_scene, tanks_crop=args.tanks_crop, tanks_align=args.tanks_align,
-        tanks=TanksOptions(voxel_factor=args.tanks_voxel_factor),
-        threshold=args.threshold, max_distance=args.max_dist, bbox=tuple(args.bbox) if args.bbox else None,
-        thin_distance=args.thin, seed=args.seed, error_color_max=args.color_max,
-    )
-    depth_options = DepthOptions(abs_thresholds=tuple(args.abs_thresholds), rel_thresholds=tuple(args.rel_thresholds))
-    report_options = ReportOptions(plots=not args.no_plots, error_ply=not args.no_ply, max_view_plots=args.view_plots)
+    cloud_options, depth_options, report_options = options_from_args(args)
     pred, gt = Path(args.pred), Path(args.gt)
     if not pred.exists():
         raise file_error(pred, "prediction not found")

@@ -19,34 +19,13 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
-
-
-@dataclass
-class DepthOptions:
-    """Settings of the depth-map metrics (thresholds in scene units; relative ones as fractions)."""
-
-    abs_thresholds: tuple[float, ...] = (2.0, 4.0, 8.0)
-    rel_thresholds: tuple[float, ...] = (0.01, 0.02)
-    mask_threshold: int = 127  # a mask pixel is set when its largest channel exceeds this
-
-    def validate(self) -> "DepthOptions":
-        for name in ("abs_thresholds", "rel_thresholds"):
-            values = tuple(getattr(self, name))
-            if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
-                raise AarmvsError(f"depth option {name} must be positive numbers, got {values!r}")
-            setattr(self, name, tuple(float(v) for v in values))
-        if not 0 <= int(self.mask_threshold) < 65535:
-            raise AarmvsError(f"depth option mask_threshold must be in [0, 65535), got {self.mask_threshold!r}")
-        return self
-
-    def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+from aarmvs.evaluation.options import DepthMetricOptions
 
 
 @dataclass(frozen=True)
@@ -115,7 +94,7 @@ class _Errors:
             sum(p.gt_pixels for p in parts),
         )
 
-    def metrics(self, options: DepthOptions) -> DepthMetrics:
+    def metrics(self, options: DepthMetricOptions) -> DepthMetrics:
         count = len(self.absolute)
         absolute = self.absolute.astype(np.float64)
         nan = math.nan
@@ -155,10 +134,10 @@ def _depth_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None) -> 
 
 
 def depth_metrics(
-    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, options: DepthOptions | None = None
+    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, options: DepthMetricOptions | None = None
 ) -> DepthMetrics:
     """Metrics of one predicted depth map against its ground truth (same size; see the module docstring)."""
-    options = (options or DepthOptions()).validate()
+    options = (options or DepthMetricOptions()).validate()
     errors, _ = _depth_errors(pred, gt, mask)
     return errors.metrics(options)
 
@@ -217,7 +196,7 @@ class DepthEvaluation:
     views: list[DepthViewResult]
     scene: DepthMetrics
     absolute_errors: np.ndarray = field(repr=False)
-    options: DepthOptions
+    options: DepthMetricOptions
 
     def to_dict(self) -> dict:
         return {
@@ -272,12 +251,12 @@ def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | 
     return [DepthView(gts[k].stem, preds[k], gts[k], masks.get(k)) for k in keys]
 
 
-def load_view(view: DepthView, options: DepthOptions | None = None) -> LoadedView:
+def load_view(view: DepthView, options: DepthMetricOptions | None = None) -> LoadedView:
     """Reads one view's files; the prediction is resampled to the GT size when they differ."""
     from aarmvs.io.images import read_image
     from aarmvs.io.pfm import read_pfm
 
-    options = options or DepthOptions()
+    options = options or DepthMetricOptions()
     pred = _single_channel(read_pfm(view.pred_path), view.pred_path)
     gt = _single_channel(read_pfm(view.gt_path), view.gt_path)
     pred_size = (pred.shape[1], pred.shape[0])
@@ -309,10 +288,10 @@ def evaluate_depth_maps(
     pred_dir: str | Path,
     gt_dir: str | Path,
     mask_dir: str | Path | None = None,
-    options: DepthOptions | None = None,
+    options: DepthMetricOptions | None = None,
 ) -> DepthEvaluation:
     """Metrics of every predicted depth map in ``pred_dir`` that has ground truth in ``gt_dir``."""
-    options = (options or DepthOptions()).validate()
+    options = (options or DepthMetricOptions()).validate()
     results: list[DepthViewResult] = []
     parts: list[_Errors] = []
     for view in match_depth_views(pred_dir, gt_dir, mask_dir):

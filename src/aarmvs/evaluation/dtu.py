@@ -17,13 +17,13 @@ docs/evaluation.md lists every place where this and the MATLAB code can differ.
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError, file_error
+from aarmvs.errors import file_error
+from aarmvs.evaluation.options import DtuOptions
 from aarmvs.evaluation.pointcloud import (
     AccuracyCompleteness,
     DistanceSummary,
@@ -121,30 +121,6 @@ def in_search_blocks(points: np.ndarray, bbox: np.ndarray, block_size: float) ->
     blocks = np.floor((bbox[1] - bbox[0]) / block_size) + 1
     high = low + blocks * block_size
     return np.all((points >= low) & (points < high), axis=1)
-
-
-@dataclass
-class DtuOptions:
-    """Settings of the DTU protocol (defaults: the official ones; lengths in mm)."""
-
-    thin_distance: float = 0.2  # reducePts_haa minimum distance between kept predicted points
-    max_distance: float = 20.0  # ComputeStat_web outlier threshold: distances >= this are discarded
-    block_size: float = 60.0  # MaxDistCP block size (PointCompareMain's MaxDist)
-    seed: int = 0  # seed of the random thinning order
-
-    def validate(self) -> "DtuOptions":
-        for name in ("thin_distance", "max_distance", "block_size"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise AarmvsError(f"DTU option {name} must be a positive number, got {value!r}")
-        if self.block_size < self.max_distance:
-            raise AarmvsError(
-                f"DTU option block_size ({self.block_size}) must be at least max_distance ({self.max_distance})"
-            )
-        return self
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,90 +30,21 @@ import numpy as np
 
 from aarmvs import __version__
 from aarmvs.errors import AarmvsError, file_error
-from aarmvs.evaluation.depth import DepthOptions, DepthEvaluation, error_map, evaluate_depth_maps, load_view
-from aarmvs.evaluation.dtu import DtuOptions
-from aarmvs.evaluation.tanks import SCENE_TAU, TanksOptions
+from aarmvs.evaluation import plots
+from aarmvs.evaluation.depth import DepthEvaluation, error_map, evaluate_depth_maps, load_view
+from aarmvs.evaluation.dtu import evaluate_dtu, load_observation_mask, load_plane
+from aarmvs.evaluation.options import DepthMetricOptions, PointCloudOptions, ReportOptions
+from aarmvs.evaluation.pointcloud import (
+    accuracy_completeness,
+    cumulative_curve,
+    fscore_from_distances,
+    inside_box,
+    thin_points,
+)
+from aarmvs.evaluation.tanks import CropVolume, evaluate_tanks, load_alignment
 from aarmvs.io.atomic import atomic_write_text
-
-
-@dataclass
-class PointCloudOptions:
-    """How to compare two clouds. The protocol follows from the files given:
-    ``dtu_mask`` + ``dtu_plane`` -> DTU; ``tau`` (or ``tanks_scene``) -> Tanks and Temples; else generic."""
-
-    dtu_mask: Path | None = None  # ObsMask<scan>_10.mat
-    dtu_plane: Path | None = None  # Plane<scan>.mat
-    dtu: DtuOptions = field(default_factory=DtuOptions)
-    tau: float | None = None  # Tanks and Temples threshold (scene units)
-    tanks_scene: str | None = None  # a training scene name: sets tau from SCENE_TAU
-    tanks_crop: Path | None = None  # the benchmark's crop JSON
-    tanks_align: Path | None = None  # 4x4 alignment applied to the prediction
-    tanks: TanksOptions = field(default_factory=TanksOptions)
-    threshold: float | None = None  # generic: F-score distance
-    max_distance: float | None = None  # generic: distances >= this are discarded
-    bbox: tuple[float, float, float, float, float, float] | None = None  # generic: xmin ymin zmin xmax ymax zmax
-    thin_distance: float | None = None  # generic: thin the prediction first (DTU-style), off when None
-    seed: int = 0  # generic thinning seed
-    error_color_max: float | None = None  # error PLY colour scale top (default: per protocol)
-
-    @property
-    def protocol(self) -> str:
-        if self.dtu_mask is not None or self.dtu_plane is not None:
-            return "dtu"
-        if self.tau is not None or self.tanks_scene or self.tanks_crop or self.tanks_align:
-            return "tanks"
-        return "generic"
-
-    def validate(self) -> "PointCloudOptions":
-        if (self.dtu_mask is None) != (self.dtu_plane is None):
-            raise AarmvsError("the DTU protocol needs both the observation mask (ObsMask .mat) and the plane (.mat)")
-        tanks_given = (self.tau, self.tanks_scene, self.tanks_crop, self.tanks_align)
-        if self.protocol == "dtu" and any(x is not None for x in tanks_given):
-            raise AarmvsError(
-                "give either DTU options (mask, plane) or Tanks and Temples options (tau, crop, alignment), not both"
-            )
-        if self.tanks_scene is not None:
-            if self.tanks_scene not in SCENE_TAU:
-                known = ", ".join(SCENE_TAU)
-                raise AarmvsError(f"unknown Tanks and Temples scene {self.tanks_scene!r}; known: {known}")
-            if self.tau is None:
-                self.tau = SCENE_TAU[self.tanks_scene]
-        if self.protocol == "tanks" and self.tau is None:
-            raise AarmvsError("the Tanks and Temples protocol needs tau (the scene's threshold) or a scene name")
-        for name in ("dtu_mask", "dtu_plane", "tanks_crop", "tanks_align"):
-            value = getattr(self, name)
-            if value is not None:
-                setattr(self, name, Path(value))
-                if not Path(value).is_file():
-                    raise file_error(value, "file not found")
-        for name in ("tau", "threshold", "max_distance", "thin_distance", "error_color_max"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise AarmvsError(f"point-cloud option {name} must be positive, got {value!r}")
-        if self.bbox is not None:
-            box = tuple(float(v) for v in self.bbox)
-            if len(box) != 6 or not all(low <= high for low, high in zip(box[:3], box[3:])):
-                raise AarmvsError(f"bbox must be xmin ymin zmin xmax ymax zmax with min <= max, got {self.bbox!r}")
-            self.bbox = box
-        self.dtu.validate()
-        if self.tau is not None:
-            self.tanks.tau = float(self.tau)
-        self.tanks.validate()
-        return self
-
-
-@dataclass
-class ReportOptions:
-    """What to write beside the numbers."""
-
-    plots: bool = True
-    error_ply: bool = True
-    max_view_plots: int = 6  # per-view depth figures (the first views, in order)
-
-    def validate(self) -> "ReportOptions":
-        if not (isinstance(self.max_view_plots, int) and self.max_view_plots >= 0):
-            raise AarmvsError(f"max_view_plots must be a non-negative integer, got {self.max_view_plots!r}")
-        return self
+from aarmvs.io.ply import read_ply, write_ply
+from aarmvs.io.scene import read_scene
 
 
 # ---------------------------------------------------------------------------------------------
@@ -128,10 +59,13 @@ def evaluate_point_cloud(
     report_options: ReportOptions | None = None,
 ) -> dict:
     """Compares two PLY files; returns (and writes, with ``report_dir``) the report dictionary."""
-    from aarmvs.io.ply import read_ply
-
     options = (options or PointCloudOptions()).validate()
-    report_options = (report_options or ReportOptions()).validate()
+    return _point_cloud_report(pred_ply, gt_ply, options, report_dir, (report_options or ReportOptions()).validate())
+
+
+def _point_cloud_report(pred_ply: str | Path, gt_ply: str | Path, options: PointCloudOptions,
+                        report_dir: str | Path | None, report_options: ReportOptions) -> dict:
+    """:func:`evaluate_point_cloud` on validated options."""
     started = time.perf_counter()
     warnings: list[str] = []
     pred = _finite_points(read_ply(pred_ply).points, pred_ply, warnings)
@@ -187,8 +121,6 @@ def _compare_clouds(pred: np.ndarray, gt: np.ndarray, options: PointCloudOptions
 
 
 def _compare_dtu(pred, gt, options):
-    from aarmvs.evaluation.dtu import evaluate_dtu, load_observation_mask, load_plane
-
     result = evaluate_dtu(pred, gt, load_observation_mask(options.dtu_mask), load_plane(options.dtu_plane), options.dtu)
     metrics = result.to_dict()
     section = {"protocol": "dtu", "unit": "mm", "metrics": metrics}
@@ -200,8 +132,6 @@ def _compare_dtu(pred, gt, options):
 
 
 def _compare_tanks(pred, gt, options):
-    from aarmvs.evaluation.tanks import CropVolume, evaluate_tanks, load_alignment
-
     alignment = load_alignment(options.tanks_align) if options.tanks_align else None
     crop = CropVolume.from_json(options.tanks_crop) if options.tanks_crop else None
     result = evaluate_tanks(pred, gt, options.tanks, alignment, crop)
@@ -224,14 +154,6 @@ def _compare_tanks(pred, gt, options):
 
 
 def _compare_generic(pred, gt, options):
-    from aarmvs.evaluation.pointcloud import (
-        accuracy_completeness,
-        cumulative_curve,
-        fscore_from_distances,
-        inside_box,
-        thin_points,
-    )
-
     if options.thin_distance is not None:
         pred = pred[thin_points(pred, options.thin_distance, options.seed)]
     if options.bbox is not None:
@@ -276,8 +198,6 @@ def _histogram_top(pred_distances: np.ndarray, gt_distances: np.ndarray, options
 def _write_point_cloud_outputs(
     report_dir: Path, artefacts: _CloudArtefacts, options: ReportOptions, report: dict
 ) -> None:
-    from aarmvs.evaluation import plots
-
     written: list[str] = report.setdefault("files", [])
     if options.plots:
         label = f"distance ({artefacts.unit})"
@@ -299,8 +219,6 @@ def _write_point_cloud_outputs(
             )
             written.append(str(path.relative_to(report_dir)))
     if options.error_ply:
-        from aarmvs.io.ply import write_ply
-
         for name, points, distances in (
             ("errors_pred.ply", artefacts.pred_points, artefacts.pred_distances),
             ("errors_gt.ply", artefacts.gt_points, artefacts.gt_distances),
@@ -318,19 +236,26 @@ def evaluate_depth(
     pred_dir: str | Path,
     gt_dir: str | Path,
     mask_dir: str | Path | None = None,
-    options: DepthOptions | None = None,
+    options: DepthMetricOptions | None = None,
     report_dir: str | Path | None = None,
     report_options: ReportOptions | None = None,
     scene_root: str | Path | None = None,
 ) -> dict:
     """Evaluates a folder of depth maps; with ``scene_root`` (cameras) the error PLY is written too."""
-    options = (options or DepthOptions()).validate()
     report_options = (report_options or ReportOptions()).validate()
+    return _depth_report(pred_dir, gt_dir, mask_dir, options, report_dir, report_options, scene_root)
+
+
+def _depth_report(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None,
+                  options: DepthMetricOptions | None, report_dir: str | Path | None, report_options: ReportOptions,
+                  scene_root: str | Path | None) -> dict:
+    """:func:`evaluate_depth` on validated report options (the metric options are checked by
+    :func:`evaluate_depth_maps`)."""
     started = time.perf_counter()
     evaluation = evaluate_depth_maps(pred_dir, gt_dir, mask_dir, options)
     section = _depth_section(evaluation, pred_dir, gt_dir, mask_dir)
     section["seconds"] = round(time.perf_counter() - started, 3)
-    report = _report_header({"depth": options.to_dict()}) | {"depth": section}
+    report = _report_header({"depth": evaluation.options.to_dict()}) | {"depth": section}
     if report_dir is not None:
         _write_depth_outputs(Path(report_dir), evaluation, report_options, report, scene_root)
         write_report(report_dir, report)
@@ -361,8 +286,6 @@ def _depth_section(evaluation: DepthEvaluation, pred_dir, gt_dir, mask_dir) -> d
 def _write_depth_outputs(
     report_dir: Path, evaluation: DepthEvaluation, options: ReportOptions, report: dict, scene_root
 ) -> None:
-    from aarmvs.evaluation import plots
-
     written: list[str] = report.setdefault("files", [])
     rows = [view.to_dict() for view in evaluation.views] + [{"view": "scene", **evaluation.scene.to_dict()}]
     _write_csv(report_dir / "depth_views.csv", rows)
@@ -395,9 +318,6 @@ def _write_depth_outputs(
 
 def _depth_error_cloud(evaluation: DepthEvaluation, scene_root: Path, color_max: float, max_points: int = 2_000_000):
     """Back-projects every evaluated predicted pixel with the scene's cameras, coloured by its error."""
-    from aarmvs.evaluation import plots
-    from aarmvs.io.scene import read_scene
-
     scene = read_scene(scene_root)
     pieces, errors = [], []
     for view in evaluation.views:
@@ -449,7 +369,7 @@ def evaluate_reconstruction(
     output_dir: str | Path,
     gt_dir: str | Path,
     report_dir: str | Path | None = None,
-    depth_options: DepthOptions | None = None,
+    depth_options: DepthMetricOptions | None = None,
     cloud_options: PointCloudOptions | None = None,
     report_options: ReportOptions | None = None,
     pred_cloud: str | Path | None = None,
@@ -464,20 +384,21 @@ def evaluate_reconstruction(
     output_dir = Path(output_dir)
     if not output_dir.is_dir():
         raise file_error(output_dir, "output folder not found")
-    depth_options = (depth_options or DepthOptions()).validate()
+    depth_options = depth_options or DepthMetricOptions()
     cloud_options = (cloud_options or PointCloudOptions()).validate()
     report_options = (report_options or ReportOptions()).validate()
     truth = find_ground_truth(gt_dir)
     report = _report_header({"depth": depth_options.to_dict(), "point_cloud": _settings(cloud_options)})
     depth_dir = output_dir / depth_subdir
     if truth["depth"] is not None and depth_dir.is_dir():
-        part = evaluate_depth(depth_dir, truth["depth"], truth["mask"], depth_options, report_dir, report_options,
-                              scene_root=truth["scene"] or output_dir)
+        part = _depth_report(depth_dir, truth["depth"], truth["mask"], depth_options, report_dir, report_options,
+                             truth["scene"] or output_dir)
+        report["settings"]["depth"] = part["settings"]["depth"]
         report["depth"] = part["depth"]
         report.setdefault("files", []).extend(part.get("files", []))
     cloud = Path(pred_cloud) if pred_cloud is not None else _single_ply(output_dir)
     if truth["cloud"] is not None and cloud is not None:
-        part = evaluate_point_cloud(cloud, truth["cloud"], cloud_options, report_dir, report_options)
+        part = _point_cloud_report(cloud, truth["cloud"], cloud_options, report_dir, report_options)
         report["point_cloud"] = part["point_cloud"]
         report.setdefault("files", []).extend(part.get("files", []))
     if "depth" not in report and "point_cloud" not in report:

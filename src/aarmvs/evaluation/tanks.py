@@ -11,13 +11,13 @@ ICP refinement are not done here: the alignment given is used as it is (docs/eva
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError, file_error
+from aarmvs.errors import file_error
+from aarmvs.evaluation.options import TanksOptions
 from aarmvs.evaluation.pointcloud import (
     PrecisionRecall,
     as_points,
@@ -26,17 +26,6 @@ from aarmvs.evaluation.pointcloud import (
     nearest_distances,
     voxel_downsample,
 )
-
-#: Thresholds (scene units, metres) of the scenes whose ground truth is public (training set).
-SCENE_TAU: dict[str, float] = {
-    "Barn": 0.01,
-    "Caterpillar": 0.005,
-    "Church": 0.025,
-    "Courthouse": 0.025,
-    "Ignatius": 0.003,
-    "Meetingroom": 0.01,
-    "Truck": 0.005,
-}
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -131,32 +120,6 @@ def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     if np.allclose(matrix[3], [0.0, 0.0, 0.0, 1.0]):
         return homogeneous
     return homogeneous / w[:, None]
-
-
-@dataclass
-class TanksOptions:
-    """Settings of the Tanks and Temples evaluation (defaults: the benchmark's)."""
-
-    tau: float = 0.01  # the scene's distance threshold (SCENE_TAU has the training scenes')
-    voxel_factor: float = 0.5  # both clouds are voxel-downsampled at voxel_factor * tau (0 = off)
-    curve_stretch: float = 5.0  # cumulative curves run up to curve_stretch * tau
-    curve_steps_per_tau: int = 100  # curve resolution: tau / curve_steps_per_tau
-
-    def validate(self) -> "TanksOptions":
-        if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau) and self.tau > 0):
-            raise AarmvsError(f"Tanks option tau must be a positive number, got {self.tau!r}")
-        if not (math.isfinite(self.voxel_factor) and self.voxel_factor >= 0):
-            raise AarmvsError(f"Tanks option voxel_factor must be >= 0, got {self.voxel_factor!r}")
-        if not (math.isfinite(self.curve_stretch) and self.curve_stretch >= 1):
-            raise AarmvsError(f"Tanks option curve_stretch must be >= 1, got {self.curve_stretch!r}")
-        if not (isinstance(self.curve_steps_per_tau, int) and self.curve_steps_per_tau >= 1):
-            raise AarmvsError(
-                f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}"
-            )
-        return self
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,10 @@ convention, which is off by ``0.5 * (1 - s)`` pixels. Both are offered; see ``do
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-ResizeConvention = Literal["exact", "mvsnet"]
+from aarmvs.geometry.conventions import ResizeConvention
 
 
 @dataclass(frozen=True)

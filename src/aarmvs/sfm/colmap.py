@@ -8,7 +8,7 @@ Steps (all under ``<scene_dir>/../sfm_work`` except the scene itself):
    is kept;
 3. undistortion to pinhole images (``pycolmap.undistort_images``, COLMAP layout ``images/`` +
    ``sparse/``);
-4. conversion with the io engineer's COLMAP importer (``aarmvs.io.importers.colmap``: depth ranges
+4. conversion with the COLMAP importer (``aarmvs.io.importers.colmap``: depth ranges
    from the sparse points, view selection from shared points) and ``aarmvs.io.scene.write_scene``.
 
 pycolmap is the optional extra ``aarmvs[colmap]``.
@@ -21,9 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from aarmvs.errors import AarmvsError
-
-PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
-
+from aarmvs.io.images import IMAGE_SUFFIXES, image_size
+from aarmvs.io.importers.colmap import load_colmap
+from aarmvs.io.importers.common import ImportOptions
+from aarmvs.io.scene import write_scene
+from aarmvs.pipeline.progress import log
 
 @dataclass
 class PhotoOptions:
@@ -41,11 +43,13 @@ class PhotoOptions:
     single_camera: bool = True
     camera_model: str = "SIMPLE_RADIAL"
 
-    def validate(self) -> None:
+    def validate(self) -> PhotoOptions:
+        """These options, checked; raises :class:`AarmvsError` naming the first bad one."""
         if self.max_image_size < 64:
             raise AarmvsError(f"SfM max image size must be at least 64, got {self.max_image_size}")
         if self.max_features < 64:
             raise AarmvsError(f"SfM max features must be at least 64, got {self.max_features}")
+        return self
 
 
 def list_photos(folder: str | Path) -> list[Path]:
@@ -53,7 +57,7 @@ def list_photos(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def require_pycolmap(verbose: bool = False):
@@ -70,8 +74,6 @@ def require_pycolmap(verbose: bool = False):
 
 
 def _same_size(photos: list[Path]) -> bool:
-    from aarmvs.io.images import image_size
-
     return len({image_size(photo) for photo in photos}) == 1
 
 
@@ -122,28 +124,13 @@ def undistort(photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> Path:
 def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: PhotoOptions | None = None,
                     show_progress: bool = True) -> Path:
     """Runs SfM on the photos and writes an MVSNet-layout scene to ``scene_dir``; returns it."""
-    from aarmvs.io.scene import write_scene
-    from aarmvs.pipeline.progress import log
-
-    options = options or PhotoOptions()
-    options.validate()
+    options = (options or PhotoOptions()).validate()
     require_pycolmap()
     photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
     work_dir = scene_dir.parent / "sfm_work"
     log(f"structure from motion on {len(list_photos(photo_dir))} photos (pycolmap)", show_progress)
     sparse_dir = run_sfm(photo_dir, work_dir, options)
     dense_dir = undistort(photo_dir, sparse_dir, work_dir / "dense")
-    scene = import_colmap(dense_dir)
+    scene = load_colmap(dense_dir, ImportOptions().validate())
     write_scene(scene_dir, scene)
     return scene_dir
-
-
-def import_colmap(dense_dir: Path):
-    """The io engineer's COLMAP importer on an undistorted COLMAP folder."""
-    try:
-        from aarmvs.io.importers import colmap
-    except ImportError:
-        raise AarmvsError("the COLMAP importer (aarmvs.io.importers.colmap) is not available in this install") from None
-    from aarmvs.io.importers.common import ImportOptions
-
-    return colmap.load_colmap(dense_dir, ImportOptions())

@@ -11,8 +11,8 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.depth.options import PrepareOptions
 from aarmvs.pipeline.depth.prepare import (
-    PrepareOptions,
     ViewLoader,
     depth_hypotheses,
     plan_geometry,

@@ -23,15 +23,15 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_path, atomic_write_text
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
-    assemble_scene,
     SPARSE_MARGIN,
     DepthRange,
-    ImportOptions,
+    assemble_scene,
     no_depth_range_error,
     triangulation_scores,
     user_depth_range,
     widened_range,
 )
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -385,8 +385,11 @@ def _points_bin(model: ColmapModel) -> bytes:
 
 # Import ----------------------------------------------------------------------------------------------------
 def load_colmap(src: str | Path, options: ImportOptions | None = None) -> Scene:
-    """Reads a COLMAP workspace or model folder into a :class:`Scene` (views in image-name order)."""
-    src, options = Path(src), (options or ImportOptions()).validate()
+    """Reads a COLMAP workspace or model folder into a :class:`Scene` (views in image-name order).
+
+    ``options`` are validated by the caller (:func:`.convert.load_source`, :func:`.convert.import_scene`).
+    """
+    src, options = Path(src), options or ImportOptions()
     folder = find_model_folder(src)
     if folder is None:
         raise file_error(src, "no COLMAP model (cameras.txt or cameras.bin in it or in sparse/ or sparse/0/)")

@@ -30,6 +30,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.pairs import Pairs, read_pair_file
 from aarmvs.io.scene import Scene, View
 
@@ -40,53 +41,6 @@ SPARSE_MARGIN = 0.2
 SCORE_ANGLE = 5.0
 SCORE_SIGMA_BELOW = 1.0
 SCORE_SIGMA_ABOVE = 10.0
-
-
-@dataclass(frozen=True)
-class ImportOptions:
-    """Options of ``aarmvs import``; ``None`` means "derive from the source"."""
-
-    format: str = "auto"  # auto | idr | middlebury | colmap
-    pairs: Path | None = None  # a pair.txt to use instead of computed view selection
-    depth_min: float | None = None
-    depth_interval: float | None = None
-    depth_max: float | None = None
-    num_depth: int | None = None  # planes of computed ranges (default 192); written when given
-    depth_margin: float | None = None  # widening of computed ranges (volume 0.05, sparse points 0.2)
-    num_sources: int = 10  # source views per reference view in computed pairs
-    images: Path | None = None  # image folder, when not where the format puts it
-
-    def validate(self) -> "ImportOptions":
-        """Raises :class:`AarmvsError` for inconsistent options; returns self."""
-        if self.format not in ("auto", "idr", "middlebury", "colmap"):
-            raise AarmvsError(f"unknown import format {self.format!r} (choose auto, idr, middlebury or colmap)")
-        for name in ("depth_min", "depth_interval", "depth_max", "depth_margin"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise AarmvsError(f"--{name.replace('_', '-')} must be a finite non-negative number, got {value}")
-        for name in ("depth_min", "depth_interval", "depth_max"):
-            if getattr(self, name) == 0:
-                raise AarmvsError(f"--{name.replace('_', '-')} must be positive")
-        if self.depth_margin is not None and self.depth_margin >= 1:
-            raise AarmvsError(f"--depth-margin must be below 1, got {self.depth_margin}")
-        if self.num_depth is not None and self.num_depth < 2:
-            raise AarmvsError(f"--num-depth must be at least 2, got {self.num_depth}")
-        if self.num_sources < 1:
-            raise AarmvsError(f"--num-sources must be at least 1, got {self.num_sources}")
-        given = (self.depth_min is not None, self.depth_interval is not None, self.depth_max is not None)
-        if any(given):
-            if self.depth_min is None or (self.depth_interval is None) == (self.depth_max is None):
-                raise AarmvsError("give --depth-min with exactly one of --depth-interval or --depth-max")
-            if self.depth_max is not None and self.depth_max <= self.depth_min:
-                raise AarmvsError(f"--depth-max {self.depth_max} must exceed --depth-min {self.depth_min}")
-        if self.pairs is not None and not Path(self.pairs).is_file():
-            raise AarmvsError(f"{self.pairs}: pair file does not exist")
-        return self
-
-    @property
-    def has_depth_range(self) -> bool:
-        """Whether the user fixed the depth range."""
-        return self.depth_min is not None
 
 
 @dataclass(frozen=True)

@@ -18,14 +18,14 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import IMAGE_SUFFIXES, image_size
 from aarmvs.io.importers.common import (
-    assemble_scene,
     DepthRange,
-    ImportOptions,
+    assemble_scene,
     no_depth_range_error,
     sphere_points,
     user_depth_range,
     volume_depth_ranges,
 )
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.scene import Scene
 
 CAMERA_FILES = ("cameras_sphere.npz", "cameras.npz", "cameras_large.npz")
@@ -40,8 +40,11 @@ def find_camera_file(src: Path) -> Path | None:
 
 
 def load_idr(src: str | Path, options: ImportOptions | None = None) -> Scene:
-    """Reads an IDR/NeuS scene into a :class:`Scene` whose images are the source files."""
-    src, options = Path(src), (options or ImportOptions()).validate()
+    """Reads an IDR/NeuS scene into a :class:`Scene` whose images are the source files.
+
+    ``options`` are validated by the caller (:func:`.convert.load_source`, :func:`.convert.import_scene`).
+    """
+    src, options = Path(src), options or ImportOptions()
     camera_file = find_camera_file(src)
     if camera_file is None:
         raise file_error(src, f"no IDR camera file ({', '.join(CAMERA_FILES)})")

@@ -18,14 +18,14 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
-    assemble_scene,
     DepthRange,
-    ImportOptions,
+    assemble_scene,
     box_points,
     no_depth_range_error,
     user_depth_range,
     volume_depth_ranges,
 )
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.scene import Scene
 
 _TRIPLE = r"\(\s*([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)\s*\)"
@@ -80,8 +80,11 @@ def read_bounding_box(readme: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def load_middlebury(src: str | Path, options: ImportOptions | None = None) -> Scene:
-    """Reads a Middlebury scene into a :class:`Scene` whose images are the source files."""
-    src, options = Path(src), (options or ImportOptions()).validate()
+    """Reads a Middlebury scene into a :class:`Scene` whose images are the source files.
+
+    ``options`` are validated by the caller (:func:`.convert.load_source`, :func:`.convert.import_scene`).
+    """
+    src, options = Path(src), options or ImportOptions()
     par_file = find_par_file(src)
     if par_file is None:
         raise file_error(src, "no Middlebury *_par.txt file")

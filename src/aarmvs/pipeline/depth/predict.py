@@ -15,87 +15,29 @@ evaluation). A view whose two PFMs exist is skipped when the depth settings are 
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
+from aarmvs.distributed import resolve_device
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry.camera import ResizeConvention
-from aarmvs.io.atomic import atomic_path, atomic_write_text
-from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.cams import write_cam
+from aarmvs.io.images import write_image
+from aarmvs.io.pairs import write_pairs
+from aarmvs.io.pfm import write_pfm
+from aarmvs.io.scene import read_scene
+from aarmvs.model.weights import load_network
+from aarmvs.pipeline.depth.options import DepthOptions, DType
+from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader, depth_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
-DType = Literal["fp32", "bf16"]
 SETTINGS_FILE = "settings.json"
-
-
-@dataclass
-class DepthOptions:
-    """Everything that decides the depth maps (saved in ``settings.json``).
-
-    Attributes:
-        weights: ``"dtu"``, ``"blended"`` or a checkpoint path (see ``aarmvs.model.weights``).
-        num_views: views per reference (the reference and its first ``num_views - 1`` sources).
-        num_depths: hypotheses ``D``.
-        interval_scale: multiplies the cam file's depth interval (linear sweep).
-        inverse_depth: sample uniformly in inverse depth between depth_min and depth_max instead.
-        max_size: ``(width, height)`` the input is fitted into.
-        fit: ``"crop"`` to a multiple of 8 or ``"pad"`` to ``max_size`` (see ``PrepareOptions``).
-        resize_convention: ``"mvsnet"`` (the authors; default) or ``"exact"`` intrinsics on resize.
-        ref_views: the reference views to compute; ``None`` means every view of pair.txt.
-        dtype: ``"fp32"``, or ``"bf16"`` autocast.
-        device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
-        feature_cache_mb: memory for cached per-image features (0 disables the cache).
-        colormap: matplotlib colormap of the depth previews.
-    """
-
-    weights: str = "dtu"
-    num_views: int = 5
-    num_depths: int = 192
-    interval_scale: float = 1.06
-    inverse_depth: bool = False
-    max_size: tuple[int, int] = (800, 600)
-    fit: FitMode = "crop"
-    resize_convention: ResizeConvention = "mvsnet"
-    ref_views: list[int] | None = None
-    dtype: DType = "fp32"
-    device: str = "auto"
-    feature_cache_mb: int = 2048
-    colormap: str = "viridis"
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` for impossible settings."""
-        if self.num_views < 2:
-            raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
-        if self.num_depths < 2:
-            raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
-        if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
-            raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
-        if self.dtype not in ("fp32", "bf16"):
-            raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
-        if self.device not in ("cpu", "cuda", "auto"):
-            raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
-        if self.feature_cache_mb < 0:
-            raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
-        self.prepare_options().validate()
-
-    def prepare_options(self) -> PrepareOptions:
-        """The image preparation part."""
-        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
-
-    def fingerprint(self) -> dict:
-        """The settings a finished depth map depends on (device and caching do not change results)."""
-        values = asdict(self)
-        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
-            values.pop(key)
-        values["max_size"] = list(self.max_size)
-        return values
 
 
 # Output layout ---------------------------------------------------------------------------------------
@@ -270,34 +212,21 @@ def colorize(values: np.ndarray, low: float, high: float, colormap: str) -> np.n
 
 def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndarray, confidence: np.ndarray,
                        depth_values: np.ndarray, colormap: str) -> None:
-    """Writes one reference view's files, atomically, the two PFMs last."""
-    from aarmvs.io.cams import write_cam
-    from aarmvs.io.images import write_image
-    from aarmvs.io.pfm import write_pfm
-
+    """Writes one reference view's files (each writer is atomic), the two PFMs last."""
     view_id = view.view_id
-    with atomic_path(outputs.image(view_id)) as path:
-        write_image(path, view.colors)
-    with atomic_path(outputs.cam(view_id)) as path:
-        interval = float(depth_values[1] - depth_values[0])
-        write_cam(path, view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
-                  num_depth=len(depth_values), depth_max=float(depth_values[-1]))
-    with atomic_path(outputs.depth_png(view_id)) as path:
-        write_image(path, colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
-    with atomic_path(outputs.confidence_png(view_id)) as path:
-        write_image(path, colorize(confidence, 0.0, 1.0, "magma"))
-    with atomic_path(outputs.confidence(view_id)) as path:
-        write_pfm(path, confidence.astype(np.float32))
-    with atomic_path(outputs.depth(view_id)) as path:
-        write_pfm(path, depth.astype(np.float32))
+    write_image(outputs.image(view_id), view.colors)
+    interval = float(depth_values[1] - depth_values[0])
+    write_cam(outputs.cam(view_id), view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
+              num_depth=len(depth_values), depth_max=float(depth_values[-1]))
+    write_image(outputs.depth_png(view_id), colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
+    write_image(outputs.confidence_png(view_id), colorize(confidence, 0.0, 1.0, "magma"))
+    write_pfm(outputs.confidence(view_id), confidence.astype(np.float32))
+    write_pfm(outputs.depth(view_id), depth.astype(np.float32))
 
 
 def write_pairs_for(outputs: DepthOutputs, scene) -> None:
     """Copies the scene's pair list beside the depth maps (so the output is a scene of its own)."""
-    from aarmvs.io.pairs import write_pairs
-
-    with atomic_path(outputs.pairs) as path:
-        write_pairs(path, scene.pairs)
+    write_pairs(outputs.pairs, scene.pairs)
 
 
 # The stage ------------------------------------------------------------------------------------------------
@@ -341,10 +270,10 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
                    view_ids: Sequence[int] | None = None, resume: bool = True, show_progress: bool = True) -> DepthRun:
     """Computes and writes the depth maps of ``view_ids`` (default: the options' reference views).
 
+    ``options`` are validated by the caller (:func:`run_depth`, or ``reconstruct`` for all its stages).
     ``resume`` keeps views whose PFMs exist; the caller decides it (settings unchanged and no
     ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
     """
-    options.validate()
     outputs = DepthOutputs(Path(out_dir))
     ids = list(view_ids) if view_ids is not None else reference_views(scene, options)
     todo = [view_id for view_id in ids if not (resume and outputs.is_finished(view_id))]
@@ -373,9 +302,6 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
 
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
     """Loads the weights onto the device."""
-    from aarmvs.model.weights import load_network
-    from aarmvs.distributed import resolve_device
-
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
@@ -384,9 +310,7 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
     """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings."""
-    from aarmvs.io.scene import read_scene
-
-    options.validate()
+    options = options.validate()
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)

@@ -23,50 +23,18 @@ import threading
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Iterable, Literal
+from typing import Iterable
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry.camera import Camera, ResizeConvention
-
-FitMode = Literal["crop", "pad"]
-
-
-@dataclass
-class PrepareOptions:
-    """How images become network inputs.
-
-    Attributes:
-        max_size: ``(width, height)`` the resized image must fit in.
-        fit: ``"crop"`` centre-crops the resized image to a multiple of ``multiple``; ``"pad"`` pads it
-            with zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``).
-        resize_convention: how the intrinsics follow the resize (``"mvsnet"`` reproduces the authors).
-        multiple: the network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net).
-        upscale: allow ``s > 1`` for images smaller than ``max_size`` (off: they keep their size).
-    """
-
-    max_size: tuple[int, int] = (800, 600)
-    fit: FitMode = "crop"
-    resize_convention: ResizeConvention = "mvsnet"
-    multiple: int = 8
-    upscale: bool = False
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` for impossible settings."""
-        width, height = self.max_size
-        if self.multiple <= 0:
-            raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
-        if width < self.multiple or height < self.multiple:
-            raise AarmvsError(f"max size {width}x{height} is smaller than the network minimum {self.multiple}")
-        if self.fit not in ("crop", "pad"):
-            raise AarmvsError(f"fit must be 'crop' or 'pad', got {self.fit!r}")
-        if self.fit == "pad" and (width % self.multiple or height % self.multiple):
-            raise AarmvsError(f"padded size {width}x{height} must be a multiple of {self.multiple}")
-        if self.resize_convention not in ("exact", "mvsnet"):
-            raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
+from aarmvs.geometry import hypotheses
+from aarmvs.geometry.camera import Camera
+from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.io.cams import check_depth_range
+from aarmvs.pipeline.depth.options import PrepareOptions
 
 
 @dataclass(frozen=True)
@@ -209,33 +177,18 @@ def sweep_depth_max(view, num_depths: int, interval_scale: float) -> float:
     return float(view.depth_min + view.depth_interval * interval_scale * (num_depths - 1))
 
 
-def check_depth_range(view, depth_max: float | None = None) -> None:
-    """Raises :class:`AarmvsError` unless the view's depth range is finite and positive."""
-    values = [view.depth_min, view.depth_interval] + ([depth_max] if depth_max is not None else [])
-    if not all(math.isfinite(float(v)) and float(v) > 0 for v in values):
-        raise AarmvsError(
-            f"view {view.id}: depth range (min {view.depth_min}, interval {view.depth_interval}"
-            + (f", max {depth_max}" if depth_max is not None else "")
-            + ") must be finite and positive; fix the cam file"
-        )
-    if depth_max is not None and depth_max <= view.depth_min:
-        raise AarmvsError(f"view {view.id}: depth max {depth_max} is not beyond depth min {view.depth_min}")
-
-
 def depth_hypotheses(view, num_depths: int, interval_scale: float, inverse_depth: bool) -> np.ndarray:
     """The reference view's ``(D,)`` float32 hypotheses, ascending.
 
     Linear: ``depth_min + k * depth_interval * interval_scale``; inverse: uniform in inverse depth
     between ``depth_min`` and :func:`sweep_depth_max`.
     """
-    from aarmvs.geometry import hypotheses
-
     if inverse_depth:
         depth_max = sweep_depth_max(view, num_depths, interval_scale)
-        check_depth_range(view, depth_max)
+        check_depth_range(view.depth_min, view.depth_interval, depth_max, f"view {view.id}")
         values = hypotheses.inverse_depth_hypotheses(view.depth_min, depth_max, num_depths)
     else:
-        check_depth_range(view)
+        check_depth_range(view.depth_min, view.depth_interval, None, f"view {view.id}")
         values = hypotheses.linear_hypotheses(view.depth_min, view.depth_interval * interval_scale, num_depths)
     return np.asarray(values, dtype=np.float32)
 

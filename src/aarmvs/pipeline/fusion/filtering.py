@@ -38,9 +38,8 @@ travel as NaN (invalid reference depths as 0) and simply never agree.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -48,61 +47,7 @@ import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-
-AverageLevel = Literal["strictest", "loosest"]
-DEFAULT_LEVELS: tuple[int, ...] = tuple(range(2, 11))
-
-
-@dataclass
-class FilterOptions:
-    """Options of the photometric and dynamic geometric tests (defaults: the paper / D2HC)."""
-
-    confidence_threshold: float = 0.3
-    """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
-    levels: tuple[int, ...] = DEFAULT_LEVELS
-    """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor."""
-    pixel_factor: float = 0.25
-    """Reprojection-error threshold per level, in pixels."""
-    depth_factor: float = 1.0 / 1300.0
-    """Relative-depth-difference threshold per level."""
-    max_sources: int = 10
-    """Use the first this-many pair.txt sources (that have depth maps) of each reference view."""
-    average_level: AverageLevel = "loosest"
-    """Average the depths of the sources agreeing at the loosest or the strictest passing level."""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.levels, str):
-            try:
-                self.levels = tuple(self.levels)
-            except TypeError:
-                pass  # validate() reports it
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` naming the first bad option."""
-        if not (isinstance(self.confidence_threshold, numbers.Real) and 0.0 <= self.confidence_threshold <= 1.0):
-            raise AarmvsError(f"confidence threshold must be in [0, 1], got {self.confidence_threshold!r}")
-        levels = self.levels
-        if (
-            not isinstance(levels, tuple)
-            or not levels
-            or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 1 for i in levels)
-        ):
-            raise AarmvsError(f"consistency levels must be a non-empty list of integers >= 1, got {levels!r}")
-        if list(levels) != sorted(set(levels)):
-            raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
-        for name in ("pixel_factor", "depth_factor"):
-            value = getattr(self, name)
-            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
-                raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
-        if max(levels) * self.depth_factor >= 1.0:
-            raise AarmvsError(
-                f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
-                "(a relative depth difference of 100%)"
-            )
-        if not (isinstance(self.max_sources, int) and self.max_sources >= 1):
-            raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
-        if self.average_level not in ("strictest", "loosest"):
-            raise AarmvsError(f"average level must be 'strictest' or 'loosest', got {self.average_level!r}")
+from aarmvs.pipeline.fusion.options import FilterOptions
 
 
 class Reprojection(NamedTuple):
@@ -366,8 +311,7 @@ def geometric_consistency(
     tensor), each with its camera at that map's resolution. All sources given are used (the caller
     picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass.
     """
-    options = options or FilterOptions()
-    options.validate()
+    options = (options or FilterOptions()).validate()
     if len(src_depths) != len(src_cams):
         raise ValueError(f"{len(src_depths)} source depth maps but {len(src_cams)} cameras")
     for index, (depth, camera) in enumerate(zip(src_depths, src_cams)):

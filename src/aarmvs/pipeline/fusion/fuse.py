@@ -15,7 +15,6 @@ average fusion); points of different views are not merged.
 from __future__ import annotations
 
 import dataclasses
-import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -27,7 +26,6 @@ from tqdm.auto import tqdm
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.fusion.filtering import (
-    FilterOptions,
     SourceStack,
     check_depth_matches_camera,
     consistency_for_sources,
@@ -37,23 +35,8 @@ from aarmvs.pipeline.fusion.filtering import (
     stack_sources,
     valid_depth_mask,
 )
-from aarmvs.pipeline.fusion.normals import DEFAULT_MAX_TILT_DEGREES, depth_normals
-
-
-@dataclass
-class FusionOptions(FilterOptions):
-    """The filter options plus those of point generation."""
-
-    normal_max_tilt: float = DEFAULT_MAX_TILT_DEGREES
-    """Degrees: neighbour depth steps steeper than a surface this far from facing the camera are
-    discontinuities, not used for normals."""
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` naming the first bad option."""
-        super().validate()
-        tilt = self.normal_max_tilt
-        if not (isinstance(tilt, numbers.Real) and 0 < tilt < 90):
-            raise AarmvsError(f"normal max tilt must be between 0 and 90 degrees, got {tilt!r}")
+from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.pipeline.fusion.options import DEFAULT_MAX_TILT_DEGREES, FilterOptions, FusionOptions
 
 
 @dataclass(frozen=True)
@@ -194,10 +177,22 @@ def fuse_scene(
     ``depths`` / ``confidences``: per view ``(H, W)`` float tensors on one device (confidences None:
     no photometric test). ``cameras``: per view at its depth map's resolution. ``images``: per view
     ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
-    pair order. Raises :class:`AarmvsError` when no point survives.
+    pair order. Raises :class:`AarmvsError` for bad options and when no point survives.
     """
-    options = options if options is not None else FusionOptions()
-    options.validate()
+    options = (options if options is not None else FusionOptions()).validate()
+    return fuse_views(depths, confidences, cameras, images, pairs, options, progress)
+
+
+def fuse_views(
+    depths: Mapping[int, torch.Tensor],
+    confidences: Mapping[int, torch.Tensor] | None,
+    cameras: Mapping[int, Camera],
+    images: Mapping[int, np.ndarray] | None,
+    pairs: Mapping[int, Sequence],
+    options: FilterOptions,
+    progress: bool = True,
+) -> FusionResult:
+    """:func:`fuse_scene` with options already validated (as :func:`aarmvs.pipeline.run.reconstruct.reconstruct` does)."""
     normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
     view_ids = [int(v) for v in depths]
     if not view_ids:

@@ -9,7 +9,7 @@
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
-the other filtering options keep the :class:`aarmvs.pipeline.fusion.fuse.FusionOptions` defaults, except
+the other filtering options keep the :class:`aarmvs.pipeline.fusion.options.FusionOptions` defaults, except
 in ``fast``: with 64 hypotheses a winner-take-all depth is quantised to ~1% of the depth, far coarser
 than the geometric test's 1/1300 per level, so ``fast`` allows 1/250 and 0.5 px per level (on a
 synthetic scene this lifts recall at 1% of the median depth from 74% to 83% at 99% precision).
@@ -23,7 +23,8 @@ from __future__ import annotations
 from dataclasses import fields, replace
 
 from aarmvs.errors import AarmvsError
-from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.fusion.options import FusionOptions
 
 TANKS_SIZES = {"1024": (1024, 544), "960": (960, 544)}
 
@@ -47,10 +48,8 @@ PRESET_FUSION: dict[str, dict] = {
 }
 
 
-def preset_fusion_options(name: str):
+def preset_fusion_options(name: str) -> FusionOptions:
     """The fusion (filtering) options of a preset."""
-    from aarmvs.pipeline.fusion.fuse import FusionOptions
-
     if name not in PRESET_FUSION:
         raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
     return FusionOptions(**PRESET_FUSION[name])

@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,75 +24,26 @@ import torch
 
 from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError
-from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
+from aarmvs.geometry.camera import Camera
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.cams import read_cam
+from aarmvs.io.images import read_image, write_image
+from aarmvs.io.pfm import read_pfm
+from aarmvs.io.scene import read_scene
+from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
-    DepthOptions,
     DepthOutputs,
+    build_predictor,
     predict_depths,
     reference_views,
     refresh_output,
 )
+from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log
-
-
-@dataclass
-class EvaluationOptions:
-    """How a reconstruction is compared with ground truth.
-
-    Attributes:
-        gt: a ground-truth folder (``depth/%08d.pfm``, ``mask/%08d.png``, ``points.ply``, as a synthetic
-            scene's ``gt/``) or a PLY of ground-truth points; None: the scene's own ``gt/`` if present.
-        distance_fraction: the precision/recall distance as a fraction of the median scene depth.
-        distance: an absolute distance (scene units) instead; None uses ``distance_fraction``.
-        plots: also write the report's plots and error-coloured PLYs (not only the numbers).
-    """
-
-    gt: Path | None = None
-    distance_fraction: float = 0.01
-    distance: float | None = None
-    plots: bool = True
-
-    def validate(self) -> None:
-        if not (math.isfinite(self.distance_fraction) and self.distance_fraction > 0):
-            raise AarmvsError(f"--eval-fraction must be positive, got {self.distance_fraction}")
-        if self.distance is not None and not (math.isfinite(self.distance) and self.distance > 0):
-            raise AarmvsError(f"--eval-distance must be positive, got {self.distance}")
-        if self.gt is not None and not Path(self.gt).exists():
-            raise AarmvsError(f"{self.gt}: ground truth not found (give a gt/ folder or a PLY of points)")
-
-
-@dataclass
-class ReconstructOptions:
-    """All settings of one reconstruction (saved as ``settings.json``)."""
-
-    preset: str = "dtu"
-    depth: DepthOptions = field(default_factory=DepthOptions)
-    fusion: object = None  # aarmvs.pipeline.fusion.fuse.FusionOptions; None: its defaults
-    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
-    overwrite: bool = False
-    show_progress: bool = True
-
-    def __post_init__(self) -> None:
-        if self.fusion is None:
-            from aarmvs.pipeline.fusion.fuse import FusionOptions
-
-            self.fusion = FusionOptions()
-
-    def validate(self) -> None:
-        self.depth.validate()
-        self.fusion.validate()
-        self.evaluation.validate()
-
-    def to_dict(self) -> dict:
-        """JSON-ready effective settings."""
-        fusion = dataclasses.asdict(self.fusion)
-        fusion["levels"] = list(fusion["levels"])
-        evaluation = dataclasses.asdict(self.evaluation)
-        evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
-        return {"preset": self.preset, "depth": self.depth.fingerprint(),
-                "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
-                              "feature_cache_mb": self.depth.feature_cache_mb},
-                "fusion": fusion, "evaluation": evaluation}
+from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
+from aarmvs.sfm.colmap import list_photos, photos_to_scene
 
 
 @dataclass
@@ -151,22 +101,16 @@ def describe_evaluation(report: dict, path: Path) -> list[str]:
 # Inputs ------------------------------------------------------------------------------------------------
 def is_photo_folder(root: Path) -> bool:
     """A folder with image files directly in it and no scene layout (images/ or blended_images/)."""
-    from aarmvs.sfm.colmap import list_photos
-
     return root.is_dir() and not (root / "images").is_dir() and not (root / "blended_images").is_dir() \
         and bool(list_photos(root))
 
 
 def load_scene(scene_root: Path, output: Path, context: DistributedContext, show_progress: bool):
     """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0)."""
-    from aarmvs.io.scene import read_scene
-
     scene_root = Path(scene_root)
     if not scene_root.exists():
         raise AarmvsError(f"{scene_root}: scene folder does not exist")
     if is_photo_folder(scene_root):
-        from aarmvs.sfm.colmap import photos_to_scene
-
         scene_dir = output / "sfm_scene"
         error: BaseException | None = None
         if context.is_main:
@@ -193,8 +137,6 @@ def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, co
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
                     context: DistributedContext):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
-    from aarmvs.pipeline.depth.predict import build_predictor
-
     error: BaseException | None = None
     run = None
     try:
@@ -214,11 +156,6 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
 
 def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
     """The depth maps, confidences, cameras and images of the finished views, for fusion."""
-    from aarmvs.geometry.camera import Camera
-    from aarmvs.io.cams import read_cam
-    from aarmvs.io.images import read_image
-    from aarmvs.io.pfm import read_pfm
-
     depths, confidences, cameras, images = {}, {}, {}, {}
     for view_id in ids:
         depth = read_pfm(outputs.depth(view_id))
@@ -233,20 +170,16 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
 
 def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
     """Filters and fuses the depth maps; writes ``fused.ply`` and ``masks/%08d.png``."""
-    from aarmvs.io.images import write_image
-    from aarmvs.pipeline.fusion.fuse import fuse_scene
-
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
     if cloud_path.exists():
         cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
     depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
-    with atomic_path(cloud_path) as path:
-        result.write_ply(path)
+    result.write_ply(cloud_path)
     return result
 
 
@@ -261,8 +194,6 @@ def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | 
 
 def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
     """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
-    from aarmvs.io.pfm import read_pfm
-
     values = []
     for view_id in ids:
         path = gt_depth_dir / f"{view_id:08d}.pfm" if gt_depth_dir is not None else None
@@ -276,22 +207,17 @@ def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int,
 
 def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
-    from aarmvs.pipeline.depth.prepare import plan_geometry
-
     prepare = options.prepare_options()
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
 def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
-    """The evaluation engineer's report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
+    """The evaluation report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
 
     The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
     ground-truth depth. Depth maps are skipped when the input was cropped or padded (they would not
     align with the full-resolution ground truth).
     """
-    from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
-    from aarmvs.io.pfm import read_pfm
-
     truth = find_ground_truth(gt)
     aligned = not crops_or_pads(scene, ids, options.depth)
     if truth["cloud"] is None and not (aligned and truth["depth"] is not None):
@@ -331,7 +257,7 @@ def mask_coverage(points: np.ndarray, cameras: dict, masks: dict) -> dict[int, f
 # The command ---------------------------------------------------------------------------------------------
 def reconstruct(scene_root: str | Path, output: str | Path, options: ReconstructOptions) -> ReconstructSummary | None:
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
-    options.validate()
+    options = options.validate()
     output = Path(output)
     context = setup_distributed(options.depth.device)
     try:

@@ -1,0 +1,69 @@
+"""Importing a scene: detect its format, load it with that format's importer, write the MVSNet layout."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from aarmvs.errors import file_error
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.importers.colmap import find_model_folder, load_colmap
+from aarmvs.io.importers.idr import find_camera_file, load_idr
+from aarmvs.io.importers.middlebury import find_par_file, load_middlebury
+from aarmvs.io.importers.options import ImportOptions
+from aarmvs.io.scene import Scene, read_scene, write_scene
+
+FORMATS = ("idr", "middlebury", "colmap")
+
+
+def detect_format(src: str | Path) -> str:
+    """The format of ``src`` (``idr``, ``middlebury`` or ``colmap``); raises when none fits."""
+    src = Path(src)
+    if not src.exists():
+        raise file_error(src, "does not exist")
+    if find_camera_file(src) is not None:
+        return "idr"
+    if find_par_file(src) is not None:
+        return "middlebury"
+    if src.is_dir() and find_model_folder(src) is not None:
+        return "colmap"
+    raise file_error(
+        src,
+        "unknown scene format: expected an IDR/NeuS cameras_sphere.npz, a Middlebury *_par.txt, "
+        "or a COLMAP model (cameras/images/points3D .txt or .bin); pass --format if detection fails",
+    )
+
+
+def load_source(src: str | Path, options: ImportOptions | None = None) -> Scene:
+    """The scene at ``src`` as a :class:`Scene` (images still at the source)."""
+    src = Path(src)
+    options = (options or ImportOptions()).validate()
+    if not src.exists():
+        raise file_error(src, "does not exist")
+    return _load(src, options, detect_format(src) if options.format == "auto" else options.format)
+
+
+def _load(src: Path, options: ImportOptions, fmt: str) -> Scene:
+    """The format's loader on validated options."""
+    loaders = {"idr": load_idr, "middlebury": load_middlebury, "colmap": load_colmap}
+    return loaders[fmt](src, replace(options, format=fmt))
+
+
+def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None = None) -> Scene:
+    """Imports ``src`` into an MVSNet-layout folder ``out``; returns the written scene, read back."""
+    options = (options or ImportOptions()).validate()
+    src, out = Path(src), Path(out)
+    if out.exists() and src.exists() and out.resolve() == (src if src.is_dir() else src.parent).resolve():
+        raise file_error(out, "the output folder must differ from the source folder")
+    fmt = detect_format(src) if options.format == "auto" else options.format
+    scene = _load(src, options, fmt)
+    write_scene(out, scene)
+    record = {
+        "source": str(src.resolve()),
+        "format": fmt,
+        "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
+        "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
+    }
+    atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
+    return read_scene(out)

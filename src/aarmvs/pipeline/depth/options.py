@@ -1,0 +1,112 @@
+"""The options of the depth stage: image preparation and the network's sweep.
+
+Kept apart from the stage's code (and from torch) so that the command line can build its flags,
+and answer ``--help``, without loading the network.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.conventions import ResizeConvention
+
+FitMode = Literal["crop", "pad"]
+DType = Literal["fp32", "bf16"]
+Device = Literal["auto", "cpu", "cuda"]
+
+
+@dataclass
+class PrepareOptions:
+    """How images become network inputs."""
+
+    max_size: tuple[int, int] = (800, 600)
+    """``(width, height)`` the resized image must fit in."""
+    fit: FitMode = "crop"
+    """``crop`` centre-crops the resized image to a multiple of ``multiple``; ``pad`` pads it with
+    zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``)."""
+    resize_convention: ResizeConvention = "mvsnet"
+    """How the intrinsics follow the resize (``mvsnet`` reproduces the authors)."""
+    multiple: int = 8
+    """The network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net)."""
+    upscale: bool = False
+    """Allow a scale above 1 for images smaller than ``max_size`` (off: they keep their size)."""
+
+    def validate(self) -> PrepareOptions:
+        """These options, checked; raises :class:`AarmvsError` for impossible settings."""
+        width, height = self.max_size
+        if self.multiple <= 0:
+            raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
+        if width < self.multiple or height < self.multiple:
+            raise AarmvsError(f"max size {width}x{height} is smaller than the network minimum {self.multiple}")
+        if self.fit not in ("crop", "pad"):
+            raise AarmvsError(f"fit must be 'crop' or 'pad', got {self.fit!r}")
+        if self.fit == "pad" and (width % self.multiple or height % self.multiple):
+            raise AarmvsError(f"padded size {width}x{height} must be a multiple of {self.multiple}")
+        if self.resize_convention not in ("exact", "mvsnet"):
+            raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
+        return self
+
+
+@dataclass
+class DepthOptions:
+    """Everything that decides the depth maps (saved in ``settings.json``)."""
+
+    weights: str = "dtu"
+    """Released weights ``dtu`` or ``blended``, or a checkpoint path."""
+    num_views: int = 5
+    """Views per reference: the reference and the first N-1 sources of pair.txt."""
+    num_depths: int = 192
+    """Depth hypotheses D."""
+    interval_scale: float = 1.06
+    """Multiplies the cam file's depth interval (linear sweep)."""
+    inverse_depth: bool = False
+    """Hypotheses uniform in inverse depth between the cam file's depth min and max."""
+    max_size: tuple[int, int] = (800, 600)
+    """The input is resized by one scale to fit in WxH."""
+    fit: FitMode = "crop"
+    """Centre-crop the resized image to a multiple of 8, or pad it to WxH."""
+    resize_convention: ResizeConvention = "mvsnet"
+    """Intrinsics on resize: ``mvsnet`` scales fx, fy, cx, cy by s (the authors; the released weights),
+    ``exact`` maps u -> s(u+0.5)-0.5."""
+    ref_views: list[int] | None = None
+    """Reference views to compute, e.g. 0,24 or 0-9; unset: every view of pair.txt."""
+    dtype: DType = "fp32"
+    """Network precision: fp32, or bf16 autocast."""
+    device: Device = "auto"
+    """Where the network runs (auto: CUDA when available)."""
+    feature_cache_mb: int = 2048
+    """Memory for per-image features reused across reference views (0 disables the cache)."""
+    colormap: str = "viridis"
+    """Matplotlib colormap of the depth previews."""
+
+    def validate(self) -> DepthOptions:
+        """These options, checked; raises :class:`AarmvsError` for impossible settings."""
+        if self.num_views < 2:
+            raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
+        if self.num_depths < 2:
+            raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
+        if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
+            raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
+        if self.dtype not in ("fp32", "bf16"):
+            raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        if self.feature_cache_mb < 0:
+            raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
+        self.prepare_options().validate()
+        return self
+
+    def prepare_options(self) -> PrepareOptions:
+        """The image preparation part."""
+        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
+
+    def fingerprint(self) -> dict:
+        """The settings a finished depth map depends on (device and caching do not change results)."""
+        values = asdict(self)
+        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
+            values.pop(key)
+        values["max_size"] = list(self.max_size)
+        return values

@@ -1,0 +1,88 @@
+"""The options of filtering and fusion (see :mod:`.filtering` for the tests they set).
+
+Kept apart from the tensor code (and from torch) so that the command line can build its flags
+without loading it.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Literal
+
+from aarmvs.errors import AarmvsError
+
+DEFAULT_MAX_TILT_DEGREES = 85.0
+AverageLevel = Literal["strictest", "loosest"]
+DEFAULT_LEVELS: tuple[int, ...] = tuple(range(2, 11))
+
+
+@dataclass
+class FilterOptions:
+    """Options of the photometric and dynamic geometric tests (defaults: the paper / D2HC)."""
+
+    confidence_threshold: float = 0.3
+    """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
+    levels: tuple[int, ...] = DEFAULT_LEVELS
+    """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor."""
+    pixel_factor: float = 0.25
+    """Reprojection-error threshold per level, in pixels."""
+    depth_factor: float = 1.0 / 1300.0
+    """Relative-depth-difference threshold per level."""
+    max_sources: int = 10
+    """Use the first this-many pair.txt sources (that have depth maps) of each reference view."""
+    average_level: AverageLevel = "loosest"
+    """Average the depths of the sources agreeing at the loosest or the strictest passing level."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.levels, str):
+            try:
+                self.levels = tuple(self.levels)
+            except TypeError:
+                pass  # validate() reports it
+
+    def validate(self) -> FilterOptions:
+        """These options, checked; raises :class:`AarmvsError` naming the first bad option."""
+        if not (isinstance(self.confidence_threshold, numbers.Real) and 0.0 <= self.confidence_threshold <= 1.0):
+            raise AarmvsError(f"confidence threshold must be in [0, 1], got {self.confidence_threshold!r}")
+        levels = self.levels
+        if (
+            not isinstance(levels, tuple)
+            or not levels
+            or not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) and i >= 1 for i in levels)
+        ):
+            raise AarmvsError(f"consistency levels must be a non-empty list of integers >= 1, got {levels!r}")
+        if list(levels) != sorted(set(levels)):
+            raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
+        for name in ("pixel_factor", "depth_factor"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+                raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
+        if max(levels) * self.depth_factor >= 1.0:
+            raise AarmvsError(
+                f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
+                "(a relative depth difference of 100%)"
+            )
+        if not (isinstance(self.max_sources, int) and self.max_sources >= 1):
+            raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
+        if self.average_level not in ("strictest", "loosest"):
+            raise AarmvsError(f"average level must be 'strictest' or 'loosest', got {self.average_level!r}")
+        return self
+
+
+@dataclass
+class FusionOptions(FilterOptions):
+    """The filter options plus those of point generation."""
+
+    normal_max_tilt: float = DEFAULT_MAX_TILT_DEGREES
+    """Degrees: neighbour depth steps steeper than a surface this far from facing the camera are
+    discontinuities, not used for normals."""
+
+    def validate(self) -> FusionOptions:
+        """These options, checked; raises :class:`AarmvsError` naming the first bad option."""
+        super().validate()
+        tilt = self.normal_max_tilt
+        if not (isinstance(tilt, numbers.Real) and 0 < tilt < 90):
+            raise AarmvsError(f"normal max tilt must be between 0 and 90 degrees, got {tilt!r}")
+        return self
