@@ -9,7 +9,7 @@ import pytest
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import write_image
-from aarmvs.io.importers import detect_format, import_scene, load_source
+from aarmvs.io.importers.convert import detect_format, import_scene, load_source
 from aarmvs.io.importers.colmap import (
     ColmapCamera,
     ColmapImage,
@@ -20,7 +20,7 @@ from aarmvs.io.importers.colmap import (
     rotation_to_quaternion,
     write_model,
 )
-from aarmvs.io.importers.common import ImportOptions
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.scene import read_scene
 from tests.support import SHARED
 

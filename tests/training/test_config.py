@@ -12,7 +12,7 @@ import pytest
 from aarmvs.distributed import DistributedContext
 from aarmvs.errors import AarmvsError
 from aarmvs.training import distributed as dist_utils
-from aarmvs.training.config import TrainConfig, load_config, option_help
+from aarmvs.training.config import TrainConfig, load_config
 from aarmvs.training.schedule import LearningRateSchedule
 
 
@@ -52,20 +52,22 @@ def test_toml_sections_then_flags(tmp_path: Path) -> None:
 def test_every_option_has_help() -> None:
     import dataclasses
 
-    helps = option_help()
+    from aarmvs.cli._options import field_help
+
+    helps = field_help(TrainConfig)
     assert {f.name for f in dataclasses.fields(TrainConfig)} == set(helps)
 
 
 def test_cli_flags_map_onto_the_config() -> None:
     from aarmvs.cli import build_parser
-    from aarmvs.cli.train import _overrides
+    from aarmvs.cli.train import config_overrides
 
     args = build_parser().parse_args(["train", "--root", "d", "--lightings", "all", "--val-lightings", "0", "3",
                                       "--no-validation", "--init", "none", "--num-depth", "48"])
-    overrides = _overrides(args)
+    overrides = config_overrides(args)
     assert overrides == {"root": "d", "lightings": None, "val_lightings": [0, 3], "validation": False,
                          "init": None, "num_depth": 48}
-    assert load_config(None, overrides).num_depth == 48
+    assert load_config(None, overrides).validate().num_depth == 48
 
 
 def test_schedules() -> None:

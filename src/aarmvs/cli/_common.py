@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from aarmvs.cli._options import strip_markup
+
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Shows each option's default in ``--help``, except where there is none to show.
@@ -20,10 +22,11 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return f"{text} (default: %(default)s)"
 
 
-def add_command(subparsers, name: str, help_text: str, description: str | None = None):
-    """Adds one subcommand whose --help lists defaults."""
+def add_command(subparsers, name: str, help_text: str, description: str | None = None, epilog: str | None = None):
+    """Adds one subcommand whose --help lists defaults; docstring markup is dropped from the texts."""
     return subparsers.add_parser(
-        name, help=help_text, description=description or help_text, formatter_class=HelpFormatter
+        name, help=help_text, description=strip_markup(description or help_text),
+        epilog=strip_markup(epilog) if epilog else None, formatter_class=HelpFormatter,
     )
 
 

@@ -44,10 +44,14 @@ class Flag:
     show: Callable[[Any], str] | None = None
 
 
+def strip_markup(text: str) -> str:
+    """Docstring text without reST roles (``:class:`X``` -> X) or literal quotes; layout kept."""
+    return re.sub(r":[a-z]+:`~?([^`]*)`", r"\1", text).replace("``", "")
+
+
 def plain(text: str) -> str:
-    """Docstring text as help prose: no reST roles or literals, ``%`` kept for argparse."""
-    text = re.sub(r":[a-z]+:`~?([^`]*)`", r"\1", text)
-    return " ".join(text.replace("``", "").split()).rstrip(".").replace("%", "%%")
+    """Docstring text as one line of help prose (``%`` escaped for argparse)."""
+    return " ".join(strip_markup(text).split()).rstrip(".").replace("%", "%%")
 
 
 @cache
@@ -77,14 +81,16 @@ def option_fields(cls: type) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(cls) if not dataclasses.is_dataclass(_unwrap_optional(hints[f.name])[0])]
 
 
-def add_option_flags(parser, cls: type, *, base: Any = None, notes: Mapping[str, str] | None = None,
-                     flags: Mapping[str, Flag] | None = None, skip: Iterable[str] = (), prefix: str = "") -> None:
+def add_option_flags(parser, cls: type, *, base: Any = None, set_defaults: bool = True,
+                     notes: Mapping[str, str] | None = None, flags: Mapping[str, Flag] | None = None,
+                     skip: Iterable[str] = (), prefix: str = "") -> None:
     """One flag per field of the dataclass ``cls`` on ``parser`` (a parser or an argument group).
 
-    ``base``: an instance whose values are the flags' defaults (shown in the help, and in the parsed
-    arguments); without it a flag not given stays out of the parsed arguments, so that only given
-    flags override what the command starts from. ``notes``: per field, the text that replaces
-    ``(default: ...)``, e.g. the presets' values. ``prefix`` keeps nested options apart (``dtu``).
+    ``base``: an instance whose values are the flags' defaults, shown in the help and, with
+    ``set_defaults``, in the parsed arguments. Otherwise a flag not given stays out of the parsed
+    arguments, so that only given flags override what the command starts from (a preset, a config
+    file). ``notes``: per field, the text that replaces ``(default: ...)``, e.g. the presets' values.
+    ``prefix`` keeps nested options apart (``dtu``).
     """
     hints = typing.get_type_hints(cls)
     helps, notes, flags = field_help(cls), notes or {}, flags or {}
@@ -93,10 +99,10 @@ def add_option_flags(parser, cls: type, *, base: Any = None, notes: Mapping[str,
             continue
         flag = flags.get(field.name, Flag())
         names = flag.names or ("--" + field.name.replace("_", "-"),)
-        default = argparse.SUPPRESS if base is None else getattr(base, field.name)
+        shown = None if base is None else getattr(base, field.name)
+        default = shown if base is not None and set_defaults else argparse.SUPPRESS
         text = helps.get(field.name, field.name.replace("_", " "))
-        note = notes.get(field.name) or ("" if default in (None, argparse.SUPPRESS) else
-                                         f"default: {(flag.show or show_value)(default)}")
+        note = notes.get(field.name) or ("" if shown is None else f"default: {(flag.show or show_value)(shown)}")
         help_text = plain(text) + (f" ({plain(note)})" if note else "")
         kwargs = _value_kwargs(hints[field.name], flag)
         action = parser.add_argument(*names, dest=_dest(prefix, field.name), default=default, help=help_text, **kwargs)
@@ -160,7 +166,8 @@ def _value_kwargs(annotation, flag: Flag) -> dict[str, Any]:
         item = items[0] if items else str
         fixed = len(items) if origin is tuple and Ellipsis not in typing.get_args(inner) else "+"
         parse = _optional(item, ("all",) + NONE_WORDS) if optional else item
-        return {"type": parse, "nargs": fixed, "metavar": flag.metavar or item.__name__.upper()}
+        metavar = flag.metavar or item.__name__.upper() + ("|all" if optional else "")
+        return {"type": parse, "nargs": fixed, "metavar": metavar}
     parse = _optional(inner) if optional else inner
     return {"type": parse, "metavar": flag.metavar or METAVARS.get(inner, getattr(inner, "__name__", "VALUE").upper())}
 

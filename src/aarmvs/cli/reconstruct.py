@@ -3,67 +3,76 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+from dataclasses import fields
 
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import Flag, add_option_flags, given_options, show_value
+from aarmvs.cli.depth import DEPTH_FLAGS, add_depth_arguments
+from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.fusion.options import FusionOptions
+from aarmvs.pipeline.run import presets
+from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
+from aarmvs.pipeline.run.presets import PRESETS, TANKS_SIZES, preset_depth_options, preset_fusion_options
 
-FUSION_FLAGS = {
-    "confidence": "confidence_threshold",
-    "max_sources": "max_sources",
-    "pixel_factor": "pixel_factor",
-    "depth_factor": "depth_factor",
-    "average_level": "average_level",
+FUSION_FLAGS = {"confidence_threshold": Flag(("--confidence",))}
+EVALUATION_FLAGS = {
+    "distance_fraction": Flag(("--eval-fraction",)),
+    "distance": Flag(("--eval-distance",)),
+    "plots": Flag(("--eval-plots",)),
 }
 
 
-def register(subparsers) -> None:
-    from aarmvs.cli.depth import add_depth_arguments
-    from aarmvs.pipeline.run import presets
-    from aarmvs.pipeline.run.presets import PRESETS, TANKS_SIZES
+def preset_notes(variants: dict[str, list], flags: dict[str, Flag]) -> dict[str, str]:
+    """Per field, what the presets give it: ``preset: dtu 512, tanks 512, ...`` (one value when all agree).
 
+    ``variants``: per preset, its options in each variant (the tanks preset has one per ``--tanks-size``).
+    """
+    notes = {}
+    for field in fields(next(iter(variants.values()))[0]):
+        show = flags.get(field.name, Flag()).show or show_value
+        per_preset = {name: " or ".join(dict.fromkeys(show(getattr(o, field.name)) for o in options))
+                      for name, options in variants.items()}
+        values = set(per_preset.values())
+        if values == {show_value(None)}:
+            continue
+        if len(values) == 1:
+            notes[field.name] = f"default: {values.pop()}"
+        else:
+            notes[field.name] = "preset " + ", ".join(f"{name}: {value}" for name, value in per_preset.items())
+    return notes
+
+
+def register(subparsers) -> None:
     parser = add_command(
         subparsers, "reconstruct", "depth maps, filtering and fusion of a scene (or of a folder of photos)",
         description="Reconstructs SCENE (MVSNet or BlendedMVS layout, or a folder holding only photos, which first "
         "goes through structure from motion with pycolmap) into OUT/fused.ply. Re-running resumes finished views. "
         "Under `torchrun --nproc-per-node K` the views are shared among K processes.",
+        epilog=presets.__doc__,  # the preset table
     )
-    parser.epilog = presets.__doc__.replace("``", "")  # the preset table: what each "None" default becomes
     parser.add_argument("scene", help="scene folder, or a folder of photos")
     parser.add_argument("-o", "--output", required=True, help="output folder")
     parser.add_argument("--preset", choices=tuple(PRESETS), default="dtu", help="settings to start from")
     parser.add_argument("--tanks-size", choices=tuple(TANKS_SIZES), default="1024",
                         help="width of the tanks preset's input (the authors use 1024 or 960 per scene)")
-    add_depth_arguments(parser, None)
-    fusion = parser.add_argument_group("filtering and fusion", "each value defaults to the --preset's (shown as None)")
-    fusion.add_argument("--confidence", type=float, default=None, help="keep pixels whose confidence is at least this")
-    fusion.add_argument("--max-sources", type=int, default=None, help="source views of the geometric check")
-    fusion.add_argument("--pixel-factor", type=float, default=None, help="reprojection error per consistency level (px)")
-    fusion.add_argument("--depth-factor", type=float, default=None, help="relative depth difference per level")
-    fusion.add_argument("--average-level", choices=("loosest", "strictest"), default=None,
-                        help="which passing level's agreeing sources are averaged")
+    depth_variants = {name: [preset_depth_options(name, size) for size in (TANKS_SIZES if name == "tanks" else [""])]
+                      for name in PRESETS}
+    add_depth_arguments(parser, None, preset_notes(depth_variants, DEPTH_FLAGS))
+    fusion = parser.add_argument_group("filtering and fusion")
+    fusion_variants = {name: [preset_fusion_options(name)] for name in PRESETS}
+    add_option_flags(fusion, FusionOptions, notes=preset_notes(fusion_variants, FUSION_FLAGS), flags=FUSION_FLAGS)
     evaluation = parser.add_argument_group("evaluation")
-    evaluation.add_argument("--gt", type=Path, default=None,
-                            help="ground truth: a folder with depth/, mask/, points.ply (default: SCENE/gt if present) "
-                                 "or a PLY of points")
-    evaluation.add_argument("--eval-fraction", type=float, default=0.01,
-                            help="precision/recall distance as a fraction of the median gt depth")
-    evaluation.add_argument("--eval-distance", type=float, default=None, help="an absolute distance instead")
-    evaluation.add_argument("--no-eval-plots", action="store_true", help="only the numbers: no plots or error PLYs")
+    add_option_flags(evaluation, EvaluationOptions, base=EvaluationOptions(), flags=EVALUATION_FLAGS)
     parser.set_defaults(func=run)
 
 
-def options_from_args(args: argparse.Namespace):
+def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
     """The effective ReconstructOptions: the preset, then every flag that was given."""
-    from aarmvs.cli.depth import depth_overrides
-    from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
-    from aarmvs.pipeline.run.reconstruct import EvaluationOptions, ReconstructOptions
-
-    depth = with_overrides(preset_depth_options(args.preset, args.tanks_size), depth_overrides(args))
-    fusion = with_overrides(preset_fusion_options(args.preset),
-                            {field: getattr(args, flag) for flag, field in FUSION_FLAGS.items()})
-    evaluation = EvaluationOptions(gt=args.gt, distance_fraction=args.eval_fraction, distance=args.eval_distance,
-                                   plots=not args.no_eval_plots)
-    return ReconstructOptions(preset=args.preset, depth=depth, fusion=fusion, evaluation=evaluation,
+    depth = presets.with_overrides(preset_depth_options(args.preset, args.tanks_size),
+                                   given_options(args, DepthOptions))
+    fusion = presets.with_overrides(preset_fusion_options(args.preset), given_options(args, FusionOptions))
+    return ReconstructOptions(preset=args.preset, depth=depth, fusion=fusion,
+                              evaluation=EvaluationOptions(**given_options(args, EvaluationOptions)),
                               overwrite=args.overwrite, show_progress=not args.quiet)
 
 

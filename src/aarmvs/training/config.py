@@ -11,15 +11,19 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.io.atomic import atomic_write_text
 
-LAYOUTS = ("dtu", "blended", "scene", "synthetic")
-HYPOTHESES = ("auto", "linear", "inverse")
-SCHEDULES = ("exponential", "cosine")
-PRECISIONS = ("fp32", "bf16", "fp16")
-CONVENTIONS = ("mvsnet", "exact")
+Layout = Literal["dtu", "blended", "scene", "synthetic"]
+Hypotheses = Literal["auto", "linear", "inverse"]
+Schedule = Literal["exponential", "cosine"]
+Precision = Literal["fp32", "bf16", "fp16"]
+NetworkLayout = Literal["v2", "paper"]
+LAYOUTS, HYPOTHESES, SCHEDULES, PRECISIONS, CONVENTIONS, NETWORK_LAYOUTS = (
+    get_args(choice) for choice in (Layout, Hypotheses, Schedule, Precision, ResizeConvention, NetworkLayout))
 
 
 @dataclass
@@ -27,7 +31,7 @@ class TrainConfig:
     """Every option of ``aarmvs train``; the defaults are the paper's DTU setting (Sec. 4.2)."""
 
     # Data ------------------------------------------------------------------------------------
-    layout: str = "dtu"
+    layout: Layout = "dtu"
     """dtu (MVSNet-preprocessed DTU, or a flat folder of its files), blended (BlendedMVS),
     scene (an MVSNet-layout scene with gt/depth), synthetic (generated scenes)."""
     root: str | None = None
@@ -53,7 +57,7 @@ class TrainConfig:
     depth_max: float | None = None
     """Last hypothesis; None = 935 mm on DTU (the paper), the cam file's depth_max elsewhere, or
     depth_min + interval * (D - 1)."""
-    hypotheses: str = "auto"
+    hypotheses: Hypotheses = "auto"
     """linear or inverse depth sampling; auto = linear on DTU, inverse on BlendedMVS."""
     lightings: list[int] | None = None
     """DTU lighting indices (0-6) for training; None = all 7, as the paper's 27097 samples."""
@@ -61,7 +65,7 @@ class TrainConfig:
     """DTU lighting indices for validation (the authors use 3); None = all."""
     reversed_copies: bool = False
     """Also train on every sample with the hypotheses in reverse order (the authors' option)."""
-    resize_convention: str = "mvsnet"
+    resize_convention: ResizeConvention = "mvsnet"
     """How cameras follow an image resize: mvsnet (u -> s*u, as the released weights expect) or exact."""
     synthetic_scenes: int = 4
     """synthetic layout: how many scenes to generate."""
@@ -76,7 +80,7 @@ class TrainConfig:
     init: str | None = None
     """Start from weights: dtu, blended (released) or a path (model.safetensors or a checkpoint
     folder); None = random initialisation."""
-    network_layout: str = "v2"
+    network_layout: NetworkLayout = "v2"
     """Network layout for a fresh network: v2 (the released weights) or paper."""
     intra_view_aa: bool = True
     """Use the intra-view adaptive aggregation (deformable) module."""
@@ -90,7 +94,7 @@ class TrainConfig:
     """Training epochs (the authors' script default)."""
     lr: float = 1e-3
     """Initial Adam learning rate (the paper)."""
-    schedule: str = "exponential"
+    schedule: Schedule = "exponential"
     """exponential (x lr_gamma per epoch, the paper) or cosine (the authors' code, to lr_min)."""
     lr_gamma: float = 0.9
     """Per-epoch decay of the exponential schedule."""
@@ -102,7 +106,7 @@ class TrainConfig:
     """Samples per step and process (the authors used 12 over several GPUs)."""
     grad_clip: float = 0.0
     """Clip the gradient norm to this value (0 = off)."""
-    precision: str = "fp32"
+    precision: Precision = "fp32"
     """fp32, bf16 (CPU or CUDA autocast) or fp16 (CUDA autocast with loss scaling)."""
     seed: int = 1
     """Seed of initialisation and data order."""
@@ -131,14 +135,14 @@ class TrainConfig:
     resume: str | None = None
     """Resume from a checkpoint folder, or 'latest' (out_dir/checkpoints/latest)."""
 
-    def validate(self) -> None:
-        """Raises AarmvsError naming the first bad option."""
+    def validate(self) -> TrainConfig:
+        """These options, checked; raises AarmvsError naming the first bad option."""
         _choice("layout", self.layout, LAYOUTS)
         _choice("hypotheses", self.hypotheses, HYPOTHESES)
         _choice("schedule", self.schedule, SCHEDULES)
         _choice("precision", self.precision, PRECISIONS)
         _choice("resize_convention", self.resize_convention, CONVENTIONS)
-        _choice("network_layout", self.network_layout, ("v2", "paper"))
+        _choice("network_layout", self.network_layout, NETWORK_LAYOUTS)
         if self.layout != "synthetic" and not self.root:
             raise AarmvsError(f"train: --root is required for layout {self.layout!r}")
         for name in ("views", "num_depth", "width", "height", "epochs", "batch_size", "log_every",
@@ -167,6 +171,7 @@ class TrainConfig:
                 raise AarmvsError(f"train: {name} must be >= 1 or unset, got {value}")
         if not self.val_thresholds or min(self.val_thresholds) <= 0:
             raise AarmvsError(f"train: val_thresholds must be positive, got {self.val_thresholds}")
+        return self
 
     # Conversion ------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -210,38 +215,16 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    """Defaults, then the file at ``path`` (if any), then ``overrides``; validated."""
+    """Defaults, then the file at ``path`` (if any), then ``overrides`` (checked when the training starts)."""
     config = TrainConfig()
     if path is not None:
         try:
             config = config.updated(read_config_file(path))
         except AarmvsError as error:
             raise file_error(path, str(error)) from None
-    config = config.updated(overrides or {})
-    config.validate()
-    return config
+    return config.updated(overrides or {})
 
 
 def save_config(config: TrainConfig, path: str | Path) -> None:
     """Writes the config as JSON (atomically)."""
-    from aarmvs.io.atomic import atomic_write_text
-
     atomic_write_text(path, json.dumps(config.to_dict(), indent=2) + "\n")
-
-
-def option_help() -> dict[str, str]:
-    """``field name -> help text``: the docstring written under each field of :class:`TrainConfig`
-    (one source for the code, the CLI's --help and the docs)."""
-    import ast
-    import inspect
-    import textwrap
-
-    tree = ast.parse(textwrap.dedent(inspect.getsource(TrainConfig)))
-    body = tree.body[0].body
-    helps: dict[str, str] = {}
-    for node, following in zip(body, body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
-                and isinstance(following.value.value, str)):
-            helps[node.target.id] = " ".join(following.value.value.split())
-    return helps

@@ -19,7 +19,7 @@ BOX_MAX = np.array([0.028855, 0.181892, 0.062736])
 def test_temple_imports_and_reconstructs_inside_its_bounding_box(tmp_path: Path) -> None:
     if not TEMPLE.is_dir() or not WEIGHTS.is_file():
         pytest.skip("needs ../shared/data/middlebury_templeSR and ../shared/weights/model_dtu_v2.ckpt")
-    from aarmvs.io.importers import import_scene
+    from aarmvs.io.importers.convert import import_scene
     from aarmvs.io.ply import read_ply
     from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
     from aarmvs.pipeline.run.reconstruct import ReconstructOptions, reconstruct
