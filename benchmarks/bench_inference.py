@@ -35,14 +35,14 @@ import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-REFERENCE = SHARED / "reference" / "scan24_small.npz"
+from aarmvs.shared import shared_folder
+
+REFERENCE = shared_folder("reference") / "scan24_small.npz"
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -22,9 +22,10 @@ import numpy as np
 import torch
 
 from aarmvs.cli._common import parse_id_list, parse_size
-from aarmvs.cli.demo import default_data_dir, demo_options, dtu_mask_coverage, resolve_weights
+from aarmvs.cli.demo import demo_options, dtu_mask_coverage, resolve_weights
 from aarmvs.pipeline.run.presets import with_overrides
 from aarmvs.pipeline.run.reconstruct import reconstruct
+from aarmvs.shared import shared_folder
 
 
 def main() -> None:
@@ -37,7 +38,7 @@ def main() -> None:
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/scan24"), help="output folder")
     args = parser.parse_args()
 
-    data = default_data_dir()
+    data = shared_folder("data")
     options = demo_options(resolve_weights("dtu"), tuple(args.size), args.device, quiet=False, ref_views=args.views)
     options.depth = with_overrides(options.depth, dict(num_depths=args.num_depths, interval_scale=args.interval_scale))
     start = time.perf_counter()

@@ -95,20 +95,27 @@ def close_distributed() -> None:
         dist.destroy_process_group()
 
 
-def resolve_device(requested: str, context: DistributedContext | None = None) -> torch.device:
-    """``"cpu"``, ``"cuda"`` or ``"auto"`` as a torch device (``cuda:LOCAL_RANK`` under torchrun)."""
-    local_rank = context.local_rank if context is not None else 0
+def resolve_device(requested: str, local_rank: int = 0) -> torch.device:
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` as a torch device.
+
+    ``cuda`` and ``auto`` (when CUDA is available) give this process's GPU, ``cuda:LOCAL_RANK``.
+    """
     if requested == "auto":
         requested = "cuda" if torch.cuda.is_available() else "cpu"
-    if requested == "cpu":
-        return torch.device("cpu")
-    if requested == "cuda":
-        if not torch.cuda.is_available():
-            raise AarmvsError("--device cuda: no CUDA device is available here (use --device cpu)")
-        if local_rank >= torch.cuda.device_count():
-            raise AarmvsError(f"LOCAL_RANK {local_rank} has no GPU: only {torch.cuda.device_count()} are visible")
-        return torch.device("cuda", local_rank)
-    raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda or auto")
+    try:
+        device = torch.device(requested)
+    except (RuntimeError, TypeError):
+        raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda, cuda:N or auto") from None
+    if device.type == "cpu":
+        return device
+    if device.type != "cuda":
+        raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda, cuda:N or auto")
+    if not torch.cuda.is_available():
+        raise AarmvsError(f"--device {requested}: no CUDA device is available here (use --device cpu)")
+    index = local_rank if device.index is None else device.index
+    if index >= torch.cuda.device_count():
+        raise AarmvsError(f"--device {requested}: GPU {index} is not visible (only {torch.cuda.device_count()} are)")
+    return torch.device("cuda", index)
 
 
 def setup_distributed(device: str | torch.device = "auto") -> DistributedContext:
@@ -126,7 +133,7 @@ def setup_distributed(device: str | torch.device = "auto") -> DistributedContext
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     context = DistributedContext(rank, world_size, local_rank, initialized=True)
     if not isinstance(device, torch.device):
-        device = resolve_device(device, context)
+        device = resolve_device(device, local_rank)
     use_cuda = device.type == "cuda"
     if use_cuda:
         torch.cuda.set_device(device)

@@ -16,12 +16,9 @@ import argparse
 from pathlib import Path
 
 from aarmvs.cli._common import add_command
+from aarmvs.shared import shared_folder
 
 
-def default_data_dir() -> Path:
-    """``../shared/data`` beside the repository (or beside the working directory)."""
-    candidates = [Path(__file__).resolve().parents[3].parent / "shared" / "data", Path.cwd().parent / "shared" / "data"]
-    return next((folder for folder in candidates if folder.is_dir()), candidates[0])
 
 SYNTHETIC = dict(views=7, size=(640, 512), seed=0)
 SYNTHETIC_INPUT = (160, 128)
@@ -35,7 +32,7 @@ def register(subparsers) -> None:
                          description=__doc__)
     parser.add_argument("-o", "--output", default="demo_output", help="output folder")
     parser.add_argument("--weights", default="dtu", help="'dtu' (found locally or downloaded) or a checkpoint path")
-    parser.add_argument("--data", type=Path, default=default_data_dir(), help="folder holding dtu_scan24_mvsnet and dtu_scan24")
+    parser.add_argument("--data", type=Path, default=shared_folder("data"), help="folder holding dtu_scan24_mvsnet and dtu_scan24")
     parser.add_argument("--no-dtu", action="store_true", help="only the synthetic scene")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where the network runs")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -26,6 +26,8 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.options import DepthMetricOptions
+from aarmvs.io.images import read_image
+from aarmvs.io.pfm import read_pfm
 
 
 @dataclass(frozen=True)
@@ -253,9 +255,6 @@ def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | 
 
 def load_view(view: DepthView, options: DepthMetricOptions | None = None) -> LoadedView:
     """Reads one view's files; the prediction is resampled to the GT size when they differ."""
-    from aarmvs.io.images import read_image
-    from aarmvs.io.pfm import read_pfm
-
     options = options or DepthMetricOptions()
     pred = _single_channel(read_pfm(view.pred_path), view.pred_path)
     gt = _single_channel(read_pfm(view.gt_path), view.gt_path)

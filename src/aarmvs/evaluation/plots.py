@@ -12,7 +12,8 @@ from aarmvs.io.atomic import atomic_path
 UNUSED_COLOR = (160, 160, 160)
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display), imported when first drawn."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -21,11 +22,12 @@ def _pyplot():
     return plt
 
 
-def _save(figure, path: str | Path) -> Path:
+def save_figure(figure, path: str | Path) -> Path:
+    """Writes ``figure`` as a PNG, atomically, and closes it."""
     path = Path(path)
     with atomic_path(path) as temporary:
         figure.savefig(temporary, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(figure)
+    pyplot().close(figure)
     return path
 
 
@@ -38,7 +40,7 @@ def plot_histograms(
     title: str = "",
 ) -> Path:
     """Histograms (as shares of each series' used values) of several error series on ``[0, max_value]``."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(7, 4))
     bins = np.linspace(0.0, max_value, 81)
     for label, values in series.items():
@@ -56,7 +58,7 @@ def plot_histograms(
     axes.set_title(title or "error histogram (last bin includes larger values)")
     axes.legend(fontsize=8)
     axes.grid(alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_cumulative(
@@ -68,7 +70,7 @@ def plot_cumulative(
     title: str = "",
 ) -> Path:
     """Cumulative curves (share below a distance, in %) such as precision and recall."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(7, 4))
     for label, values in curves.items():
         axes.plot(distances, 100.0 * np.asarray(values), linewidth=2, label=label)
@@ -81,7 +83,7 @@ def plot_cumulative(
     axes.set_title(title or "cumulative precision and recall")
     axes.legend(fontsize=8, loc="lower right")
     axes.grid(alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_depth_view(
@@ -93,7 +95,7 @@ def plot_depth_view(
     error_max: float,
 ) -> Path:
     """Three panels: predicted depth, ground-truth depth (same colour range) and absolute error."""
-    plt = _pyplot()
+    plt = pyplot()
     with np.errstate(invalid="ignore"):
         gt_valid = gt[np.isfinite(gt) & (gt > 0)]
         pred_shown = np.where(np.isfinite(pred) & (pred > 0), pred, np.nan)
@@ -114,12 +116,12 @@ def plot_depth_view(
         axes_.axis("off")
         figure.colorbar(shown, ax=axes_, fraction=0.046, pad=0.04)
     figure.suptitle(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def error_colors(distances: np.ndarray, max_value: float, colormap: str = "jet") -> np.ndarray:
     """uint8 RGB per distance: the colormap over ``[0, max_value]`` (clipped), grey where not finite."""
-    plt = _pyplot()
+    plt = pyplot()
     distances = np.asarray(distances, dtype=np.float64)
     finite = np.isfinite(distances)
     scaled = np.clip(np.where(finite, distances, 0.0) / max(max_value, 1e-12), 0.0, 1.0)

@@ -17,8 +17,6 @@ grey where the error was not used).
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import time
@@ -45,6 +43,7 @@ from aarmvs.evaluation.tanks import CropVolume, evaluate_tanks, load_alignment
 from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.ply import read_ply, write_ply
 from aarmvs.io.scene import read_scene
+from aarmvs.io.tables import write_csv
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,7 +287,7 @@ def _write_depth_outputs(
 ) -> None:
     written: list[str] = report.setdefault("files", [])
     rows = [view.to_dict() for view in evaluation.views] + [{"view": "scene", **evaluation.scene.to_dict()}]
-    _write_csv(report_dir / "depth_views.csv", rows)
+    write_csv(report_dir / "depth_views.csv", [json_ready(row) for row in rows])
     written.append("depth_views.csv")
     error_top = max(evaluation.options.abs_thresholds)
     if options.plots:
@@ -309,8 +308,6 @@ def _write_depth_outputs(
     if options.error_ply and scene_root is not None:
         points, colors = _depth_error_cloud(evaluation, Path(scene_root), error_top)
         if points is not None:
-            from aarmvs.io.ply import write_ply
-
             write_ply(report_dir / "errors_depth.ply", points, colors=colors)
             written.append("errors_depth.ply")
             report["depth"]["error_color_max"] = error_top
@@ -476,18 +473,6 @@ def metric_rows(report: dict) -> list[dict]:
     return rows
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    columns: list[str] = []
-    for row in rows:
-        columns.extend(k for k in row if k not in columns)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: ("" if v is None else v) for k, v in json_ready(row).items()})
-    atomic_write_text(path, buffer.getvalue())
-
-
 def write_report(report_dir: str | Path, report: dict) -> Path:
     """Writes ``report.json`` and ``metrics.csv`` into ``report_dir``; returns the JSON path."""
     report_dir = Path(report_dir)
@@ -496,7 +481,7 @@ def write_report(report_dir: str | Path, report: dict) -> Path:
         if name not in report["files"]:
             report["files"].append(name)
     report["files"] = sorted(set(report["files"]))
-    _write_csv(report_dir / "metrics.csv", metric_rows(report))
+    write_csv(report_dir / "metrics.csv", [json_ready(row) for row in metric_rows(report)])
     path = report_dir / "report.json"
     atomic_write_text(path, json.dumps(json_ready(report), indent=2) + "\n")
     return path

@@ -1,4 +1,4 @@
-"""Modulated deformable 3x3 convolution (DCNv2) in plain PyTorch, with an optional torchvision path.
+"""Modulated deformable 3x3 convolution (DCNv2) in plain PyTorch, with a torchvision path for the tests.
 
 ``y(p) = b + sum_k w_k * x(p + p_k + dp_k) * m_k`` over the 9 taps ``p_k`` of a 3x3 kernel (row-major,
 row offsets -1, 0, 1 outer). Offsets ``dp`` come from a 3x3 convolution with 18 outputs: the first 9
@@ -19,6 +19,11 @@ Two plain-PyTorch samplings compute the same function with different float round
 
 Both run on any device and support autograd (including double-precision gradcheck). torchvision's
 ``deform_conv2d`` expects interleaved ``(dy, dx)`` per tap; :func:`to_torchvision_offsets` converts.
+
+The network uses ``"grid_sample"``. The ``"authors"`` sampling and the torchvision path
+(:func:`torchvision_deform_conv3x3`, ``use_torchvision``) are test oracles: nothing in the package
+selects them; the tests use them to check the default sampling against the authors' arithmetic and
+against torchvision's kernel.
 """
 
 from __future__ import annotations
@@ -221,7 +226,8 @@ class ModulatedDeformConv2d(nn.Module):
     The offset and modulation branches start at zero (offsets 0, modulation sigmoid(0) = 0.5), so a new
     block begins as half a plain 3x3 convolution. ``sampling`` picks the plain-PyTorch arithmetic (one
     of :data:`SAMPLINGS`, see the module docstring); ``use_torchvision`` picks the torchvision kernel
-    instead when it is importable (it is not used for double precision or when unavailable).
+    instead when it is importable (it is not used for double precision or when unavailable). The
+    network keeps the defaults; the other choices are test oracles.
     """
 
     def __init__(

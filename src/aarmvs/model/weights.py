@@ -26,6 +26,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
+from aarmvs.shared import shared_candidates
 
 DEFAULT_BASE_URL = "https://github.com/QT-Zhu/AA-RMVSNet/raw/main/checkpoints/"
 BASE_URL_ENV = "AARMVS_WEIGHTS_URL"
@@ -59,13 +60,7 @@ def cache_dir() -> Path:
 
 def search_dirs() -> list[Path]:
     """Folders searched for released weights, in order."""
-    repo_root = Path(__file__).resolve().parents[3]
-    candidates = [cache_dir(), repo_root.parent / "shared" / "weights", Path.cwd().parent / "shared" / "weights"]
-    unique: list[Path] = []
-    for folder in candidates:
-        if folder not in unique:
-            unique.append(folder)
-    return unique
+    return list(dict.fromkeys([cache_dir(), *shared_candidates("weights")]))
 
 
 def missing_weights_message(name: str) -> str:

@@ -34,7 +34,16 @@ import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.evaluation.depth import resample_nearest
+from aarmvs.geometry import hypotheses
 from aarmvs.geometry.camera import Camera
+from aarmvs.io.cams import read_cam
+from aarmvs.io.images import image_size, read_image
+from aarmvs.io.pairs import read_pairs
+from aarmvs.io.pfm import read_pfm
+from aarmvs.io.scene import read_scene
+from aarmvs.pipeline.depth.prepare import standardize_image
+from aarmvs.synthetic.scene import generate_scene
 
 # The standard DTU splits (MVSNet's lists/dtu/{train,val,test}.txt): 79 / 18 / 22 scans.
 DTU_TRAIN_SCANS: tuple[int, ...] = (
@@ -135,8 +144,6 @@ class TrainingSet(Dataset):
 
 def sweep_values(depth_min: float, depth_max: float, num_depth: int, inverse_depth: bool) -> np.ndarray:
     """``(D,)`` ascending hypotheses from ``depth_min`` to ``depth_max`` (both included)."""
-    from aarmvs.geometry import hypotheses
-
     if inverse_depth:
         return hypotheses.inverse_depth_hypotheses(depth_min, depth_max, num_depth)
     return hypotheses.linear_hypotheses_between(depth_min, depth_max, num_depth)
@@ -144,9 +151,6 @@ def sweep_values(depth_min: float, depth_max: float, num_depth: int, inverse_dep
 
 def load_network_image(path: Path, size: tuple[int, int]) -> torch.Tensor:
     """``(3, H, W)`` float32: the RGB image resized to ``size`` (bicubic, antialiased), standardised."""
-    from aarmvs.io.images import read_image
-    from aarmvs.pipeline.depth.prepare import standardize_image
-
     pixels = torch.from_numpy(np.asarray(read_image(path), dtype=np.float32)).permute(2, 0, 1)
     if (pixels.shape[2], pixels.shape[1]) != size:
         pixels = F.interpolate(pixels[None], size=(size[1], size[0]), mode="bicubic", align_corners=False,
@@ -157,8 +161,6 @@ def load_network_image(path: Path, size: tuple[int, int]) -> torch.Tensor:
 def nearest_resample(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Nearest-neighbour resampling of ``(h, w)`` to ``size = (W, H)`` on pixel centres (the
     evaluation's ``resample_nearest``, which takes ``(H, W)``)."""
-    from aarmvs.evaluation.depth import resample_nearest
-
     if (array.shape[1], array.shape[0]) == tuple(size):
         return array
     return resample_nearest(array, (size[1], size[0]))
@@ -166,8 +168,6 @@ def nearest_resample(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def load_depth(path: Path, size: tuple[int, int]) -> np.ndarray:
     """Ground-truth depth ``(H, W)`` float32 at ``size``; non-finite values become 0 (invalid)."""
-    from aarmvs.io.pfm import read_pfm
-
     depth = np.asarray(read_pfm(path), dtype=np.float32)
     if depth.ndim != 2:
         raise file_error(path, f"a depth map must have one channel, got shape {depth.shape}")
@@ -284,8 +284,6 @@ def _dtu_images(folder: Path) -> dict[tuple[int, int], Path]:
 
 def _read_dtu_cams(folder: Path) -> dict:
     """``view id -> CamFile`` for every ``%08d_cam.txt`` in ``folder``."""
-    from aarmvs.io.cams import read_cam
-
     cams = {int(path.name[:8]): read_cam(path) for path in sorted(folder.glob("[0-9]" * 8 + "_cam.txt"))}
     if not cams:
         raise file_error(folder, "no %08d_cam.txt camera files")
@@ -295,8 +293,6 @@ def _read_dtu_cams(folder: Path) -> dict:
 def _dtu_pairs(pair_path: Path, cams: dict) -> dict[int, list[int]]:
     """``ref -> source ids`` from pair.txt, or by camera-centre distance when there is none."""
     if pair_path.is_file():
-        from aarmvs.io.pairs import read_pairs
-
         return {ref: [src for src, _ in sources] for ref, sources in read_pairs(pair_path).items() if ref in cams}
     centres = {view: -cam.extrinsic[:3, :3].T @ cam.extrinsic[:3, 3] for view, cam in cams.items()}
     return {ref: sorted((v for v in cams if v != ref), key=lambda v: float(np.linalg.norm(centres[v] - centres[ref])))
@@ -309,9 +305,6 @@ def _dtu_image_geometry(image_path: Path, depth_path: Path) -> tuple[float, int,
     The cam files' intrinsics are at the depth maps' resolution, so the ratio is what they must be
     scaled by to describe the image.
     """
-    from aarmvs.io.images import image_size
-    from aarmvs.io.pfm import read_pfm
-
     image_width, image_height = image_size(image_path)
     depth = read_pfm(depth_path)
     scale = image_width / depth.shape[1]
@@ -366,8 +359,6 @@ def scene_samples(folder: str | Path, views: int, depth_dir: str, mask_dir: str 
     The far end of the sweep is ``depth_max``, else the cam file's depth_max, else
     ``depth_min + interval * (num_depth - 1)`` with the cam file's num_depth (or ``num_depth``).
     """
-    from aarmvs.io.scene import read_scene
-
     folder = Path(folder)
     scene = read_scene(folder)
     samples = []
@@ -403,8 +394,6 @@ def synthetic_scene_folders(cache_dir: str | Path, scenes: int, views: int, size
     Scene ``k`` uses seed ``seed + k``; the folder name records every generation parameter, so a
     changed parameter never reuses a stale scene.
     """
-    from aarmvs.synthetic.scene import generate_scene
-
     cache_dir = Path(cache_dir)
     folders = []
     for k in range(scenes):

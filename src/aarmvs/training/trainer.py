@@ -22,8 +22,6 @@ RNG states; a resumed run therefore takes the same steps as an uninterrupted one
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
 import math
 import os
 import random
@@ -39,11 +37,19 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
+from aarmvs.distributed import DistributedContext, close_distributed, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
-from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.evaluation import plots
+from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.tables import write_csv
+from aarmvs.model.config import NetworkConfig
+from aarmvs.model.loss import masked_cross_entropy
+from aarmvs.model.network import AARMVSNet
+from aarmvs.model.weights import load_network, save_network
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
+from aarmvs.training.datasets import build_datasets
+from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
 
 STATE_FORMAT = 1
@@ -52,18 +58,6 @@ STATE_FILE = "state.pt"
 
 
 # Small pieces ---------------------------------------------------------------------------------------
-def choose_device(spec: str, local_rank: int = 0) -> torch.device:
-    """``auto``: this process's CUDA device when there is one, else the CPU."""
-    if spec == "auto":
-        return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
-    device = torch.device(spec)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise AarmvsError(f"train: device {spec!r} asked for, but CUDA is not available")
-    if device.type == "cuda" and device.index is None:
-        device = torch.device(f"cuda:{local_rank}")
-    return device
-
-
 def autocast_context(precision: str, device: torch.device):
     """The autocast context of ``precision`` (fp16 only on CUDA)."""
     if precision == "fp32":
@@ -152,9 +146,6 @@ class TrainingForward(nn.Module):
         self.checkpoint_chunk = checkpoint_chunk
 
     def forward(self, images, projections, depth_values, depth, mask):
-        from aarmvs.model.loss import masked_cross_entropy
-        from aarmvs.training.memory import chunked_log_probabilities
-
         if self.checkpoint_chunk > 0:
             log_probs = chunked_log_probabilities(self.network, images, projections, depth_values,
                                                   self.checkpoint_chunk)
@@ -168,16 +159,11 @@ class TrainingForward(nn.Module):
 # Networks and checkpoints ---------------------------------------------------------------------------
 def build_network(config: TrainConfig, device: torch.device) -> nn.Module:
     """A fresh network, or the ``init`` weights (released ``dtu``/``blended``, a file or checkpoint folder)."""
-    from aarmvs.model.weights import load_network
-
     if config.init:
         spec = config.init
         if spec not in ("dtu", "blended") and Path(spec).is_dir():
             spec = str(Path(spec) / MODEL_FILE)
         return load_network(spec, device=str(device))
-    from aarmvs.model.config import NetworkConfig
-    from aarmvs.model.network import AARMVSNet
-
     network = AARMVSNet(NetworkConfig(layout=config.network_layout, intra_view_aa=config.intra_view_aa,
                                       inter_view_aa=config.inter_view_aa))
     return network.to(device)
@@ -198,18 +184,10 @@ def resolve_checkpoint(spec: str, out_dir: Path) -> Path:
 
 
 def write_checkpoint(folder: Path, network: nn.Module, state: dict[str, Any]) -> None:
-    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, and state.pt) atomically:
-    into a temporary folder first, then renamed."""
-    from aarmvs.model.weights import save_network
-
-    temporary = folder.parent / f".{folder.name}.tmp"
-    shutil.rmtree(temporary, ignore_errors=True)
-    temporary.mkdir(parents=True)
-    save_network(network, temporary / MODEL_FILE)
-    torch.save(state, temporary / STATE_FILE)
-    if folder.exists():
-        shutil.rmtree(folder)
-    os.replace(temporary, folder)
+    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, and state.pt) atomically."""
+    with atomic_folder(folder) as staging:
+        save_network(network, staging / MODEL_FILE)
+        torch.save(state, staging / STATE_FILE)
 
 
 # The trainer -------------------------------------------------------------------------------------
@@ -230,16 +208,13 @@ class Trainer:
     """Runs a training as configured; see the module docstring for its outputs."""
 
     def __init__(self, config: TrainConfig, network: nn.Module | None = None) -> None:
-        config.validate()
-        self.config = config
+        self.config = config = config.validate()
         self.out_dir = Path(config.out_dir)
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        self.device = choose_device(config.device, env_local_rank)
+        self.device = resolve_device(config.device, env_local_rank)
         autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
         seed_everything(config.seed)
-        from aarmvs.training.datasets import build_datasets
-
         self.train_set, self.val_set = build_datasets(config)
         self.network = network.to(self.device) if network is not None else build_network(config, self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -499,41 +474,21 @@ class Trainer:
 
 
 # Outputs ---------------------------------------------------------------------------------------------
-def write_csv(path: Path, rows: list[dict[str, float]]) -> None:
-    """Writes ``rows`` (dicts with the same keys) as CSV, atomically."""
-    if not rows:
-        return
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, buffer.getvalue())
-
-
 def copy_checkpoint(source: Path, target: Path) -> None:
-    """Replaces ``target`` with a copy of ``source`` (through a temporary folder)."""
-    temporary = target.parent / f".{target.name}.tmp"
-    shutil.rmtree(temporary, ignore_errors=True)
-    shutil.copytree(source, temporary)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(temporary, target)
+    """Replaces ``target`` with a copy of ``source`` (the old copy goes only once the new one is complete)."""
+    with atomic_folder(target) as staging:
+        shutil.copytree(source, staging, dirs_exist_ok=True)
 
 
 def plot_validation(history: list[dict[str, float]], path: Path) -> None:
     """The validation curve (mean absolute depth error per epoch, and the threshold shares), as the
     paper's Figure 7."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
+    plt = plots.pyplot()
     epochs = [row["epoch"] for row in history]
     figure, error_axis = plt.subplots(figsize=(6, 4), dpi=120)
     error_axis.plot(epochs, [row["val_mae"] for row in history], "o-", color="tab:red", label="mean abs error")
     error_axis.set_xlabel("epoch")
-    error_axis.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    error_axis.xaxis.set_major_locator(plt.MaxNLocator(integer=True))
     error_axis.set_ylabel("mean absolute depth error")
     share_axis = error_axis.twinx()
     for key in (k for k in history[0] if k.startswith("val_within_")):
@@ -544,9 +499,7 @@ def plot_validation(history: list[dict[str, float]], path: Path) -> None:
     error_axis.legend(lines[0] + shares[0], lines[1] + shares[1], loc="center right", fontsize=8)
     error_axis.set_title("validation during training")
     figure.tight_layout()
-    with atomic_path(path) as temporary:
-        figure.savefig(temporary)
-    plt.close(figure)
+    plots.save_figure(figure, path)
 
 
 def train(config: TrainConfig) -> TrainResult:

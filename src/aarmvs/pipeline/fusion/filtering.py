@@ -287,17 +287,6 @@ def consistency_from_errors(
     return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing)
 
 
-def consistency_from_reprojection(
-    ref_depth: torch.Tensor, reprojection: Reprojection, options: FilterOptions
-) -> ConsistencyResult:
-    """:func:`consistency_from_errors` on a :class:`Reprojection` (its ``valid`` is honoured)."""
-    nan = torch.full_like(reprojection.pixel_error, math.nan)
-    pixel_error = torch.where(reprojection.valid, reprojection.pixel_error, nan)
-    return consistency_from_errors(
-        ref_depth, reprojection.depth, pixel_error, reprojection.relative_depth_error, options
-    )
-
-
 def geometric_consistency(
     ref_depth: torch.Tensor,
     ref_cam: Camera,

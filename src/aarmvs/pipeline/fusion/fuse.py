@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.io.ply import PointCloud, write_ply
 from aarmvs.pipeline.fusion.filtering import (
     SourceStack,
     check_depth_matches_camera,
@@ -82,14 +83,10 @@ class FusionResult:
 
     def point_cloud(self):
         """As an :class:`aarmvs.io.ply.PointCloud`."""
-        from aarmvs.io.ply import PointCloud
-
         return PointCloud(self.points, self.colors, self.normals)
 
     def write_ply(self, path: str | Path) -> None:
         """Writes the cloud as one binary PLY (points, colours, normals)."""
-        from aarmvs.io.ply import write_ply
-
         write_ply(path, self.points, colors=self.colors, normals=self.normals)
 
 

@@ -142,7 +142,7 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
     try:
         mine = context.shard(ids)
         pending = [v for v in mine if options.overwrite or not outputs.is_finished(v)]
-        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context)) if pending else None
+        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context.local_rank)) if pending else None
         run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
     except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
