@@ -65,19 +65,22 @@ def test_missing_scene_folder(capsys, tmp_path: Path) -> None:
 
 def test_missing_cam_file(capsys, scene: Path, tmp_path: Path) -> None:
     (scene / "cams" / "00000001_cam.txt").unlink()
-    assert "1" in _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    err = _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    assert err.endswith(f"{scene}: view 1 has an image (images/00000001.png) but no cams/00000001_cam.txt")
 
 
 def test_missing_image(capsys, scene: Path, tmp_path: Path) -> None:
     (scene / "images" / "00000002.png").unlink()
-    assert "2" in _error(capsys, ["reconstruct", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    err = _error(capsys, ["reconstruct", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    assert err.endswith(f"{scene}: view 2 has a cam file (00000002_cam.txt) but no image in images/")
 
 
 def test_pair_file_naming_a_missing_view(capsys, scene: Path, tmp_path: Path) -> None:
     text = (scene / "pair.txt").read_text().splitlines()
     text[2] = "2 7 100.0 1 50.0"
     (scene / "pair.txt").write_text("\n".join(text) + "\n")
-    assert "7" in _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    err = _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
+    assert err.endswith(f"{scene / 'pair.txt'}: line 3 names view 7, which has no image in images/")
 
 
 def test_non_positive_depth_range(capsys, scene: Path, tmp_path: Path) -> None:
@@ -87,7 +90,7 @@ def test_non_positive_depth_range(capsys, scene: Path, tmp_path: Path) -> None:
     lines[index] = "-5.0 2.5"
     cam.write_text("\n".join(lines) + "\n")
     err = _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
-    assert "00000000" in err or "view 0" in err
+    assert err.endswith(f"{cam}: depth range must be finite and positive, got -5 2.5")
 
 
 def test_unreadable_image(capsys, scene: Path, tmp_path: Path) -> None:
@@ -101,7 +104,8 @@ def test_images_of_different_sizes(capsys, scene: Path, tmp_path: Path) -> None:
     image = read_image(scene / "images" / "00000001.png")
     write_image(scene / "images" / "00000001.png", np.ascontiguousarray(image[:40, :56]))
     err = _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
-    assert "different sizes" in err or "00000001" in err
+    assert err.endswith(f"{scene}: the views of reference 0 have images of different sizes "
+                        "(view 0: 64x48, view 1: 56x40, view 2: 64x48); resize them to one size")
 
 
 def test_fewer_than_two_views(capsys, scene: Path, tmp_path: Path) -> None:
@@ -110,7 +114,7 @@ def test_fewer_than_two_views(capsys, scene: Path, tmp_path: Path) -> None:
         (scene / "cams" / f"{view_id:08d}_cam.txt").unlink()
     (scene / "pair.txt").write_text("1\n0\n0\n")
     err = _error(capsys, ["depth", str(scene), "-o", str(tmp_path / "o"), *TINY])
-    assert "two views" in err or "source" in err
+    assert err.endswith(f"{scene}: multi-view stereo needs at least two views, the scene has 1")
 
 
 def test_photos_without_pycolmap(capsys, monkeypatch, base_scene: Path, tmp_path: Path) -> None:
