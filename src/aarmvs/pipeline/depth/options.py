@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
-Device = Literal["auto", "cpu", "cuda"]
+Device = Literal["auto", "cpu", "cuda"]  # turned into a torch device by aarmvs.distributed.resolve_device
 
 
 @dataclass
@@ -90,10 +90,9 @@ class DepthOptions:
             raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
         if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
             raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
-        if self.dtype not in ("fp32", "bf16"):
-            raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
-        if self.device not in ("cpu", "cuda", "auto"):
-            raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        for name, choices in (("dtype", get_args(DType)), ("device", get_args(Device))):
+            if getattr(self, name) not in choices:
+                raise AarmvsError(f"--{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         self.prepare_options().validate()
