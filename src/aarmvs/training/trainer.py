@@ -45,6 +45,7 @@ from aarmvs.io.tables import write_csv
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
 from aarmvs.model.network import AARMVSNet
+from aarmvs.model.streaming import depth_at_index
 from aarmvs.model.weights import load_network, save_network
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
@@ -90,13 +91,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     random.seed(seed)
-
-
-def depth_from_log_probabilities(log_probs: torch.Tensor, depth_values: torch.Tensor) -> torch.Tensor:
-    """Winner-take-all depth ``(B, H, W)``: the hypothesis of the most probable slice."""
-    index = log_probs.argmax(dim=1, keepdim=True)
-    values = depth_values.to(log_probs.dtype)[:, :, None, None].expand(-1, -1, *log_probs.shape[2:])
-    return torch.gather(values, 1, index)[:, 0]
 
 
 @dataclass
@@ -153,7 +147,7 @@ class TrainingForward(nn.Module):
             log_probs = self.network.log_probabilities(images, projections, depth_values)
         log_probs = log_probs.float()
         loss = masked_cross_entropy(log_probs, depth, mask, depth_values)
-        return loss, depth_from_log_probabilities(log_probs.detach(), depth_values)
+        return loss, depth_at_index(depth_values, log_probs.detach().argmax(dim=1))
 
 
 # Networks and checkpoints ---------------------------------------------------------------------------
