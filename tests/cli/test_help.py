@@ -94,3 +94,15 @@ def test_import_flags_map_onto_the_options() -> None:
                                       "--depth-max", "5", "--pairs", "p.txt"])
     options = ImportOptions(**given_options(args, ImportOptions))
     assert options == ImportOptions(format="idr", depth_min=2.0, depth_max=5.0, pairs=Path("p.txt"))
+
+
+def test_every_fusion_field_is_a_reconstruct_flag() -> None:
+    from aarmvs.cli import build_parser
+    from aarmvs.cli.reconstruct import options_from_args
+
+    args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "fast", "--levels", "2", "3",
+                                      "--normal-max-tilt", "60", "--no-eval-plots", "--ref-views", "none"])
+    options = options_from_args(args)
+    assert options.fusion.levels == (2, 3) and options.fusion.normal_max_tilt == 60.0
+    assert options.fusion.pixel_factor == 0.5  # the fast preset's, not the dataclass default
+    assert not options.evaluation.plots and options.depth.ref_views is None
