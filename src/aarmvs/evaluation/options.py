@@ -9,6 +9,7 @@ copy where a value is normalised) and changes nothing.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -24,6 +25,11 @@ SCENE_TAU: dict[str, float] = {
     "Meetingroom": 0.01,
     "Truck": 0.005,
 }
+
+
+def is_positive_number(value) -> bool:
+    """A finite number above zero (not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) and value > 0
 
 
 @dataclass
@@ -42,7 +48,7 @@ class DepthMetricOptions:
         values = {}
         for name in ("abs_thresholds", "rel_thresholds"):
             given = tuple(getattr(self, name))
-            if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in given):
+            if not all(is_positive_number(v) for v in given):
                 raise AarmvsError(f"depth option {name} must be positive numbers, got {given!r}")
             values[name] = tuple(float(v) for v in given)
         if not 0 <= int(self.mask_threshold) < 65535:
@@ -70,7 +76,7 @@ class DtuOptions:
         """These options, checked; raises :class:`AarmvsError` naming the first bad one."""
         for name in ("thin_distance", "max_distance", "block_size"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not is_positive_number(value):
                 raise AarmvsError(f"DTU option {name} must be a positive number, got {value!r}")
         if self.block_size < self.max_distance:
             raise AarmvsError(
@@ -97,7 +103,7 @@ class TanksOptions:
 
     def validate(self) -> TanksOptions:
         """These options, checked; raises :class:`AarmvsError` naming the first bad one."""
-        if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau) and self.tau > 0):
+        if not is_positive_number(self.tau):
             raise AarmvsError(f"Tanks option tau must be a positive number, got {self.tau!r}")
         if not (math.isfinite(self.voxel_factor) and self.voxel_factor >= 0):
             raise AarmvsError(f"Tanks option voxel_factor must be >= 0, got {self.voxel_factor!r}")
@@ -181,7 +187,7 @@ class PointCloudOptions:
                     raise file_error(value, "file not found")
         for name, value in (("tau", tau), *((n, getattr(self, n)) for n in
                                             ("threshold", "max_distance", "thin_distance", "error_color_max"))):
-            if value is not None and not (math.isfinite(value) and value > 0):
+            if value is not None and not is_positive_number(value):
                 raise AarmvsError(f"point-cloud option {name} must be positive, got {value!r}")
         box = self.bbox
         if box is not None:
