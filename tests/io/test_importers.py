@@ -292,3 +292,18 @@ def test_colmap_files_interoperate_with_pycolmap(tmp_path, binary):
     (tmp_path / "theirs").mkdir()
     (reconstruction.write_binary if binary else reconstruction.write_text)(str(tmp_path / "theirs"))
     _assert_same_model(model, read_model(tmp_path / "theirs"))
+
+
+def test_import_checks_its_options_once(tmp_path, monkeypatch):
+    camera = Camera(np.array([[60.0, 0, 31.5], [0, 60, 23.5], [0, 0, 1]]), np.eye(3), [0, 0, 5.0], 64, 48)
+    matrices = {}
+    for k in range(3):
+        write_image(tmp_path / "src" / "image" / f"{k:06d}.png", np.zeros((48, 64, 3), np.uint8))
+        matrices[f"world_mat_{k}"] = Camera(camera.K, camera.R, camera.t + [0.2 * k, 0, 0], 64, 48).projection
+    np.savez(tmp_path / "src" / "cameras.npz", **matrices)
+    calls = []
+    validate = ImportOptions.validate
+    monkeypatch.setattr(ImportOptions, "validate", lambda self: calls.append(self) or validate(self))
+    options = ImportOptions(depth_min=4.0, depth_max=6.0)
+    scene = import_scene(tmp_path / "src", tmp_path / "out", options)
+    assert len(calls) == 1 and len(scene.views) == 3

@@ -2,8 +2,9 @@
 
 Every module in this package that defines ``register(subparsers)`` adds one subcommand; the
 subcommand's parser gets ``func`` set to a callable taking the parsed arguments and returning an
-exit code. Command modules import heavy dependencies inside their run functions, so
-``aarmvs --help`` stays fast.
+exit code. At module level a command imports only the options dataclasses its flags are built
+from (:mod:`aarmvs.cli._options`), whose modules load neither torch nor numpy; the work's own
+modules are imported inside the run functions, so ``aarmvs --help`` answers at once.
 """
 
 from __future__ import annotations
