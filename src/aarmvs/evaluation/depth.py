@@ -26,7 +26,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.options import DepthMetricOptions
-from aarmvs.io.images import read_image
+from aarmvs.io.images import IMAGE_SUFFIXES, read_image
 from aarmvs.io.pfm import read_pfm
 
 
@@ -208,7 +208,6 @@ class DepthEvaluation:
         }
 
 
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 def _view_key(path: Path) -> str:
@@ -239,7 +238,7 @@ def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | 
         if not folder.is_dir():
             raise file_error(folder, "folder not found")
     preds, gts = _index(pred_dir, (".pfm",)), _index(gt_dir, (".pfm",))
-    masks = _index(Path(mask_dir), _IMAGE_SUFFIXES) if mask_dir else {}
+    masks = _index(Path(mask_dir), IMAGE_SUFFIXES) if mask_dir else {}
     if not gts:
         raise file_error(gt_dir, "no ground-truth .pfm depth maps in this folder")
     missing = [gts[key].name for key in gts if key not in preds]
