@@ -208,8 +208,6 @@ class DepthEvaluation:
         }
 
 
-
-
 def _view_key(path: Path) -> str:
     """Matching key of a file: the integer in its name when it has one (``00000003_depth`` -> "3")."""
     digits = re.search(r"\d+", path.stem)
