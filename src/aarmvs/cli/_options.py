@@ -147,6 +147,7 @@ def _optional(parse: Callable[[str], Any], words: tuple[str, ...] = NONE_WORDS) 
     def parse_optional(text: str):
         return None if text.lower() in words else parse(text)
 
+    parse_optional.__name__ = getattr(parse, "__name__", "value")  # argparse names it in its errors
     return parse_optional
 
 
