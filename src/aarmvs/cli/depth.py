@@ -19,6 +19,7 @@ DEPTH_FLAGS = {
     "max_size": Flag(parse=parse_size, metavar="WxH", show=show_size),
     "ref_views": Flag(parse=parse_id_list, metavar="IDS"),
     "weights": Flag(metavar="NAME|PATH"),
+    "device": Flag(metavar="DEVICE"),
 }
 
 

@@ -7,6 +7,7 @@ and answer ``--help``, without loading the network.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass
 from typing import Literal, get_args
 
@@ -15,7 +16,8 @@ from aarmvs.geometry.conventions import ResizeConvention
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
-Device = Literal["auto", "cpu", "cuda"]  # turned into a torch device by aarmvs.distributed.resolve_device
+# Device names, turned into torch devices by aarmvs.distributed.resolve_device.
+DEVICE_NAME = re.compile(r"auto|cpu|cuda(:\d+)?")
 
 
 @dataclass
@@ -75,8 +77,8 @@ class DepthOptions:
     """Reference views to compute, e.g. 0,24 or 0-9; unset: every view of pair.txt."""
     dtype: DType = "fp32"
     """Network precision: fp32, or bf16 autocast."""
-    device: Device = "auto"
-    """Where the network runs (auto: CUDA when available)."""
+    device: str = "auto"
+    """Where the network runs: auto (CUDA when available), cpu, cuda or cuda:N."""
     feature_cache_mb: int = 2048
     """Memory for per-image features reused across reference views (0 disables the cache)."""
     colormap: str = "viridis"
@@ -90,9 +92,10 @@ class DepthOptions:
             raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
         if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
             raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
-        for name, choices in (("dtype", get_args(DType)), ("device", get_args(Device))):
-            if getattr(self, name) not in choices:
-                raise AarmvsError(f"--{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
+        if self.dtype not in get_args(DType):
+            raise AarmvsError(f"--dtype must be one of {', '.join(get_args(DType))}, got {self.dtype!r}")
+        if not DEVICE_NAME.fullmatch(str(self.device)):
+            raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         self.prepare_options().validate()
