@@ -41,6 +41,11 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
+def show_size(size: tuple[int, int]) -> str:
+    """``(width, height)`` as ``WxH``, the form :func:`parse_size` reads."""
+    return f"{size[0]}x{size[1]}"
+
+
 def parse_id_list(text: str) -> list[int]:
     """Parses ``0,24`` or ``0-5,10`` into a list of view ids."""
     ids: list[int] = []

@@ -4,14 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from aarmvs.cli._common import add_command, parse_id_list, parse_size
+from aarmvs.cli._common import add_command, parse_id_list, parse_size, show_size
 from aarmvs.cli._options import Flag, add_option_flags, given_options
 from aarmvs.pipeline.depth.options import DepthOptions
-
-
-def show_size(size: tuple[int, int]) -> str:
-    """``(800, 600)`` as ``800x600``."""
-    return f"{size[0]}x{size[1]}"
 
 
 # The fields whose flags parse a text of their own.

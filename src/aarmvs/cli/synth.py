@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from aarmvs.cli._common import add_command, parse_size
+from aarmvs.cli._common import add_command, parse_size, show_size
+from aarmvs.cli._options import Flag, add_option_flags, given_options
+from aarmvs.synthetic.options import SynthOptions
 
 
 def register(subparsers) -> None:
@@ -12,10 +14,8 @@ def register(subparsers) -> None:
         "render a synthetic table-top scene (MVSNet layout) with exact ground-truth depth and points",
     )
     p.add_argument("out", metavar="OUT", help="folder to create (must not exist or be empty)")
-    p.add_argument("--views", type=int, default=7, help="number of views (cameras on arcs, ~12 degrees apart)")
-    p.add_argument("--size", type=parse_size, default="640x512", help="image size WIDTHxHEIGHT")
-    p.add_argument("--seed", type=int, default=0, help="random seed (layout, textures, cameras)")
-    p.add_argument("--supersample", type=int, default=2, help="colour samples per pixel along each axis")
+    add_option_flags(p, SynthOptions, base=SynthOptions(),
+                     flags={"size": Flag(parse=parse_size, metavar="WxH", show=show_size)})
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists and is not empty")
     p.set_defaults(func=run)
 
@@ -23,9 +23,9 @@ def register(subparsers) -> None:
 def run(args) -> int:
     import time
 
-    from aarmvs.synthetic.scene import SynthOptions, generate_scene
+    from aarmvs.synthetic.scene import generate_scene
 
-    options = SynthOptions(views=args.views, size=tuple(args.size), seed=args.seed, supersample=args.supersample)
+    options = SynthOptions(**given_options(args, SynthOptions))
     start = time.perf_counter()
     out = generate_scene(args.out, options=options, overwrite=args.overwrite)
     elapsed = time.perf_counter() - start

@@ -12,11 +12,10 @@ jitters positions, sizes, angles, colours and textures, and the cameras.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from aarmvs.geometry.camera import Camera
+from aarmvs.synthetic.options import MAX_VIEWS_PER_ROW, RigOptions
 from aarmvs.synthetic.render import Lighting, SceneModel, SceneObject
 from aarmvs.synthetic.shapes import Box, Cylinder, Rectangle, Sphere, rotation_x, rotation_z
 from aarmvs.synthetic.texture import Material
@@ -25,8 +24,6 @@ from aarmvs.synthetic.texture import Material
 WALL_Y = 200.0
 #: The cameras' look-at point (above the table centre).
 TARGET = (0.0, 0.0, 50.0)
-#: Views per row of the camera arc; more views add rows at higher elevation.
-MAX_VIEWS_PER_ROW = 8
 
 # Colour pairs (linear RGB) the textured objects draw from.
 _PALETTE = [
@@ -38,18 +35,6 @@ _PALETTE = [
     ((0.30, 0.20, 0.10), (0.90, 0.80, 0.65)),
     ((0.60, 0.45, 0.05), (0.20, 0.10, 0.40)),
 ]
-
-
-@dataclass(frozen=True)
-class RigOptions:
-    """Camera arc: distance to the target, azimuth spacing, first-row elevation, focal in image widths."""
-
-    distance: float = 600.0
-    azimuth_step_deg: float = 12.0
-    elevation_deg: float = 33.0
-    row_step_deg: float = 12.0
-    focal_widths: float = 1.4
-    jitter_deg: float = 1.0
 
 
 def _material(rng: np.random.Generator, colours, **overrides) -> Material:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,54 +36,13 @@ from aarmvs.io.images import write_image
 from aarmvs.io.pairs import Pairs, write_pairs
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.ply import write_ply
-from aarmvs.synthetic.layout import MAX_VIEWS_PER_ROW, RigOptions, build_scene_model, camera_rig
+from aarmvs.synthetic.layout import build_scene_model, camera_rig
+from aarmvs.synthetic.options import SynthOptions
 from aarmvs.synthetic.render import RenderedView, SceneModel, render_view
 from aarmvs.synthetic.shapes import right_multiply
 
-#: Most views: five rows of the camera rig (the fifth at ~80 degrees elevation).
-MAX_VIEWS = 5 * MAX_VIEWS_PER_ROW
 #: DTU's standard cam-file depth range.
 DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL = 425.0, 2.5
-
-
-@dataclass(frozen=True)
-class SynthOptions:
-    """Options of ``generate_scene`` (all lengths in mm)."""
-
-    views: int = 7
-    size: tuple[int, int] = (640, 512)
-    seed: int = 0
-    supersample: int = 2
-    num_depth: int = 192
-    max_sources: int = 10
-    #: Ground-truth point deduplication voxel, in median pixel footprints.
-    point_voxel: float = 0.5
-    #: Ground-truth points are those seen by at least this many views.
-    point_min_views: int = 2
-    rig: RigOptions = dataclasses.field(default_factory=RigOptions)
-
-    def validate(self) -> "SynthOptions":
-        """Raises :class:`AarmvsError` for an unusable option; returns ``self``."""
-        width, height = self.size
-        checks = [
-            (2 <= self.views <= MAX_VIEWS, f"--views must be 2 to {MAX_VIEWS}, got {self.views}"),
-            (width >= 16 and height >= 16, f"--size must be at least 16x16, got {width}x{height}"),
-            (width * height <= 4096 * 4096, f"--size {width}x{height} is too large (at most 16 Mpixel)"),
-            (1 <= self.supersample <= 4, f"supersample must be 1 to 4, got {self.supersample}"),
-            (self.num_depth >= 2, f"num_depth must be at least 2, got {self.num_depth}"),
-            (self.max_sources >= 1, f"max_sources must be at least 1, got {self.max_sources}"),
-            (self.point_voxel > 0, f"point_voxel must be positive, got {self.point_voxel}"),
-            (1 <= self.point_min_views <= self.views,
-             f"point_min_views must be 1 to the number of views, got {self.point_min_views}"),
-            (self.rig.distance > 300, f"camera distance must exceed 300 mm, got {self.rig.distance}"),
-        ]
-        rows = -(-self.views // MAX_VIEWS_PER_ROW)
-        top = self.rig.elevation_deg + (rows - 1) * self.rig.row_step_deg + 2.0 + self.rig.jitter_deg
-        checks.append((0 < self.rig.elevation_deg and top < 89.0, f"camera rows reach {top:.0f} degrees elevation (< 89)"))
-        for ok, message in checks:
-            if not ok:
-                raise AarmvsError(message)
-        return self
 
 
 #: The small default of fast tests.
