@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-
 from pathlib import Path
 
 from aarmvs.cli._common import add_command
@@ -63,8 +62,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[PointCloudOptions, Dept
     cloud = given_options(args, PointCloudOptions)
     dtu = DtuOptions(**given_options(args, DtuOptions, "dtu"), seed=cloud["seed"])
     tanks = TanksOptions(**given_options(args, TanksOptions, "tanks"))
-    return (PointCloudOptions(**cloud, dtu=dtu, tanks=tanks), DepthMetricOptions(**given_options(args, DepthMetricOptions)),
-            ReportOptions(**given_options(args, ReportOptions)))
+    depth = DepthMetricOptions(**given_options(args, DepthMetricOptions))
+    return PointCloudOptions(**cloud, dtu=dtu, tanks=tanks), depth, ReportOptions(**given_options(args, ReportOptions))
 
 
 def run(args: argparse.Namespace) -> int:
