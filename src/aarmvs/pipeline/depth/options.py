@@ -16,6 +16,7 @@ from aarmvs.geometry.conventions import ResizeConvention
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
+Kernels = Literal["auto", "numba", "eager"]
 # Device names, turned into torch devices by aarmvs.distributed.resolve_device.
 DEVICE_NAME = re.compile(r"auto|cpu|cuda(:\d+)?")
 
@@ -81,6 +82,9 @@ class DepthOptions:
     """Where the network runs: auto (CUDA when available), cpu, cuda or cuda:N."""
     feature_cache_mb: int = 2048
     """Memory for per-image features reused across reference views (0 disables the cache)."""
+    kernels: Kernels = "auto"
+    """The CPU engine's element-wise work: auto (compiled with numba when it imports), numba, or eager
+    tensor operations (equal within float32 rounding)."""
     colormap: str = "viridis"
     """Matplotlib colormap of the depth previews."""
 
@@ -96,6 +100,8 @@ class DepthOptions:
             raise AarmvsError(f"--dtype must be one of {', '.join(get_args(DType))}, got {self.dtype!r}")
         if not DEVICE_NAME.fullmatch(str(self.device)):
             raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
+        if self.kernels not in get_args(Kernels):
+            raise AarmvsError(f"--kernels must be one of {', '.join(get_args(Kernels))}, got {self.kernels!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         self.prepare_options().validate()
@@ -106,9 +112,10 @@ class DepthOptions:
         return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
 
     def fingerprint(self) -> dict:
-        """The settings a finished depth map depends on (device and caching do not change results)."""
+        """The settings a finished depth map depends on (device, kernels and caching change at most the
+        last bits)."""
         values = asdict(self)
-        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
+        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap"):
             values.pop(key)
         values["max_size"] = list(self.max_size)
         return values

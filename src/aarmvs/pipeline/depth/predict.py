@@ -304,6 +304,7 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
     """Loads the weights onto the device."""
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
+    model.kernels = options.kernels
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
 
 
