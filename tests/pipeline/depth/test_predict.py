@@ -144,11 +144,11 @@ def test_options_validate() -> None:
 def test_eager_kernels_give_the_same_depth_maps(tiny_run, tmp_path) -> None:
     from aarmvs.io.pfm import read_pfm
 
-    out, _ = tiny_run
-    eager = run_depth(DTU, tmp_path, DepthOptions(**{**TINY_OPTIONS, "ref_views": [0], "kernels": "eager"}),
-                      show_progress=False)
-    assert eager.computed == 1
-    depth, expected = read_pfm(tmp_path / "depth" / "00000000.pfm"), read_pfm(out / "depth" / "00000000.pfm")
-    assert (depth == expected).mean() >= 0.9999
-    np.testing.assert_allclose(read_pfm(tmp_path / "confidence" / "00000000.pfm"),
-                               read_pfm(out / "confidence" / "00000000.pfm"), atol=1e-4)
+    maps = {}
+    for kernels in ("auto", "eager"):
+        options = DepthOptions(**{**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
+        assert run_depth(DTU, tmp_path / kernels, options, show_progress=False).computed == 1
+        maps[kernels] = [read_pfm(tmp_path / kernels / kind / "00000000.pfm") for kind in ("depth", "confidence")]
+    (depth, confidence), (eager_depth, eager_confidence) = maps["auto"], maps["eager"]
+    assert (depth == eager_depth).mean() >= 0.9999
+    np.testing.assert_allclose(confidence, eager_confidence, atol=1e-4)
