@@ -74,11 +74,11 @@ def test_compiled_reweighting_accumulation_equals_eager(dtype):
     torch.testing.assert_close(totals[1], totals[0], atol=2e-5, rtol=2e-5)
 
 
-@pytest.mark.parametrize("turn", [0.0, 0.9])  # 0.9 rad: part of the plane is behind the source camera
-def test_compiled_engine_equals_eager_engine(turn):
+@pytest.mark.parametrize("views", [2, 4])  # one source view is the first and the last at once
+def test_compiled_engine_equals_eager_engine(views):
     torch.manual_seed(4)
     model = AARMVSNet().eval()
-    features, projections, depth_values = engine_inputs(views=4)
+    features, projections, depth_values = engine_inputs(views=views)
     dense = depth_values[:, :, None, None].expand(-1, -1, HEIGHT, WIDTH).contiguous()  # per-pixel hypotheses too
     for hypotheses in (depth_values, dense):
         outputs = {}

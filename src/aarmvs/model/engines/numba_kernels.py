@@ -271,7 +271,10 @@ def reweight_and_accumulate(conv, norms, norm_eps, norm_groups, linear_weights, 
         for k in range(hidden):
             logit += last_weight[k] * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
         factor = _ONE + _sigmoid(logit)
-        if target.shape[0] > 0:
+        if target.shape[0] > 0 and first:  # a single source view
+            for c in range(channels):
+                _store(target, p, c, factor * cost[p, c] / divisor)
+        elif target.shape[0] > 0:
             for c in range(channels):
                 _store(target, p, c, (total[p, c] + factor * cost[p, c]) / divisor)
         elif first:
