@@ -7,7 +7,7 @@ pixel-major buffers in place through NumPy views of the tensors; bfloat16 buffer
 
 Transcendentals: without a vector math library numba calls the scalar ``expf`` (about 3 ns each
 here), so ``exp`` is written out (range reduction, a polynomial, the exponent bits), which vectorises
-(AVX2/AVX-512); ``sigmoid(x) = 1 / (1 + exp(-x))``, ``tanh(x) = 1 - 2 / (exp(2x) + 1)``.
+(AVX2/AVX-512); ``sigmoid(x) = 1 / (2 + expm1(-x))``, ``tanh(x) = expm1(2x) / (expm1(2x) + 2)``.
 
 Compiled on first use (about 10-20 s for all kernels), cached on disk (numba's ``cache=True``).
 """
@@ -37,7 +37,7 @@ from numba.extending import intrinsic, overload  # noqa: E402
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 
 # exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
-# parts (Cody and Waite) so that n ln 2 is exact; exp(r) from its Taylor series to r^7 / 7!
+# parts (Cody and Waite) so that n ln 2 is exact; exp(r) - 1 from its Taylor series to r^7 / 7!
 # (truncation below 6e-9), 2^n from its exponent bits.
 _LOG2E = np.float32(1.4426950408889634)
 _LN2_HIGH = np.float32(0.693359375)
@@ -111,23 +111,27 @@ def _store_typed(array, row, column, value):
 
 
 @njit(inline="always", **_JIT)
-def _exp(x):
+def _expm1(x):
+    """``exp(x) - 1`` without cancellation near 0: ``2^n (exp(r) - 1) + (2^n - 1)``."""
     x = min(max(x, _EXP_LOW), _EXP_HIGH)
     n = np.floor(x * _LOG2E + _HALF)
     r = (x - n * _LN2_HIGH) - n * _LN2_LOW
-    taylor = ((((((_T7 * r + _T6) * r + _T5) * r + _T4) * r + _T3) * r + _T2) * r + _ONE) * r + _ONE
-    return taylor * _float_from_bits(np.uint32(np.int32(n) + 127) << np.uint32(23))
+    taylor = (((((((_T7 * r + _T6) * r + _T5) * r + _T4) * r + _T3) * r + _T2) * r + _ONE) * r)  # exp(r) - 1
+    scale = _float_from_bits(np.uint32(np.int32(n) + 127) << np.uint32(23))
+    return scale * taylor + (scale - _ONE)
 
 
 @njit(inline="always", **_JIT)
 def _sigmoid(x):
-    return _ONE / (_ONE + _exp(-x))
+    return _ONE / (_TWO + _expm1(-x))
 
 
 @njit(inline="always", **_JIT)
 def _tanh(x):
-    """``1 - 2 / (exp(2x) + 1)``: exactly +-1 where float32 ``tanh`` saturates, absolute error ~1e-7."""
-    return _ONE - _TWO / (_exp(_TWO * x) + _ONE)
+    """``expm1(2x) / (expm1(2x) + 2)``: exactly +-1 where float32 ``tanh`` saturates, relative accuracy
+    near 0."""
+    e = _expm1(_TWO * x)
+    return e / (e + _TWO)
 
 
 # Warp and matching cost ------------------------------------------------------------------------------
