@@ -128,3 +128,13 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once():
     assert result.stdout.strip() == f"(1, {HEIGHT}, {WIDTH})"
     lines = [line for line in result.stderr.splitlines() if "compiled CPU kernels unavailable" in line]
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_warm_up_loads_the_kernels_of_both_dtypes(dtype):
+    from aarmvs.model.engines import numba_kernels, warm_up
+
+    warm_up(AARMVSNet().eval(), dtype)
+    low = dtype == torch.bfloat16
+    signatures = [str(signature) for signature in numba_kernels.lstm_update.signatures]
+    assert any(("uint16" in signature) == low for signature in signatures)
