@@ -130,11 +130,16 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once():
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-def test_warm_up_loads_the_kernels_of_both_dtypes(dtype):
-    from aarmvs.model.engines import numba_kernels, warm_up
-
-    warm_up(AARMVSNet().eval(), dtype)
-    low = dtype == torch.bfloat16
-    signatures = [str(signature) for signature in numba_kernels.lstm_update.signatures]
-    assert any(("uint16" in signature) == low for signature in signatures)
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_warm_up_loads_the_kernels_of_its_dtype(dtype):
+    script = (
+        "import torch\n"
+        "from aarmvs.model.engines import numba_kernels, warm_up\n"
+        "from aarmvs.model.network import AARMVSNet\n"
+        "assert not numba_kernels.lstm_update.signatures\n"
+        f"warm_up(AARMVSNet().eval(), torch.{dtype})\n"
+        "print(' '.join(str(s) for s in numba_kernels.lstm_update.signatures))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert ("uint16" in result.stdout) == (dtype == "bfloat16") and "float32" in result.stdout
