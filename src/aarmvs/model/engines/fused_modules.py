@@ -83,6 +83,7 @@ class FastReweighting:
         self.linears = [(as_type(c.weight.flatten(1)), as_type(c.bias).unsqueeze(1)) for c in linears]
         self.precise = precise
         self.kernels = kernels
+        self.scratch: np.ndarray | None = None
         if kernels is not None:
             _require(len({(n.num_groups, n.eps) for n in norms}) == 1, "the reweighting GroupNorms must share groups and eps")
             self.packed = self._packed_parameters()
@@ -108,10 +109,11 @@ class FastReweighting:
             torch.mul(factor, cost, out=total) if first else total.addcmul_(factor, cost)
             return
         conv = pixel_view(F.conv2d(nchw_view(conv_input, height, width), self.conv_weight, self.conv_bias, padding=1))
-        scratch = np.empty((4, conv.shape[1], conv.shape[0]), np.float32)
+        if self.scratch is None or self.scratch.shape[2] != conv.shape[0]:  # reused: no page faults per view
+            self.scratch = np.empty((4, conv.shape[1], conv.shape[0]), np.float32)
         buffer, views = mean_into if mean_into is not None else (total[:0], 1)
         self.kernels.reweight_and_accumulate(as_array(conv), *self.packed, cost.numpy(), total.numpy(), first,
-                                             np.float32(-views), as_array(buffer), scratch)
+                                             np.float32(-views), as_array(buffer), self.scratch)
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""

@@ -269,24 +269,32 @@ def reweight_and_accumulate(conv, norms, norm_eps, norm_groups, linear_weights, 
     _normalise(stem, norm_groups, norm_eps, norms[1, 0], norms[1, 1], stem_b, True)
     _linear(linear_weights[1], linear_biases[1], stem_b, stem)
     _normalise(stem, norm_groups, norm_eps, norms[2, 0], norms[2, 1], stem_b, False)
-    channels = cost.shape[1]
+    # The factors 1 + w for all pixels first (this loop vectorises along the planes), then the costs.
+    factor = planar[0]
     for p in range(pixels):
-        logit = last_bias
-        for k in range(hidden):
-            logit += last_weight[k] * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
-        factor = _ONE + _sigmoid(logit)
-        if target.shape[0] > 0 and first:  # a single source view
+        factor[p] = last_bias
+    for k in range(hidden):
+        w = last_weight[k]
+        for p in range(pixels):
+            factor[p] += w * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
+    for p in range(pixels):
+        factor[p] = _ONE + _sigmoid(factor[p])
+    channels = cost.shape[1]
+    write_target = target.shape[0] > 0
+    for p in range(pixels):
+        f = factor[p]
+        if write_target and first:  # a single source view
             for c in range(channels):
-                _store(target, p, c, factor * cost[p, c] / divisor)
-        elif target.shape[0] > 0:
+                _store(target, p, c, f * cost[p, c] / divisor)
+        elif write_target:
             for c in range(channels):
-                _store(target, p, c, (total[p, c] + factor * cost[p, c]) / divisor)
+                _store(target, p, c, (total[p, c] + f * cost[p, c]) / divisor)
         elif first:
             for c in range(channels):
-                total[p, c] = factor * cost[p, c]
+                total[p, c] = f * cost[p, c]
         else:
             for c in range(channels):
-                total[p, c] += factor * cost[p, c]
+                total[p, c] += f * cost[p, c]
 
 
 @njit(**_JIT)
