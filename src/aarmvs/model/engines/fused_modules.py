@@ -153,6 +153,9 @@ class FusedCell:
         self.cell = torch.zeros(height * width, self.hidden, dtype=torch.promote_types(dtype, torch.float32), device=device)
         #: ``(cell, column)``: the cells whose buffers take this cell's ``h`` as a skip input at ``column``.
         self.mirrors: list[tuple[FusedCell, int]] = []
+        #: The cell whose input columns take the 2x2 max-pool of this cell's ``h`` (compiled kernels: in
+        #: the same pass as the update).
+        self.pool_target: FusedCell | None = None
 
     @property
     def inputs(self) -> torch.Tensor:
@@ -171,8 +174,9 @@ class FusedCell:
         if self.kernels is not None:
             mirror, column = (self.mirrors[0][0].buffer, self.mirrors[0][1]) if self.mirrors else (self.buffer[:0], 0)
             _require(len(self.mirrors) <= 1, "a cell's h may feed one skip")
+            pooled = self.pool_target.buffer if self.pool_target is not None else self.buffer[:0]
             self.kernels.lstm_update(as_array(gates), self.cell.numpy(), as_array(self.buffer), self.buffer.shape[1] - hidden,
-                                     as_array(mirror), column)
+                                     as_array(mirror), column, self.width, as_array(pooled))
             return self.h
         cell = self.cell
         # Low-precision convolutions: the gate arithmetic still runs in the cell state's precision.
@@ -212,11 +216,12 @@ class FusedRecurrence:
         sizes = [(height, width), (height // 2, width // 2), (height // 4, width // 4), (height // 2, width // 2), (height, width)]
         _check_recurrence(module)
         self.cells = [FusedCell(cell, h, w, dtype, device, kernels) for cell, (h, w) in zip(module.cell_list, sizes)]
-        c0, c1, _, c3, c4 = self.cells
+        c0, c1, c2, c3, c4 = self.cells
         # Skips: cell3 reads cat[deconv_0(h2), h1], cell4 reads cat[deconv_1(h3), h0].
         self.upsampled = (module.deconv_0.conv.out_channels, module.deconv_1.conv.out_channels)
         c1.mirrors.append((c3, self.upsampled[0]))
         c0.mirrors.append((c4, self.upsampled[1]))
+        c0.pool_target, c1.pool_target = c1, c2
         self.deconvs = [self._deconv_params(module.deconv_0, dtype, device), self._deconv_params(module.deconv_1, dtype, device)]
         # The score convolution (8 -> 1, a tiny share of the FLOPs) runs in float32 or wider: a bfloat16
         # score would round the softmax logits to 8 bits (95.9% of bf16 winners within one hypothesis of
@@ -251,13 +256,10 @@ class FusedRecurrence:
         self.kernels.affine_relu_into(as_array(up), scale.numpy(), shift.numpy(), as_array(target.buffer))
 
     def _pool_into(self, source: FusedCell, target: FusedCell) -> None:
-        """2x2 max-pool of ``source``'s ``h`` into ``target``'s input columns."""
+        """2x2 max-pool of ``source``'s ``h`` into ``target``'s input columns (the compiled cell update
+        pools as it goes)."""
         if self.kernels is None:
             max_pool_into(source.h, source.height, source.width, target.inputs)
-            return
-        column = source.buffer.shape[1] - source.hidden
-        self.kernels.max_pool_into(as_array(source.buffer), column, source.hidden, source.height, source.width,
-                                   as_array(target.buffer))
 
     def step(self) -> torch.Tensor:
         """One hypothesis through the five cells; returns the score ``(H, W)``."""

@@ -308,15 +308,18 @@ def mean_cost_into(total, divisor, buffer):
 
 # ConvLSTM cell update --------------------------------------------------------------------------------
 @njit(**_JIT)
-def lstm_update(gates, cell, buffer, column, mirror, mirror_column):
+def lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled):
     """One ConvLSTM state update from the gate convolution ``gates (P, 4h)`` (order i, f, o, g).
 
     ``c' = sig(f) c + sig(i) tanh(g)``, ``h' = sig(o) tanh(c')``; ``cell (P, h)`` float32 in place; ``h'``
     into ``buffer[:, column:column+h]`` and, unless ``mirror`` is empty, ``mirror[:, mirror_column:...]``.
     The candidate gate's kernel rows are doubled by the engine (its eager form uses
-    ``tanh z = 2 sig(2z) - 1``), so ``g`` here is ``tanh(gates / 2)``.
+    ``tanh z = 2 sig(2z) - 1``), so ``g`` here is ``tanh(gates / 2)``. Unless ``pooled`` is empty, the
+    2x2 max-pool of ``h'`` (an image ``width`` pixels wide) goes into its first ``h`` columns, each pair
+    of rows as soon as it is done (while it is in cache).
     """
     pixels, hidden = cell.shape
+    pool = pooled.shape[0] > 0
     for p in range(pixels):
         for j in range(hidden):
             i = _sigmoid(_load(gates, p, j))
@@ -329,25 +332,25 @@ def lstm_update(gates, cell, buffer, column, mirror, mirror_column):
         if mirror.shape[0] > 0:
             for j in range(hidden):
                 mirror[p, mirror_column + j] = buffer[p, column + j]
+        if pool and (p + 1) % (2 * width) == 0:  # the second row of a pair is complete
+            _pool_row_pair(buffer, column, hidden, p + 1 - 2 * width, width, pooled)
 
 
-# Pooling and the upsampling's GroupNorm --------------------------------------------------------------
-@njit(**_JIT)
-def max_pool_into(source, column, channels, height, width, target):
-    """2x2 max-pool of ``source[:, column:column+channels]`` (an ``H x W`` pixel-major image) into
-    ``target[:, :channels]`` (``H/2 x W/2``)."""
+@njit(inline="always", **_JIT)
+def _pool_row_pair(source, column, channels, top_start, width, target):
+    """2x2 max-pool of the two image rows starting at pixel ``top_start`` into one row of ``target``."""
     half_width = width // 2
-    for y in range(height // 2):
-        for x in range(half_width):
-            top = (2 * y) * width + 2 * x
-            bottom = top + width
-            out = y * half_width + x
-            for c in range(channels):
-                a = max(_load(source, top, column + c), _load(source, top + 1, column + c))
-                b = max(_load(source, bottom, column + c), _load(source, bottom + 1, column + c))
-                _store(target, out, c, max(a, b))
+    out_start = top_start // 4
+    for x in range(half_width):
+        top = top_start + 2 * x
+        bottom = top + width
+        for c in range(channels):
+            a = max(_load(source, top, column + c), _load(source, top + 1, column + c))
+            b = max(_load(source, bottom, column + c), _load(source, bottom + 1, column + c))
+            _store(target, out_start + x, c, max(a, b))
 
 
+# The upsampling's GroupNorm --------------------------------------------------------------------------
 @njit(**_JIT)
 def affine_relu_into(values, scale, shift, target):
     """``target[:, :C] = relu(values * scale + shift)`` for a pixel-major ``values (P, C)`` (a GroupNorm
