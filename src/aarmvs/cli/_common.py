@@ -40,3 +40,14 @@ def parse_id_list(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ids like 0,24 or 0-5, got {text!r}") from None
     return ids
+
+
+def parse_workers(text: str) -> int | str:
+    """Parses ``auto`` or a positive worker count."""
+    from aarmvs.errors import AarmvsError
+    from aarmvs.pipeline.depth.workers import parse_workers as check
+
+    try:
+        return check(text.strip().lower())
+    except AarmvsError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("--workers ")) from None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from aarmvs.cli._common import add_command, parse_id_list, parse_size
+from aarmvs.cli._common import add_command, parse_id_list, parse_size, parse_workers
 
 
 def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
@@ -39,7 +39,10 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
     group.add_argument("--dtype", choices=("fp32", "bf16"), default=defaults.dtype, help="network precision")
     group.add_argument("--device", choices=("auto", "cpu", "cuda"), default=defaults.device, help="where the network runs")
     group.add_argument("--feature-cache-mb", type=int, default=defaults.feature_cache_mb,
-                       help="memory for per-image features reused across reference views")
+                       help="memory for per-image features reused across reference views (split between the workers)")
+    group.add_argument("--workers", type=parse_workers, default=defaults.workers, metavar="N|auto",
+                       help="processes computing whole views at once, one torch thread each: auto = one per "
+                            "physical CPU core (one per GPU on CUDA); 1 = in-line with torch's threads")
     group.add_argument("--overwrite", action="store_true", help="recompute views that are already finished")
     group.add_argument("--quiet", action="store_true", help="no progress bars")
     if options is None:
@@ -47,7 +50,7 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
 
 
 DEPTH_FIELDS = ("weights", "num_views", "num_depths", "interval_scale", "inverse_depth", "max_size", "fit",
-                "resize_convention", "ref_views", "dtype", "device", "feature_cache_mb")
+                "resize_convention", "ref_views", "dtype", "device", "feature_cache_mb", "workers")
 
 
 def depth_overrides(args: argparse.Namespace) -> dict:
@@ -80,4 +83,6 @@ def run(args: argparse.Namespace) -> int:
     seconds = sum(item.seconds for item in result.results)
     print(f"depth maps: {result.computed} computed ({seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")
+    if result.computed:
+        print(f"workers: {result.workers}, peak memory per worker {max(result.peak_bytes, default=0) / 2**20:.0f} MiB")
     return 0

@@ -20,8 +20,17 @@ T = TypeVar("T")
 def progress_bar(items: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True,
                  unit: str = "view") -> Iterator[T]:
     """Iterates ``items`` with a tqdm bar (elapsed time and time remaining) when ``enabled``."""
-    return iter(tqdm(items, total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
-                     dynamic_ncols=True, leave=False))
+    return iter(tqdm(items, total=total, **_bar_style(desc, enabled, unit)))
+
+
+def progress_counter(total: int, desc: str = "", enabled: bool = True, unit: str = "view") -> tqdm:
+    """A tqdm bar that the caller advances with ``update(n)`` (work finishing elsewhere, e.g. in workers)."""
+    return tqdm(total=total, **_bar_style(desc, enabled, unit))
+
+
+def _bar_style(desc: str, enabled: bool, unit: str) -> dict:
+    """The pipeline's bar settings: on stderr (looked up now, so that redirections apply), erased when done."""
+    return dict(desc=desc, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True, leave=False)
 
 
 @dataclass

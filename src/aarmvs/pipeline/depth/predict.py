@@ -9,7 +9,9 @@ file atomically, with the cameras and images at the network's input resolution::
     cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
 
 so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
-evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged.
+evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged. On the CPU
+the views are shared among one single-threaded worker process per physical core
+(:mod:`aarmvs.pipeline.depth.workers`; ``workers=1`` computes them in-line).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
 from aarmvs.io.atomic import atomic_path, atomic_write_text
 from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.depth.workers import parse_workers, peak_rss_bytes, resolved_workers, run_in_workers
 from aarmvs.pipeline.progress import log, progress_bar
 
 DType = Literal["fp32", "bf16"]
@@ -51,8 +54,12 @@ class DepthOptions:
         ref_views: the reference views to compute; ``None`` means every view of pair.txt.
         dtype: ``"fp32"``, or ``"bf16"`` autocast.
         device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
-        feature_cache_mb: memory for cached per-image features (0 disables the cache).
+        feature_cache_mb: memory for cached per-image features (0 disables the cache); split evenly
+            between the workers.
         colormap: matplotlib colormap of the depth previews.
+        workers: processes computing whole reference views at once, each with one torch thread:
+            ``"auto"`` (one per physical CPU core; on CUDA one per GPU) or a number; 1 runs in-line
+            with torch's own threads. The outputs are the same for any number.
     """
 
     weights: str = "dtu"
@@ -68,6 +75,7 @@ class DepthOptions:
     device: str = "auto"
     feature_cache_mb: int = 2048
     colormap: str = "viridis"
+    workers: int | str = "auto"
 
     def validate(self) -> None:
         """Raises :class:`AarmvsError` for impossible settings."""
@@ -83,6 +91,7 @@ class DepthOptions:
             raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
+        parse_workers(self.workers)
         self.prepare_options().validate()
 
     def prepare_options(self) -> PrepareOptions:
@@ -92,7 +101,7 @@ class DepthOptions:
     def fingerprint(self) -> dict:
         """The settings a finished depth map depends on (device and caching do not change results)."""
         values = asdict(self)
-        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
+        for key in ("ref_views", "device", "feature_cache_mb", "colormap", "workers"):
             values.pop(key)
         values["max_size"] = list(self.max_size)
         return values
@@ -313,9 +322,11 @@ class ViewResult:
 
 @dataclass
 class DepthRun:
-    """The views computed (or kept) by :func:`predict_depths`."""
+    """The views computed (or kept) by :func:`predict_depths`, by how many workers, each's peak memory."""
 
     results: list[ViewResult] = field(default_factory=list)
+    workers: int = 1
+    peak_bytes: list[int] = field(default_factory=list)
 
     @property
     def computed(self) -> int:
@@ -358,17 +369,36 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:
         predictor = build_predictor(options)
+    run.workers = min(resolved_workers(options, predictor.device), len(todo))
+    compute = ViewComputer(outputs, options.colormap)
+    if run.workers > 1:
+        done = run_in_workers(scene, todo, sets, hypotheses, predictor, compute, run.workers, options.feature_cache_mb,
+                              options.prepare_options(), show_progress)
+        run.results.extend(ViewResult(v, seconds, False, outputs.depth(v)) for v, seconds in done.finished)
+        run.peak_bytes = done.peak_bytes
+        return run
     with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
         for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
             start = time.perf_counter()
             loader.prefetch(sets[ref_id])
             if position + 1 < len(todo):
                 loader.prefetch(sets[todo[position + 1]])  # prepared in the background meanwhile
-            views = [loader.get(view_id) for view_id in sets[ref_id]]
-            depth, confidence = predictor.predict(views, hypotheses[ref_id])
-            write_view_outputs(outputs, views[0], depth, confidence, hypotheses[ref_id], options.colormap)
+            compute(predictor, [loader.get(view_id) for view_id in sets[ref_id]], hypotheses[ref_id])
             run.results.append(ViewResult(ref_id, time.perf_counter() - start, False, outputs.depth(ref_id)))
+    run.peak_bytes = [peak_rss_bytes()]
     return run
+
+
+@dataclass(frozen=True)
+class ViewComputer:
+    """Computes one reference view and writes its files (the same code in-line and in every worker)."""
+
+    outputs: DepthOutputs
+    colormap: str
+
+    def __call__(self, predictor: DepthPredictor, views: Sequence[PreparedView], depth_values: np.ndarray) -> None:
+        depth, confidence = predictor.predict(views, depth_values)
+        write_view_outputs(self.outputs, views[0], depth, confidence, depth_values, self.colormap)
 
 
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:

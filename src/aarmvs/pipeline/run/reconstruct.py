@@ -92,7 +92,7 @@ class ReconstructOptions:
         evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
         return {"preset": self.preset, "depth": self.depth.fingerprint(),
                 "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
-                              "feature_cache_mb": self.depth.feature_cache_mb},
+                              "feature_cache_mb": self.depth.feature_cache_mb, "workers": self.depth.workers},
                 "fusion": fusion, "evaluation": evaluation}
 
 

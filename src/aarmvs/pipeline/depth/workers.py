@@ -1,0 +1,335 @@
+"""Depth maps on every CPU core: one worker process per physical core, each with one torch thread.
+
+One process with several intra-op threads keeps the second core mostly waiting on this kind of
+network (OpenMP barriers stall whenever a thread is descheduled); whole reference views in separate
+single-threaded processes do not synchronise at all. How it works:
+
+- the parent reads the scene, loads the weights and then forks the workers (they share the weights
+  copy-on-write and never read the scene themselves);
+- the parent decodes and prepares every image once (:class:`ViewLoader`, ahead of need) and sends each
+  worker whole tasks through one shared queue: the reference, its sources and their hypotheses;
+  at most two tasks per worker are in flight, so memory stays bounded for any scene;
+- each worker computes the depth map with its own feature cache (``feature_cache_mb / workers`` each,
+  so the total stays within the budget) and writes the view's files itself, atomically, the two PFMs
+  last: a finished view survives whatever happens to the run;
+- the parent counts finished views on one progress bar; Ctrl-C (or any error) stops every worker at
+  once (SIGTERM; a worker removes its temporary files on the way out), and the first worker error
+  ends the run as one line naming the view.
+
+The outputs equal a single worker's bit for bit: the same code computes each view, and the network
+is deterministic on the CPU for any thread count.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
+from aarmvs.pipeline.progress import progress_counter
+
+#: Seconds the parent waits for a message before checking that every worker is still alive.
+POLL_SECONDS = 0.2
+#: Seconds a stopped worker gets to clean up before it is killed.
+STOP_GRACE_SECONDS = 5.0
+
+
+# How many -----------------------------------------------------------------------------------------------
+def physical_cores() -> int:
+    """The physical cores this process may run on.
+
+    The CPUs of its affinity set (``os.sched_getaffinity``), hyper-thread siblings counted once (Linux
+    sysfs topology: package and core id), at most the cgroup CPU quota (``cpu.max``); the logical CPU
+    count where the topology cannot be read.
+    """
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = list(range(os.cpu_count() or 1))
+    cores: set[tuple[str, str]] = set()
+    for cpu in cpus:
+        topology = Path(f"/sys/devices/system/cpu/cpu{cpu}/topology")
+        try:
+            cores.add(((topology / "physical_package_id").read_text().strip(), (topology / "core_id").read_text().strip()))
+        except OSError:
+            cores = {(str(cpu), "") for cpu in cpus}
+            break
+    return max(1, min(len(cores), cgroup_cpu_limit() or len(cores)))
+
+
+def cgroup_cpu_limit(path: Path = Path("/sys/fs/cgroup/cpu.max")) -> int | None:
+    """Whole CPUs allowed by the cgroup v2 quota (``"quota period"``, rounded up); None without a quota."""
+    try:
+        quota, period = path.read_text().split()[:2]
+        return max(1, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):  # absent, unreadable, or "max" (no quota)
+        return None
+
+
+def parse_workers(value: int | str) -> int | str:
+    """``"auto"`` or a positive worker count (an int or its digits); raises :class:`AarmvsError` otherwise."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except (TypeError, ValueError):
+        count = 0
+    if count < 1 or (isinstance(value, float) and value != count):
+        raise AarmvsError(f"--workers must be 'auto' or a positive number, got {value!r}")
+    return count
+
+
+def resolved_workers(options, device: torch.device | None = None) -> int:
+    """Worker processes for ``options`` (a ``DepthOptions``) on ``device`` (default: ``options.device``).
+
+    On the CPU, ``"auto"`` means the physical cores shared among this machine's torchrun ranks
+    (``LOCAL_WORLD_SIZE``), at least one. On CUDA each process drives one GPU: one worker (several GPUs
+    run as several torchrun ranks); asking for more there is an error.
+    """
+    from aarmvs.distributed import resolve_device
+
+    requested = parse_workers(options.workers)
+    device = device if device is not None else resolve_device(options.device)
+    if device.type != "cpu":
+        if requested not in ("auto", 1):
+            raise AarmvsError(f"--workers {requested}: on {device.type} each process drives one device; "
+                              "for several GPUs run torchrun --nproc-per-node GPUS")
+        return 1
+    if requested != "auto":
+        return int(requested)
+    ranks_here = max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(1, physical_cores() // ranks_here)
+
+
+# Memory ---------------------------------------------------------------------------------------------------
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory (``VmHWM``; for a forked worker it includes the pages it shares
+    with the parent, e.g. the weights); 0 where ``/proc`` cannot tell."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+@contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Sets torch's intra-op threads for the block, then restores them."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+# Messages -------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ViewTask:
+    """One reference view's work, as plain arrays (pickled through the queue, no shared storage).
+
+    ``images[i]`` is view ``view_ids[i]``'s network input ``(3, H, W)``; only the reference's colours travel.
+    """
+
+    view_ids: tuple[int, ...]
+    images: tuple[np.ndarray, ...]
+    cameras: tuple[Camera, ...]
+    colors: np.ndarray
+    depth_values: np.ndarray
+
+    @classmethod
+    def from_views(cls, views: Sequence[PreparedView], depth_values: np.ndarray) -> "ViewTask":
+        return cls(tuple(v.view_id for v in views), tuple(v.image.numpy() for v in views),
+                   tuple(v.camera for v in views), views[0].colors, np.asarray(depth_values))
+
+    @property
+    def ref_id(self) -> int:
+        return self.view_ids[0]
+
+    def views(self) -> list[PreparedView]:
+        """The prepared views again (the reference carries the colours)."""
+        empty = np.zeros((0, 0, 3), np.uint8)
+        return [PreparedView(view_id, torch.from_numpy(image), camera, self.colors if index == 0 else empty)
+                for index, (view_id, image, camera) in enumerate(zip(self.view_ids, self.images, self.cameras))]
+
+
+@dataclass(frozen=True)
+class WorkerMessage:
+    """From a worker to the parent: ``kind`` is "start", "done", "error" or "exit"."""
+
+    kind: str
+    worker: int
+    view_id: int = -1
+    seconds: float = 0.0
+    text: str = ""
+    peak_bytes: int = 0
+
+
+def describe_error(error: BaseException) -> str:
+    """One line for an error: the message of an :class:`AarmvsError`, else its type and message."""
+    text = str(error) if isinstance(error, AarmvsError) else f"{type(error).__name__}: {error}"
+    return " ".join(text.split()) or type(error).__name__
+
+
+# The worker -------------------------------------------------------------------------------------------------
+class _Stopped(SystemExit):
+    """Raised in a worker by SIGTERM: unwinds (removing temporary files) and exits quietly."""
+
+
+def _stop(signum, frame) -> None:
+    raise _Stopped(128 + signum)
+
+
+def _die_with_parent() -> None:
+    """Asks Linux to SIGTERM this worker when the parent dies (no orphan keeps computing)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker_main(index: int, predictor, cache_bytes: int, compute_view, tasks, results) -> None:
+    """Takes tasks until the ``None`` sentinel; reports each view, the first error, and its peak memory."""
+    from aarmvs.pipeline.depth.predict import FeatureCache
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops every worker
+    signal.signal(signal.SIGTERM, _stop)
+    _die_with_parent()
+    torch.set_num_threads(1)
+    predictor.cache = FeatureCache(cache_bytes)
+    try:
+        while (task := tasks.get()) is not None:
+            results.put(WorkerMessage("start", index, task.ref_id))
+            start = time.perf_counter()
+            try:
+                compute_view(predictor, task.views(), task.depth_values)
+            except Exception as error:  # noqa: BLE001 - reported to the parent, which ends the run
+                results.put(WorkerMessage("error", index, task.ref_id, text=describe_error(error)))
+                return
+            results.put(WorkerMessage("done", index, task.ref_id, seconds=time.perf_counter() - start))
+    finally:
+        results.put(WorkerMessage("exit", index, peak_bytes=peak_rss_bytes()))
+
+
+# The parent ------------------------------------------------------------------------------------------------
+@dataclass
+class WorkerRun:
+    """What the workers did: ``(view id, seconds)`` per finished view and each worker's peak memory."""
+
+    finished: list[tuple[int, float]]
+    peak_bytes: list[int]
+
+
+class WorkerPool:
+    """Forked single-threaded workers fed from one task queue; a context manager that always stops them."""
+
+    def __init__(self, count: int, predictor, cache_bytes: int, compute_view) -> None:
+        context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
+        self.tasks = context.Queue()
+        self.results = context.Queue()
+        self.current: dict[int, int] = {}
+        self.processes = [
+            context.Process(target=_worker_main, name=f"aarmvs-depth-{index}", daemon=True,
+                            args=(index, predictor, cache_bytes, compute_view, self.tasks, self.results))
+            for index in range(count)
+        ]
+        for process in self.processes:
+            process.start()
+
+    def receive(self) -> WorkerMessage:
+        """The next message; raises :class:`AarmvsError` naming the view when a worker died without one."""
+        while True:
+            try:
+                message = self.results.get(timeout=POLL_SECONDS)
+            except queue.Empty:
+                self._check_alive()
+                continue
+            if message.kind == "start":
+                self.current[message.worker] = message.view_id
+            elif message.kind == "error":
+                raise AarmvsError(f"view {message.view_id}: {message.text}")
+            return message
+
+    def _check_alive(self) -> None:
+        for index, process in enumerate(self.processes):
+            code = process.exitcode
+            if code not in (None, 0):
+                view = self.current.get(index)
+                where = f"view {view}: " if view is not None else ""
+                hint = " (killed: out of memory?)" if code == -signal.SIGKILL else ""
+                raise AarmvsError(f"{where}depth worker {index} ended unexpectedly with exit code {code}{hint}")
+
+    def close(self) -> None:
+        """Stops workers still running (SIGTERM, then SIGKILL after a grace period) and waits for all."""
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+        deadline = time.monotonic() + STOP_GRACE_SECONDS
+        for process in self.processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join()
+        self.tasks.cancel_join_thread()  # tasks nobody will read must not keep the parent waiting
+        self.tasks.close()
+        self.results.close()
+
+    def __enter__(self) -> "WorkerPool":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypotheses: dict[int, np.ndarray],
+                   predictor, compute_view, workers: int, feature_cache_mb: int, prepare_options,
+                   show_progress: bool = True) -> WorkerRun:
+    """Computes the views of ``todo`` in ``workers`` processes; ``compute_view(predictor, views, depth_values)``
+    computes and writes one view (it runs in the workers)."""
+    finished: list[tuple[int, float]] = []
+    peaks: list[int] = []
+    cache_bytes = feature_cache_mb * 2**20 // workers
+    with torch_threads(1), WorkerPool(workers, predictor, cache_bytes, compute_view) as pool:
+        # The loader's thread starts only now, after the fork.
+        with ViewLoader(scene, prepare_options, keep=2 * len(sets[todo[0]]) + 2) as loader:
+            bar = progress_counter(len(todo), "depth maps", show_progress)
+            sent, exited = 0, 0
+            try:
+                while exited < workers:
+                    while sent < len(todo) and sent - len(finished) < 2 * workers:
+                        ref_id = todo[sent]
+                        views = [loader.get(view_id) for view_id in sets[ref_id]]
+                        pool.tasks.put(ViewTask.from_views(views, hypotheses[ref_id]))
+                        sent += 1
+                        if sent < len(todo):
+                            loader.prefetch(sets[todo[sent]])
+                        if sent == len(todo):
+                            for _ in range(workers):
+                                pool.tasks.put(None)
+                    message = pool.receive()
+                    if message.kind == "done":
+                        finished.append((message.view_id, message.seconds))
+                        bar.update(1)
+                    elif message.kind == "exit":
+                        exited += 1
+                        peaks.append(message.peak_bytes)
+            finally:
+                bar.close()
+    return WorkerRun(finished, peaks)
