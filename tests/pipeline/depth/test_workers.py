@@ -1,0 +1,156 @@
+"""Depth maps in worker processes: core count, identical outputs, one progress bar, errors, Ctrl-C, resume."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from aarmvs.cli import main
+from aarmvs.errors import AarmvsError
+from aarmvs.pipeline.depth.predict import DepthOptions, run_depth
+from aarmvs.pipeline.depth.workers import cgroup_cpu_limit, physical_cores, resolved_workers, torch_threads
+from tests.support import SHARED
+
+WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+BIN = Path(sys.executable).parent
+VIEWS = 6
+FLAGS = ["--weights", str(WEIGHTS), "--max-size", "96x72", "--num-views", "3", "--num-depths", "16",
+         "--interval-scale", "8", "--device", "cpu"]
+OUTPUT_FOLDERS = ("depth", "confidence", "depth_png", "confidence_png", "cams", "images")
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    if not WEIGHTS.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    from aarmvs.synthetic.scene import generate_scene
+
+    return generate_scene(tmp_path_factory.mktemp("workers") / "scene", views=VIEWS, size=(96, 72), seed=3)
+
+
+def _options(**changes) -> DepthOptions:
+    return DepthOptions(**{**dict(weights=str(WEIGHTS), num_views=3, num_depths=16, interval_scale=8.0,
+                                  max_size=(96, 72), device="cpu"), **changes})
+
+
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) child processes of ``pid``."""
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            children.append(int(stat.parent.name))
+    return children
+
+
+def _leftovers(out: Path) -> list[Path]:
+    return [path for path in out.rglob("*") if ".tmp" in path.name]
+
+
+def test_physical_cores_counts_each_core_of_the_affinity_set_once() -> None:
+    listing = shutil.which("lscpu")
+    if listing is None:
+        pytest.skip("needs lscpu to cross-check")
+    rows = subprocess.run([listing, "-p=CPU,CORE,SOCKET"], capture_output=True, text=True, check=True).stdout
+    allowed = os.sched_getaffinity(0)
+    cores = {tuple(row.split(",")[1:]) for row in rows.splitlines()
+             if row and not row.startswith("#") and int(row.split(",")[0]) in allowed}
+    assert physical_cores() == min(len(cores), cgroup_cpu_limit() or len(cores))
+
+
+def test_cgroup_quota_rounds_up_and_max_means_none(tmp_path: Path) -> None:
+    quota = tmp_path / "cpu.max"
+    quota.write_text("150000 100000\n")
+    assert cgroup_cpu_limit(quota) == 2
+    quota.write_text("max 100000\n")
+    assert cgroup_cpu_limit(quota) is None
+    assert cgroup_cpu_limit(tmp_path / "absent") is None
+
+
+def test_resolved_workers(monkeypatch) -> None:
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert resolved_workers(_options(), cpu) == physical_cores()
+    assert resolved_workers(_options(workers=3), cpu) == 3
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", str(2 * physical_cores()))  # more ranks than cores: one worker each
+    assert resolved_workers(_options(), cpu) == 1
+    assert resolved_workers(_options(), cuda) == 1 and resolved_workers(_options(workers=1), cuda) == 1
+    with pytest.raises(AarmvsError, match="torchrun"):
+        resolved_workers(_options(workers=2), cuda)
+    for bad in (0, -1, "many", 1.5):
+        with pytest.raises(AarmvsError, match="--workers"):
+            _options(workers=bad).validate()
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
+def test_two_workers_write_the_same_bytes_as_one(scene: Path, tmp_path: Path, capsys, dtype: str) -> None:
+    views = [0, 2, 3, 5]
+    with torch_threads(1):  # one worker is one thread; more intra-op threads round the confidence differently
+        one = run_depth(scene, tmp_path / "one", _options(dtype=dtype, workers=1, ref_views=views))
+    capsys.readouterr()
+    two = run_depth(scene, tmp_path / "two", _options(dtype=dtype, workers=2, ref_views=views))
+    bar = capsys.readouterr().err
+    assert (one.workers, two.workers, two.computed) == (1, 2, 4)
+    assert len(two.peak_bytes) == 2 and min(two.peak_bytes) > 0
+    assert bar.count("depth maps:   0%") == 1 and "/4 [00:0" in bar and "<" in bar  # one bar of 4 views, time left
+    for folder in OUTPUT_FOLDERS:
+        names = sorted(path.name for path in (tmp_path / "one" / folder).iterdir())
+        assert len(names) == 4 and names == sorted(path.name for path in (tmp_path / "two" / folder).iterdir())
+        for name in names:
+            assert (tmp_path / "one" / folder / name).read_bytes() == (tmp_path / "two" / folder / name).read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_a_worker_error_ends_the_run_in_one_line_naming_the_view(scene: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    (out / "depth_png" / "00000004.png").mkdir(parents=True)  # view 4's preview cannot be written
+    code = main(["depth", str(scene), "-o", str(out), *FLAGS, "--workers", "2", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith("aarmvs depth: error: view 4: IsADirectoryError") and "00000004.png" in err
+    assert _children(os.getpid()) == []  # every worker stopped
+    assert _leftovers(out) == []
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48",
+               "--workers", "2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 300
+    while not list((out / "depth").glob("*.pfm")) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = _children(process.pid)
+    assert process.poll() is None and len(workers) == 2, process.communicate()
+    process.send_signal(signal.SIGINT)
+    interrupted = time.monotonic()
+    _, err = process.communicate(timeout=60)
+    assert time.monotonic() - interrupted < 10  # promptly, not after the views in progress
+    assert process.returncode == 130 and err.strip().splitlines()[-1] == "aarmvs depth: interrupted", err
+    assert not any(Path(f"/proc/{pid}").exists() for pid in workers)
+    assert _leftovers(out) == []
+    finished = {path.name: path.stat().st_mtime_ns for path in (out / "depth").glob("*.pfm")}
+    assert 1 <= len(finished) < VIEWS
+
+    again = subprocess.run([*command, "--quiet"], capture_output=True, text=True, env=env, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert f"{VIEWS - len(finished)} computed" in again.stdout and f"{len(finished)} already finished" in again.stdout
+    assert {name: (out / "depth" / name).stat().st_mtime_ns for name in finished} == finished
+    assert len(list((out / "confidence").glob("*.pfm"))) == VIEWS
