@@ -6,9 +6,10 @@ single-threaded processes do not synchronise at all. How it works:
 
 - the parent reads the scene, loads the weights and then forks the workers (they share the weights
   copy-on-write and never read the scene themselves);
-- the parent decodes and prepares every image once (:class:`ViewLoader`, ahead of need) and sends each
-  worker whole tasks through one shared queue: the reference, its sources and their hypotheses;
-  at most two tasks per worker are in flight, so memory stays bounded for any scene;
+- only the parent decodes and prepares images (:class:`ViewLoader`, ahead of need, each once while the
+  tasks in flight use it) and sends the workers whole tasks through one shared queue: the reference,
+  its sources and their hypotheses; at most two tasks per worker are in flight, so memory stays
+  bounded for any scene;
 - each worker computes the depth map with its own feature cache (``feature_cache_mb / workers`` each,
   so the total stays within the budget) and writes the view's files itself, atomically, the two PFMs
   last: a finished view survives whatever happens to the run;
@@ -307,8 +308,8 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
     peaks: list[int] = []
     cache_bytes = feature_cache_mb * 2**20 // workers
     with torch_threads(1), WorkerPool(workers, predictor, cache_bytes, compute_view) as pool:
-        # The loader's thread starts only now, after the fork.
-        with ViewLoader(scene, prepare_options, keep=2 * len(sets[todo[0]]) + 2) as loader:
+        # The loader's thread starts only now, after the fork; it keeps the views of every task in flight.
+        with ViewLoader(scene, prepare_options, keep=(2 * workers + 1) * len(sets[todo[0]]) + 2) as loader:
             bar = progress_counter(len(todo), "depth maps", show_progress)
             sent, exited = 0, 0
             try:
