@@ -93,6 +93,19 @@ def test_resolved_workers(monkeypatch) -> None:
             _options(workers=bad).validate()
 
 
+def test_workers_flag(capsys) -> None:
+    from aarmvs.cli import build_parser
+    from aarmvs.cli.reconstruct import options_from_args
+
+    assert build_parser().parse_args(["depth", "S", "-o", "O"]).workers == "auto"
+    assert build_parser().parse_args(["depth", "S", "-o", "O", "--workers", "3"]).workers == 3
+    assert options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--workers", "1"])).depth.workers == 1
+    assert options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O"])).depth.workers == "auto"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["depth", "S", "-o", "O", "--workers", "none"])
+    assert "--workers: must be 'auto' or a positive number" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 @pytest.mark.weights
 @pytest.mark.parametrize("dtype", ["fp32", "bf16"])
