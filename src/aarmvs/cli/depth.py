@@ -80,8 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = DepthOptions(**depth_overrides(args))
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)
-    seconds = sum(item.seconds for item in result.results)
-    print(f"depth maps: {result.computed} computed ({seconds:.1f} s), {result.skipped} already finished; "
+    print(f"depth maps: {result.computed} computed ({result.seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")
     if result.computed:
         print(f"workers: {result.workers}, peak memory per worker {max(result.peak_bytes, default=0) / 2**20:.0f} MiB")

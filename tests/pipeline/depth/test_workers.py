@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -139,12 +140,8 @@ def test_a_worker_error_ends_the_run_in_one_line_naming_the_view(scene: Path, tm
     assert _leftovers(out) == []
 
 
-@pytest.mark.slow
-@pytest.mark.weights
-def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
-    out = tmp_path / "out"
-    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48",
-               "--workers", "2"]
+def _start_and_wait_for_a_finished_view(command: list[str], out: Path) -> tuple[subprocess.Popen, list[int]]:
+    """Starts ``command`` and returns once a view is finished, with the worker pids."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 300
@@ -152,6 +149,31 @@ def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path,
         time.sleep(0.05)
     workers = _children(process.pid)
     assert process.poll() is None and len(workers) == 2, process.communicate()
+    return process, workers
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48", "--workers", "2"]
+    process, workers = _start_and_wait_for_a_finished_view(command, out)
+    os.kill(workers[0], signal.SIGKILL)  # as the out-of-memory killer would
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 2
+    last = err.strip().splitlines()[-1]
+    assert re.fullmatch(r"aarmvs depth: error: view \d: depth worker \d ended unexpectedly with exit code -9 "
+                        r"\(killed: out of memory\?\)", last), err
+    assert not any(Path(f"/proc/{pid}").exists() for pid in workers)
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48",
+               "--workers", "2"]
+    process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)
     interrupted = time.monotonic()
     _, err = process.communicate(timeout=60)
@@ -162,7 +184,8 @@ def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path,
     finished = {path.name: path.stat().st_mtime_ns for path in (out / "depth").glob("*.pfm")}
     assert 1 <= len(finished) < VIEWS
 
-    again = subprocess.run([*command, "--quiet"], capture_output=True, text=True, env=env, timeout=600)
+    again = subprocess.run([*command, "--quiet"], capture_output=True, text=True, timeout=600,
+                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert again.returncode == 0, again.stderr
     assert f"{VIEWS - len(finished)} computed" in again.stdout and f"{len(finished)} already finished" in again.stdout
     assert {name: (out / "depth" / name).stat().st_mtime_ns for name in finished} == finished

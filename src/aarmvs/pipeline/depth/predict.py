@@ -322,10 +322,12 @@ class ViewResult:
 
 @dataclass
 class DepthRun:
-    """The views computed (or kept) by :func:`predict_depths`, by how many workers, each's peak memory."""
+    """The views computed (or kept) by :func:`predict_depths`: by how many workers, in how many wall-clock
+    seconds, with each worker's peak memory."""
 
     results: list[ViewResult] = field(default_factory=list)
     workers: int = 1
+    seconds: float = 0.0
     peak_bytes: list[int] = field(default_factory=list)
 
     @property
@@ -371,11 +373,13 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
         predictor = build_predictor(options)
     run.workers = min(resolved_workers(options, predictor.device), len(todo))
     compute = ViewComputer(outputs, options.colormap)
+    started = time.perf_counter()
     if run.workers > 1:
         done = run_in_workers(scene, todo, sets, hypotheses, predictor, compute, run.workers, options.feature_cache_mb,
                               options.prepare_options(), show_progress)
         run.results.extend(ViewResult(v, seconds, False, outputs.depth(v)) for v, seconds in done.finished)
         run.peak_bytes = done.peak_bytes
+        run.seconds = time.perf_counter() - started
         return run
     with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
         for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
@@ -386,6 +390,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
             compute(predictor, [loader.get(view_id) for view_id in sets[ref_id]], hypotheses[ref_id])
             run.results.append(ViewResult(ref_id, time.perf_counter() - start, False, outputs.depth(ref_id)))
     run.peak_bytes = [peak_rss_bytes()]
+    run.seconds = time.perf_counter() - started
     return run
 
 

@@ -32,7 +32,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Iterator, Literal, Sequence
 
 import numpy as np
 import torch
@@ -171,9 +171,9 @@ class ViewTask:
 
 @dataclass(frozen=True)
 class WorkerMessage:
-    """From a worker to the parent: ``kind`` is "start", "done", "error" or "exit"."""
+    """From a worker to the parent about a view (start, done, error) or itself (exit, with its peak memory)."""
 
-    kind: str
+    kind: Literal["start", "done", "error", "exit"]
     worker: int
     view_id: int = -1
     seconds: float = 0.0
@@ -264,6 +264,8 @@ class WorkerPool:
                 continue
             if message.kind == "start":
                 self.current[message.worker] = message.view_id
+            elif message.kind == "done":
+                self.current.pop(message.worker, None)
             elif message.kind == "error":
                 raise AarmvsError(f"view {message.view_id}: {message.text}")
             return message
