@@ -162,7 +162,7 @@ def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Pat
     _, err = process.communicate(timeout=60)
     assert process.returncode == 2
     last = err.strip().splitlines()[-1]
-    assert re.fullmatch(r"aarmvs depth: error: view \d: depth worker \d ended unexpectedly with exit code -9 "
+    assert re.fullmatch(r"aarmvs depth: error: view \d: the worker process ended unexpectedly with exit code -9 "
                         r"\(killed: out of memory\?\)", last), err
     assert not any(Path(f"/proc/{pid}").exists() for pid in workers)
 

@@ -211,20 +211,22 @@ def _worker_main(index: int, predictor, cache_bytes: int, compute_view, tasks, r
     from aarmvs.pipeline.depth.predict import FeatureCache
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops every worker
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent while forking
     signal.signal(signal.SIGTERM, _stop)
     _die_with_parent()
     torch.set_num_threads(1)
     predictor.cache = FeatureCache(cache_bytes)
+    view_id = -1  # none yet
     try:
         while (task := tasks.get()) is not None:
-            results.put(WorkerMessage("start", index, task.ref_id))
+            view_id = task.ref_id
+            results.put(WorkerMessage("start", index, view_id))
             start = time.perf_counter()
-            try:
-                compute_view(predictor, task.views(), task.depth_values)
-            except Exception as error:  # noqa: BLE001 - reported to the parent, which ends the run
-                results.put(WorkerMessage("error", index, task.ref_id, text=describe_error(error)))
-                return
-            results.put(WorkerMessage("done", index, task.ref_id, seconds=time.perf_counter() - start))
+            compute_view(predictor, task.views(), task.depth_values)
+            results.put(WorkerMessage("done", index, view_id, seconds=time.perf_counter() - start))
+            view_id = -1
+    except Exception as error:  # noqa: BLE001 - reported to the parent, which ends the run
+        results.put(WorkerMessage("error", index, view_id, text=describe_error(error)))
     finally:
         results.put(WorkerMessage("exit", index, peak_bytes=peak_rss_bytes()))
 
@@ -251,8 +253,17 @@ class WorkerPool:
                             args=(index, predictor, cache_bytes, compute_view, self.tasks, self.results))
             for index in range(count)
         ]
-        for process in self.processes:
-            process.start()
+        try:
+            # Ctrl-C is held back while forking: a worker ignores it from its first instruction on.
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                for process in self.processes:
+                    process.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)  # a Ctrl-C meanwhile is raised here
+        except BaseException:
+            self.close()
+            raise
 
     def receive(self) -> WorkerMessage:
         """The next message; raises :class:`AarmvsError` naming the view when a worker died without one."""
@@ -267,25 +278,29 @@ class WorkerPool:
             elif message.kind == "done":
                 self.current.pop(message.worker, None)
             elif message.kind == "error":
-                raise AarmvsError(f"view {message.view_id}: {message.text}")
+                raise AarmvsError(f"{self._where(message.worker, message.view_id)}{message.text}")
             return message
+
+    def _where(self, worker: int, view_id: int | None) -> str:
+        """``"view 12: "`` when the worker was computing a view, else ``"depth worker 1: "``."""
+        return f"view {view_id}: " if view_id is not None and view_id >= 0 else f"depth worker {worker}: "
 
     def _check_alive(self) -> None:
         for index, process in enumerate(self.processes):
             code = process.exitcode
             if code not in (None, 0):
-                view = self.current.get(index)
-                where = f"view {view}: " if view is not None else ""
                 hint = " (killed: out of memory?)" if code == -signal.SIGKILL else ""
-                raise AarmvsError(f"{where}depth worker {index} ended unexpectedly with exit code {code}{hint}")
+                raise AarmvsError(f"{self._where(index, self.current.get(index))}"
+                                  f"the worker process ended unexpectedly with exit code {code}{hint}")
 
     def close(self) -> None:
         """Stops workers still running (SIGTERM, then SIGKILL after a grace period) and waits for all."""
-        for process in self.processes:
+        started = [process for process in self.processes if process.pid is not None]
+        for process in started:
             if process.is_alive():
                 process.terminate()
         deadline = time.monotonic() + STOP_GRACE_SECONDS
-        for process in self.processes:
+        for process in started:
             process.join(max(0.0, deadline - time.monotonic()))
             if process.is_alive():
                 process.kill()
