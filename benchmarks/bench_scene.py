@@ -13,7 +13,8 @@ runs' environment, so that each run uses its defaults. Prints ``key value`` line
     fp32_workers (the default count), fp32_one_worker_peak_mib, fp32_peak_mib_per_worker, and the same for bf16
 
 (peak memory is each process's resident high-water mark, which for a worker includes the pages it
-shares with the parent). A quick check: ``--views 2 --size 160x120 --num-depths 16``.
+shares with the parent). ``--one-thread`` adds a one-worker run with OMP_NUM_THREADS=1 (one core) and
+``workers_speedup_over_one_thread_*``. A quick check: ``--views 2 --size 160x120 --num-depths 16``.
 """
 
 from __future__ import annotations
@@ -32,10 +33,13 @@ SCENE = ROOT.parent / "shared" / "data" / "dtu_scan24_mvsnet"
 WORKERS_LINE = re.compile(r"workers: (\d+), peak memory per worker (\d+) MiB")
 
 
-def run_depth(args: argparse.Namespace, dtype: str, workers: str | None) -> tuple[float, int, int]:
-    """Seconds of one whole ``aarmvs depth`` process, its worker count and peak MiB per worker."""
+def run_depth(args: argparse.Namespace, dtype: str, workers: str | None, threads: int | None = None) -> tuple[float, int, int]:
+    """Seconds of one whole ``aarmvs depth`` process, its worker count and peak MiB per worker.
+
+    ``threads``: OMP_NUM_THREADS for the process (None: unset, torch's default)."""
     aarmvs = Path(sys.executable).parent / "aarmvs"
     env = {key: value for key, value in os.environ.items() if key not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env.update({"OMP_NUM_THREADS": str(threads)} if threads is not None else {})
     with tempfile.TemporaryDirectory(prefix="bench_scene_") as out:
         command = [str(aarmvs), "depth", str(args.scene), "-o", out, "--weights", args.weights,
                    "--max-size", args.size, "--num-views", str(args.num_views), "--num-depths", str(args.num_depths),
@@ -61,6 +65,8 @@ def main() -> None:
     parser.add_argument("--dtypes", default="fp32,bf16", help="precisions to time, comma-separated")
     parser.add_argument("--weights", default="dtu", help="released weights name or checkpoint path")
     parser.add_argument("--scene", type=Path, default=SCENE, help="the scene (default: DTU scan 24 in ../shared)")
+    parser.add_argument("--one-thread", action="store_true",
+                        help="also time --workers 1 with OMP_NUM_THREADS=1 (one core: *_one_thread_seconds_per_view)")
     args = parser.parse_args()
     if not args.scene.is_dir():
         sys.exit(f"bench_scene: {args.scene}: scene folder not found")
@@ -79,6 +85,10 @@ def main() -> None:
         print(f"workers_speedup_{dtype} {one_seconds / many_seconds:.2f}")
         print(f"{dtype}_one_worker_peak_mib {one_peak}")
         print(f"{dtype}_peak_mib_per_worker {many_peak}")
+        if args.one_thread:
+            single_seconds, _, _ = run_depth(args, dtype, "1", threads=1)
+            print(f"{dtype}_one_thread_seconds_per_view {single_seconds / args.views:.2f}")
+            print(f"workers_speedup_over_one_thread_{dtype} {single_seconds / many_seconds:.2f}")
         sys.stdout.flush()
 
 
