@@ -39,6 +39,7 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.depth.options import parse_workers
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.progress import progress_counter
 
@@ -78,19 +79,6 @@ def cgroup_cpu_limit(path: Path = Path("/sys/fs/cgroup/cpu.max")) -> int | None:
         return max(1, math.ceil(int(quota) / int(period)))
     except (OSError, ValueError):  # absent, unreadable, or "max" (no quota)
         return None
-
-
-def parse_workers(value: int | str) -> int | str:
-    """``"auto"`` or a positive worker count (an int or its digits); raises :class:`AarmvsError` otherwise."""
-    if value == "auto":
-        return value
-    try:
-        count = int(value)
-    except (TypeError, ValueError):
-        count = 0
-    if count < 1 or (isinstance(value, float) and value != count):
-        raise AarmvsError(f"--workers must be 'auto' or a positive number, got {value!r}")
-    return count
 
 
 def resolved_workers(options, device: torch.device | None = None) -> int:
