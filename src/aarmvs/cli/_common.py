@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from aarmvs.cli._options import strip_markup
+from aarmvs.errors import AarmvsError
+from aarmvs.pipeline.depth.options import parse_workers as check_workers
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -59,3 +61,12 @@ def parse_id_list(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ids like 0,24 or 0-5, got {text!r}") from None
     return ids
+
+
+
+def parse_workers(text: str) -> int | str:
+    """Parses ``auto`` or a positive worker count."""
+    try:
+        return check_workers(text.strip().lower())
+    except AarmvsError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("--workers ")) from None

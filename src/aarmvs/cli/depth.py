@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from aarmvs.cli._common import add_command, parse_id_list, parse_size, show_size
+from aarmvs.cli._common import add_command, parse_id_list, parse_size, parse_workers, show_size
 from aarmvs.cli._options import Flag, add_option_flags, given_options
 from aarmvs.pipeline.depth.options import DepthOptions
 
@@ -15,6 +15,7 @@ DEPTH_FLAGS = {
     "ref_views": Flag(parse=parse_id_list, metavar="IDS"),
     "weights": Flag(metavar="NAME|PATH"),
     "device": Flag(metavar="DEVICE"),
+    "workers": Flag(parse=parse_workers, metavar="N|auto"),
 }
 
 
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
     options = DepthOptions(**depth_overrides(args))
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)
-    seconds = sum(item.seconds for item in result.results)
-    print(f"depth maps: {result.computed} computed ({seconds:.1f} s), {result.skipped} already finished; "
+    print(f"depth maps: {result.computed} computed ({result.seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")
+    if result.computed:
+        print(f"workers: {result.workers}, peak memory per worker {max(result.peak_bytes, default=0) / 2**20:.0f} MiB")
     return 0

@@ -9,7 +9,9 @@ file atomically, with the cameras and images at the network's input resolution::
     cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
 
 so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
-evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged.
+evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged. On the CPU
+the views are shared among one single-threaded worker process per physical core
+(:mod:`aarmvs.pipeline.depth.workers`; ``workers=1`` computes them in-line).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from aarmvs.io.scene import read_scene
 from aarmvs.model.weights import load_network
 from aarmvs.pipeline.depth.options import DepthOptions, DType
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
 from aarmvs.pipeline.progress import log, progress_bar
 
 SETTINGS_FILE = "settings.json"
@@ -242,9 +245,13 @@ class ViewResult:
 
 @dataclass
 class DepthRun:
-    """The views computed (or kept) by :func:`predict_depths`."""
+    """The views computed (or kept) by :func:`predict_depths`: by how many workers, in how many wall-clock
+    seconds, with each worker's peak memory."""
 
     results: list[ViewResult] = field(default_factory=list)
+    workers: int = 1
+    seconds: float = 0.0
+    peak_bytes: list[int] = field(default_factory=list)
 
     @property
     def computed(self) -> int:
@@ -287,17 +294,39 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:
         predictor = build_predictor(options)
+    run.workers = min(resolved_workers(options, predictor.device), len(todo))
+    compute = ViewComputer(outputs, options.colormap)
+    started = time.perf_counter()
+    if run.workers > 1:
+        done = run_in_workers(scene, todo, sets, hypotheses, predictor, compute, run.workers, options.feature_cache_mb,
+                              options.prepare_options(), show_progress)
+        run.results.extend(ViewResult(v, seconds, False, outputs.depth(v)) for v, seconds in done.finished)
+        run.peak_bytes = done.peak_bytes
+        run.seconds = time.perf_counter() - started
+        return run
     with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
         for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
             start = time.perf_counter()
             loader.prefetch(sets[ref_id])
             if position + 1 < len(todo):
                 loader.prefetch(sets[todo[position + 1]])  # prepared in the background meanwhile
-            views = [loader.get(view_id) for view_id in sets[ref_id]]
-            depth, confidence = predictor.predict(views, hypotheses[ref_id])
-            write_view_outputs(outputs, views[0], depth, confidence, hypotheses[ref_id], options.colormap)
+            compute(predictor, [loader.get(view_id) for view_id in sets[ref_id]], hypotheses[ref_id])
             run.results.append(ViewResult(ref_id, time.perf_counter() - start, False, outputs.depth(ref_id)))
+    run.peak_bytes = [peak_rss_bytes()]
+    run.seconds = time.perf_counter() - started
     return run
+
+
+@dataclass(frozen=True)
+class ViewComputer:
+    """Computes one reference view and writes its files (the same code in-line and in every worker)."""
+
+    outputs: DepthOutputs
+    colormap: str
+
+    def __call__(self, predictor: DepthPredictor, views: Sequence[PreparedView], depth_values: np.ndarray) -> None:
+        depth, confidence = predictor.predict(views, depth_values)
+        write_view_outputs(self.outputs, views[0], depth, confidence, depth_values, self.colormap)
 
 
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
