@@ -39,6 +39,7 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.model.engines import warm_up
 from aarmvs.pipeline.depth.options import parse_workers
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.progress import progress_counter
@@ -233,6 +234,8 @@ class WorkerPool:
 
     def __init__(self, count: int, predictor, cache_bytes: int, compute_view) -> None:
         context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
+        if predictor.device.type == "cpu":  # load (or compile) the CPU kernels once: the forked workers share them
+            warm_up(predictor.model, torch.bfloat16 if predictor.dtype == "bf16" else torch.float32)
         self.tasks = context.Queue()
         self.results = context.Queue()
         self.current: dict[int, int] = {}
