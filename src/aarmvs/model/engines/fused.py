@@ -41,9 +41,11 @@ class FusedSweep:
     and copied into the engine's pixel-major table, so a caller may compute them on the fly;
     ``projections (V,4,4)``. The convolutions run in ``dtype`` (float32 or bfloat16); sampling,
     costs, their aggregation and the LSTM gates always in float32. :meth:`score` runs one
-    hypothesis: the sources are warped one at a time (in pixel blocks) into a reused cost buffer,
-    reweighted, accumulated straight into the first ConvLSTM cell's input buffer, and the fused
-    recurrence is advanced.
+    hypothesis: the sources are warped one at a time into a reused cost buffer, reweighted,
+    accumulated into the first ConvLSTM cell's input buffer, and the fused recurrence is advanced.
+    The element-wise work between the convolutions runs as compiled loops on the CPU
+    (:mod:`.numba_kernels`, chosen by ``network.kernels``), else as eager tensor operations (whose
+    gather works in pixel blocks on big views).
     """
 
     def __init__(self, network: AARMVSNet, view_features: Callable[[int], torch.Tensor], projections: torch.Tensor,
