@@ -31,6 +31,7 @@ Measured as ratios within one run (the machine may be shared; every timing is th
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import json
 import os
 import resource
