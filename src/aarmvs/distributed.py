@@ -95,9 +95,20 @@ def close_distributed() -> None:
         dist.destroy_process_group()
 
 
+def check_device_name(name: str) -> None:
+    """Raises :class:`AarmvsError` unless ``name`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
+    index = name[len("cuda:"):] if isinstance(name, str) and name.startswith("cuda:") else None
+    if name not in ("auto", "cpu", "cuda") and not (index is not None and index.isdigit()):
+        raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N (a GPU number), got {name!r}")
+
+
 def resolve_device(requested: str, context: DistributedContext | None = None) -> torch.device:
-    """``"cpu"``, ``"cuda"`` or ``"auto"`` as a torch device (``cuda:LOCAL_RANK`` under torchrun)."""
+    """``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` as a torch device (``cuda`` is ``cuda:LOCAL_RANK``
+    under torchrun)."""
     local_rank = context.local_rank if context is not None else 0
+    check_device_name(requested)
+    if requested.startswith("cuda:"):
+        requested, local_rank = "cuda", int(requested[len("cuda:"):])
     if requested == "auto":
         requested = "cuda" if torch.cuda.is_available() else "cpu"
     if requested == "cpu":
@@ -106,7 +117,7 @@ def resolve_device(requested: str, context: DistributedContext | None = None) ->
         if not torch.cuda.is_available():
             raise AarmvsError("--device cuda: no CUDA device is available here (use --device cpu)")
         if local_rank >= torch.cuda.device_count():
-            raise AarmvsError(f"LOCAL_RANK {local_rank} has no GPU: only {torch.cuda.device_count()} are visible")
+            raise AarmvsError(f"there is no GPU {local_rank}: only {torch.cuda.device_count()} are visible")
         return torch.device("cuda", local_rank)
     raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda or auto")
 

@@ -23,9 +23,13 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
     group.add_argument("--weights", default=defaults.weights, help="released weights 'dtu' or 'blended', or a checkpoint path")
     group.add_argument("--num-views", type=int, default=defaults.num_views, help="views per reference (reference + N-1 sources of pair.txt)")
     group.add_argument("--num-depths", type=int, default=defaults.num_depths, help="depth hypotheses D")
-    group.add_argument("--interval-scale", type=float, default=defaults.interval_scale, help="multiplies the cam file's depth interval")
+    group.add_argument("--interval-scale", type=float, default=defaults.interval_scale,
+                       help="step depth_interval x this from depth_min (the range then follows D); "
+                            "None: D hypotheses over the scene's depth range")
+    group.add_argument("--depth-min", type=float, default=defaults.depth_min, help="near end of every sweep (None: the cam files')")
+    group.add_argument("--depth-max", type=float, default=defaults.depth_max, help="far end of every sweep (None: the scene's)")
     group.add_argument("--inverse-depth", action=argparse.BooleanOptionalAction, default=defaults.inverse_depth,
-                       help="hypotheses uniform in inverse depth between the cam file's depth min and max")
+                       help="hypotheses uniform in inverse depth (None: when the far end is >= 3x the near end)")
     size = defaults.max_size
     group.add_argument("--max-size", type=parse_size, default=f"{size[0]}x{size[1]}" if size else None, metavar="WxH",
                        help="the input is resized by one scale to fit in WxH")
@@ -37,7 +41,7 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
     group.add_argument("--ref-views", type=parse_id_list, default=None, metavar="IDS",
                        help="reference views to compute, e.g. 0,24 or 0-9 (None: every view of pair.txt)")
     group.add_argument("--dtype", choices=("fp32", "bf16"), default=defaults.dtype, help="network precision")
-    group.add_argument("--device", choices=("auto", "cpu", "cuda"), default=defaults.device, help="where the network runs")
+    group.add_argument("--device", default=defaults.device, help="where the network runs: auto, cpu, cuda or cuda:N")
     group.add_argument("--feature-cache-mb", type=int, default=defaults.feature_cache_mb,
                        help="memory for per-image features reused across reference views")
     group.add_argument("--overwrite", action="store_true", help="recompute views that are already finished")
@@ -46,7 +50,8 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
         group.description = "each value defaults to the --preset's (shown as None)"
 
 
-DEPTH_FIELDS = ("weights", "num_views", "num_depths", "interval_scale", "inverse_depth", "max_size", "fit",
+DEPTH_FIELDS = ("weights", "num_views", "num_depths", "interval_scale", "depth_min", "depth_max", "inverse_depth",
+                "max_size", "fit",
                 "resize_convention", "ref_views", "dtype", "device", "feature_cache_mb")
 
 

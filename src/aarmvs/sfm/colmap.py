@@ -1,59 +1,152 @@
-"""A folder of photos to an MVSNet-layout scene: structure from motion with pycolmap.
+"""A folder of photos to a calibrated scene: structure from motion with pycolmap (``aarmvs sfm``).
 
-Steps (all under ``<scene_dir>/../sfm_work`` except the scene itself):
+Steps, each with its progress shown:
 
-1. SIFT features and exhaustive matching into a COLMAP database (``pycolmap.extract_features``,
-   ``pycolmap.match_exhaustive``); one shared camera when every photo has the same size;
-2. incremental mapping (``pycolmap.incremental_mapping``); the model with the most registered images
-   is kept;
-3. undistortion to pinhole images (``pycolmap.undistort_images``, COLMAP layout ``images/`` +
-   ``sparse/``);
-4. conversion with the io engineer's COLMAP importer (``aarmvs.io.importers.colmap``: depth ranges
-   from the sparse points, view selection from shared points) and ``aarmvs.io.scene.write_scene``.
+1. SIFT features, one photo at a time (``pycolmap.extract_features``; one shared camera when
+   ``single_camera`` and every photo has the same size; masks, when given, keep features out of
+   the black parts, COLMAP's ``mask_path`` convention);
+2. matching: every pair (``exhaustive``), each photo with its next ``sequential_overlap`` ones in name
+   order (``sequential``, for videos and walks), or the nearest photos by a vocabulary tree
+   (``vocabtree``, needs ``vocab_tree``), with geometric verification;
+3. incremental mapping (``pycolmap.incremental_mapping``); the model with the most registered photos
+   is kept, the others' photos are named, and fewer than two registered photos stop the run;
+4. undistortion to pinhole cameras (``pycolmap.undistort_images``), of the masks too;
+5. conversion to the MVSNet layout with the COLMAP importer (``aarmvs.io.importers.colmap``): each
+   view's depth range from the 1st and 99th percentile of the depths of the sparse points it sees,
+   widened by 20 %, and view selection by MVSNet's ``colmap2mvsnet`` score (every shared sparse point
+   adds ``exp(-(theta - 5)^2 / (2 sigma^2))``, theta its triangulation angle in degrees, sigma 1 below
+   5 degrees and 10 above).
+
+The scene folder holds ``sparse/`` (the undistorted COLMAP model), ``images/%08d.<ext>`` (the
+undistorted photos, the one full-resolution copy the depth stage reads at any ``--max-size``),
+``masks/%08d.png`` (with masks), ``cams/``, ``pair.txt`` and ``sfm.json``: the photos' names,
+sizes and modification times, the options, the summary, each view's photo name and depth range.
+A later run with the same photos and options reuses the scene instead of running SfM again. The
+work files (feature database, distorted model) are deleted once the scene is written.
 
 pycolmap is the optional extra ``aarmvs[colmap]``.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
-from dataclasses import dataclass
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Literal
 
-from aarmvs.errors import AarmvsError
+import numpy as np
+
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.pipeline.progress import log, progress_bar
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+SFM_FILE = "sfm.json"
+Matcher = Literal["exhaustive", "sequential", "vocabtree"]
 
 
 @dataclass
-class PhotoOptions:
-    """Structure-from-motion settings.
+class SfmOptions:
+    """Structure-from-motion settings (all part of the fingerprint that decides reuse).
 
     Attributes:
-        max_image_size: longest side of the images SIFT sees (COLMAP's default 3200 is slow here).
-        max_features: SIFT features per image.
-        single_camera: one shared camera when all photos have the same size.
-        camera_model: COLMAP camera model to estimate before undistortion.
+        camera_model: COLMAP camera model estimated before undistortion (SIMPLE_RADIAL, OPENCV, ...).
+        single_camera: one shared camera (intrinsics) when all photos have the same size.
+        max_image_size: longest side of the images SIFT sees (COLMAP's 3200 is slow on a CPU).
+        max_features: SIFT features per photo.
+        matcher: ``exhaustive`` (every pair), ``sequential`` (neighbours in name order) or
+            ``vocabtree`` (nearest photos by the vocabulary tree ``vocab_tree``).
+        sequential_overlap: photos after each one that ``sequential`` matches it with.
+        vocab_tree: a COLMAP vocabulary-tree file, for ``matcher="vocabtree"``.
+        gpu: ``auto`` uses CUDA SIFT and matching when pycolmap was built with CUDA; ``cpu``; ``cuda``.
+        masks: a folder of masks for feature extraction (see :func:`find_mask`); None: none.
+        num_sources: source views per reference view in ``pair.txt``.
     """
 
+    camera_model: str = "SIMPLE_RADIAL"
+    single_camera: bool = True
     max_image_size: int = 1600
     max_features: int = 8192
-    single_camera: bool = True
-    camera_model: str = "SIMPLE_RADIAL"
+    matcher: Matcher = "exhaustive"
+    sequential_overlap: int = 10
+    vocab_tree: Path | None = None
+    gpu: str = "auto"
+    masks: Path | None = None
+    num_sources: int = 10
 
     def validate(self) -> None:
+        """Raises :class:`AarmvsError` for impossible settings (reads nothing but file existence)."""
+        from aarmvs.io.importers.colmap import CAMERA_MODELS
+
+        if self.camera_model not in CAMERA_MODELS:
+            raise AarmvsError(f"unknown camera model {self.camera_model!r}: choose one of {', '.join(CAMERA_MODELS)}")
         if self.max_image_size < 64:
-            raise AarmvsError(f"SfM max image size must be at least 64, got {self.max_image_size}")
+            raise AarmvsError(f"--sfm-max-image-size must be at least 64, got {self.max_image_size}")
         if self.max_features < 64:
-            raise AarmvsError(f"SfM max features must be at least 64, got {self.max_features}")
+            raise AarmvsError(f"--sfm-max-features must be at least 64, got {self.max_features}")
+        if self.matcher not in ("exhaustive", "sequential", "vocabtree"):
+            raise AarmvsError(f"--matcher must be exhaustive, sequential or vocabtree, got {self.matcher!r}")
+        if self.sequential_overlap < 1:
+            raise AarmvsError(f"--sequential-overlap must be at least 1, got {self.sequential_overlap}")
+        if self.matcher == "vocabtree" and (self.vocab_tree is None or not Path(self.vocab_tree).is_file()):
+            raise AarmvsError(f"--matcher vocabtree needs --vocab-tree FILE (got {self.vocab_tree})")
+        if self.gpu not in ("auto", "cpu", "cuda"):
+            raise AarmvsError(f"--sfm-gpu must be auto, cpu or cuda, got {self.gpu!r}")
+        if self.masks is not None and not Path(self.masks).is_dir():
+            raise AarmvsError(f"{self.masks}: mask folder does not exist")
+        if self.num_sources < 1:
+            raise AarmvsError(f"--num-sources must be at least 1, got {self.num_sources}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready values."""
+        values = asdict(self)
+        for key in ("vocab_tree", "masks"):
+            values[key] = str(values[key]) if values[key] is not None else None
+        return values
 
 
+@dataclass
+class SfmSummary:
+    """What structure from motion found."""
+
+    photos: int
+    registered: int
+    points: int
+    mean_track_length: float
+    reprojection_error: float
+    unregistered: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    reused: bool = False
+
+    def describe(self) -> str:
+        """The summary line (and the unregistered photos)."""
+        state = "reused a finished SfM: " if self.reused else ""
+        line = (f"structure from motion: {state}{self.registered}/{self.photos} photos registered, {self.points} points, "
+                f"mean track length {self.mean_track_length:.2f}, reprojection error {self.reprojection_error:.2f} px"
+                + ("" if self.reused else f", {self.seconds:.0f} s"))
+        if self.unregistered:
+            line += f"\nnot registered (left out): {', '.join(self.unregistered)}"
+        return line
+
+
+# Inputs ---------------------------------------------------------------------------------------------
 def list_photos(folder: str | Path) -> list[Path]:
     """Image files directly inside ``folder``, sorted by name."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
+
+
+def find_mask(mask_dir: Path, image_name: str) -> Path | None:
+    """The mask of ``image_name`` in ``mask_dir``: ``NAME.png`` (COLMAP's convention), ``NAME`` or ``STEM.png``."""
+    stem = Path(image_name).stem
+    for candidate in (f"{image_name}.png", image_name, f"{stem}.png"):
+        if (mask_dir / candidate).is_file():
+            return mask_dir / candidate
+    return None
 
 
 def require_pycolmap(verbose: bool = False):
@@ -64,9 +157,44 @@ def require_pycolmap(verbose: bool = False):
         raise AarmvsError(
             "reconstructing a folder of photos needs pycolmap for structure from motion: pip install aarmvs[colmap]"
         ) from None
-    if not verbose and hasattr(pycolmap, "logging"):
-        pycolmap.logging.minloglevel = 1  # warnings and errors only
+    if hasattr(pycolmap, "logging"):
+        pycolmap.logging.minloglevel = 0 if verbose else 1  # 1: warnings and errors only
     return pycolmap
+
+
+def _file_facts(path: Path) -> list:
+    status = path.stat()
+    return [path.name, status.st_size, status.st_mtime_ns]
+
+
+def sfm_fingerprint(photos: list[Path], options: SfmOptions) -> dict:
+    """What decides the SfM result: the photos' (and masks') names, sizes and modification times, the options."""
+    masks = []
+    if options.masks is not None:
+        masks = [_file_facts(mask) for photo in photos if (mask := find_mask(Path(options.masks), photo.name))]
+    return {"photos": [_file_facts(photo) for photo in photos], "masks": masks, "options": options.to_dict()}
+
+
+def reusable_sfm(scene_dir: Path, fingerprint: dict) -> SfmSummary | None:
+    """The summary of a finished SfM in ``scene_dir`` made from the same photos and options, else None."""
+    try:
+        saved = json.loads((Path(scene_dir) / SFM_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    if saved.get("fingerprint") != fingerprint or not (Path(scene_dir) / "pair.txt").is_file():
+        return None
+    try:
+        return SfmSummary(**{**saved["summary"], "reused": True})
+    except (KeyError, TypeError):
+        return None
+
+
+# Steps -----------------------------------------------------------------------------------------------
+def _device(pycolmap, options: SfmOptions):
+    if options.gpu == "cuda" and not pycolmap.has_cuda:
+        raise AarmvsError("--sfm-gpu cuda: this pycolmap was built without CUDA (use --sfm-gpu auto or cpu)")
+    use_cuda = options.gpu == "cuda" or (options.gpu == "auto" and pycolmap.has_cuda)
+    return pycolmap.Device.cuda if use_cuda else pycolmap.Device.cpu
 
 
 def _same_size(photos: list[Path]) -> bool:
@@ -75,75 +203,180 @@ def _same_size(photos: list[Path]) -> bool:
     return len({image_size(photo) for photo in photos}) == 1
 
 
-def run_sfm(photo_dir: Path, work_dir: Path, options: PhotoOptions) -> Path:
-    """Features, matches and incremental mapping; returns the folder of the largest sparse model."""
-    pycolmap = require_pycolmap()
-    photos = list_photos(photo_dir)
-    if len(photos) < 2:
-        raise AarmvsError(f"{photo_dir}: structure from motion needs at least two photos, found {len(photos)}")
-    work_dir.mkdir(parents=True, exist_ok=True)
-    database = work_dir / "database.db"
-    if database.exists():
-        database.unlink()
+def colmap_mask_folder(photos: list[Path], options: SfmOptions, work_dir: Path) -> Path | None:
+    """Links each photo's mask as ``work_dir/masks/NAME.png`` (what COLMAP's ``mask_path`` expects)."""
+    if options.masks is None:
+        return None
+    folder = work_dir / "masks"
+    folder.mkdir(parents=True, exist_ok=True)
+    for photo in photos:
+        mask = find_mask(Path(options.masks), photo.name)
+        if mask is not None:
+            (folder / f"{photo.name}.png").symlink_to(mask.resolve())
+    return folder
+
+
+def extract_features(pycolmap, database: Path, photo_dir: Path, photos: list[Path], options: SfmOptions,
+                     mask_dir: Path | None, show: bool) -> None:
+    """SIFT features of every photo into ``database``, one photo at a time (so progress shows per photo)."""
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = options.max_image_size
     extraction.sift.max_num_features = options.max_features
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = options.camera_model
-    single = options.single_camera and _same_size(photos)
-    mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.AUTO
-    pycolmap.extract_features(database, photo_dir, image_names=[p.name for p in photos], camera_mode=mode,
-                              reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
-    sparse_root = work_dir / "sparse"
-    if sparse_root.exists():
-        shutil.rmtree(sparse_root)
-    sparse_root.mkdir(parents=True)
-    models = pycolmap.incremental_mapping(database, photo_dir, sparse_root)
+    shared = options.single_camera and _same_size(photos)
+    device = _device(pycolmap, options)
+    for index, photo in enumerate(progress_bar(photos, total=len(photos), desc="SfM features", enabled=show,
+                                               unit="photo")):
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = options.camera_model
+        if mask_dir is not None:
+            reader.mask_path = str(mask_dir)
+        if shared and index > 0:
+            reader.existing_camera_id = 1  # the camera the first photo created
+        mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
+        pycolmap.extract_features(database, photo_dir, image_names=[photo.name], camera_mode=mode,
+                                  reader_options=reader, extraction_options=extraction, device=device)
+
+
+def matching_pairs(names: list[str], options: SfmOptions) -> list[list[tuple[str, str]]]:
+    """The pairs to match, grouped by their first photo (one progress step per group)."""
+    if options.matcher == "sequential":
+        reach = options.sequential_overlap
+        return [[(a, b) for b in names[i + 1 : i + 1 + reach]] for i, a in enumerate(names[:-1])]
+    return [[(a, b) for b in names[i + 1 :]] for i, a in enumerate(names[:-1])]
+
+
+def match_features(pycolmap, database: Path, names: list[str], options: SfmOptions, work_dir: Path, show: bool) -> None:
+    """Matches and verifies the photo pairs of the chosen matcher."""
+    device = _device(pycolmap, options)
+    if options.matcher == "vocabtree":
+        pairing = pycolmap.VocabTreePairingOptions()
+        pairing.vocab_tree_path = str(options.vocab_tree)
+        log("SfM matching (vocabulary tree)", show)
+        pycolmap.match_vocabtree(database, pairing_options=pairing, device=device)
+        return
+    groups = [group for group in matching_pairs(names, options) if group]
+    total = sum(len(group) for group in groups)
+    pair_list = work_dir / "pairs.txt"
+    bar = progress_bar(groups, total=len(groups), desc=f"SfM matching {total} pairs", enabled=show, unit="photo")
+    for group in bar:
+        pair_list.write_text("".join(f"{a} {b}\n" for a, b in group))
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = pair_list
+        pycolmap.match_image_pairs(database, pairing_options=pairing, device=device)
+
+
+def map_photos(pycolmap, database: Path, photo_dir: Path, sparse_root: Path, photos: int, show: bool):
+    """Incremental mapping with a bar over registered photos; the largest model."""
+    sparse_root.mkdir(parents=True, exist_ok=True)
+    bar = progress_bar(iter(int, 1), total=photos, desc="SfM registration", enabled=show, unit="photo")
+    models = pycolmap.incremental_mapping(database, photo_dir, sparse_root, next_image_callback=lambda: next(bar, None))
+    bar.close()
     if not models:
-        raise AarmvsError(
-            f"{photo_dir}: structure from motion registered no images; the photos need more overlap and texture"
-        )
-    best_index, best = max(models.items(), key=lambda item: item[1].num_reg_images())
-    if best.num_reg_images() < 2:
-        raise AarmvsError(f"{photo_dir}: structure from motion registered only {best.num_reg_images()} photo(s)")
-    return sparse_root / str(best_index)
+        raise AarmvsError(f"{photo_dir}: structure from motion registered no photos; "
+                          "the photos need more overlap and texture")
+    index, best = max(models.items(), key=lambda item: item[1].num_reg_images())
+    return sparse_root / str(index), best
 
 
-def undistort(photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> Path:
+def summarize(model, photos: list[Path], seconds: float) -> SfmSummary:
+    """The summary of a reconstruction (``pycolmap.Reconstruction``)."""
+    registered = {image.name for image in model.images.values() if image.has_pose}
+    return SfmSummary(
+        photos=len(photos), registered=len(registered), points=int(model.num_points3D()),
+        mean_track_length=float(model.compute_mean_track_length()),
+        reprojection_error=float(model.compute_mean_reprojection_error()),
+        unregistered=[photo.name for photo in photos if photo.name not in registered], seconds=seconds,
+    )
+
+
+def undistort(pycolmap, photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> Path:
     """Pinhole images and cameras (COLMAP layout ``images/`` + ``sparse/``) in ``dense_dir``."""
-    pycolmap = require_pycolmap()
-    if dense_dir.exists():
-        shutil.rmtree(dense_dir)
     pycolmap.undistort_images(dense_dir, sparse_dir, photo_dir, output_type="COLMAP")
     return dense_dir
 
 
-def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: PhotoOptions | None = None,
-                    show_progress: bool = True) -> Path:
-    """Runs SfM on the photos and writes an MVSNet-layout scene to ``scene_dir``; returns it."""
-    from aarmvs.io.scene import write_scene
-    from aarmvs.pipeline.progress import log
+def undistorted_masks(pycolmap, photos: list[Path], options: SfmOptions, sparse_dir: Path, work_dir: Path):
+    """Each registered photo's mask undistorted like the photo: ``{photo name: bool (H, W)}``."""
+    from aarmvs.io.images import write_image
 
-    options = options or PhotoOptions()
-    options.validate()
-    require_pycolmap()
-    photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
-    work_dir = scene_dir.parent / "sfm_work"
-    log(f"structure from motion on {len(list_photos(photo_dir))} photos (pycolmap)", show_progress)
-    sparse_dir = run_sfm(photo_dir, work_dir, options)
-    dense_dir = undistort(photo_dir, sparse_dir, work_dir / "dense")
-    scene = import_colmap(dense_dir)
-    write_scene(scene_dir, scene)
-    return scene_dir
+    if options.masks is None:
+        return {}
+    staged = work_dir / "mask_images"
+    for photo in photos:
+        mask = find_mask(Path(options.masks), photo.name)
+        if mask is None:
+            raise file_error(options.masks, f"no mask for {photo.name} (expected {photo.name}.png or {photo.stem}.png)")
+        write_image(staged / photo.name, _mask_array(mask))
+    out = work_dir / "mask_dense"
+    pycolmap.undistort_images(out, sparse_dir, staged, output_type="COLMAP")
+    return {path.name: _mask_array(path) for path in sorted((out / "images").iterdir())}
 
 
-def import_colmap(dense_dir: Path):
-    """The io engineer's COLMAP importer on an undistorted COLMAP folder."""
-    try:
-        from aarmvs.io.importers import colmap
-    except ImportError:
-        raise AarmvsError("the COLMAP importer (aarmvs.io.importers.colmap) is not available in this install") from None
+def _mask_array(path: Path) -> np.ndarray:
+    """A mask file as uint8 0/255 (nonzero, or above half for undistorted and compressed copies, keeps)."""
+    from aarmvs.io.images import read_image
+
+    values = np.asarray(read_image(path))
+    if values.ndim == 3:
+        values = values.max(axis=2)
+    return np.where(values > (127 if values.max() > 1 else 0), 255, 0).astype(np.uint8)
+
+
+def write_mvsnet_scene(scene_dir: Path, dense_dir: Path, masks: dict[str, np.ndarray], options: SfmOptions) -> list:
+    """The MVSNet layout and ``sparse/`` in ``scene_dir``; per view ``(id, photo name, near, far)``."""
+    from aarmvs.io.importers import colmap
     from aarmvs.io.importers.common import ImportOptions
+    from aarmvs.io.images import write_image
+    from aarmvs.io.scene import write_scene
 
-    return colmap.load_colmap(dense_dir, ImportOptions())
+    scene = colmap.load_colmap(dense_dir, ImportOptions(num_sources=options.num_sources))
+    write_scene(scene_dir, scene)
+    shutil.copytree(dense_dir / "sparse", scene_dir / "sparse")
+    views = []
+    for view_id in scene.view_ids:
+        view = scene.views[view_id]
+        name = view.image_path.name
+        if name in masks:
+            write_image(scene_dir / "masks" / f"{view_id:08d}.png", masks[name])
+        views.append([view_id, name, float(view.depth_min), float(view.depth_max)])
+    return views
+
+
+# The stage ------------------------------------------------------------------------------------------------
+def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOptions | None = None,
+                    show_progress: bool = True, verbose: bool = False) -> SfmSummary:
+    """Runs SfM on the photos (or reuses a finished run) and writes the scene to ``scene_dir``."""
+    options = options or SfmOptions()
+    options.validate()
+    photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
+    photos = list_photos(photo_dir)
+    if len(photos) < 2:
+        raise AarmvsError(f"{photo_dir}: structure from motion needs at least two photos, found {len(photos)}")
+    fingerprint = sfm_fingerprint(photos, options)
+    reused = reusable_sfm(scene_dir, fingerprint)
+    if reused is not None:
+        return reused
+    pycolmap = require_pycolmap(verbose)
+    log(f"structure from motion on {len(photos)} photos (pycolmap, {options.matcher} matching)", show_progress)
+    start = time.perf_counter()
+    with atomic_folder(scene_dir) as staging:
+        work_dir = staging / "sfm_work"
+        work_dir.mkdir()
+        database = work_dir / "database.db"
+        mask_dir = colmap_mask_folder(photos, options, work_dir)
+        extract_features(pycolmap, database, photo_dir, photos, options, mask_dir, show_progress)
+        match_features(pycolmap, database, [p.name for p in photos], options, work_dir, show_progress)
+        sparse_dir, model = map_photos(pycolmap, database, photo_dir, work_dir / "sparse", len(photos), show_progress)
+        summary = summarize(model, photos, 0.0)
+        if summary.registered < 2:
+            raise AarmvsError(f"{photo_dir}: structure from motion registered only {summary.registered} of "
+                              f"{len(photos)} photos; the photos need more overlap and texture")
+        dense_dir = undistort(pycolmap, photo_dir, sparse_dir, work_dir / "dense")
+        masks = undistorted_masks(pycolmap, photos, options, sparse_dir, work_dir)
+        views = write_mvsnet_scene(staging, dense_dir, masks, options)
+        shutil.rmtree(work_dir)
+        summary.seconds = time.perf_counter() - start
+        record = {"fingerprint": fingerprint, "summary": asdict(summary), "views": views,
+                  "views_columns": ["id", "photo", "depth_min", "depth_max"]}
+        atomic_write_text(staging / SFM_FILE, json.dumps(record, indent=2) + "\n")
+    return summary

@@ -14,13 +14,12 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.depth.prepare import (
     PrepareOptions,
     ViewLoader,
-    depth_hypotheses,
     plan_geometry,
     prepare_camera,
     prepare_image,
     standardize_image,
-    sweep_depth_max,
 )
+from aarmvs.pipeline.depth.sweep import SweepSettings, sweep_hypotheses
 from tests.support import SHARED
 
 DTU = SHARED / "data" / "dtu_scan24_mvsnet"
@@ -73,25 +72,6 @@ def test_options_validate() -> None:
         PrepareOptions(resize_convention="opencv").validate()
 
 
-def _view(depth_min: float, interval: float, num_depth=None, depth_max=None) -> SimpleNamespace:
-    return SimpleNamespace(id=3, depth_min=depth_min, depth_interval=interval, num_depth=num_depth, depth_max=depth_max)
-
-
-def test_hypotheses_linear_and_inverse() -> None:
-    linear = depth_hypotheses(_view(425.0, 2.5), 64, 3.0, inverse_depth=False)
-    assert linear.dtype == np.float32 and linear[0] == 425.0 and linear[1] == 432.5 and len(linear) == 64
-    inverse = depth_hypotheses(_view(1.0, 0.01, depth_max=4.0), 5, 1.0, inverse_depth=True)
-    np.testing.assert_allclose(1.0 / inverse, np.linspace(1.0, 0.25, 5), rtol=1e-6)
-    assert sweep_depth_max(_view(425.0, 2.5, num_depth=192), 64, 3.0) == pytest.approx(425 + 2.5 * 191)
-    assert sweep_depth_max(_view(425.0, 2.5), 64, 3.0) == pytest.approx(425 + 7.5 * 63)
-
-
-@pytest.mark.parametrize("bad", [(0.0, 2.5), (-1.0, 2.5), (425.0, float("nan")), (float("inf"), 1.0)])
-def test_bad_depth_ranges_name_the_view(bad) -> None:
-    with pytest.raises(AarmvsError, match="view 3"):
-        depth_hypotheses(_view(*bad), 8, 1.0, inverse_depth=False)
-
-
 def _reference() -> np.lib.npyio.NpzFile:
     if not TINY.exists() or not DTU.exists():
         pytest.skip("needs ../shared/reference/scan24_tiny.npz and ../shared/data/dtu_scan24_mvsnet")
@@ -117,8 +97,9 @@ def test_inputs_equal_the_authors(ref_id: int) -> None:
         projection = prepare_camera(camera, geometry, "mvsnet").projection
         np.testing.assert_allclose(projection, reference[f"proj_{key}"][index], rtol=1e-5, atol=1e-2)
         if index == 0:
-            values = depth_hypotheses(SimpleNamespace(id=view_id, depth_min=cam.depth_min, depth_interval=cam.depth_interval,
-                                                      num_depth=cam.num_depth, depth_max=cam.depth_max), 64, 3.0, False)
+            view = SimpleNamespace(id=view_id, depth_min=cam.depth_min, depth_interval=cam.depth_interval,
+                                   num_depth=cam.num_depth, depth_max=cam.depth_max)
+            values = sweep_hypotheses(view, SweepSettings(64, interval_scale=3.0, inverse_depth=False))
             np.testing.assert_allclose(values, reference[f"depth_values_{key}"], atol=1e-4)
 
 

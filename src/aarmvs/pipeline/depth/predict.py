@@ -25,10 +25,12 @@ from typing import Literal, Sequence
 import numpy as np
 import torch
 
+from aarmvs.distributed import check_device_name
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
 from aarmvs.io.atomic import atomic_path, atomic_write_text
-from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader
+from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings, sweep_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
 DType = Literal["fp32", "bf16"]
@@ -42,15 +44,21 @@ class DepthOptions:
     Attributes:
         weights: ``"dtu"``, ``"blended"`` or a checkpoint path (see ``aarmvs.model.weights``).
         num_views: views per reference (the reference and its first ``num_views - 1`` sources).
-        num_depths: hypotheses ``D``.
-        interval_scale: multiplies the cam file's depth interval (linear sweep).
-        inverse_depth: sample uniformly in inverse depth between depth_min and depth_max instead.
+        num_depths: hypotheses ``D``, spread over the sweep's depth range (see ``aarmvs.pipeline.depth.sweep``).
+        interval_scale: None sweeps the scene's depth range whatever D is; a number instead steps
+            ``depth_interval * interval_scale`` from depth_min (the range then follows D).
+        inverse_depth: uniform in inverse depth (True), in depth (False), or by the rule (None: inverse
+            when the far end is at least 3x the near end).
+        depth_min: the near end of every view's sweep instead of the cam file's (None: the cam file's).
+        depth_max: the far end of every view's sweep instead of the scene's range (None: the scene's).
+        span_intervals: for cam files without a far end (DTU's ``425.0 2.5``), the range is this many
+            intervals: 0.4 x 511, what the authors' D=512 x 0.4 covers (425-936 mm on DTU).
         max_size: ``(width, height)`` the input is fitted into.
         fit: ``"crop"`` to a multiple of 8 or ``"pad"`` to ``max_size`` (see ``PrepareOptions``).
         resize_convention: ``"mvsnet"`` (the authors; default) or ``"exact"`` intrinsics on resize.
         ref_views: the reference views to compute; ``None`` means every view of pair.txt.
         dtype: ``"fp32"``, or ``"bf16"`` autocast.
-        device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (GPU N) or ``"auto"``.
         feature_cache_mb: memory for cached per-image features (0 disables the cache).
         colormap: matplotlib colormap of the depth previews.
     """
@@ -58,8 +66,11 @@ class DepthOptions:
     weights: str = "dtu"
     num_views: int = 5
     num_depths: int = 192
-    interval_scale: float = 1.06
-    inverse_depth: bool = False
+    interval_scale: float | None = None
+    inverse_depth: bool | None = None
+    depth_min: float | None = None
+    depth_max: float | None = None
+    span_intervals: float = DTU_SPAN_INTERVALS
     max_size: tuple[int, int] = (800, 600)
     fit: FitMode = "crop"
     resize_convention: ResizeConvention = "mvsnet"
@@ -75,15 +86,17 @@ class DepthOptions:
             raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
         if self.num_depths < 2:
             raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
-        if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
-            raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
+        self.sweep().validate()
         if self.dtype not in ("fp32", "bf16"):
             raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
-        if self.device not in ("cpu", "cuda", "auto"):
-            raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        check_device_name(self.device)
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         self.prepare_options().validate()
+
+    def sweep(self) -> SweepSettings:
+        """The part that decides the hypotheses."""
+        return SweepSettings.of(self)
 
     def prepare_options(self) -> PrepareOptions:
         """The image preparation part."""
@@ -352,8 +365,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
     if not todo:
         return run
     sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in todo}
-    hypotheses = {ref_id: depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale,
-                                           options.inverse_depth) for ref_id in todo}
+    hypotheses = {ref_id: sweep_hypotheses(scene.views[ref_id], options.sweep()) for ref_id in todo}
     for ids_of_set in sets.values():
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:

@@ -1,4 +1,6 @@
-"""Network inputs from a scene: standardised, resized, cropped or padded images, cameras, hypotheses.
+"""Network inputs from a scene: standardised, resized, cropped or padded images and cameras.
+
+The depth hypotheses are :mod:`aarmvs.pipeline.depth.sweep`'s.
 
 This follows the authors' DTU test path (``docs/pipeline.md``):
 
@@ -192,52 +194,6 @@ def prepare_view(scene, view_id: int, options: PrepareOptions) -> PreparedView:
         camera=prepare_camera(view.camera, geometry, options.resize_convention),
         colors=preview_image(image, geometry),
     )
-
-
-# Depth hypotheses -----------------------------------------------------------------------------------
-def sweep_depth_max(view, num_depths: int, interval_scale: float) -> float:
-    """The far end of the sweep for inverse-depth sampling.
-
-    The cam file's 4th value (``depth_max``) when it has one; else, with a 3rd value (``num_depth``),
-    ``depth_min + depth_interval * (num_depth - 1)``; else the far end of the linear sweep,
-    ``depth_min + depth_interval * interval_scale * (num_depths - 1)``.
-    """
-    if view.depth_max is not None:
-        return float(view.depth_max)
-    if view.num_depth:
-        return float(view.depth_min + view.depth_interval * (view.num_depth - 1))
-    return float(view.depth_min + view.depth_interval * interval_scale * (num_depths - 1))
-
-
-def check_depth_range(view, depth_max: float | None = None) -> None:
-    """Raises :class:`AarmvsError` unless the view's depth range is finite and positive."""
-    values = [view.depth_min, view.depth_interval] + ([depth_max] if depth_max is not None else [])
-    if not all(math.isfinite(float(v)) and float(v) > 0 for v in values):
-        raise AarmvsError(
-            f"view {view.id}: depth range (min {view.depth_min}, interval {view.depth_interval}"
-            + (f", max {depth_max}" if depth_max is not None else "")
-            + ") must be finite and positive; fix the cam file"
-        )
-    if depth_max is not None and depth_max <= view.depth_min:
-        raise AarmvsError(f"view {view.id}: depth max {depth_max} is not beyond depth min {view.depth_min}")
-
-
-def depth_hypotheses(view, num_depths: int, interval_scale: float, inverse_depth: bool) -> np.ndarray:
-    """The reference view's ``(D,)`` float32 hypotheses, ascending.
-
-    Linear: ``depth_min + k * depth_interval * interval_scale``; inverse: uniform in inverse depth
-    between ``depth_min`` and :func:`sweep_depth_max`.
-    """
-    from aarmvs.geometry import hypotheses
-
-    if inverse_depth:
-        depth_max = sweep_depth_max(view, num_depths, interval_scale)
-        check_depth_range(view, depth_max)
-        values = hypotheses.inverse_depth_hypotheses(view.depth_min, depth_max, num_depths)
-    else:
-        check_depth_range(view)
-        values = hypotheses.linear_hypotheses(view.depth_min, view.depth_interval * interval_scale, num_depths)
-    return np.asarray(values, dtype=np.float32)
 
 
 # Background preparation --------------------------------------------------------------------------------

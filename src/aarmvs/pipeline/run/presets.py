@@ -1,11 +1,25 @@
 """Named settings for ``aarmvs reconstruct --preset``; every value can be overridden by a flag.
 
-| preset | input | N | D | hypotheses | weights | confidence |
+| preset | input | N | D | hypotheses over the scene's depth range | weights | confidence |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear, interval x 0.4 | DTU | 0.3 |
+| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 400x300, N=5, D=64 | | | | | |
+| ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear (425-936 mm on DTU) | DTU | 0.3 |
 | ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
-| ``fast`` (ours) | fit in 320x256, crop to /8 | 5 | 64 | linear, interval x 3.0 | DTU | 0.3 |
+| ``general`` (ours) | fit in 800x600, crop to /8 | 5 | 192 | cam min..max, inverse when max >= 3 min | DTU | 0.3 |
+| ``fast`` (ours) | fit in 320x256, crop to /8 | 5 | 64 | linear | DTU | 0.3 |
+
+A preset fixes the depth RANGE a sweep covers, not an interval: ``--num-depths`` changes the spacing
+and the hypotheses still span the range (:mod:`aarmvs.pipeline.depth.sweep`; ``dtu`` sweeps
+425-936 mm on DTU with any D, as the authors' D=512 x 0.4 does). ``--interval-scale`` or
+``--depth-min/--depth-max`` override the range, and the run then warns when it covers under 95 % of
+the scene's.
+
+``auto`` calls a scene DTU-like when every cam file ends in DTU's two-number line (``depth_min
+depth_interval``, no far end); imports, photos (through SfM), Tanks and BlendedMVS cams carry a far
+end and get ``general``. On a CPU, ``auto`` lowers the input size, N and D that the user did not
+give to :data:`CPU_LIMITS`, which finish a view of 10 DTU photos in well under a minute on two cores;
+the run prints its plan with a time estimate before the depth stage.
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
@@ -27,45 +41,84 @@ from aarmvs.pipeline.depth.predict import DepthOptions
 
 TANKS_SIZES = {"1024": (1024, 544), "960": (960, 544)}
 
+AUTO = "auto"
 PRESETS: dict[str, dict] = {
-    "dtu": dict(weights="dtu", max_size=(800, 600), fit="crop", num_views=7, num_depths=512,
-                interval_scale=0.4, inverse_depth=False),
-    "tanks": dict(weights="blended", max_size=(1024, 544), fit="pad", num_views=7, num_depths=512,
-                  interval_scale=1.0, inverse_depth=True),
+    "dtu": dict(weights="dtu", max_size=(800, 600), fit="crop", num_views=7, num_depths=512, inverse_depth=False),
+    "tanks": dict(weights="blended", max_size=(1024, 544), fit="pad", num_views=7, num_depths=512, inverse_depth=True),
     "blendedmvs": dict(weights="blended", max_size=(768, 576), fit="crop", num_views=7, num_depths=128,
-                       interval_scale=1.0, inverse_depth=True),
-    "fast": dict(weights="dtu", max_size=(320, 256), fit="crop", num_views=5, num_depths=64,
-                 interval_scale=3.0, inverse_depth=False),
+                       inverse_depth=True),
+    "general": dict(weights="dtu", max_size=(800, 600), fit="crop", num_views=5, num_depths=192, inverse_depth=None),
+    "fast": dict(weights="dtu", max_size=(320, 256), fit="crop", num_views=5, num_depths=64, inverse_depth=False),
 }
+PRESET_NAMES = (AUTO, *PRESETS)
+#: What ``auto`` lowers on a CPU (each only when the user did not set it).
+CPU_LIMITS = dict(max_size=(400, 300), num_views=5, num_depths=64)
 
 
 PRESET_FUSION: dict[str, dict] = {
     "dtu": dict(confidence_threshold=0.3),
     "tanks": dict(confidence_threshold=0.2),
     "blendedmvs": dict(confidence_threshold=0.2),
+    "general": dict(confidence_threshold=0.3),
     "fast": dict(confidence_threshold=0.3, depth_factor=1.0 / 250.0, pixel_factor=0.5),
 }
 
 
 def preset_fusion_options(name: str):
-    """The fusion (filtering) options of a preset."""
+    """The fusion (filtering) options of a preset (``auto``: those of ``general`` until the scene is known)."""
     from aarmvs.pipeline.fusion.fuse import FusionOptions
 
+    name = "general" if name == AUTO else name
     if name not in PRESET_FUSION:
-        raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+        raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     return FusionOptions(**PRESET_FUSION[name])
 
 
 def preset_depth_options(name: str, tanks_size: str = "1024") -> DepthOptions:
-    """The depth options of a preset."""
+    """The depth options of a preset (``auto``: those of ``general`` until the scene is known)."""
+    name = "general" if name == AUTO else name
     if name not in PRESETS:
-        raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+        raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     values = dict(PRESETS[name])
     if name == "tanks":
         if tanks_size not in TANKS_SIZES:
             raise AarmvsError(f"--tanks-size must be one of {', '.join(TANKS_SIZES)}, got {tanks_size!r}")
         values["max_size"] = TANKS_SIZES[tanks_size]
     return DepthOptions(**values)
+
+
+def is_dtu_like(scene) -> bool:
+    """Every cam file ends in DTU's two-number line (depth_min, depth_interval: no far end)."""
+    return all(view.depth_max is None and not view.num_depth for view in scene.views.values())
+
+
+def auto_preset(scene) -> str:
+    """The preset ``auto`` stands for on this scene."""
+    return "dtu" if is_dtu_like(scene) else "general"
+
+
+def cpu_sized(options: DepthOptions, given: set[str]) -> DepthOptions:
+    """``options`` with the input size, N and D lowered to :data:`CPU_LIMITS` where not in ``given``."""
+    limits = CPU_LIMITS
+    changes = {}
+    if "max_size" not in given:
+        changes["max_size"] = tuple(min(a, b) for a, b in zip(options.max_size, limits["max_size"]))
+    for name in ("num_views", "num_depths"):
+        if name not in given:
+            changes[name] = min(getattr(options, name), limits[name])
+    return replace(options, **changes)
+
+
+def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
+    """``(preset name, DepthOptions, FusionOptions)`` that ``auto`` stands for on ``scene`` and ``device``.
+
+    ``given_*``: the settings the user gave (None values count as not given), applied last.
+    """
+    name = auto_preset(scene)
+    depth = preset_depth_options(name)
+    if device.type == "cpu":
+        depth = cpu_sized(depth, {key for key, value in given_depth.items() if value is not None})
+    return name, with_overrides(depth, given_depth), with_overrides(preset_fusion_options(name), given_fusion)
 
 
 def with_overrides(options, overrides: dict):

@@ -64,25 +64,49 @@ class EvaluationOptions:
 
 @dataclass
 class ReconstructOptions:
-    """All settings of one reconstruction (saved as ``settings.json``)."""
+    """All settings of one reconstruction (saved as ``settings.json``).
+
+    Attributes:
+        preset: the preset ``depth`` and ``fusion`` came from; ``"auto"`` picks one when the scene is
+            known (``aarmvs.pipeline.run.presets``) and applies ``given`` on top of it.
+        depth, fusion, evaluation: the stages' options.
+        given: the settings the user gave, ``{"depth": {...}, "fusion": {...}}`` (used by ``auto``).
+        masks: a folder of masks (one per view, named like the image; nonzero = keep) applied to the
+            depth maps before fusion; None: the scene's own ``masks/`` folder when it has one.
+        sfm: structure-from-motion options for a folder of photos (None: their defaults).
+        overwrite: recompute finished depth maps.
+        show_progress: progress bars and status lines (``--quiet`` turns them off).
+        verbose: also COLMAP's own log and per-stage detail (``--verbose``).
+    """
 
     preset: str = "dtu"
     depth: DepthOptions = field(default_factory=DepthOptions)
     fusion: object = None  # aarmvs.pipeline.fusion.fuse.FusionOptions; None: its defaults
     evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    given: dict = field(default_factory=dict)
+    masks: Path | None = None
+    sfm: object = None  # aarmvs.sfm.colmap.SfmOptions; None: its defaults
     overwrite: bool = False
     show_progress: bool = True
+    verbose: bool = False
 
     def __post_init__(self) -> None:
         if self.fusion is None:
             from aarmvs.pipeline.fusion.fuse import FusionOptions
 
             self.fusion = FusionOptions()
+        if self.sfm is None:
+            from aarmvs.sfm.colmap import SfmOptions
+
+            self.sfm = SfmOptions()
 
     def validate(self) -> None:
         self.depth.validate()
         self.fusion.validate()
         self.evaluation.validate()
+        self.sfm.validate()
+        if self.masks is not None and not Path(self.masks).is_dir():
+            raise AarmvsError(f"{self.masks}: mask folder does not exist")
 
     def to_dict(self) -> dict:
         """JSON-ready effective settings."""
@@ -90,7 +114,8 @@ class ReconstructOptions:
         fusion["levels"] = list(fusion["levels"])
         evaluation = dataclasses.asdict(self.evaluation)
         evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
-        return {"preset": self.preset, "depth": self.depth.fingerprint(),
+        return {"preset": self.preset, "given": self.given, "depth": self.depth.fingerprint(),
+                "masks": str(self.masks) if self.masks else None, "sfm": dataclasses.asdict(self.sfm),
                 "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
                               "feature_cache_mb": self.depth.feature_cache_mb},
                 "fusion": fusion, "evaluation": evaluation}
@@ -109,6 +134,7 @@ class ReconstructSummary:
     ply: Path
     previews: Path
     evaluation: dict | None = None
+    warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -128,7 +154,7 @@ class ReconstructSummary:
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
-        return "\n".join(lines)
+        return "\n".join(lines + self.warnings)
 
 
 def describe_evaluation(report: dict, path: Path) -> list[str]:

@@ -1,0 +1,175 @@
+"""What a run is about to do, said before the depth stage, and what looked wrong, said after fusion.
+
+The plan is one line: views, input size, N, D and the sweep, dtype, device, workers and an estimated
+time. The estimate comes from a probe on the first pending reference view: its N images are
+prepared and their features extracted (so the run reuses them), then the cost-volume part runs
+with 1 and with 3 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
+seconds per view and ``h`` seconds per hypothesis, the depth stage takes about
+``images * p + views * (f + D * h)``, ``images`` the distinct images the pending views use.
+
+After fusion (:func:`fusion_warnings`): a cloud that keeps under 1 % of the depth-map pixels, or a
+view whose depth map lies mostly at the first or last hypothesis (the scene is then outside the
+sweep), gives a warning that names the likely cause and the flag that fixes it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+#: A cloud with fewer points than this share of all depth-map pixels is called poor.
+POOR_CLOUD_SHARE = 0.01
+#: A view with more than this share of its pixels at the ends of its sweep is called outside.
+AT_ENDS_SHARE = 0.5
+
+
+def planned_workers(options) -> int:
+    """Reference views computed at once by one process (the depth stage computes them one by one)."""
+    return int(getattr(options, "workers", 1) or 1)
+
+
+@dataclass(frozen=True)
+class ProbeRate:
+    """Measured costs of the depth stage (seconds)."""
+
+    per_image: float  # prepare (decode, standardise, resize) and extract features
+    per_view: float  # the fixed part of one sweep (refinement, outputs)
+    per_hypothesis: float
+
+    def estimate(self, images: int, views: int, num_depths: int) -> float:
+        """Seconds for ``views`` sweeps of ``num_depths`` hypotheses using ``images`` distinct images."""
+        return images * self.per_image + views * (self.per_view + num_depths * self.per_hypothesis)
+
+
+def probe_rate(predictor, scene, view_ids: list[int], options) -> ProbeRate:
+    """Times one view set: prepare + features, then sweeps of 1 and 3 hypotheses (see the module notes)."""
+    from aarmvs.pipeline.depth.prepare import prepare_view
+    from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+
+    start = time.perf_counter()
+    views = [prepare_view(scene, view_id, options.prepare_options()) for view_id in view_ids]
+    values = sweep_hypotheses(scene.views[view_ids[0]], options.sweep())
+    predictor.predict(views, values[:1])  # features of every view (kept in the predictor's cache)
+    per_image = (time.perf_counter() - start) / len(views)
+    one = _timed(predictor, views, values[:1])
+    three = _timed(predictor, views, values[np.linspace(0, len(values) - 1, 3).round().astype(int)])
+    per_hypothesis = max((three - one) / 2, 0.0)
+    return ProbeRate(per_image, max(one - per_hypothesis, 0.0), per_hypothesis)
+
+
+def _timed(predictor, views, values: np.ndarray) -> float:
+    start = time.perf_counter()
+    predictor.predict(views, values)
+    return time.perf_counter() - start
+
+
+def format_seconds(seconds: float) -> str:
+    """``"45 s"``, ``"12 min"``, ``"2.5 h"``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """The depth stage about to run."""
+
+    views: int
+    pending: int
+    source_size: tuple[int, int]
+    input_size: tuple[int, int]
+    num_views: int
+    num_depths: int
+    sweep: str
+    dtype: str
+    device: str
+    workers: int
+    seconds: float | None  # None: nothing to compute
+
+    def describe(self) -> str:
+        """The one plan line."""
+        timing = "nothing to compute" if self.seconds is None else f"about {format_seconds(self.seconds)}"
+        resumed = f" ({self.views - self.pending} finished)" if self.pending < self.views else ""
+        return (
+            f"plan: {self.views} views{resumed}, input {self.input_size[0]}x{self.input_size[1]} "
+            f"(from {self.source_size[0]}x{self.source_size[1]}), N={self.num_views}, D={self.num_depths} "
+            f"({self.sweep}), {self.dtype}, {self.device}, {self.workers} worker(s): {timing}"
+        )
+
+
+def describe_sweep(scene, view_id: int, options) -> str:
+    """``"linear 425-936"``: the spacing and range of one view's hypotheses."""
+    from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
+
+    settings = options.sweep()
+    near, far = sweep_range(scene.views[view_id], settings)
+    spacing = "inverse depth" if uses_inverse_depth(near, far, settings) else "linear"
+    return f"{spacing} {near:.4g}-{far:.4g}"
+
+
+def distinct_images(scene, view_ids: list[int], num_views: int) -> int:
+    """How many different images the view sets of ``view_ids`` use."""
+    from aarmvs.pipeline.depth.predict import view_set
+
+    return len({image for ref in view_ids for image in view_set(scene, ref, num_views)})
+
+
+def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.device, rate: ProbeRate | None,
+              ranks: int = 1) -> RunPlan:
+    """The plan of the depth stage (``rate`` None: nothing pending)."""
+    from aarmvs.pipeline.depth.prepare import plan_geometry
+
+    first = scene.views[ids[0]].camera.size
+    geometry = plan_geometry(*first, options.prepare_options())
+    seconds = None
+    if rate is not None and pending:
+        workers = max(planned_workers(options) * ranks, 1)
+        seconds = rate.estimate(distinct_images(scene, pending, options.num_views), len(pending),
+                                options.num_depths) / workers
+    return RunPlan(len(ids), len(pending), first, geometry.size, options.num_views, options.num_depths,
+                   describe_sweep(scene, ids[0], options), options.dtype, str(device),
+                   planned_workers(options) * ranks, seconds)
+
+
+# After fusion ------------------------------------------------------------------------------------------
+def share_at_sweep_ends(depth: np.ndarray, near: float, far: float, num_depths: int) -> float:
+    """The share of finite pixels within half a (mean) hypothesis step of the sweep's first or last depth."""
+    finite = np.isfinite(depth) & (depth > 0)
+    if not finite.any():
+        return 1.0
+    step = (far - near) / max(num_depths - 1, 1)
+    values = depth[finite]
+    return float(((values <= near + step / 2) | (values >= far - step / 2)).mean())
+
+
+def fusion_warnings(points: int, depths: dict[int, np.ndarray], sweeps: dict[int, tuple[float, float, int]],
+                    user_range: bool) -> list[str]:
+    """Warnings after fusion (see the module notes).
+
+    ``sweeps``: per view ``(near, far, D)``; ``user_range``: the user set the range
+    (``--interval-scale``/``--depth-min``/``--depth-max``), which is then the likely cause.
+    """
+    fix = ("leave out --interval-scale/--depth-min/--depth-max" if user_range
+           else "pass --depth-min and --depth-max around the scene")
+    warnings = []
+    outside = []
+    for view_id, depth in depths.items():
+        share = share_at_sweep_ends(depth, *sweeps[view_id])
+        if share > AT_ENDS_SHARE:
+            outside.append(view_id)
+            near, far, _ = sweeps[view_id]
+            warnings.append(f"warning: view {view_id}: {100 * share:.0f}% of its depth map lies at the first or last "
+                            f"hypothesis ({near:.4g}-{far:.4g}), so the scene is likely outside the sweep: {fix}")
+    pixels = sum(int(depth.size) for depth in depths.values())
+    if pixels and points < POOR_CLOUD_SHARE * pixels:
+        cause = (f"the hypotheses miss the scene in {len(outside)} of {len(depths)} views: {fix}" if outside else
+                 "the views do not agree: the cameras may be wrong, or the filter too strict "
+                 "(lower --confidence, raise --pixel-factor/--depth-factor), or D too small (raise --num-depths)")
+        warnings.append(f"warning: the fused cloud keeps {points} points, {100 * points / pixels:.2g}% of the "
+                        f"{pixels} depth-map pixels; likely cause: {cause}")
+    return warnings
