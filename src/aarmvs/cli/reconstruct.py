@@ -19,7 +19,8 @@ FUSION_FLAGS = {
 def register(subparsers) -> None:
     from aarmvs.cli.depth import add_depth_arguments
     from aarmvs.pipeline.run import presets
-    from aarmvs.pipeline.run.presets import PRESETS, TANKS_SIZES
+    from aarmvs.cli.sfm import add_sfm_arguments
+    from aarmvs.pipeline.run.presets import PRESET_NAMES, TANKS_SIZES
 
     parser = add_command(
         subparsers, "reconstruct", "depth maps, filtering and fusion of a scene (or of a folder of photos)",
@@ -30,10 +31,18 @@ def register(subparsers) -> None:
     parser.epilog = presets.__doc__.replace("``", "")  # the preset table: what each "None" default becomes
     parser.add_argument("scene", help="scene folder, or a folder of photos")
     parser.add_argument("-o", "--output", required=True, help="output folder")
-    parser.add_argument("--preset", choices=tuple(PRESETS), default="dtu", help="settings to start from")
+    parser.add_argument("--preset", choices=PRESET_NAMES, default=None,
+                        help="settings to start from (None: the --config file's, else auto)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="settings of an earlier run (its settings.json) or a TOML file; flags override it")
+    parser.add_argument("--masks", type=Path, default=None,
+                        help="one mask per view, named like the image (NAME.png or NAME; nonzero = keep), applied to "
+                             "the depth maps before fusion and to SfM features (None: the scene's masks/ folder)")
+    parser.add_argument("--verbose", action="store_true", help="also COLMAP's own log")
     parser.add_argument("--tanks-size", choices=tuple(TANKS_SIZES), default="1024",
                         help="width of the tanks preset's input (the authors use 1024 or 960 per scene)")
     add_depth_arguments(parser, None)
+    add_sfm_arguments(parser)
     fusion = parser.add_argument_group("filtering and fusion", "each value defaults to the --preset's (shown as None)")
     fusion.add_argument("--confidence", type=float, default=None, help="keep pixels whose confidence is at least this")
     fusion.add_argument("--max-sources", type=int, default=None, help="source views of the geometric check")
@@ -55,16 +64,27 @@ def register(subparsers) -> None:
 def options_from_args(args: argparse.Namespace):
     """The effective ReconstructOptions: the preset, then every flag that was given."""
     from aarmvs.cli.depth import depth_overrides
-    from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
+    from aarmvs.cli.sfm import sfm_options_from_args
+    from aarmvs.pipeline.run.config import read_config
+    from aarmvs.pipeline.run.presets import AUTO, preset_depth_options, preset_fusion_options, with_overrides
     from aarmvs.pipeline.run.reconstruct import EvaluationOptions, ReconstructOptions
 
-    depth = with_overrides(preset_depth_options(args.preset, args.tanks_size), depth_overrides(args))
-    fusion = with_overrides(preset_fusion_options(args.preset),
-                            {field: getattr(args, flag) for flag, field in FUSION_FLAGS.items()})
+    config = read_config(args.config) if args.config is not None else {"preset": None, "depth": {}, "fusion": {}}
+    preset = args.preset or config["preset"] or AUTO
+    flags_fusion = {field: getattr(args, flag) for flag, field in FUSION_FLAGS.items()}
+    given = {"depth": _given(config["depth"], depth_overrides(args)), "fusion": _given(config["fusion"], flags_fusion)}
+    depth = with_overrides(preset_depth_options(preset, args.tanks_size), given["depth"])
+    fusion = with_overrides(preset_fusion_options(preset), given["fusion"])
     evaluation = EvaluationOptions(gt=args.gt, distance_fraction=args.eval_fraction, distance=args.eval_distance,
                                    plots=not args.no_eval_plots)
-    return ReconstructOptions(preset=args.preset, depth=depth, fusion=fusion, evaluation=evaluation,
-                              overwrite=args.overwrite, show_progress=not args.quiet)
+    return ReconstructOptions(preset=preset, depth=depth, fusion=fusion, evaluation=evaluation, given=given,
+                              masks=args.masks, sfm=sfm_options_from_args(args), overwrite=args.overwrite,
+                              show_progress=not args.quiet, verbose=args.verbose)
+
+
+def _given(config: dict, flags: dict) -> dict:
+    """The config file's values with every flag that was given on top."""
+    return {**config, **{key: value for key, value in flags.items() if value is not None}}
 
 
 def run(args: argparse.Namespace) -> int:

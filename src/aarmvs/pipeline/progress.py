@@ -10,7 +10,9 @@ import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator, TypeVar
+from datetime import datetime
+from pathlib import Path
+from typing import Iterable, Iterator, TextIO, TypeVar
 
 from tqdm import tqdm
 
@@ -49,7 +51,31 @@ class StageTimer:
         return ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items())
 
 
+_LOG_FILES: list[TextIO] = []
+
+
+@contextmanager
+def log_file(path: Path) -> Iterator[None]:
+    """While open, every :func:`log` and :func:`note` line is also appended to ``path`` (even when quiet)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as handle:
+        handle.write(f"--- {datetime.now().isoformat(timespec='seconds')}\n")
+        _LOG_FILES.append(handle)
+        try:
+            yield
+        finally:
+            _LOG_FILES.remove(handle)
+
+
+def note(message: str) -> None:
+    """Writes ``message`` to the open log files only."""
+    for handle in _LOG_FILES:
+        handle.write(message + "\n")
+        handle.flush()
+
+
 def log(message: str, enabled: bool = True) -> None:
-    """Prints a status line to stderr without breaking an active tqdm bar."""
+    """Prints a status line to stderr without breaking an active tqdm bar (and notes it in the log files)."""
     if enabled:
         tqdm.write(message, file=sys.stderr)
+    note(message)

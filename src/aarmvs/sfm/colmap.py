@@ -38,8 +38,9 @@ from typing import Literal
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError, file_error
+from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
 from aarmvs.pipeline.progress import log, progress_bar
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
@@ -61,7 +62,7 @@ class SfmOptions:
         sequential_overlap: photos after each one that ``sequential`` matches it with.
         vocab_tree: a COLMAP vocabulary-tree file, for ``matcher="vocabtree"``.
         gpu: ``auto`` uses CUDA SIFT and matching when pycolmap was built with CUDA; ``cpu``; ``cuda``.
-        masks: a folder of masks for feature extraction (see :func:`find_mask`); None: none.
+        masks: a folder of masks for feature extraction (see :func:`aarmvs.io.masks.find_mask`); None: none.
         num_sources: source views per reference view in ``pair.txt``.
     """
 
@@ -140,15 +141,6 @@ def list_photos(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
 
 
-def find_mask(mask_dir: Path, image_name: str) -> Path | None:
-    """The mask of ``image_name`` in ``mask_dir``: ``NAME.png`` (COLMAP's convention), ``NAME`` or ``STEM.png``."""
-    stem = Path(image_name).stem
-    for candidate in (f"{image_name}.png", image_name, f"{stem}.png"):
-        if (mask_dir / candidate).is_file():
-            return mask_dir / candidate
-    return None
-
-
 def require_pycolmap(verbose: bool = False):
     """The pycolmap module, or an AarmvsError telling how to install it; COLMAP's log kept to warnings."""
     try:
@@ -171,7 +163,7 @@ def sfm_fingerprint(photos: list[Path], options: SfmOptions) -> dict:
     """What decides the SfM result: the photos' (and masks') names, sizes and modification times, the options."""
     masks = []
     if options.masks is not None:
-        masks = [_file_facts(mask) for photo in photos if (mask := find_mask(Path(options.masks), photo.name))]
+        masks = [_file_facts(mask) for photo in photos if (mask := find_mask(options.masks, photo.name))]
     return {"photos": [_file_facts(photo) for photo in photos], "masks": masks, "options": options.to_dict()}
 
 
@@ -204,15 +196,16 @@ def _same_size(photos: list[Path]) -> bool:
 
 
 def colmap_mask_folder(photos: list[Path], options: SfmOptions, work_dir: Path) -> Path | None:
-    """Links each photo's mask as ``work_dir/masks/NAME.png`` (what COLMAP's ``mask_path`` expects)."""
+    """Writes each photo's mask as ``work_dir/masks/NAME.png``, 0/255 (what COLMAP's ``mask_path`` expects)."""
+    from aarmvs.io.images import image_size, write_image
+
     if options.masks is None:
         return None
     folder = work_dir / "masks"
     folder.mkdir(parents=True, exist_ok=True)
     for photo in photos:
-        mask = find_mask(Path(options.masks), photo.name)
-        if mask is not None:
-            (folder / f"{photo.name}.png").symlink_to(mask.resolve())
+        mask = require_mask(options.masks, photo.name)
+        write_image(folder / f"{photo.name}.png", mask_image(read_mask(mask, image_size(photo))))
     return folder
 
 
@@ -297,29 +290,17 @@ def undistort(pycolmap, photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> P
 
 def undistorted_masks(pycolmap, photos: list[Path], options: SfmOptions, sparse_dir: Path, work_dir: Path):
     """Each registered photo's mask undistorted like the photo: ``{photo name: bool (H, W)}``."""
-    from aarmvs.io.images import write_image
-
     if options.masks is None:
         return {}
-    staged = work_dir / "mask_images"
+    staged = work_dir / "masks"  # written by colmap_mask_folder as NAME.png
+    named = work_dir / "mask_images"
     for photo in photos:
-        mask = find_mask(Path(options.masks), photo.name)
-        if mask is None:
-            raise file_error(options.masks, f"no mask for {photo.name} (expected {photo.name}.png or {photo.stem}.png)")
-        write_image(staged / photo.name, _mask_array(mask))
+        named.mkdir(exist_ok=True)
+        shutil.copyfile(staged / f"{photo.name}.png", named / photo.name)
     out = work_dir / "mask_dense"
-    pycolmap.undistort_images(out, sparse_dir, staged, output_type="COLMAP")
-    return {path.name: _mask_array(path) for path in sorted((out / "images").iterdir())}
-
-
-def _mask_array(path: Path) -> np.ndarray:
-    """A mask file as uint8 0/255 (nonzero, or above half for undistorted and compressed copies, keeps)."""
-    from aarmvs.io.images import read_image
-
-    values = np.asarray(read_image(path))
-    if values.ndim == 3:
-        values = values.max(axis=2)
-    return np.where(values > (127 if values.max() > 1 else 0), 255, 0).astype(np.uint8)
+    pycolmap.undistort_images(out, sparse_dir, named, output_type="COLMAP")
+    # Interpolated (and, for JPEG names, compressed) copies: above half keeps.
+    return {path.name: mask_image(read_mask(path, threshold=127)) for path in sorted((out / "images").iterdir())}
 
 
 def write_mvsnet_scene(scene_dir: Path, dense_dir: Path, masks: dict[str, np.ndarray], options: SfmOptions) -> list:

@@ -3,7 +3,9 @@
 ``import_scene(src, out, options)`` detects (or is told) the format, builds a :class:`Scene`
 whose views point at the source images (view ids 0..N-1 in the source's image order), writes it
 with :func:`write_scene`, and records the source, the options and each view's source image in
-``out/import.json``.
+``out/import.json``. Object masks beside the images (a ``mask/`` or ``masks/`` folder, as DTU's
+IDR layout has: ``mask/010.png`` for ``image/000010.png``, matched by name or by number) are
+written as ``out/masks/%08d.png`` (nonzero = object), which ``reconstruct`` applies before fusion.
 
 Formats: ``idr`` (IDR/NeuS ``cameras_sphere.npz``), ``middlebury`` (``*_par.txt``), ``colmap``
 (sparse model, text or binary). Depth ranges and view selection: see :mod:`.common`.
@@ -69,14 +71,45 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = load_source(src, _with_format(options, fmt))
     write_scene(out, scene)
+    masks = import_masks(scene, out)
     record = {
         "source": str(src.resolve()),
         "format": fmt,
         "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
         "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
+        "masks": {str(view_id): str(path) for view_id, path in masks.items()},
     }
     atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
     return read_scene(out)
+
+
+MASK_FOLDERS = ("mask", "masks")
+
+
+def source_masks(scene: Scene) -> dict[int, Path]:
+    """Per view, its mask in a ``mask/`` or ``masks/`` folder beside its image folder ({} when none).
+
+    Masks match images as :func:`aarmvs.io.masks.find_mask` says (``010.png`` for ``000010.png``).
+    """
+    from aarmvs.io.masks import require_mask
+
+    image_dir = scene.views[scene.view_ids[0]].image_path.parent
+    folder = next((image_dir.parent / name for name in MASK_FOLDERS if (image_dir.parent / name).is_dir()), None)
+    if folder is None or folder == image_dir:
+        return {}
+    return {view_id: require_mask(folder, scene.views[view_id].image_path.name) for view_id in scene.view_ids}
+
+
+def import_masks(scene: Scene, out: Path) -> dict[int, Path]:
+    """Writes the source's masks as ``out/masks/%08d.png`` (0/255); returns the source mask of each view."""
+    from aarmvs.io.images import write_image
+    from aarmvs.io.masks import mask_image, read_mask
+
+    masks = source_masks(scene)
+    for view_id, path in masks.items():
+        keep = read_mask(path, scene.views[view_id].camera.size)
+        write_image(out / "masks" / f"{view_id:08d}.png", mask_image(keep))
+    return masks
 
 
 def _with_format(options: ImportOptions, fmt: str) -> ImportOptions:

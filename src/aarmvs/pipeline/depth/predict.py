@@ -15,7 +15,6 @@ evaluation). A view whose two PFMs exist is skipped when the depth settings are 
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field

@@ -3,7 +3,7 @@
 The plan is one line: views, input size, N, D and the sweep, dtype, device, workers and an estimated
 time. The estimate comes from a probe on the first pending reference view: its N images are
 prepared and their features extracted (so the run reuses them), then the cost-volume part runs
-with 1 and with 3 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
+(after a warm-up) with 1 and with 5 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
 seconds per view and ``h`` seconds per hypothesis, the depth stage takes about
 ``images * p + views * (f + D * h)``, ``images`` the distinct images the pending views use.
 
@@ -22,6 +22,8 @@ import torch
 
 #: A cloud with fewer points than this share of all depth-map pixels is called poor.
 POOR_CLOUD_SHARE = 0.01
+#: Hypotheses of the probe's second sweep.
+PROBE_DEPTHS = 5
 #: A view with more than this share of its pixels at the ends of its sweep is called outside.
 AT_ENDS_SHARE = 0.5
 
@@ -45,18 +47,20 @@ class ProbeRate:
 
 
 def probe_rate(predictor, scene, view_ids: list[int], options) -> ProbeRate:
-    """Times one view set: prepare + features, then sweeps of 1 and 3 hypotheses (see the module notes)."""
+    """Times one view set: prepare + features, then sweeps of 1 and 5 hypotheses (see the module notes)."""
     from aarmvs.pipeline.depth.prepare import prepare_view
     from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 
     start = time.perf_counter()
     views = [prepare_view(scene, view_id, options.prepare_options()) for view_id in view_ids]
+    prepared = time.perf_counter() - start
     values = sweep_hypotheses(scene.views[view_ids[0]], options.sweep())
-    predictor.predict(views, values[:1])  # features of every view (kept in the predictor's cache)
-    per_image = (time.perf_counter() - start) / len(views)
+    first = _timed(predictor, views, values[:1])  # features of every view (kept in the predictor's cache)
+    _timed(predictor, views, values[:1])  # the first calls of a fresh network are slower
     one = _timed(predictor, views, values[:1])
-    three = _timed(predictor, views, values[np.linspace(0, len(values) - 1, 3).round().astype(int)])
-    per_hypothesis = max((three - one) / 2, 0.0)
+    five = _timed(predictor, views, values[np.linspace(0, len(values) - 1, PROBE_DEPTHS).round().astype(int)])
+    per_hypothesis = max((five - one) / (PROBE_DEPTHS - 1), 0.0)
+    per_image = (prepared + max(first - one, 0.0)) / len(views)
     return ProbeRate(per_image, max(one - per_hypothesis, 0.0), per_hypothesis)
 
 

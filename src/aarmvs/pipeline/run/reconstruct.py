@@ -33,7 +33,7 @@ from aarmvs.pipeline.depth.predict import (
     reference_views,
     refresh_output,
 )
-from aarmvs.pipeline.progress import StageTimer, log
+from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 
 
 @dataclass
@@ -183,8 +183,9 @@ def is_photo_folder(root: Path) -> bool:
         and bool(list_photos(root))
 
 
-def load_scene(scene_root: Path, output: Path, context: DistributedContext, show_progress: bool):
-    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0)."""
+def load_scene(scene_root: Path, output: Path, context: DistributedContext, options: "ReconstructOptions"):
+    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0; a finished SfM
+    of the same photos and options in ``OUT/sfm_scene`` is reused)."""
     from aarmvs.io.scene import read_scene
 
     scene_root = Path(scene_root)
@@ -197,7 +198,9 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, show
         error: BaseException | None = None
         if context.is_main:
             try:
-                photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
+                sfm = dataclasses.replace(options.sfm, masks=options.sfm.masks or options.masks or photo_masks(scene_root))
+                summary = photos_to_scene(scene_root, scene_dir, sfm, options.show_progress, options.verbose)
+                log(summary.describe(), options.show_progress)
             except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
                 error = caught
         if not context.agree(error is None):
@@ -208,12 +211,54 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, show
     return read_scene(scene_root)
 
 
+def photo_masks(photo_dir: Path) -> Path | None:
+    """A ``masks/`` folder inside a folder of photos, if there is one."""
+    candidate = Path(photo_dir) / "masks"
+    return candidate if candidate.is_dir() else None
+
+
+def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
+    """Where the masks applied before fusion are: ``--masks`` (for a scene; photos' masks were undistorted
+    into the SfM scene), else the scene's ``masks/``, else None."""
+    if options.masks is not None and not photos:
+        return Path(options.masks)
+    candidate = Path(scene.root) / "masks"
+    return candidate if candidate.is_dir() else None
+
+
+def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
+    """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
+    resized and cropped like its image: bool ``(H, W)``."""
+    from aarmvs.io.masks import mask_image, read_mask, require_mask
+    from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
+
+    keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
+    keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
+    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
+    return preview_image(keep, geometry)[..., 0] > 127
+
+
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
     if context.is_main:
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
+
+
+def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: torch.device,
+                  options: ReconstructOptions, context: DistributedContext) -> None:
+    """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
+    from aarmvs.pipeline.depth.predict import view_set
+    from aarmvs.pipeline.run.plan import make_plan, probe_rate
+
+    if not context.is_main:
+        return
+    rate = None
+    if predictor is not None and pending:
+        rate = probe_rate(predictor, scene, view_set(scene, pending[0], options.depth.num_views), options.depth)
+    plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
+    log(plan.describe(), options.show_progress)
 
 
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
@@ -225,8 +270,11 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
     run = None
     try:
         mine = context.shard(ids)
-        pending = [v for v in mine if options.overwrite or not outputs.is_finished(v)]
-        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context)) if pending else None
+        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
+        pending = [v for v in mine if v in pending_all]
+        device = resolve_device(options.depth.device, context)
+        predictor = build_predictor(options.depth, device) if pending or (context.is_main and pending_all) else None
+        announce_plan(scene, ids, pending_all, predictor, device, options, context)
         run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
     except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
@@ -257,8 +305,10 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
     return depths, confidences, cameras, images
 
 
-def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
-    """Filters and fuses the depth maps; writes ``fused.ply`` and ``masks/%08d.png``."""
+def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
+                 mask_dir: Path | None = None):
+    """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first); writes
+    ``fused.ply`` and ``masks/%08d.png``."""
     from aarmvs.io.images import write_image
     from aarmvs.pipeline.fusion.fuse import fuse_scene
 
@@ -267,6 +317,11 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
     if cloud_path.exists():
         cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
     depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
+    if mask_dir is not None:
+        for view_id in ids:
+            keep = torch.from_numpy(load_view_mask(mask_dir, scene.views[view_id], options.depth)).to(device)
+            depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
+            confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
     result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
     for view_id, masks in result.masks.items():
@@ -368,14 +423,48 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
 
 def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
                  context: DistributedContext) -> ReconstructSummary | None:
+    if not context.is_main:
+        return _run_stages(scene_root, output, options, context)
+    with log_file(output / "log.txt"):
+        note("settings: " + json.dumps(options.to_dict(), default=str))
+        summary = _run_stages(scene_root, output, options, context)
+        note(summary.describe())
+    return summary
+
+
+def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
+    """``auto`` replaced by the preset it stands for on this scene and device (other presets unchanged)."""
+    from aarmvs.pipeline.run.presets import AUTO, resolve_auto
+
+    if options.preset != AUTO:
+        return options
+    device = resolve_device(options.depth.device, context)
+    name, depth, fusion = resolve_auto(scene, device, options.given.get("depth", {}), options.given.get("fusion", {}))
+    resolved = dataclasses.replace(options, preset=f"{AUTO}:{name}", depth=depth, fusion=fusion)
+    resolved.validate()
+    return resolved
+
+
+def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
+                context: DistributedContext) -> ReconstructSummary | None:
+    from aarmvs.pipeline.depth.sweep import coverage_warning
+
     timer = StageTimer()
     show = options.show_progress and context.is_main
-    with timer.stage("scene"):
-        scene = load_scene(scene_root, output, context, show)
+    photos = is_photo_folder(Path(scene_root))
+    with timer.stage("sfm" if photos else "scene"):
+        scene = load_scene(scene_root, output, context, options)
+        options = resolved_options(options, scene, context)
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+    if options.preset.startswith("auto:"):
+        log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
+            show)
+    warning = coverage_warning(scene, ids, options.depth.sweep())
+    if warning and context.is_main:
+        log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
         run_depth_stage(scene, outputs, ids, options, context)
@@ -383,7 +472,10 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
         return None
     with timer.stage("fusion"):
         log("filtering and fusion", show)
-        fused = fuse_outputs(outputs, scene, ids, options)
+        fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos))
+    warnings = poor_fusion_warnings(outputs, ids, int(len(fused.points)), options.depth)
+    for line in warnings:
+        log(line)
     evaluation = None
     gt = ground_truth_folder(scene_root, options.evaluation)
     if gt is not None:
@@ -391,7 +483,23 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
-                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
+                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
+                                 warnings)
     summary.seconds["total"] = timer.total
     atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
     return summary
+
+
+def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
+    """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.pipeline.run.plan import fusion_warnings
+
+    depths, sweeps = {}, {}
+    for view_id in ids:
+        cam = read_cam(outputs.cam(view_id))
+        depths[view_id] = np.asarray(read_pfm(outputs.depth(view_id)))
+        sweeps[view_id] = (cam.depth_min, cam.depth_max, cam.num_depth)
+    user_range = any(value is not None for value in (options.interval_scale, options.depth_min, options.depth_max))
+    return fusion_warnings(points, depths, sweeps, user_range)

@@ -1,0 +1,62 @@
+"""``aarmvs reconstruct --config FILE``: the settings of an earlier run (its ``settings.json``) or a TOML file.
+
+Both hold a ``preset`` and tables ``depth`` and ``fusion`` whose keys are
+:class:`~aarmvs.pipeline.depth.predict.DepthOptions` and
+:class:`~aarmvs.pipeline.fusion.fuse.FusionOptions` fields, e.g.::
+
+    preset = "fast"
+    [depth]
+    num_depths = 96
+    [fusion]
+    confidence_threshold = 0.2
+
+A ``settings.json`` written by a run holds every effective value, so ``--config OUT/settings.json``
+repeats that run; flags given with ``--config`` override its values.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import fields
+from pathlib import Path
+
+from aarmvs.errors import file_error
+
+#: Fields stored as lists in JSON or TOML that the options hold as tuples.
+TUPLE_FIELDS = ("max_size", "levels")
+
+
+def read_config(path: str | Path) -> dict:
+    """``{"preset": str | None, "depth": {...}, "fusion": {...}}`` from a settings.json or TOML file."""
+    from aarmvs.pipeline.depth.predict import DepthOptions
+    from aarmvs.pipeline.fusion.fuse import FusionOptions
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise file_error(path, f"cannot read the config file ({error.strerror})") from None
+    try:
+        values = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (ValueError, tomllib.TOMLDecodeError) as error:
+        raise file_error(path, f"not a valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'} file ({error})") from None
+    if not isinstance(values, dict):
+        raise file_error(path, "expected a table of settings")
+    preset = values.get("preset")
+    if preset is not None and not isinstance(preset, str):
+        raise file_error(path, f"preset must be a name, got {preset!r}")
+    return {"preset": preset.split(":")[-1] if preset else None,
+            "depth": _table(path, values, "depth", DepthOptions), "fusion": _table(path, values, "fusion", FusionOptions)}
+
+
+def _table(path: Path, values: dict, name: str, options_type) -> dict:
+    table = values.get(name, {})
+    if not isinstance(table, dict):
+        raise file_error(path, f"{name} must be a table of settings")
+    known = {field.name for field in fields(options_type)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise file_error(path, f"unknown {name} setting(s): {', '.join(unknown)}")
+    return {key: tuple(value) if key in TUPLE_FIELDS and isinstance(value, list) else value
+            for key, value in table.items()}
