@@ -48,10 +48,72 @@ def test_preset_values_and_overrides() -> None:
     assert options.depth.max_size == (960, 544) and options.depth.fit == "pad" and options.depth.inverse_depth
     assert options.depth.num_depths == 96 and options.depth.weights == "blended"
     assert options.fusion.confidence_threshold == 0.5
-    dtu = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O"]))
-    assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, 0.4)
-    assert dtu.fusion.confidence_threshold == 0.3 and not dtu.depth.inverse_depth
+    dtu = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "dtu"]))
+    assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, None)
+    assert dtu.fusion.confidence_threshold == 0.3 and dtu.depth.inverse_depth is False
     assert json.dumps(dtu.to_dict())  # the settings are JSON-ready
+    plain = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--num-depths", "48"]))
+    assert plain.preset == "auto" and plain.given["depth"] == {"num_depths": 48} and plain.given["fusion"] == {}
+
+
+def test_auto_picks_dtu_for_dtu_cams_and_general_for_others_and_sizes_for_the_cpu(base_scene: Path) -> None:
+    import torch
+
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.run.presets import CPU_LIMITS, resolve_auto
+
+    dtu = SHARED / "data" / "dtu_scan24_mvsnet"
+    if not dtu.is_dir():
+        pytest.skip("needs ../shared/data/dtu_scan24_mvsnet")
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    name, depth, fusion = resolve_auto(read_scene(dtu), cuda, {}, {})
+    assert name == "dtu" and (depth.max_size, depth.num_views, depth.num_depths) == ((800, 600), 7, 512)
+    name, depth, _ = resolve_auto(read_scene(dtu), cpu, {"num_depths": 128}, {"confidence_threshold": 0.5})
+    assert name == "dtu" and depth.num_depths == 128  # given: kept on the CPU
+    assert (depth.max_size, depth.num_views) == (CPU_LIMITS["max_size"], CPU_LIMITS["num_views"])
+    name, depth, fusion = resolve_auto(read_scene(base_scene), cpu, {"max_size": (64, 48)}, {})
+    assert name == "general" and depth.max_size == (64, 48) and depth.num_depths == CPU_LIMITS["num_depths"]
+    assert depth.inverse_depth is None and fusion.confidence_threshold == 0.3
+
+
+def test_config_file_then_flags(tmp_path: Path) -> None:
+    from aarmvs.cli.reconstruct import options_from_args
+
+    toml = tmp_path / "run.toml"
+    toml.write_text('preset = "fast"\n[depth]\nnum_depths = 96\nmax_size = [320, 240]\n[fusion]\nconfidence_threshold = 0.2\n')
+    args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(toml), "--num-depths", "32"])
+    options = options_from_args(args)
+    assert options.preset == "fast" and options.depth.num_depths == 32 and options.depth.max_size == (320, 240)
+    assert options.fusion.confidence_threshold == 0.2
+    saved = tmp_path / "settings.json"
+    saved.write_text(json.dumps(options.to_dict()))
+    again = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(saved)]))
+    assert again.depth.fingerprint() == options.depth.fingerprint() and again.fusion == options.fusion
+
+
+def test_bad_config_and_device(capsys, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[depth]\nnum_depth = 3\n")
+    assert "num_depth" in _error(capsys, ["reconstruct", str(tmp_path), "-o", str(tmp_path / "o"), "--config", str(bad)])
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    assert "broken.json" in _error(capsys, ["reconstruct", str(tmp_path), "-o", str(tmp_path / "o"),
+                                            "--config", str(broken)])
+    assert "cuda:N" in _error(capsys, ["depth", str(tmp_path), "-o", str(tmp_path / "o"), "--device", "gpu0"])
+
+
+def test_device_cuda_n() -> None:
+    import torch
+
+    from aarmvs.distributed import resolve_device
+    from aarmvs.errors import AarmvsError
+    from aarmvs.pipeline.depth.predict import DepthOptions
+
+    DepthOptions(device="cuda:1").validate()
+    if torch.cuda.device_count() > 0:
+        assert resolve_device("cuda:0") == torch.device("cuda", 0)
+    with pytest.raises(AarmvsError, match="GPU|CUDA"):
+        resolve_device(f"cuda:{torch.cuda.device_count()}")
 
 
 def test_depth_defaults_parse() -> None:

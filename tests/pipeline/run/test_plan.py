@@ -1,0 +1,76 @@
+"""The plan line before the depth stage and the warnings after a poor fusion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.run.plan import (
+    ProbeRate,
+    RunPlan,
+    format_seconds,
+    fusion_warnings,
+    make_plan,
+    planned_workers,
+    probe_rate,
+    share_at_sweep_ends,
+)
+from tests.support import SHARED
+
+WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+
+
+def test_share_at_sweep_ends_counts_pixels_within_half_a_step() -> None:
+    near, far, count = 1.0, 2.0, 11  # step 0.1
+    depth = np.array([[1.0, 1.04, 1.5, 1.96], [2.0, 1.2, np.nan, 0.0]])
+    assert share_at_sweep_ends(depth, near, far, count) == pytest.approx(4 / 6)
+    assert share_at_sweep_ends(np.full((2, 2), np.nan), near, far, count) == 1.0
+
+
+def test_warning_for_a_view_outside_the_sweep_and_a_poor_cloud() -> None:
+    inside = np.full((10, 10), 1.5)
+    outside = np.full((10, 10), 1.0)
+    sweeps = {0: (1.0, 2.0, 64), 1: (1.0, 2.0, 64)}
+    lines = fusion_warnings(0, {0: inside, 1: outside}, sweeps, user_range=True)
+    assert len(lines) == 2
+    assert lines[0].startswith("warning: view 1: 100%") and "--interval-scale" in lines[0]
+    assert "keeps 0 points" in lines[1] and "1 of 2 views" in lines[1]
+    assert fusion_warnings(50, {0: inside}, {0: sweeps[0]}, user_range=False) == []  # 50% of the pixels
+    poor = fusion_warnings(0, {0: inside}, {0: sweeps[0]}, user_range=False)
+    assert len(poor) == 1 and "--confidence" in poor[0]
+    far = fusion_warnings(0, {1: outside}, {1: sweeps[1]}, user_range=False)
+    assert "--depth-min and --depth-max" in far[0]
+
+
+def test_estimate_and_plan_line() -> None:
+    rate = ProbeRate(per_image=2.0, per_view=1.0, per_hypothesis=0.5)
+    assert rate.estimate(images=10, views=10, num_depths=64) == pytest.approx(20 + 10 * 33)
+    plan = RunPlan(10, 10, (1600, 1200), (400, 296), 5, 64, "linear 425-936", "fp32", "cpu", 1, 350.0)
+    assert plan.describe() == ("plan: 10 views, input 400x296 (from 1600x1200), N=5, D=64 (linear 425-936), "
+                               "fp32, cpu, 1 worker(s): about 6 min")
+    done = RunPlan(10, 0, (64, 48), (64, 48), 3, 8, "linear 1-2", "fp32", "cpu", 1, None)
+    assert "(10 finished)" in done.describe() and done.describe().endswith("nothing to compute")
+    assert (format_seconds(45), format_seconds(600), format_seconds(9000)) == ("45 s", "10 min", "2.5 h")
+    assert planned_workers(DepthOptions()) == 1
+
+
+@pytest.mark.weights
+def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) -> None:
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predict import build_predictor, view_set
+    from aarmvs.synthetic.scene import generate_scene
+
+    if not WEIGHTS.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    scene = read_scene(generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=4))
+    options = DepthOptions(weights=str(WEIGHTS), num_views=3, num_depths=16, max_size=(64, 48), device="cpu")
+    predictor = build_predictor(options, torch.device("cpu"))
+    rate = probe_rate(predictor, scene, view_set(scene, 0, 3), options)
+    assert rate.per_image > 0 and rate.per_hypothesis >= 0 and rate.per_view >= 0
+    plan = make_plan(scene, [0, 1, 2], [1, 2], options, torch.device("cpu"), rate)
+    assert plan.views == 3 and plan.pending == 2 and plan.input_size == (64, 48) and plan.seconds > 0
+    assert "D=16 (linear" in plan.describe() and "(1 finished)" in plan.describe()

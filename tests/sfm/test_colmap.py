@@ -1,0 +1,137 @@
+"""``aarmvs sfm`` on real DTU photos (downsized): progress, summary, the scene it writes, reuse, masks, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aarmvs.cli import main
+from aarmvs.errors import AarmvsError
+from aarmvs.sfm.colmap import SfmOptions, matching_pairs, photos_to_scene, sfm_fingerprint
+from tests.support import SHARED
+
+DTU_PHOTOS = SHARED / "data" / "dtu_scan24" / "images"
+DTU_MASKS = SHARED / "data" / "dtu_scan24" / "mask"
+NAMES = [f"{index:06d}.png" for index in range(10, 15)]
+SIZE = (400, 300)
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory) -> Path:
+    """Five DTU scan 24 photos at 400x300 (SfM then takes seconds)."""
+    from PIL import Image
+
+    if not DTU_PHOTOS.is_dir():
+        pytest.skip("needs ../shared/data/dtu_scan24")
+    pytest.importorskip("pycolmap")
+    folder = tmp_path_factory.mktemp("photos")
+    for name in NAMES:
+        Image.open(DTU_PHOTOS / name).resize(SIZE, Image.BILINEAR).save(folder / name)
+    return folder
+
+
+def _copy(photos: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "photos"
+    shutil.copytree(photos, copy)
+    return copy
+
+
+def test_matching_pairs_of_each_matcher() -> None:
+    names = ["a", "b", "c", "d"]
+    exhaustive = [pair for group in matching_pairs(names, SfmOptions()) for pair in group]
+    assert len(exhaustive) == 6 and ("a", "d") in exhaustive
+    sequential = [pair for group in matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=1))
+                  for pair in group]
+    assert sequential == [("a", "b"), ("b", "c"), ("c", "d")]
+
+
+def test_options_validate(tmp_path: Path) -> None:
+    for bad in (dict(camera_model="PINHOLE_X"), dict(matcher="vocabtree"), dict(max_image_size=10),
+                dict(gpu="tpu"), dict(masks=tmp_path / "none"), dict(sequential_overlap=0)):
+        with pytest.raises(AarmvsError):
+            SfmOptions(**bad).validate()
+
+
+def test_fingerprint_follows_photos_and_options(tmp_path: Path) -> None:
+    (tmp_path / "a.png").write_bytes(b"1")
+    photos = [tmp_path / "a.png"]
+    first = sfm_fingerprint(photos, SfmOptions())
+    assert sfm_fingerprint(photos, SfmOptions()) == first
+    assert sfm_fingerprint(photos, SfmOptions(max_features=1024)) != first
+    os.utime(photos[0], ns=(1, 1))
+    assert sfm_fingerprint(photos, SfmOptions()) != first
+
+
+@pytest.mark.slow
+def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_path: Path) -> None:
+    from aarmvs.io.scene import read_scene
+
+    scene_dir = tmp_path / "scene"
+    assert main(["sfm", str(photos), "-o", str(scene_dir), "--matcher", "sequential", "--sequential-overlap", "4"]) == 0
+    captured = capsys.readouterr()
+    assert "SfM features" in captured.err and "SfM matching 10 pairs" in captured.err
+    summary = captured.out.splitlines()[0]
+    assert summary.startswith("structure from motion: 5/5 photos registered") and "reprojection error" in summary
+    assert sorted(p.name for p in scene_dir.iterdir()) == ["cams", "images", "pair.txt", "sfm.json", "sparse"]
+    scene = read_scene(scene_dir)
+    assert len(scene.views) == 5 and all(scene.pairs[v] for v in scene.view_ids)
+    record = json.loads((scene_dir / "sfm.json").read_text())
+    assert [row[1] for row in record["views"]] == NAMES
+    for view_id, _, near, far in record["views"]:
+        assert scene.views[view_id].depth_min == pytest.approx(near) and scene.views[view_id].depth_max == pytest.approx(far)
+    assert record["summary"]["mean_track_length"] > 2 and record["summary"]["reprojection_error"] < 2
+
+    stamp = (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns
+    start = time.perf_counter()
+    assert main(["sfm", str(photos), "-o", str(scene_dir), "--matcher", "sequential", "--sequential-overlap", "4"]) == 0
+    assert time.perf_counter() - start < 5
+    assert "reused a finished SfM: 5/5" in capsys.readouterr().out
+    assert (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.slow
+def test_masks_keep_features_out_and_are_undistorted_into_the_scene(photos: Path, tmp_path: Path) -> None:
+    from PIL import Image
+
+    from aarmvs.io.images import read_image, write_image
+
+    if not DTU_MASKS.is_dir():
+        pytest.skip("needs ../shared/data/dtu_scan24/mask")
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for name in NAMES:  # DTU's object masks (010.png for 000010.png), downsized, named the COLMAP way
+        mask = Image.open(DTU_MASKS / name[3:]).convert("L").resize(SIZE, Image.NEAREST)
+        mask.save(masks / f"{name}.png")
+    write_image(masks / f"{NAMES[2]}.png", np.zeros(SIZE[::-1], dtype=np.uint8))  # no features at all here
+    summary = photos_to_scene(photos, tmp_path / "scene", SfmOptions(masks=masks), show_progress=False)
+    assert summary.unregistered == [NAMES[2]] and summary.registered == 4
+    assert "not registered (left out): 000012.png" in summary.describe()
+    written = sorted((tmp_path / "scene" / "masks").iterdir())
+    assert len(written) == 4
+    kept = read_image(written[0]) > 0
+    source = np.asarray(read_image(masks / f"{NAMES[0]}.png")) > 0
+    assert abs(kept.mean() - source.mean()) < 0.02  # undistortion moves the mask by a pixel or so
+
+
+@pytest.mark.slow
+def test_too_few_photos_and_too_few_registered(photos: Path, tmp_path: Path) -> None:
+    from aarmvs.io.images import write_image
+
+    one = tmp_path / "one"
+    one.mkdir()
+    shutil.copy(photos / NAMES[0], one / NAMES[0])
+    with pytest.raises(AarmvsError, match="at least two photos"):
+        photos_to_scene(one, tmp_path / "s1", show_progress=False)
+    blank = tmp_path / "blank"
+    blank.mkdir()
+    for name in NAMES[:3]:
+        write_image(blank / name, np.full((SIZE[1], SIZE[0], 3), 128, dtype=np.uint8))
+    with pytest.raises(AarmvsError, match="registered"):
+        photos_to_scene(blank, tmp_path / "s2", show_progress=False)
+    assert not (tmp_path / "s2").exists()  # nothing half-written
