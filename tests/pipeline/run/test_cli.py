@@ -74,6 +74,7 @@ def test_auto_picks_dtu_for_dtu_cams_and_general_for_others_and_sizes_for_the_cp
     name, depth, fusion = resolve_auto(read_scene(base_scene), cpu, {"max_size": (64, 48)}, {})
     assert name == "general" and depth.max_size == (64, 48) and depth.num_depths == CPU_LIMITS["num_depths"]
     assert depth.inverse_depth is None and fusion.confidence_threshold == 0.3
+    assert (fusion.depth_factor, fusion.pixel_factor) == (1 / 250, 0.5)  # fast's filter, made for D=64
 
 
 def test_config_file_then_flags(tmp_path: Path) -> None:

@@ -95,7 +95,7 @@ def test_photos_to_scene_recovers_poses_up_to_similarity(tmp_path: Path) -> None
     import shutil
 
     from aarmvs.io.scene import read_scene
-    from aarmvs.sfm.colmap import PhotoOptions, photos_to_scene
+    from aarmvs.sfm.colmap import SFM_FILE, SfmOptions, photos_to_scene
     from aarmvs.synthetic.scene import generate_scene
 
     truth_scene = generate_scene(tmp_path / "scene", views=7, size=(480, 384), seed=0)
@@ -103,13 +103,14 @@ def test_photos_to_scene_recovers_poses_up_to_similarity(tmp_path: Path) -> None
     photos.mkdir()
     for image in sorted((truth_scene / "images").iterdir()):
         shutil.copy(image, photos / image.name)
-    scene_dir = photos_to_scene(photos, tmp_path / "out" / "sfm_scene", PhotoOptions(max_image_size=480, max_features=4096),
-                                show_progress=False)
+    scene_dir = tmp_path / "out" / "sfm_scene"
+    photos_to_scene(photos, scene_dir, SfmOptions(max_image_size=480, max_features=4096), show_progress=False)
     recovered, truth = read_scene(scene_dir), read_scene(truth_scene)
     assert len(recovered.views) >= 6, f"only {len(recovered.views)} of 7 photos registered"
     names = {view.image_path.stem: view for view in truth.views.values()}
-    # The importer renumbers views; match them by the (copied) image file names.
-    matched = [(view, names[view.image_path.stem]) for view in recovered.views.values()]
+    # The scene renumbers the registered photos; sfm.json names each view's photo.
+    photo_of = {row[0]: Path(row[1]).stem for row in json.loads((scene_dir / SFM_FILE).read_text())["views"]}
+    matched = [(view, names[photo_of[view.id]]) for view in recovered.views.values()]
     estimated = np.array([view.camera.center for view, _ in matched])
     expected = np.array([gt.camera.center for _, gt in matched])
     scale, rotation, translation = _similarity(estimated, expected)
@@ -129,3 +130,51 @@ def read_pfm_depth(scene: Path, view_id: int) -> np.ndarray:
 
     depth = read_pfm(scene / "gt" / "depth" / f"{view_id:08d}.pfm")
     return depth[depth > 0]
+
+
+@pytest.mark.weights
+def test_masks_folder_limits_the_cloud_and_the_run_logs_its_plan(small_scene: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from aarmvs.io.images import write_image
+    from aarmvs.io.ply import read_ply
+
+    scene = tmp_path / "scene"
+    shutil.copytree(small_scene, scene)
+    for view_id in range(4):  # keep the left half of every view
+        keep = np.zeros((96, 128), dtype=np.uint8)
+        keep[:, :64] = 255
+        write_image(scene / "masks" / f"{view_id:08d}.png", keep)
+    out = tmp_path / "out"
+    summary = reconstruct(scene, out, tiny_options())
+    assert summary.points > 0
+    cloud = read_ply(out / "fused.ply")
+    cameras = {v: Camera.from_extrinsic(*_cam(out, v), 64, 48) for v in range(4)}
+    left = {v: np.pad(np.ones((48, 32), bool), ((0, 0), (0, 32))) for v in range(4)}
+    right = {v: ~left[v] for v in range(4)}
+    assert max(mask_coverage(np.asarray(cloud.points), cameras, right).values()) < 0.05
+    assert min(mask_coverage(np.asarray(cloud.points), cameras, left).values()) > 0.15
+    log = (out / "log.txt").read_text()
+    assert "settings: {" in log and "plan: 4 views, input 64x48" in log and "points: " in log
+
+
+def _cam(out: Path, view_id: int):
+    from aarmvs.io.cams import read_cam
+
+    cam = read_cam(out / "cams" / f"{view_id:08d}_cam.txt")
+    return cam.intrinsic, cam.extrinsic
+
+
+@pytest.mark.weights
+def test_a_narrow_sweep_is_said_before_and_after(capsys, small_scene: Path, tmp_path: Path) -> None:
+    from aarmvs.cli import main
+
+    if not WEIGHTS.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    code = main(["reconstruct", str(small_scene), "-o", str(tmp_path / "out"), "--weights", str(WEIGHTS),
+                 "--max-size", "64x48", "--num-views", "3", "--num-depths", "16", "--depth-max", "500",
+                 "--device", "cpu", "--quiet", "--confidence", "0.0", "--no-eval-plots"])
+    err = capsys.readouterr().err
+    assert code == 0
+    assert "warning: the depth hypotheses cover" in err and "--depth-max" in err  # 425-500 of about 425-900
+    assert "lies at the first or last hypothesis (425-500)" in err

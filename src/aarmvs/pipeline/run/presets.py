@@ -2,7 +2,7 @@
 
 | preset | input | N | D | hypotheses over the scene's depth range | weights | confidence |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 400x300, N=5, D=64 | | | | | |
+| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 400x300, N=5, D=64 and ``fast``'s filter | | | | | |
 | ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear (425-936 mm on DTU) | DTU | 0.3 |
 | ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
@@ -18,8 +18,9 @@ the scene's.
 ``auto`` calls a scene DTU-like when every cam file ends in DTU's two-number line (``depth_min
 depth_interval``, no far end); imports, photos (through SfM), Tanks and BlendedMVS cams carry a far
 end and get ``general``. On a CPU, ``auto`` lowers the input size, N and D that the user did not
-give to :data:`CPU_LIMITS`, which finish a view of 10 DTU photos in well under a minute on two cores;
-the run prints its plan with a time estimate before the depth stage.
+give to :data:`CPU_LIMITS`, which finish a view of 10 DTU photos in well under a minute on two cores,
+and filters with ``fast``'s geometric test (1/250 and 0.5 px per level, made for such a coarse
+sweep; flags still override both). The run prints its plan with a time estimate before the depth stage.
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
@@ -62,6 +63,10 @@ PRESET_FUSION: dict[str, dict] = {
     "general": dict(confidence_threshold=0.3),
     "fast": dict(confidence_threshold=0.3, depth_factor=1.0 / 250.0, pixel_factor=0.5),
 }
+
+
+#: The geometric test ``auto`` uses on a CPU: ``fast``'s, made for a sweep of about 64 hypotheses.
+CPU_FUSION = {key: PRESET_FUSION["fast"][key] for key in ("depth_factor", "pixel_factor")}
 
 
 def preset_fusion_options(name: str):
@@ -115,10 +120,11 @@ def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
     ``given_*``: the settings the user gave (None values count as not given), applied last.
     """
     name = auto_preset(scene)
-    depth = preset_depth_options(name)
+    depth, fusion = preset_depth_options(name), preset_fusion_options(name)
     if device.type == "cpu":
         depth = cpu_sized(depth, {key for key, value in given_depth.items() if value is not None})
-    return name, with_overrides(depth, given_depth), with_overrides(preset_fusion_options(name), given_fusion)
+        fusion = with_overrides(fusion, CPU_FUSION)
+    return name, with_overrides(depth, given_depth), with_overrides(fusion, given_fusion)
 
 
 def with_overrides(options, overrides: dict):
