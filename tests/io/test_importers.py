@@ -62,6 +62,33 @@ def test_idr_geometry_matches_mvsnet_cams_and_computed_ranges_cover_the_object()
     assert np.mean(overlap) >= 4.0
 
 
+def test_idr_object_masks_import_with_the_scene(tmp_path):
+    import shutil
+
+    from aarmvs.io.images import read_image
+    from aarmvs.io.masks import read_mask
+
+    src = _need(DATA / "dtu_scan24")
+    small = tmp_path / "idr"
+    (small / "images").mkdir(parents=True)
+    (small / "mask").mkdir()
+    with np.load(src / "cameras_sphere.npz") as data:  # views 0-2 of scan 24, renumbered as IDR expects
+        arrays = {f"{kind}_{k}": data[f"{kind}_{k}"] for kind in ("world_mat", "scale_mat") for k in range(3)}
+    np.savez(small / "cameras_sphere.npz", **arrays)
+    for k in range(3):
+        shutil.copy(src / "images" / f"{k:06d}.png", small / "images" / f"{k:06d}.png")
+        shutil.copy(src / "mask" / f"{k:03d}.png", small / "mask" / f"{k:03d}.png")  # 000.png for 000000.png
+    out = tmp_path / "out"
+    import_scene(small, out)
+    for k in range(3):
+        written = np.asarray(read_image(out / "masks" / f"{k:08d}.png"))
+        assert set(np.unique(written)) <= {0, 255}
+        assert np.array_equal(read_mask(out / "masks" / f"{k:08d}.png", (1600, 1200)), read_mask(src / "mask" / f"{k:03d}.png"))
+    (small / "mask" / "001.png").unlink()
+    with pytest.raises(AarmvsError, match="none for 000001.png|no mask for 000001.png"):
+        import_scene(small, tmp_path / "out2")
+
+
 def test_idr_without_scale_mat_needs_a_depth_range(tmp_path):
     camera = Camera(np.array([[60.0, 0, 31.5], [0, 60, 23.5], [0, 0, 1]]), np.eye(3), [0, 0, 5.0], 64, 48)
     matrices = {}

@@ -135,3 +135,25 @@ def test_too_few_photos_and_too_few_registered(photos: Path, tmp_path: Path) -> 
     with pytest.raises(AarmvsError, match="registered"):
         photos_to_scene(blank, tmp_path / "s2", show_progress=False)
     assert not (tmp_path / "s2").exists()  # nothing half-written
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_reconstruct_photos_reuses_a_finished_sfm(capsys, photos: Path, tmp_path: Path) -> None:
+    weights = SHARED / "weights" / "model_dtu_v2.ckpt"
+    if not weights.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    out = tmp_path / "out"
+    tiny = ["--weights", str(weights), "--max-size", "64x48", "--num-views", "3", "--device", "cpu", "--quiet"]
+    assert main(["reconstruct", str(photos), "-o", str(out), "--num-depths", "8", *tiny]) == 0
+    first = json.loads((out / "summary.json").read_text())
+    stamp = (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns
+    assert main(["reconstruct", str(photos), "-o", str(out), "--num-depths", "12", *tiny]) == 0
+    second = json.loads((out / "summary.json").read_text())
+    assert second["computed"] == 5 and second["seconds"]["sfm"] < 15 and first["seconds"]["sfm"] > second["seconds"]["sfm"]
+    assert (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns == stamp
+    assert "reused a finished SfM: 5/5" in (out / "log.txt").read_text()
+    copy = _copy(photos, tmp_path)
+    os.utime(copy / NAMES[0], ns=(1, 1))  # a changed photo: SfM runs again
+    assert main(["reconstruct", str(copy), "-o", str(out), "--num-depths", "12", *tiny]) == 0
+    assert (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns != stamp
