@@ -99,7 +99,7 @@ def check_device_name(name: str) -> None:
     """Raises :class:`AarmvsError` unless ``name`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
     index = name[len("cuda:"):] if isinstance(name, str) and name.startswith("cuda:") else None
     if name not in ("auto", "cpu", "cuda") and not (index is not None and index.isdigit()):
-        raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N (a GPU number), got {name!r}")
+        raise AarmvsError(f"unknown device {name!r}: use auto, cpu, cuda or cuda:N (a GPU number)")
 
 
 def resolve_device(requested: str, context: DistributedContext | None = None) -> torch.device:
@@ -113,13 +113,11 @@ def resolve_device(requested: str, context: DistributedContext | None = None) ->
         requested = "cuda" if torch.cuda.is_available() else "cpu"
     if requested == "cpu":
         return torch.device("cpu")
-    if requested == "cuda":
-        if not torch.cuda.is_available():
-            raise AarmvsError("--device cuda: no CUDA device is available here (use --device cpu)")
-        if local_rank >= torch.cuda.device_count():
-            raise AarmvsError(f"there is no GPU {local_rank}: only {torch.cuda.device_count()} are visible")
-        return torch.device("cuda", local_rank)
-    raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda or auto")
+    if not torch.cuda.is_available():
+        raise AarmvsError("--device cuda: no CUDA device is available here (use --device cpu)")
+    if local_rank >= torch.cuda.device_count():
+        raise AarmvsError(f"there is no GPU {local_rank}: only {torch.cuda.device_count()} are visible")
+    return torch.device("cuda", local_rank)
 
 
 def setup_distributed(device: str | torch.device = "auto") -> DistributedContext:

@@ -13,7 +13,7 @@ from aarmvs.cli import build_parser, main
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
-TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "20", "--device", "cpu",
+TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--device", "cpu",
         "--quiet"]
 
 
