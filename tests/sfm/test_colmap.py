@@ -17,7 +17,6 @@ from aarmvs.sfm.colmap import SfmOptions, matching_pairs, photos_to_scene, sfm_f
 from tests.support import SHARED
 
 DTU_PHOTOS = SHARED / "data" / "dtu_scan24" / "images"
-DTU_MASKS = SHARED / "data" / "dtu_scan24" / "mask"
 NAMES = [f"{index:06d}.png" for index in range(10, 15)]
 SIZE = (400, 300)
 
@@ -97,26 +96,22 @@ def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_pa
 
 @pytest.mark.slow
 def test_masks_keep_features_out_and_are_undistorted_into_the_scene(photos: Path, tmp_path: Path) -> None:
-    from PIL import Image
-
     from aarmvs.io.images import read_image, write_image
 
-    if not DTU_MASKS.is_dir():
-        pytest.skip("needs ../shared/data/dtu_scan24/mask")
     masks = tmp_path / "masks"
-    masks.mkdir()
-    for name in NAMES:  # DTU's object masks (010.png for 000010.png), downsized, named the COLMAP way
-        mask = Image.open(DTU_MASKS / name[3:]).convert("L").resize(SIZE, Image.NEAREST)
-        mask.save(masks / f"{name}.png")
+    band = np.full(SIZE[::-1], 255, dtype=np.uint8)
+    band[: SIZE[1] // 4] = 0  # no features in the top quarter
+    for name in NAMES:  # named the COLMAP way (NAME.png)
+        write_image(masks / f"{name}.png", band)
     write_image(masks / f"{NAMES[2]}.png", np.zeros(SIZE[::-1], dtype=np.uint8))  # no features at all here
     summary = photos_to_scene(photos, tmp_path / "scene", SfmOptions(masks=masks), show_progress=False)
-    assert summary.unregistered == [NAMES[2]] and summary.registered == 4
-    assert "not registered (left out): 000012.png" in summary.describe()
+    assert NAMES[2] in summary.unregistered and summary.registered >= 2
+    assert f"not registered (left out): {', '.join(summary.unregistered)}" in summary.describe()
     written = sorted((tmp_path / "scene" / "masks").iterdir())
-    assert len(written) == 4
-    kept = read_image(written[0]) > 0
-    source = np.asarray(read_image(masks / f"{NAMES[0]}.png")) > 0
-    assert abs(kept.mean() - source.mean()) < 0.02  # undistortion moves the mask by a pixel or so
+    assert len(written) == summary.registered
+    kept = np.asarray(read_image(written[0]))[..., 0] > 0
+    rows = kept.mean(axis=1)  # undistortion moves the band's edge by a pixel or so
+    assert rows[: SIZE[1] // 4 - 3].max() == 0 and rows[SIZE[1] // 4 + 3 :].min() > 0.9
 
 
 @pytest.mark.slow

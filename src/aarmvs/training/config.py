@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -189,17 +188,9 @@ def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """The option values in a JSON or TOML file, sections flattened."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise file_error(path, f"cannot read config ({error.strerror})") from None
-    try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
-        raise file_error(path, f"not valid {path.suffix.lstrip('.') or 'JSON'}: {error}") from None
-    if not isinstance(data, dict):
-        raise file_error(path, "the config must be a table/object of options")
+    from aarmvs.io.tables import read_table_file
+
+    data = read_table_file(path)
     flat: dict[str, Any] = {}
     for key, value in data.items():
         if isinstance(value, dict):

@@ -16,8 +16,6 @@ repeats that run; flags given with ``--config`` override its values.
 
 from __future__ import annotations
 
-import json
-import tomllib
 from dataclasses import fields
 from pathlib import Path
 
@@ -29,20 +27,12 @@ TUPLE_FIELDS = ("max_size", "levels")
 
 def read_config(path: str | Path) -> dict:
     """``{"preset": str | None, "depth": {...}, "fusion": {...}}`` from a settings.json or TOML file."""
+    from aarmvs.io.tables import read_table_file
     from aarmvs.pipeline.depth.predict import DepthOptions
     from aarmvs.pipeline.fusion.fuse import FusionOptions
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise file_error(path, f"cannot read the config file ({error.strerror})") from None
-    try:
-        values = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (ValueError, tomllib.TOMLDecodeError) as error:
-        raise file_error(path, f"not a valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'} file ({error})") from None
-    if not isinstance(values, dict):
-        raise file_error(path, "expected a table of settings")
+    values = read_table_file(path)
     preset = values.get("preset")
     if preset is not None and not isinstance(preset, str):
         raise file_error(path, f"preset must be a name, got {preset!r}")

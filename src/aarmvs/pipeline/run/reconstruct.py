@@ -115,7 +115,7 @@ class ReconstructOptions:
         evaluation = dataclasses.asdict(self.evaluation)
         evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
         return {"preset": self.preset, "given": self.given, "depth": self.depth.fingerprint(),
-                "masks": str(self.masks) if self.masks else None, "sfm": dataclasses.asdict(self.sfm),
+                "masks": str(self.masks) if self.masks else None, "sfm": self.sfm.to_dict(),
                 "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
                               "feature_cache_mb": self.depth.feature_cache_mb},
                 "fusion": fusion, "evaluation": evaluation}
