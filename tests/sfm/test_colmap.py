@@ -43,11 +43,10 @@ def _copy(photos: Path, tmp_path: Path) -> Path:
 
 def test_matching_pairs_of_each_matcher() -> None:
     names = ["a", "b", "c", "d"]
-    exhaustive = [pair for group in matching_pairs(names, SfmOptions()) for pair in group]
+    exhaustive = matching_pairs(names, SfmOptions())
     assert len(exhaustive) == 6 and ("a", "d") in exhaustive
-    sequential = [pair for group in matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=1))
-                  for pair in group]
-    assert sequential == [("a", "b"), ("b", "c"), ("c", "d")]
+    assert matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=1)) == [("a", "b"), ("b", "c"), ("c", "d")]
+    assert len(matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=2))) == 5
 
 
 def test_options_validate(tmp_path: Path) -> None:
@@ -74,7 +73,7 @@ def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_pa
     scene_dir = tmp_path / "scene"
     assert main(["sfm", str(photos), "-o", str(scene_dir), "--matcher", "sequential", "--sequential-overlap", "4"]) == 0
     captured = capsys.readouterr()
-    assert "SfM features" in captured.err and "SfM matching 10 pairs" in captured.err
+    assert "SfM features" in captured.err and "SfM matching" in captured.err and "/10 [" in captured.err  # 10 pairs
     summary = captured.out.splitlines()[0]
     assert summary.startswith("structure from motion: 5/5 photos registered") and "reprojection error" in summary
     assert sorted(p.name for p in scene_dir.iterdir()) == ["cams", "images", "pair.txt", "sfm.json", "sparse"]
@@ -123,6 +122,11 @@ def test_too_few_photos_and_too_few_registered(photos: Path, tmp_path: Path) -> 
     shutil.copy(photos / NAMES[0], one / NAMES[0])
     with pytest.raises(AarmvsError, match="at least two photos"):
         photos_to_scene(one, tmp_path / "s1", show_progress=False)
+    with pytest.raises(AarmvsError, match="photo folder does not exist"):
+        photos_to_scene(tmp_path / "none", tmp_path / "s1", show_progress=False)
+    with pytest.raises(AarmvsError, match="not a scene written by aarmvs sfm"):
+        photos_to_scene(photos, one, show_progress=False)  # a folder with other files is never replaced
+    assert (one / NAMES[0]).is_file()
     blank = tmp_path / "blank"
     blank.mkdir()
     for name in NAMES[:3]:

@@ -26,6 +26,16 @@ def progress_bar(items: Iterable[T], total: int | None = None, desc: str = "", e
                      dynamic_ncols=True, leave=False))
 
 
+@contextmanager
+def progress_counter(total: int, desc: str = "", enabled: bool = True, unit: str = "view") -> Iterator[tqdm]:
+    """A tqdm bar advanced by hand (``bar.update(n)``), for work that reports done counts itself."""
+    bar = tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True, leave=False)
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
 @dataclass
 class StageTimer:
     """Wall-clock seconds per named stage, in the order the stages ran."""

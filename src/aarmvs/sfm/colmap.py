@@ -30,6 +30,7 @@ pycolmap is the optional extra ``aarmvs[colmap]``.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -38,14 +39,16 @@ from typing import Literal
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError
+from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
-from aarmvs.pipeline.progress import log, progress_bar
+from aarmvs.pipeline.progress import log, progress_counter
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 SFM_FILE = "sfm.json"
 Matcher = Literal["exhaustive", "sequential", "vocabtree"]
+#: Photo pairs matched per call at least (fewer calls keep COLMAP's matching threads busy).
+MATCH_CHUNK = 16
 
 
 @dataclass
@@ -211,35 +214,39 @@ def colmap_mask_folder(photos: list[Path], options: SfmOptions, work_dir: Path) 
 
 def extract_features(pycolmap, database: Path, photo_dir: Path, photos: list[Path], options: SfmOptions,
                      mask_dir: Path | None, show: bool) -> None:
-    """SIFT features of every photo into ``database``, one photo at a time (so progress shows per photo)."""
+    """SIFT features of every photo into ``database``, as many photos per call as there are CPU cores
+    (COLMAP extracts one photo per thread), so that progress shows every few photos."""
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = options.max_image_size
     extraction.sift.max_num_features = options.max_features
     shared = options.single_camera and _same_size(photos)
     device = _device(pycolmap, options)
-    for index, photo in enumerate(progress_bar(photos, total=len(photos), desc="SfM features", enabled=show,
-                                               unit="photo")):
-        reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = options.camera_model
-        if mask_dir is not None:
-            reader.mask_path = str(mask_dir)
-        if shared and index > 0:
-            reader.existing_camera_id = 1  # the camera the first photo created
-        mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
-        pycolmap.extract_features(database, photo_dir, image_names=[photo.name], camera_mode=mode,
-                                  reader_options=reader, extraction_options=extraction, device=device)
+    size = max(os.cpu_count() or 1, 1)
+    chunks = [photos[start : start + size] for start in range(0, len(photos), size)]
+    with progress_counter(len(photos), "SfM features", show, unit="photo") as bar:
+        for index, chunk in enumerate(chunks):
+            reader = pycolmap.ImageReaderOptions()
+            reader.camera_model = options.camera_model
+            if mask_dir is not None:
+                reader.mask_path = str(mask_dir)
+            if shared and index > 0:
+                reader.existing_camera_id = 1  # the camera the first call created
+            mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
+            pycolmap.extract_features(database, photo_dir, image_names=[photo.name for photo in chunk],
+                                      camera_mode=mode, reader_options=reader, extraction_options=extraction,
+                                      device=device)
+            bar.update(len(chunk))
 
 
-def matching_pairs(names: list[str], options: SfmOptions) -> list[list[tuple[str, str]]]:
-    """The pairs to match, grouped by their first photo (one progress step per group)."""
-    if options.matcher == "sequential":
-        reach = options.sequential_overlap
-        return [[(a, b) for b in names[i + 1 : i + 1 + reach]] for i, a in enumerate(names[:-1])]
-    return [[(a, b) for b in names[i + 1 :]] for i, a in enumerate(names[:-1])]
+def matching_pairs(names: list[str], options: SfmOptions) -> list[tuple[str, str]]:
+    """The photo pairs to match: every pair, or each photo with its next ``sequential_overlap`` ones."""
+    reach = options.sequential_overlap if options.matcher == "sequential" else len(names)
+    return [(a, b) for i, a in enumerate(names) for b in names[i + 1 : i + 1 + reach]]
 
 
 def match_features(pycolmap, database: Path, names: list[str], options: SfmOptions, work_dir: Path, show: bool) -> None:
-    """Matches and verifies the photo pairs of the chosen matcher."""
+    """Matches and verifies the photo pairs of the chosen matcher, in chunks of pairs (one progress step each,
+    each big enough for COLMAP's matching threads to share)."""
     device = _device(pycolmap, options)
     if options.matcher == "vocabtree":
         pairing = pycolmap.VocabTreePairingOptions()
@@ -247,23 +254,25 @@ def match_features(pycolmap, database: Path, names: list[str], options: SfmOptio
         log("SfM matching (vocabulary tree)", show)
         pycolmap.match_vocabtree(database, pairing_options=pairing, device=device)
         return
-    groups = [group for group in matching_pairs(names, options) if group]
-    total = sum(len(group) for group in groups)
+    pairs = matching_pairs(names, options)
+    size = max(MATCH_CHUNK, -(-len(pairs) // 20))
+    chunks = [pairs[start : start + size] for start in range(0, len(pairs), size)]
     pair_list = work_dir / "pairs.txt"
-    bar = progress_bar(groups, total=len(groups), desc=f"SfM matching {total} pairs", enabled=show, unit="photo")
-    for group in bar:
-        pair_list.write_text("".join(f"{a} {b}\n" for a, b in group))
-        pairing = pycolmap.ImportedPairingOptions()
-        pairing.match_list_path = pair_list
-        pycolmap.match_image_pairs(database, pairing_options=pairing, device=device)
+    with progress_counter(len(pairs), "SfM matching", show, unit="pair") as bar:
+        for chunk in chunks:
+            pair_list.write_text("".join(f"{a} {b}\n" for a, b in chunk))
+            pairing = pycolmap.ImportedPairingOptions()
+            pairing.match_list_path = pair_list
+            pycolmap.match_image_pairs(database, pairing_options=pairing, device=device)
+            bar.update(len(chunk))
 
 
 def map_photos(pycolmap, database: Path, photo_dir: Path, sparse_root: Path, photos: int, show: bool):
     """Incremental mapping with a bar over registered photos; the largest model."""
     sparse_root.mkdir(parents=True, exist_ok=True)
-    bar = progress_bar(iter(int, 1), total=photos, desc="SfM registration", enabled=show, unit="photo")
-    models = pycolmap.incremental_mapping(database, photo_dir, sparse_root, next_image_callback=lambda: next(bar, None))
-    bar.close()
+    with progress_counter(photos, "SfM registration", show, unit="photo") as bar:
+        bar.update(2)  # the initial pair; each further registered photo calls back
+        models = pycolmap.incremental_mapping(database, photo_dir, sparse_root, next_image_callback=lambda: bar.update(1))
     if not models:
         raise AarmvsError(f"{photo_dir}: structure from motion registered no photos; "
                           "the photos need more overlap and texture")
@@ -330,6 +339,10 @@ def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOp
     options = options or SfmOptions()
     options.validate()
     photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
+    if not photo_dir.is_dir():
+        raise file_error(photo_dir, "photo folder does not exist")
+    if scene_dir.exists() and any(scene_dir.iterdir()) and not (scene_dir / SFM_FILE).is_file():
+        raise file_error(scene_dir, "exists and is not a scene written by aarmvs sfm; use a new or empty folder")
     photos = list_photos(photo_dir)
     if len(photos) < 2:
         raise AarmvsError(f"{photo_dir}: structure from motion needs at least two photos, found {len(photos)}")

@@ -2,7 +2,7 @@
 
 | preset | input | N | D | hypotheses over the scene's depth range | weights | confidence |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 400x300, N=5, D=64 and ``fast``'s filter | | | | | |
+| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 320x240, N=5, D=64 and ``fast``'s filter | | | | | |
 | ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear (425-936 mm on DTU) | DTU | 0.3 |
 | ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
@@ -53,7 +53,7 @@ PRESETS: dict[str, dict] = {
 }
 PRESET_NAMES = (AUTO, *PRESETS)
 #: What ``auto`` lowers on a CPU (each only when the user did not set it).
-CPU_LIMITS = dict(max_size=(400, 300), num_views=5, num_depths=64)
+CPU_LIMITS = dict(max_size=(320, 240), num_views=5, num_depths=64)
 
 
 PRESET_FUSION: dict[str, dict] = {
