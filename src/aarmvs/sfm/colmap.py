@@ -298,13 +298,13 @@ def undistort(pycolmap, photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> P
 
 
 def undistorted_masks(pycolmap, photos: list[Path], options: SfmOptions, sparse_dir: Path, work_dir: Path):
-    """Each registered photo's mask undistorted like the photo: ``{photo name: bool (H, W)}``."""
+    """Each registered photo's mask undistorted like the photo: ``{photo name: uint8 0/255 (H, W)}``."""
     if options.masks is None:
         return {}
     staged = work_dir / "masks"  # written by colmap_mask_folder as NAME.png
     named = work_dir / "mask_images"
+    named.mkdir()
     for photo in photos:
-        named.mkdir(exist_ok=True)
         shutil.copyfile(staged / f"{photo.name}.png", named / photo.name)
     out = work_dir / "mask_dense"
     pycolmap.undistort_images(out, sparse_dir, named, output_type="COLMAP")

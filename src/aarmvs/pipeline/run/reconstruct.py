@@ -454,7 +454,9 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     photos = is_photo_folder(Path(scene_root))
     with timer.stage("sfm" if photos else "scene"):
         scene = load_scene(scene_root, output, context, options)
-        options = resolved_options(options, scene, context)
+        if options.preset == "auto":
+            options = resolved_options(options, scene, context)
+            note("resolved settings: " + json.dumps(options.to_dict(), default=str))
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         prepare_output(outputs, scene, options, context)
