@@ -48,17 +48,20 @@ class ProbeRate:
 
 def probe_rate(predictor, scene, view_ids: list[int], options) -> ProbeRate:
     """Times one view set: prepare + features, then sweeps of 1 and 5 hypotheses (see the module notes)."""
-    from aarmvs.pipeline.depth.prepare import prepare_view
+    from aarmvs.pipeline.depth.prepare import ViewLoader
     from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 
-    start = time.perf_counter()
-    views = [prepare_view(scene, view_id, options.prepare_options()) for view_id in view_ids]
-    prepared = time.perf_counter() - start
-    values = sweep_hypotheses(scene.views[view_ids[0]], options.sweep())
-    first = _timed(predictor, views, values[:1])  # features of every view (kept in the predictor's cache)
-    _timed(predictor, views, values[:1])  # the first calls of a fresh network are slower
-    one = _timed(predictor, views, values[:1])
-    five = _timed(predictor, views, values[np.linspace(0, len(values) - 1, PROBE_DEPTHS).round().astype(int)])
+    # As in the depth stage, with the loader's thread alive: the network runs several times faster
+    # on the CPU then (measured: 1.8 s instead of 12 s for one 160x120 sweep of 64 hypotheses).
+    with ViewLoader(scene, options.prepare_options(), keep=len(view_ids)) as loader:
+        start = time.perf_counter()
+        views = [loader.get(view_id) for view_id in view_ids]
+        prepared = time.perf_counter() - start
+        values = sweep_hypotheses(scene.views[view_ids[0]], options.sweep())
+        first = _timed(predictor, views, values[:1])  # features of every view (kept in the predictor's cache)
+        _timed(predictor, views, values[:1])  # the first calls of a fresh network are slower
+        one = _timed(predictor, views, values[:1])
+        five = _timed(predictor, views, values[np.linspace(0, len(values) - 1, PROBE_DEPTHS).round().astype(int)])
     per_hypothesis = max((five - one) / (PROBE_DEPTHS - 1), 0.0)
     per_image = (prepared + max(first - one, 0.0)) / len(views)
     return ProbeRate(per_image, max(one - per_hypothesis, 0.0), per_hypothesis)
