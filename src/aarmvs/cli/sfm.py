@@ -68,17 +68,11 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aarmvs.sfm.colmap import photos_to_scene
+    from aarmvs.sfm.colmap import photo_masks, photos_to_scene
 
-    masks = args.masks if args.masks is not None else _photo_masks(args.photos)
+    masks = args.masks if args.masks is not None else photo_masks(args.photos)
     summary = photos_to_scene(args.photos, args.output, sfm_options_from_args(args, masks),
                               show_progress=not args.quiet, verbose=args.verbose)
     print(summary.describe())
     print(f"scene: {args.output}")
     return 0
-
-
-def _photo_masks(photos: Path) -> Path | None:
-    """A ``masks/`` folder inside the photo folder, if there is one."""
-    candidate = Path(photos) / "masks"
-    return candidate if candidate.is_dir() else None

@@ -144,6 +144,12 @@ def list_photos(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
 
 
+def photo_masks(photo_dir: str | Path) -> Path | None:
+    """A ``masks/`` folder inside a folder of photos, if there is one."""
+    candidate = Path(photo_dir) / "masks"
+    return candidate if candidate.is_dir() else None
+
+
 def require_pycolmap(verbose: bool = False):
     """The pycolmap module, or an AarmvsError telling how to install it; COLMAP's log kept to warnings."""
     try:

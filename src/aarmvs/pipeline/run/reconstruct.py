@@ -192,7 +192,7 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
     if not scene_root.exists():
         raise AarmvsError(f"{scene_root}: scene folder does not exist")
     if is_photo_folder(scene_root):
-        from aarmvs.sfm.colmap import photos_to_scene
+        from aarmvs.sfm.colmap import photo_masks, photos_to_scene
 
         scene_dir = output / "sfm_scene"
         error: BaseException | None = None
@@ -209,12 +209,6 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
             raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
         scene_root = scene_dir
     return read_scene(scene_root)
-
-
-def photo_masks(photo_dir: Path) -> Path | None:
-    """A ``masks/`` folder inside a folder of photos, if there is one."""
-    candidate = Path(photo_dir) / "masks"
-    return candidate if candidate.is_dir() else None
 
 
 def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
