@@ -95,29 +95,27 @@ def close_distributed() -> None:
         dist.destroy_process_group()
 
 
-def check_device_name(name: str) -> None:
-    """Raises :class:`AarmvsError` unless ``name`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
-    index = name[len("cuda:"):] if isinstance(name, str) and name.startswith("cuda:") else None
-    if name not in ("auto", "cpu", "cuda") and not (index is not None and index.isdigit()):
-        raise AarmvsError(f"unknown device {name!r}: use auto, cpu, cuda or cuda:N (a GPU number)")
+def resolve_device(requested: str, local_rank: int = 0) -> torch.device:
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` as a torch device.
 
-
-def resolve_device(requested: str, context: DistributedContext | None = None) -> torch.device:
-    """``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` as a torch device (``cuda`` is ``cuda:LOCAL_RANK``
-    under torchrun)."""
-    local_rank = context.local_rank if context is not None else 0
-    check_device_name(requested)
-    if requested.startswith("cuda:"):
-        requested, local_rank = "cuda", int(requested[len("cuda:"):])
+    ``cuda`` and ``auto`` (when CUDA is available) give this process's GPU, ``cuda:LOCAL_RANK``.
+    """
     if requested == "auto":
         requested = "cuda" if torch.cuda.is_available() else "cpu"
-    if requested == "cpu":
-        return torch.device("cpu")
+    try:
+        device = torch.device(requested)
+    except (RuntimeError, TypeError):
+        raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda, cuda:N or auto") from None
+    if device.type == "cpu":
+        return device
+    if device.type != "cuda":
+        raise AarmvsError(f"unknown device {requested!r}: use cpu, cuda, cuda:N or auto")
     if not torch.cuda.is_available():
-        raise AarmvsError("--device cuda: no CUDA device is available here (use --device cpu)")
-    if local_rank >= torch.cuda.device_count():
-        raise AarmvsError(f"there is no GPU {local_rank}: only {torch.cuda.device_count()} are visible")
-    return torch.device("cuda", local_rank)
+        raise AarmvsError(f"--device {requested}: no CUDA device is available here (use --device cpu)")
+    index = local_rank if device.index is None else device.index
+    if index >= torch.cuda.device_count():
+        raise AarmvsError(f"--device {requested}: GPU {index} is not visible (only {torch.cuda.device_count()} are)")
+    return torch.device("cuda", index)
 
 
 def setup_distributed(device: str | torch.device = "auto") -> DistributedContext:
@@ -135,7 +133,7 @@ def setup_distributed(device: str | torch.device = "auto") -> DistributedContext
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     context = DistributedContext(rank, world_size, local_rank, initialized=True)
     if not isinstance(device, torch.device):
-        device = resolve_device(device, context)
+        device = resolve_device(device, local_rank)
     use_cuda = device.type == "cuda"
     if use_cuda:
         torch.cuda.set_device(device)

@@ -4,15 +4,31 @@ from __future__ import annotations
 
 import argparse
 
+from aarmvs.cli._options import strip_markup
+from aarmvs.errors import AarmvsError
+from aarmvs.pipeline.depth.options import parse_workers as check_workers
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Shows every option's default in ``--help``."""
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Shows each option's default in ``--help``, except where there is none to show.
+
+    No default is written for required arguments, unset (None) and off (False) values, and flags
+    built from options dataclasses, whose help already says it (see :mod:`aarmvs.cli._options`).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        silent = action.required or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings
+        if silent or getattr(action, "shows_default", False) or "%(default)" in text:
+            return text
+        return f"{text} (default: %(default)s)"
 
 
-def add_command(subparsers, name: str, help_text: str, description: str | None = None):
-    """Adds one subcommand whose --help lists defaults."""
+def add_command(subparsers, name: str, help_text: str, description: str | None = None, epilog: str | None = None):
+    """Adds one subcommand whose --help lists defaults; docstring markup is dropped from the texts."""
     return subparsers.add_parser(
-        name, help=help_text, description=description or help_text, formatter_class=HelpFormatter
+        name, help=help_text, description=strip_markup(description or help_text),
+        epilog=strip_markup(epilog) if epilog else None, formatter_class=HelpFormatter,
     )
 
 
@@ -25,6 +41,11 @@ def parse_size(text: str) -> tuple[int, int]:
     if width <= 0 or height <= 0:
         raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
     return width, height
+
+
+def show_size(size: tuple[int, int]) -> str:
+    """``(width, height)`` as ``WxH``, the form :func:`parse_size` reads."""
+    return f"{size[0]}x{size[1]}"
 
 
 def parse_id_list(text: str) -> list[int]:
@@ -40,3 +61,12 @@ def parse_id_list(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ids like 0,24 or 0-5, got {text!r}") from None
     return ids
+
+
+
+def parse_workers(text: str) -> int | str:
+    """Parses ``auto`` or a positive worker count."""
+    try:
+        return check_workers(text.strip().lower())
+    except AarmvsError as error:
+        raise argparse.ArgumentTypeError(str(error).removeprefix("--workers ")) from None

@@ -35,80 +35,19 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.images import IMAGE_SUFFIXES, image_size, write_image
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
 from aarmvs.pipeline.progress import log, progress_counter
+from aarmvs.sfm.options import SfmOptions
 
-PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 SFM_FILE = "sfm.json"
-Matcher = Literal["exhaustive", "sequential", "vocabtree"]
 #: Photo pairs matched per call at least (fewer calls keep COLMAP's matching threads busy).
 MATCH_CHUNK = 16
-
-
-@dataclass
-class SfmOptions:
-    """Structure-from-motion settings (all part of the fingerprint that decides reuse).
-
-    Attributes:
-        camera_model: COLMAP camera model estimated before undistortion (SIMPLE_RADIAL, OPENCV, ...).
-        single_camera: one shared camera (intrinsics) when all photos have the same size.
-        max_image_size: longest side of the images SIFT sees (COLMAP's 3200 is slow on a CPU).
-        max_features: SIFT features per photo.
-        matcher: ``exhaustive`` (every pair), ``sequential`` (neighbours in name order) or
-            ``vocabtree`` (nearest photos by the vocabulary tree ``vocab_tree``).
-        sequential_overlap: photos after each one that ``sequential`` matches it with.
-        vocab_tree: a COLMAP vocabulary-tree file, for ``matcher="vocabtree"``.
-        gpu: ``auto`` uses CUDA SIFT and matching when pycolmap was built with CUDA; ``cpu``; ``cuda``.
-        masks: a folder of masks for feature extraction (see :func:`aarmvs.io.masks.find_mask`); None: none.
-        num_sources: source views per reference view in ``pair.txt``.
-    """
-
-    camera_model: str = "SIMPLE_RADIAL"
-    single_camera: bool = True
-    max_image_size: int = 1600
-    max_features: int = 8192
-    matcher: Matcher = "exhaustive"
-    sequential_overlap: int = 10
-    vocab_tree: Path | None = None
-    gpu: str = "auto"
-    masks: Path | None = None
-    num_sources: int = 10
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` for impossible settings (reads nothing but file existence)."""
-        from aarmvs.io.importers.colmap import CAMERA_MODELS
-
-        if self.camera_model not in CAMERA_MODELS:
-            raise AarmvsError(f"unknown camera model {self.camera_model!r}: choose one of {', '.join(CAMERA_MODELS)}")
-        if self.max_image_size < 64:
-            raise AarmvsError(f"--sfm-max-image-size must be at least 64, got {self.max_image_size}")
-        if self.max_features < 64:
-            raise AarmvsError(f"--sfm-max-features must be at least 64, got {self.max_features}")
-        if self.matcher not in ("exhaustive", "sequential", "vocabtree"):
-            raise AarmvsError(f"--matcher must be exhaustive, sequential or vocabtree, got {self.matcher!r}")
-        if self.sequential_overlap < 1:
-            raise AarmvsError(f"--sequential-overlap must be at least 1, got {self.sequential_overlap}")
-        if self.matcher == "vocabtree" and (self.vocab_tree is None or not Path(self.vocab_tree).is_file()):
-            raise AarmvsError(f"--matcher vocabtree needs --vocab-tree FILE (got {self.vocab_tree})")
-        if self.gpu not in ("auto", "cpu", "cuda"):
-            raise AarmvsError(f"--sfm-gpu must be auto, cpu or cuda, got {self.gpu!r}")
-        if self.masks is not None and not Path(self.masks).is_dir():
-            raise AarmvsError(f"{self.masks}: mask folder does not exist")
-        if self.num_sources < 1:
-            raise AarmvsError(f"--num-sources must be at least 1, got {self.num_sources}")
-
-    def to_dict(self) -> dict:
-        """JSON-ready values."""
-        values = asdict(self)
-        for key in ("vocab_tree", "masks"):
-            values[key] = str(values[key]) if values[key] is not None else None
-        return values
 
 
 @dataclass
@@ -141,7 +80,7 @@ def list_photos(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def photo_masks(photo_dir: str | Path) -> Path | None:
@@ -199,15 +138,11 @@ def _device(pycolmap, options: SfmOptions):
 
 
 def _same_size(photos: list[Path]) -> bool:
-    from aarmvs.io.images import image_size
-
     return len({image_size(photo) for photo in photos}) == 1
 
 
 def colmap_mask_folder(photos: list[Path], options: SfmOptions, work_dir: Path) -> Path | None:
     """Writes each photo's mask as ``work_dir/masks/NAME.png``, 0/255 (what COLMAP's ``mask_path`` expects)."""
-    from aarmvs.io.images import image_size, write_image
-
     if options.masks is None:
         return None
     folder = work_dir / "masks"
@@ -320,12 +255,11 @@ def undistorted_masks(pycolmap, photos: list[Path], options: SfmOptions, sparse_
 
 def write_mvsnet_scene(scene_dir: Path, dense_dir: Path, masks: dict[str, np.ndarray], options: SfmOptions) -> list:
     """The MVSNet layout and ``sparse/`` in ``scene_dir``; per view ``(id, photo name, near, far)``."""
-    from aarmvs.io.importers import colmap
+    from aarmvs.io.importers.colmap import load_colmap
     from aarmvs.io.importers.common import ImportOptions
-    from aarmvs.io.images import write_image
     from aarmvs.io.scene import write_scene
 
-    scene = colmap.load_colmap(dense_dir, ImportOptions(num_sources=options.num_sources))
+    scene = load_colmap(dense_dir, ImportOptions(num_sources=options.num_sources).validate())
     write_scene(scene_dir, scene)
     shutil.copytree(dense_dir / "sparse", scene_dir / "sparse")
     views = []

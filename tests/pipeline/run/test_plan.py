@@ -55,7 +55,7 @@ def test_estimate_and_plan_line() -> None:
     done = RunPlan(10, 0, (64, 48), (64, 48), 3, 8, "linear 1-2", "fp32", "cpu", 1, None)
     assert "(10 finished)" in done.describe() and done.describe().endswith("nothing to compute")
     assert (format_seconds(45), format_seconds(600), format_seconds(9000)) == ("45 s", "10 min", "2.5 h")
-    assert planned_workers(DepthOptions()) == 1
+    assert planned_workers(DepthOptions(workers=3), torch.device("cpu")) == 3
 
 
 @pytest.mark.weights

@@ -9,7 +9,9 @@ file atomically, with the cameras and images at the network's input resolution::
     cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
 
 so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
-evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged.
+evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged. On the CPU
+the views are shared among one single-threaded worker process per physical core
+(:mod:`aarmvs.pipeline.depth.workers`; ``workers=1`` computes them in-line).
 """
 
 from __future__ import annotations
@@ -17,97 +19,29 @@ from __future__ import annotations
 import json
 import time
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
-from aarmvs.distributed import check_device_name
+from aarmvs.distributed import resolve_device
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry.camera import ResizeConvention
-from aarmvs.io.atomic import atomic_path, atomic_write_text
-from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader
-from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings, sweep_hypotheses
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.cams import write_cam
+from aarmvs.io.images import write_image
+from aarmvs.io.pairs import write_pairs
+from aarmvs.io.pfm import write_pfm
+from aarmvs.io.scene import read_scene
+from aarmvs.model.weights import load_network
+from aarmvs.pipeline.depth.options import DepthOptions, DType
+from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
 from aarmvs.pipeline.progress import log, progress_bar
 
-DType = Literal["fp32", "bf16"]
 SETTINGS_FILE = "settings.json"
-
-
-@dataclass
-class DepthOptions:
-    """Everything that decides the depth maps (saved in ``settings.json``).
-
-    Attributes:
-        weights: ``"dtu"``, ``"blended"`` or a checkpoint path (see ``aarmvs.model.weights``).
-        num_views: views per reference (the reference and its first ``num_views - 1`` sources).
-        num_depths: hypotheses ``D``, spread over the sweep's depth range (see ``aarmvs.pipeline.depth.sweep``).
-        interval_scale: None sweeps the scene's depth range whatever D is; a number instead steps
-            ``depth_interval * interval_scale`` from depth_min (the range then follows D).
-        inverse_depth: uniform in inverse depth (True), in depth (False), or by the rule (None: inverse
-            when the far end is at least 3x the near end).
-        depth_min: the near end of every view's sweep instead of the cam file's (None: the cam file's).
-        depth_max: the far end of every view's sweep instead of the scene's range (None: the scene's).
-        span_intervals: for cam files without a far end (DTU's ``425.0 2.5``), the range is this many
-            intervals: 0.4 x 511, what the authors' D=512 x 0.4 covers (425-936 mm on DTU).
-        max_size: ``(width, height)`` the input is fitted into.
-        fit: ``"crop"`` to a multiple of 8 or ``"pad"`` to ``max_size`` (see ``PrepareOptions``).
-        resize_convention: ``"mvsnet"`` (the authors; default) or ``"exact"`` intrinsics on resize.
-        ref_views: the reference views to compute; ``None`` means every view of pair.txt.
-        dtype: ``"fp32"``, or ``"bf16"`` autocast.
-        device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` (GPU N) or ``"auto"``.
-        feature_cache_mb: memory for cached per-image features (0 disables the cache).
-        colormap: matplotlib colormap of the depth previews.
-    """
-
-    weights: str = "dtu"
-    num_views: int = 5
-    num_depths: int = 192
-    interval_scale: float | None = None
-    inverse_depth: bool | None = None
-    depth_min: float | None = None
-    depth_max: float | None = None
-    span_intervals: float = DTU_SPAN_INTERVALS
-    max_size: tuple[int, int] = (800, 600)
-    fit: FitMode = "crop"
-    resize_convention: ResizeConvention = "mvsnet"
-    ref_views: list[int] | None = None
-    dtype: DType = "fp32"
-    device: str = "auto"
-    feature_cache_mb: int = 2048
-    colormap: str = "viridis"
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` for impossible settings."""
-        if self.num_views < 2:
-            raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
-        if self.num_depths < 2:
-            raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
-        self.sweep().validate()
-        if self.dtype not in ("fp32", "bf16"):
-            raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
-        check_device_name(self.device)
-        if self.feature_cache_mb < 0:
-            raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
-        self.prepare_options().validate()
-
-    def sweep(self) -> SweepSettings:
-        """The part that decides the hypotheses."""
-        return SweepSettings.of(self)
-
-    def prepare_options(self) -> PrepareOptions:
-        """The image preparation part."""
-        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
-
-    def fingerprint(self) -> dict:
-        """The settings a finished depth map depends on (device and caching do not change results)."""
-        values = asdict(self)
-        for key in ("ref_views", "device", "feature_cache_mb", "colormap"):
-            values.pop(key)
-        values["max_size"] = list(self.max_size)
-        return values
 
 
 # Output layout ---------------------------------------------------------------------------------------
@@ -256,11 +190,11 @@ class DepthPredictor:
     @torch.inference_mode()
     def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
-        features = torch.stack([self._features(view) for view in views])[None]
+        features = [self._features(view) for view in views]  # cached per view: no stacked copy
         projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
         hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
         with self._autocast():
-            result = self.model.infer_from_features(
+            result = self.model.infer_from_view_features(
                 features, projections[None].to(self.device), hypotheses.to(self.device)
             )
         depth = result["depth"][0].float().cpu().numpy()
@@ -282,34 +216,21 @@ def colorize(values: np.ndarray, low: float, high: float, colormap: str) -> np.n
 
 def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndarray, confidence: np.ndarray,
                        depth_values: np.ndarray, colormap: str) -> None:
-    """Writes one reference view's files, atomically, the two PFMs last."""
-    from aarmvs.io.cams import write_cam
-    from aarmvs.io.images import write_image
-    from aarmvs.io.pfm import write_pfm
-
+    """Writes one reference view's files (each writer is atomic), the two PFMs last."""
     view_id = view.view_id
-    with atomic_path(outputs.image(view_id)) as path:
-        write_image(path, view.colors)
-    with atomic_path(outputs.cam(view_id)) as path:
-        interval = float(depth_values[1] - depth_values[0])
-        write_cam(path, view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
-                  num_depth=len(depth_values), depth_max=float(depth_values[-1]))
-    with atomic_path(outputs.depth_png(view_id)) as path:
-        write_image(path, colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
-    with atomic_path(outputs.confidence_png(view_id)) as path:
-        write_image(path, colorize(confidence, 0.0, 1.0, "magma"))
-    with atomic_path(outputs.confidence(view_id)) as path:
-        write_pfm(path, confidence.astype(np.float32))
-    with atomic_path(outputs.depth(view_id)) as path:
-        write_pfm(path, depth.astype(np.float32))
+    write_image(outputs.image(view_id), view.colors)
+    interval = float(depth_values[1] - depth_values[0])
+    write_cam(outputs.cam(view_id), view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
+              num_depth=len(depth_values), depth_max=float(depth_values[-1]))
+    write_image(outputs.depth_png(view_id), colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
+    write_image(outputs.confidence_png(view_id), colorize(confidence, 0.0, 1.0, "magma"))
+    write_pfm(outputs.confidence(view_id), confidence.astype(np.float32))
+    write_pfm(outputs.depth(view_id), depth.astype(np.float32))
 
 
 def write_pairs_for(outputs: DepthOutputs, scene) -> None:
     """Copies the scene's pair list beside the depth maps (so the output is a scene of its own)."""
-    from aarmvs.io.pairs import write_pairs
-
-    with atomic_path(outputs.pairs) as path:
-        write_pairs(path, scene.pairs)
+    write_pairs(outputs.pairs, scene.pairs)
 
 
 # The stage ------------------------------------------------------------------------------------------------
@@ -325,9 +246,13 @@ class ViewResult:
 
 @dataclass
 class DepthRun:
-    """The views computed (or kept) by :func:`predict_depths`."""
+    """The views computed (or kept) by :func:`predict_depths`: by how many workers, in how many wall-clock
+    seconds, with each worker's peak memory."""
 
     results: list[ViewResult] = field(default_factory=list)
+    workers: int = 1
+    seconds: float = 0.0
+    peak_bytes: list[int] = field(default_factory=list)
 
     @property
     def computed(self) -> int:
@@ -353,10 +278,10 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
                    view_ids: Sequence[int] | None = None, resume: bool = True, show_progress: bool = True) -> DepthRun:
     """Computes and writes the depth maps of ``view_ids`` (default: the options' reference views).
 
+    ``options`` are validated by the caller (:func:`run_depth`, or ``reconstruct`` for all its stages).
     ``resume`` keeps views whose PFMs exist; the caller decides it (settings unchanged and no
     ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
     """
-    options.validate()
     outputs = DepthOutputs(Path(out_dir))
     ids = list(view_ids) if view_ids is not None else reference_views(scene, options)
     todo = [view_id for view_id in ids if not (resume and outputs.is_finished(view_id))]
@@ -369,35 +294,53 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:
         predictor = build_predictor(options)
+    run.workers = min(resolved_workers(options, predictor.device), len(todo))
+    compute = ViewComputer(outputs, options.colormap)
+    started = time.perf_counter()
+    if run.workers > 1:
+        done = run_in_workers(scene, todo, sets, hypotheses, predictor, compute, run.workers, options.feature_cache_mb,
+                              options.prepare_options(), show_progress)
+        run.results.extend(ViewResult(v, seconds, False, outputs.depth(v)) for v, seconds in done.finished)
+        run.peak_bytes = done.peak_bytes
+        run.seconds = time.perf_counter() - started
+        return run
     with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
         for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
             start = time.perf_counter()
             loader.prefetch(sets[ref_id])
             if position + 1 < len(todo):
                 loader.prefetch(sets[todo[position + 1]])  # prepared in the background meanwhile
-            views = [loader.get(view_id) for view_id in sets[ref_id]]
-            depth, confidence = predictor.predict(views, hypotheses[ref_id])
-            write_view_outputs(outputs, views[0], depth, confidence, hypotheses[ref_id], options.colormap)
+            compute(predictor, [loader.get(view_id) for view_id in sets[ref_id]], hypotheses[ref_id])
             run.results.append(ViewResult(ref_id, time.perf_counter() - start, False, outputs.depth(ref_id)))
+    run.peak_bytes = [peak_rss_bytes()]
+    run.seconds = time.perf_counter() - started
     return run
+
+
+@dataclass(frozen=True)
+class ViewComputer:
+    """Computes one reference view and writes its files (the same code in-line and in every worker)."""
+
+    outputs: DepthOutputs
+    colormap: str
+
+    def __call__(self, predictor: DepthPredictor, views: Sequence[PreparedView], depth_values: np.ndarray) -> None:
+        depth, confidence = predictor.predict(views, depth_values)
+        write_view_outputs(self.outputs, views[0], depth, confidence, depth_values, self.colormap)
 
 
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
     """Loads the weights onto the device."""
-    from aarmvs.model.weights import load_network
-    from aarmvs.distributed import resolve_device
-
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
+    model.kernels = options.kernels
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
 
 
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
     """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings."""
-    from aarmvs.io.scene import read_scene
-
-    options.validate()
+    options = options.validate()
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)

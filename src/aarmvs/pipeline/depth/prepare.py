@@ -25,50 +25,16 @@ import threading
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Iterable, Literal
+from typing import Iterable
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry.camera import Camera, ResizeConvention
-
-FitMode = Literal["crop", "pad"]
-
-
-@dataclass
-class PrepareOptions:
-    """How images become network inputs.
-
-    Attributes:
-        max_size: ``(width, height)`` the resized image must fit in.
-        fit: ``"crop"`` centre-crops the resized image to a multiple of ``multiple``; ``"pad"`` pads it
-            with zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``).
-        resize_convention: how the intrinsics follow the resize (``"mvsnet"`` reproduces the authors).
-        multiple: the network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net).
-        upscale: allow ``s > 1`` for images smaller than ``max_size`` (off: they keep their size).
-    """
-
-    max_size: tuple[int, int] = (800, 600)
-    fit: FitMode = "crop"
-    resize_convention: ResizeConvention = "mvsnet"
-    multiple: int = 8
-    upscale: bool = False
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` for impossible settings."""
-        width, height = self.max_size
-        if self.multiple <= 0:
-            raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
-        if width < self.multiple or height < self.multiple:
-            raise AarmvsError(f"max size {width}x{height} is smaller than the network minimum {self.multiple}")
-        if self.fit not in ("crop", "pad"):
-            raise AarmvsError(f"fit must be 'crop' or 'pad', got {self.fit!r}")
-        if self.fit == "pad" and (width % self.multiple or height % self.multiple):
-            raise AarmvsError(f"padded size {width}x{height} must be a multiple of {self.multiple}")
-        if self.resize_convention not in ("exact", "mvsnet"):
-            raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
+from aarmvs.geometry.camera import Camera
+from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.pipeline.depth.options import PrepareOptions
 
 
 @dataclass(frozen=True)

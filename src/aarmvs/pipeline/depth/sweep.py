@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry import hypotheses
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: A sweep whose far end is at least this many times its near end is spaced in inverse depth.
 INVERSE_DEPTH_RATIO = 3.0
@@ -101,6 +102,10 @@ def uses_inverse_depth(near: float, far: float, settings: SweepSettings) -> bool
 
 def sweep_hypotheses(view, settings: SweepSettings) -> np.ndarray:
     """The view's ``(D,)`` float32 hypotheses, ascending, from its near to its far end."""
+    import numpy as np  # here: the options import this module, and they load no numpy
+
+    from aarmvs.geometry import hypotheses
+
     near, far = sweep_range(view, settings)
     if uses_inverse_depth(near, far, settings):
         values = hypotheses.inverse_depth_hypotheses(near, far, settings.num_depths)

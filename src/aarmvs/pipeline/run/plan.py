@@ -28,9 +28,11 @@ PROBE_DEPTHS = 5
 AT_ENDS_SHARE = 0.5
 
 
-def planned_workers(options) -> int:
-    """Reference views computed at once by one process (the depth stage computes them one by one)."""
-    return int(getattr(options, "workers", 1) or 1)
+def planned_workers(options, device: torch.device) -> int:
+    """Worker processes of the depth stage (``aarmvs.pipeline.depth.workers``)."""
+    from aarmvs.pipeline.depth.workers import resolved_workers
+
+    return resolved_workers(options, device)
 
 
 @dataclass(frozen=True)
@@ -135,12 +137,12 @@ def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.
     geometry = plan_geometry(*first, options.prepare_options())
     seconds = None
     if rate is not None and pending:
-        workers = max(planned_workers(options) * ranks, 1)
+        # The probe ran on all of this process's cores, as its workers together do: ranks divide the time.
         seconds = rate.estimate(distinct_images(scene, pending, options.num_views), len(pending),
-                                options.num_depths) / workers
+                                options.num_depths) / max(ranks, 1)
     return RunPlan(len(ids), len(pending), first, geometry.size, options.num_views, options.num_depths,
                    describe_sweep(scene, ids[0], options), options.dtype, str(device),
-                   planned_workers(options) * ranks, seconds)
+                   planned_workers(options, device) * ranks, seconds)
 
 
 # After fusion ------------------------------------------------------------------------------------------

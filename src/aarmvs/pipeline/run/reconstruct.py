@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,100 +24,26 @@ import torch
 
 from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError
-from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
+from aarmvs.geometry.camera import Camera
+from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.cams import read_cam
+from aarmvs.io.images import read_image, write_image
+from aarmvs.io.pfm import read_pfm
+from aarmvs.io.scene import read_scene
+from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
-    DepthOptions,
     DepthOutputs,
+    build_predictor,
     predict_depths,
     reference_views,
     refresh_output,
 )
+from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
-
-
-@dataclass
-class EvaluationOptions:
-    """How a reconstruction is compared with ground truth.
-
-    Attributes:
-        gt: a ground-truth folder (``depth/%08d.pfm``, ``mask/%08d.png``, ``points.ply``, as a synthetic
-            scene's ``gt/``) or a PLY of ground-truth points; None: the scene's own ``gt/`` if present.
-        distance_fraction: the precision/recall distance as a fraction of the median scene depth.
-        distance: an absolute distance (scene units) instead; None uses ``distance_fraction``.
-        plots: also write the report's plots and error-coloured PLYs (not only the numbers).
-    """
-
-    gt: Path | None = None
-    distance_fraction: float = 0.01
-    distance: float | None = None
-    plots: bool = True
-
-    def validate(self) -> None:
-        if not (math.isfinite(self.distance_fraction) and self.distance_fraction > 0):
-            raise AarmvsError(f"--eval-fraction must be positive, got {self.distance_fraction}")
-        if self.distance is not None and not (math.isfinite(self.distance) and self.distance > 0):
-            raise AarmvsError(f"--eval-distance must be positive, got {self.distance}")
-        if self.gt is not None and not Path(self.gt).exists():
-            raise AarmvsError(f"{self.gt}: ground truth not found (give a gt/ folder or a PLY of points)")
-
-
-@dataclass
-class ReconstructOptions:
-    """All settings of one reconstruction (saved as ``settings.json``).
-
-    Attributes:
-        preset: the preset ``depth`` and ``fusion`` came from; ``"auto"`` picks one when the scene is
-            known (``aarmvs.pipeline.run.presets``) and applies ``given`` on top of it.
-        depth, fusion, evaluation: the stages' options.
-        given: the settings the user gave, ``{"depth": {...}, "fusion": {...}}`` (used by ``auto``).
-        masks: a folder of masks (one per view, named like the image; nonzero = keep) applied to the
-            depth maps before fusion; None: the scene's own ``masks/`` folder when it has one.
-        sfm: structure-from-motion options for a folder of photos (None: their defaults).
-        overwrite: recompute finished depth maps.
-        show_progress: progress bars and status lines (``--quiet`` turns them off).
-        verbose: also COLMAP's own log and per-stage detail (``--verbose``).
-    """
-
-    preset: str = "dtu"
-    depth: DepthOptions = field(default_factory=DepthOptions)
-    fusion: object = None  # aarmvs.pipeline.fusion.fuse.FusionOptions; None: its defaults
-    evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
-    given: dict = field(default_factory=dict)
-    masks: Path | None = None
-    sfm: object = None  # aarmvs.sfm.colmap.SfmOptions; None: its defaults
-    overwrite: bool = False
-    show_progress: bool = True
-    verbose: bool = False
-
-    def __post_init__(self) -> None:
-        if self.fusion is None:
-            from aarmvs.pipeline.fusion.fuse import FusionOptions
-
-            self.fusion = FusionOptions()
-        if self.sfm is None:
-            from aarmvs.sfm.colmap import SfmOptions
-
-            self.sfm = SfmOptions()
-
-    def validate(self) -> None:
-        self.depth.validate()
-        self.fusion.validate()
-        self.evaluation.validate()
-        self.sfm.validate()
-        if self.masks is not None and not Path(self.masks).is_dir():
-            raise AarmvsError(f"{self.masks}: mask folder does not exist")
-
-    def to_dict(self) -> dict:
-        """JSON-ready effective settings."""
-        fusion = dataclasses.asdict(self.fusion)
-        fusion["levels"] = list(fusion["levels"])
-        evaluation = dataclasses.asdict(self.evaluation)
-        evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
-        return {"preset": self.preset, "given": self.given, "depth": self.depth.fingerprint(),
-                "masks": str(self.masks) if self.masks else None, "sfm": self.sfm.to_dict(),
-                "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
-                              "feature_cache_mb": self.depth.feature_cache_mb},
-                "fusion": fusion, "evaluation": evaluation}
+from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
+from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 
 
 @dataclass
@@ -177,23 +102,17 @@ def describe_evaluation(report: dict, path: Path) -> list[str]:
 # Inputs ------------------------------------------------------------------------------------------------
 def is_photo_folder(root: Path) -> bool:
     """A folder with image files directly in it and no scene layout (images/ or blended_images/)."""
-    from aarmvs.sfm.colmap import list_photos
-
     return root.is_dir() and not (root / "images").is_dir() and not (root / "blended_images").is_dir() \
         and bool(list_photos(root))
 
 
-def load_scene(scene_root: Path, output: Path, context: DistributedContext, options: "ReconstructOptions"):
+def load_scene(scene_root: Path, output: Path, context: DistributedContext, options: ReconstructOptions):
     """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0; a finished SfM
     of the same photos and options in ``OUT/sfm_scene`` is reused)."""
-    from aarmvs.io.scene import read_scene
-
     scene_root = Path(scene_root)
     if not scene_root.exists():
         raise AarmvsError(f"{scene_root}: scene folder does not exist")
     if is_photo_folder(scene_root):
-        from aarmvs.sfm.colmap import photo_masks, photos_to_scene
-
         scene_dir = output / "sfm_scene"
         error: BaseException | None = None
         if context.is_main:
@@ -224,7 +143,7 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
     """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
     resized and cropped like its image: bool ``(H, W)``."""
     from aarmvs.io.masks import mask_image, read_mask, require_mask
-    from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
+    from aarmvs.pipeline.depth.prepare import preview_image
 
     keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
     keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
@@ -258,15 +177,13 @@ def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: 
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
                     context: DistributedContext):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
-    from aarmvs.pipeline.depth.predict import build_predictor
-
     error: BaseException | None = None
     run = None
     try:
         mine = context.shard(ids)
         pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
         pending = [v for v in mine if v in pending_all]
-        device = resolve_device(options.depth.device, context)
+        device = resolve_device(options.depth.device, context.local_rank)
         predictor = build_predictor(options.depth, device) if pending or (context.is_main and pending_all) else None
         announce_plan(scene, ids, pending_all, predictor, device, options, context)
         run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
@@ -282,11 +199,6 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
 
 def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
     """The depth maps, confidences, cameras and images of the finished views, for fusion."""
-    from aarmvs.geometry.camera import Camera
-    from aarmvs.io.cams import read_cam
-    from aarmvs.io.images import read_image
-    from aarmvs.io.pfm import read_pfm
-
     depths, confidences, cameras, images = {}, {}, {}, {}
     for view_id in ids:
         depth = read_pfm(outputs.depth(view_id))
@@ -303,9 +215,6 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
                  mask_dir: Path | None = None):
     """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first); writes
     ``fused.ply`` and ``masks/%08d.png``."""
-    from aarmvs.io.images import write_image
-    from aarmvs.pipeline.fusion.fuse import fuse_scene
-
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
     if cloud_path.exists():
@@ -317,11 +226,10 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
             depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
             confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
-    with atomic_path(cloud_path) as path:
-        result.write_ply(path)
+    result.write_ply(cloud_path)
     return result
 
 
@@ -336,8 +244,6 @@ def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | 
 
 def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
     """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
-    from aarmvs.io.pfm import read_pfm
-
     values = []
     for view_id in ids:
         path = gt_depth_dir / f"{view_id:08d}.pfm" if gt_depth_dir is not None else None
@@ -351,22 +257,17 @@ def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int,
 
 def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
-    from aarmvs.pipeline.depth.prepare import plan_geometry
-
     prepare = options.prepare_options()
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
 def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
-    """The evaluation engineer's report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
+    """The evaluation report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
 
     The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
     ground-truth depth. Depth maps are skipped when the input was cropped or padded (they would not
     align with the full-resolution ground truth).
     """
-    from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
-    from aarmvs.io.pfm import read_pfm
-
     truth = find_ground_truth(gt)
     aligned = not crops_or_pads(scene, ids, options.depth)
     if truth["cloud"] is None and not (aligned and truth["depth"] is not None):
@@ -406,7 +307,7 @@ def mask_coverage(points: np.ndarray, cameras: dict, masks: dict) -> dict[int, f
 # The command ---------------------------------------------------------------------------------------------
 def reconstruct(scene_root: str | Path, output: str | Path, options: ReconstructOptions) -> ReconstructSummary | None:
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
-    options.validate()
+    options = options.validate()
     output = Path(output)
     context = setup_distributed(options.depth.device)
     try:
@@ -432,7 +333,7 @@ def resolved_options(options: ReconstructOptions, scene, context: DistributedCon
 
     if options.preset != AUTO:
         return options
-    device = resolve_device(options.depth.device, context)
+    device = resolve_device(options.depth.device, context.local_rank)
     name, depth, fusion = resolve_auto(scene, device, options.given.get("depth", {}), options.given.get("fusion", {}))
     resolved = dataclasses.replace(options, preset=f"{AUTO}:{name}", depth=depth, fusion=fusion)
     resolved.validate()
@@ -488,8 +389,6 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
 
 def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
     """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
-    from aarmvs.io.cams import read_cam
-    from aarmvs.io.pfm import read_pfm
     from aarmvs.pipeline.run.plan import fusion_warnings
 
     depths, sweeps = {}, {}

@@ -1,0 +1,153 @@
+"""The options of the depth stage: image preparation and the network's sweep.
+
+Kept apart from the stage's code (and from torch) so that the command line can build its flags,
+and answer ``--help``, without loading the network.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict, dataclass
+from typing import Literal, get_args
+
+from aarmvs.errors import AarmvsError
+from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings
+
+FitMode = Literal["crop", "pad"]
+DType = Literal["fp32", "bf16"]
+Kernels = Literal["auto", "numba", "eager"]
+Workers = int | Literal["auto"]
+# Device names, turned into torch devices by aarmvs.distributed.resolve_device.
+DEVICE_NAME = re.compile(r"auto|cpu|cuda(:\d+)?")
+
+
+@dataclass
+class PrepareOptions:
+    """How images become network inputs."""
+
+    max_size: tuple[int, int] = (800, 600)
+    """``(width, height)`` the resized image must fit in."""
+    fit: FitMode = "crop"
+    """``crop`` centre-crops the resized image to a multiple of ``multiple``; ``pad`` pads it with
+    zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``)."""
+    resize_convention: ResizeConvention = "mvsnet"
+    """How the intrinsics follow the resize (``mvsnet`` reproduces the authors)."""
+    multiple: int = 8
+    """The network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net)."""
+    upscale: bool = False
+    """Allow a scale above 1 for images smaller than ``max_size`` (off: they keep their size)."""
+
+    def validate(self) -> PrepareOptions:
+        """These options, checked; raises :class:`AarmvsError` for impossible settings."""
+        width, height = self.max_size
+        if self.multiple <= 0:
+            raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
+        if width < self.multiple or height < self.multiple:
+            raise AarmvsError(f"max size {width}x{height} is smaller than the network minimum {self.multiple}")
+        if self.fit not in ("crop", "pad"):
+            raise AarmvsError(f"fit must be 'crop' or 'pad', got {self.fit!r}")
+        if self.fit == "pad" and (width % self.multiple or height % self.multiple):
+            raise AarmvsError(f"padded size {width}x{height} must be a multiple of {self.multiple}")
+        if self.resize_convention not in ("exact", "mvsnet"):
+            raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
+        return self
+
+
+def parse_workers(value: int | str) -> Workers:
+    """``"auto"`` or a positive worker count (an int or its digits); raises :class:`AarmvsError` otherwise."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except (TypeError, ValueError):
+        count = 0
+    if count < 1 or (isinstance(value, float) and value != count):
+        raise AarmvsError(f"--workers must be 'auto' or a positive number, got {value!r}")
+    return count
+
+
+@dataclass
+class DepthOptions:
+    """Everything that decides the depth maps (saved in ``settings.json``)."""
+
+    weights: str = "dtu"
+    """Released weights ``dtu`` or ``blended``, or a checkpoint path."""
+    num_views: int = 5
+    """Views per reference: the reference and the first N-1 sources of pair.txt."""
+    num_depths: int = 192
+    """Depth hypotheses D, spread over the sweep's depth range (``aarmvs.pipeline.depth.sweep``)."""
+    interval_scale: float | None = None
+    """Step depth_interval x this from depth_min (the range then follows D); unset: D hypotheses over
+    the scene's depth range."""
+    depth_min: float | None = None
+    """Near end of every view's sweep; unset: the cam files'."""
+    depth_max: float | None = None
+    """Far end of every view's sweep; unset: the scene's."""
+    inverse_depth: bool | None = None
+    """Hypotheses uniform in inverse depth, or in depth; unset: inverse when the far end is at least 3x
+    the near end."""
+    span_intervals: float = DTU_SPAN_INTERVALS
+    """For cam files without a far end (DTU's ``425.0 2.5``), the sweep spans this many intervals:
+    0.4 x 511, what the authors' D=512 x 0.4 covers (425-936 mm on DTU)."""
+    max_size: tuple[int, int] = (800, 600)
+    """The input is resized by one scale to fit in WxH."""
+    fit: FitMode = "crop"
+    """Centre-crop the resized image to a multiple of 8, or pad it to WxH."""
+    resize_convention: ResizeConvention = "mvsnet"
+    """Intrinsics on resize: ``mvsnet`` scales fx, fy, cx, cy by s (the authors; the released weights),
+    ``exact`` maps u -> s(u+0.5)-0.5."""
+    ref_views: list[int] | None = None
+    """Reference views to compute, e.g. 0,24 or 0-9; unset: every view of pair.txt."""
+    dtype: DType = "fp32"
+    """Network precision: fp32, or bf16 autocast."""
+    device: str = "auto"
+    """Where the network runs: auto (CUDA when available), cpu, cuda or cuda:N."""
+    feature_cache_mb: int = 2048
+    """Memory for per-image features reused across reference views (0 disables the cache); split evenly
+    between the workers."""
+    workers: Workers = "auto"
+    """Processes computing whole reference views at once, one torch thread each: auto = one per physical
+    CPU core (one per GPU on CUDA), or a number; 1 computes in-line with torch's threads. Any number
+    of workers writes the same bytes as one."""
+    kernels: Kernels = "auto"
+    """The CPU engine's element-wise work: auto (compiled with numba when it imports), numba, or eager
+    tensor operations (equal within float32 rounding)."""
+    colormap: str = "viridis"
+    """Matplotlib colormap of the depth previews."""
+
+    def validate(self) -> DepthOptions:
+        """These options, checked; raises :class:`AarmvsError` for impossible settings."""
+        if self.num_views < 2:
+            raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
+        if self.num_depths < 2:
+            raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
+        self.sweep().validate()
+        if self.dtype not in get_args(DType):
+            raise AarmvsError(f"--dtype must be one of {', '.join(get_args(DType))}, got {self.dtype!r}")
+        if not DEVICE_NAME.fullmatch(str(self.device)):
+            raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
+        if self.kernels not in get_args(Kernels):
+            raise AarmvsError(f"--kernels must be one of {', '.join(get_args(Kernels))}, got {self.kernels!r}")
+        if self.feature_cache_mb < 0:
+            raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
+        parse_workers(self.workers)
+        self.prepare_options().validate()
+        return self
+
+    def sweep(self) -> SweepSettings:
+        """The part that decides the hypotheses."""
+        return SweepSettings.of(self)
+
+    def prepare_options(self) -> PrepareOptions:
+        """The image preparation part."""
+        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
+
+    def fingerprint(self) -> dict:
+        """The settings a finished depth map depends on (device, kernels and caching change at most the
+        last bits)."""
+        values = asdict(self)
+        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap", "workers"):
+            values.pop(key)
+        values["max_size"] = list(self.max_size)
+        return values
