@@ -1,8 +1,9 @@
 """What a run is about to do, said before the depth stage, and what looked wrong, said after fusion.
 
 The plan is one line: views, input size, N, D and the sweep, dtype, device, workers and an estimated
-time. The estimate comes from a probe on the first pending reference view: its N images are
-prepared and their features extracted (so the run reuses them), then the cost-volume part runs
+time. The estimate comes from a probe on the first pending reference view, run as one worker runs
+(one torch thread when several CPU workers share the cores), and is divided by the workers: its N
+images are prepared and their features extracted, then the cost-volume part runs
 (after a warm-up) with 1 and with 5 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
 seconds per view and ``h`` seconds per hypothesis, the depth stage takes about
 ``images * p + views * (f + D * h)``, ``images`` the distinct images the pending views use.
@@ -130,19 +131,30 @@ def distinct_images(scene, view_ids: list[int], num_views: int) -> int:
 
 def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.device, rate: ProbeRate | None,
               ranks: int = 1) -> RunPlan:
-    """The plan of the depth stage (``rate`` None: nothing pending)."""
+    """The plan of the depth stage (``rate`` None: nothing pending; else measured as one worker runs,
+    see :func:`probe_workers_rate`)."""
     from aarmvs.pipeline.depth.prepare import plan_geometry
 
     first = scene.views[ids[0]].camera.size
     geometry = plan_geometry(*first, options.prepare_options())
+    workers = planned_workers(options, device) * ranks
     seconds = None
     if rate is not None and pending:
-        # The probe ran on all of this process's cores, as its workers together do: ranks divide the time.
         seconds = rate.estimate(distinct_images(scene, pending, options.num_views), len(pending),
-                                options.num_depths) / max(ranks, 1)
+                                options.num_depths) / workers
     return RunPlan(len(ids), len(pending), first, geometry.size, options.num_views, options.num_depths,
-                   describe_sweep(scene, ids[0], options), options.dtype, str(device),
-                   planned_workers(options, device) * ranks, seconds)
+                   describe_sweep(scene, ids[0], options), options.dtype, str(device), workers, seconds)
+
+
+def probe_workers_rate(predictor, scene, view_ids: list[int], options, device: torch.device) -> ProbeRate:
+    """:func:`probe_rate` as one worker computes: with one torch thread when several CPU workers share the
+    cores (each worker has one), with the process's threads otherwise."""
+    from aarmvs.pipeline.depth.workers import torch_threads
+
+    if device.type == "cpu" and planned_workers(options, device) > 1:
+        with torch_threads(1):
+            return probe_rate(predictor, scene, view_ids, options)
+    return probe_rate(predictor, scene, view_ids, options)
 
 
 # After fusion ------------------------------------------------------------------------------------------

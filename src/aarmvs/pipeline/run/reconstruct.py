@@ -163,13 +163,14 @@ def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: 
                   options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
     from aarmvs.pipeline.depth.predict import view_set
-    from aarmvs.pipeline.run.plan import make_plan, probe_rate
+    from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
 
     if not context.is_main:
         return
     rate = None
     if predictor is not None and pending:
-        rate = probe_rate(predictor, scene, view_set(scene, pending[0], options.depth.num_views), options.depth)
+        views = view_set(scene, pending[0], options.depth.num_views)
+        rate = probe_workers_rate(predictor, scene, views, options.depth, device)
     plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
     log(plan.describe(), options.show_progress)
 
