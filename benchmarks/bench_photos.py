@@ -26,14 +26,14 @@ import numpy as np
 def main() -> None:
     from aarmvs.cli import main as aarmvs
     from aarmvs.cli._common import parse_id_list
-    from aarmvs.cli.demo import default_data_dir
+    from aarmvs.shared import shared_folder
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--photos", type=parse_id_list, default="10-19", help="DTU scan 24 photo numbers")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/photos"), help="output folder")
     parser.add_argument("flags", nargs=argparse.REMAINDER, help="extra aarmvs reconstruct flags (after --)")
     args = parser.parse_args()
-    data = default_data_dir() / "dtu_scan24"
+    data = shared_folder("data", "dtu_scan24")
     photos = args.output / "photos"
     photos.mkdir(parents=True, exist_ok=True)
     for number in args.photos:

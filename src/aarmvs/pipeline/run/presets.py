@@ -18,7 +18,7 @@ the scene's.
 ``auto`` calls a scene DTU-like when every cam file ends in DTU's two-number line (``depth_min
 depth_interval``, no far end); imports, photos (through SfM), Tanks and BlendedMVS cams carry a far
 end and get ``general``. On a CPU, ``auto`` lowers the input size, N and D that the user did not
-give to :data:`CPU_LIMITS`, which finish a view of 10 DTU photos in 13-29 s on two shared cores,
+give to :data:`CPU_LIMITS` (10 DTU photos: 56 s for all the depth maps on two shared cores),
 and filters with ``fast``'s geometric test (1/250 and 0.5 px per level, made for such a coarse
 sweep; flags still override both). The run prints its plan with a time estimate before the depth stage.
 
