@@ -156,3 +156,16 @@ def test_reconstruct_photos_reuses_a_finished_sfm(capsys, photos: Path, tmp_path
     os.utime(copy / NAMES[0], ns=(1, 1))  # a changed photo: SfM runs again
     assert main(["reconstruct", str(copy), "-o", str(out), "--num-depths", "12", *tiny]) == 0
     assert (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns != stamp
+
+
+def test_verbose_shows_colmaps_own_log() -> None:
+    pycolmap = pytest.importorskip("pycolmap")
+    from aarmvs.sfm.colmap import require_pycolmap
+
+    try:
+        require_pycolmap(verbose=True)
+        assert pycolmap.logging.minloglevel == 0
+        require_pycolmap()
+        assert pycolmap.logging.minloglevel == 1  # warnings and errors only
+    finally:
+        pycolmap.logging.minloglevel = 1
