@@ -65,9 +65,9 @@ def test_reconstruct_help_gives_the_presets_values(capsys) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["reconstruct", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "(preset dtu: 512, tanks: 512, blendedmvs: 128, fast: 64)" in text
+    assert "(preset dtu: 512, tanks: 512, blendedmvs: 128, general: 192, fast: 64)" in text
     assert "tanks: 1024x544 or 960x544" in text
-    assert "(preset dtu: 0.3, tanks: 0.2, blendedmvs: 0.2, fast: 0.3)" in text
+    assert "(preset dtu: 0.3, tanks: 0.2, blendedmvs: 0.2, general: 0.3, fast: 0.3)" in text
 
 
 def test_evaluate_defaults_come_from_the_dataclasses() -> None:
