@@ -12,6 +12,8 @@ from aarmvs.io.importers.colmap import find_model_folder, load_colmap
 from aarmvs.io.importers.idr import find_camera_file, load_idr
 from aarmvs.io.importers.middlebury import find_par_file, load_middlebury
 from aarmvs.io.importers.options import ImportOptions
+from aarmvs.io.images import write_image
+from aarmvs.io.masks import mask_image, read_mask, require_mask
 from aarmvs.io.scene import Scene, read_scene, write_scene
 
 FORMATS = ("idr", "middlebury", "colmap")
@@ -59,11 +61,37 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = _load(src, options, fmt)
     write_scene(out, scene)
+    masks = import_masks(scene, out)
     record = {
         "source": str(src.resolve()),
         "format": fmt,
         "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
         "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
+        "masks": {str(view_id): str(path) for view_id, path in masks.items()},
     }
     atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
     return read_scene(out)
+
+
+MASK_FOLDERS = ("mask", "masks")
+
+
+def source_masks(scene: Scene) -> dict[int, Path]:
+    """Per view, its mask in a ``mask/`` or ``masks/`` folder beside its image folder ({} when none).
+
+    Masks match images as :func:`aarmvs.io.masks.find_mask` says (``010.png`` for ``000010.png``).
+    """
+    image_dir = scene.views[scene.view_ids[0]].image_path.parent
+    folder = next((image_dir.parent / name for name in MASK_FOLDERS if (image_dir.parent / name).is_dir()), None)
+    if folder is None or folder == image_dir:
+        return {}
+    return {view_id: require_mask(folder, scene.views[view_id].image_path.name) for view_id in scene.view_ids}
+
+
+def import_masks(scene: Scene, out: Path) -> dict[int, Path]:
+    """Writes the source's masks as ``out/masks/%08d.png`` (0/255); returns the source mask of each view."""
+    masks = source_masks(scene)
+    for view_id, path in masks.items():
+        keep = read_mask(path, scene.views[view_id].camera.size)
+        write_image(out / "masks" / f"{view_id:08d}.png", mask_image(keep))
+    return masks

@@ -6,13 +6,13 @@ and answer ``--help``, without loading the network.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import asdict, dataclass
 from typing import Literal, get_args
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
@@ -76,11 +76,20 @@ class DepthOptions:
     num_views: int = 5
     """Views per reference: the reference and the first N-1 sources of pair.txt."""
     num_depths: int = 192
-    """Depth hypotheses D."""
-    interval_scale: float = 1.06
-    """Multiplies the cam file's depth interval (linear sweep)."""
-    inverse_depth: bool = False
-    """Hypotheses uniform in inverse depth between the cam file's depth min and max."""
+    """Depth hypotheses D, spread over the sweep's depth range (``aarmvs.pipeline.depth.sweep``)."""
+    interval_scale: float | None = None
+    """Step depth_interval x this from depth_min (the range then follows D); unset: D hypotheses over
+    the scene's depth range."""
+    depth_min: float | None = None
+    """Near end of every view's sweep; unset: the cam files'."""
+    depth_max: float | None = None
+    """Far end of every view's sweep; unset: the scene's."""
+    inverse_depth: bool | None = None
+    """Hypotheses uniform in inverse depth, or in depth; unset: inverse when the far end is at least 3x
+    the near end."""
+    span_intervals: float = DTU_SPAN_INTERVALS
+    """For cam files without a far end (DTU's ``425.0 2.5``), the sweep spans this many intervals:
+    0.4 x 511, what the authors' D=512 x 0.4 covers (425-936 mm on DTU)."""
     max_size: tuple[int, int] = (800, 600)
     """The input is resized by one scale to fit in WxH."""
     fit: FitMode = "crop"
@@ -113,8 +122,7 @@ class DepthOptions:
             raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
         if self.num_depths < 2:
             raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
-        if not (math.isfinite(self.interval_scale) and self.interval_scale > 0):
-            raise AarmvsError(f"--interval-scale must be positive, got {self.interval_scale}")
+        self.sweep().validate()
         if self.dtype not in get_args(DType):
             raise AarmvsError(f"--dtype must be one of {', '.join(get_args(DType))}, got {self.dtype!r}")
         if not DEVICE_NAME.fullmatch(str(self.device)):
@@ -126,6 +134,10 @@ class DepthOptions:
         parse_workers(self.workers)
         self.prepare_options().validate()
         return self
+
+    def sweep(self) -> SweepSettings:
+        """The part that decides the hypotheses."""
+        return SweepSettings.of(self)
 
     def prepare_options(self) -> PrepareOptions:
         """The image preparation part."""

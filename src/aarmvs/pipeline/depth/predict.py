@@ -36,7 +36,8 @@ from aarmvs.io.pfm import write_pfm
 from aarmvs.io.scene import read_scene
 from aarmvs.model.weights import load_network
 from aarmvs.pipeline.depth.options import DepthOptions, DType
-from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
 from aarmvs.pipeline.progress import log, progress_bar
 
@@ -288,8 +289,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
     if not todo:
         return run
     sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in todo}
-    hypotheses = {ref_id: depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale,
-                                           options.inverse_depth) for ref_id in todo}
+    hypotheses = {ref_id: sweep_hypotheses(scene.views[ref_id], options.sweep()) for ref_id in todo}
     for ids_of_set in sets.values():
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:

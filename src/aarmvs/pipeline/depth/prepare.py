@@ -1,4 +1,6 @@
-"""Network inputs from a scene: standardised, resized, cropped or padded images, cameras, hypotheses.
+"""Network inputs from a scene: standardised, resized, cropped or padded images and cameras.
+
+The depth hypotheses are :mod:`aarmvs.pipeline.depth.sweep`'s.
 
 This follows the authors' DTU test path (``docs/pipeline.md``):
 
@@ -30,10 +32,8 @@ import torch
 import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
-from aarmvs.geometry import hypotheses
 from aarmvs.geometry.camera import Camera
 from aarmvs.geometry.conventions import ResizeConvention
-from aarmvs.io.cams import check_depth_range
 from aarmvs.pipeline.depth.options import PrepareOptions
 
 
@@ -160,37 +160,6 @@ def prepare_view(scene, view_id: int, options: PrepareOptions) -> PreparedView:
         camera=prepare_camera(view.camera, geometry, options.resize_convention),
         colors=preview_image(image, geometry),
     )
-
-
-# Depth hypotheses -----------------------------------------------------------------------------------
-def sweep_depth_max(view, num_depths: int, interval_scale: float) -> float:
-    """The far end of the sweep for inverse-depth sampling.
-
-    The cam file's 4th value (``depth_max``) when it has one; else, with a 3rd value (``num_depth``),
-    ``depth_min + depth_interval * (num_depth - 1)``; else the far end of the linear sweep,
-    ``depth_min + depth_interval * interval_scale * (num_depths - 1)``.
-    """
-    if view.depth_max is not None:
-        return float(view.depth_max)
-    if view.num_depth:
-        return float(view.depth_min + view.depth_interval * (view.num_depth - 1))
-    return float(view.depth_min + view.depth_interval * interval_scale * (num_depths - 1))
-
-
-def depth_hypotheses(view, num_depths: int, interval_scale: float, inverse_depth: bool) -> np.ndarray:
-    """The reference view's ``(D,)`` float32 hypotheses, ascending.
-
-    Linear: ``depth_min + k * depth_interval * interval_scale``; inverse: uniform in inverse depth
-    between ``depth_min`` and :func:`sweep_depth_max`.
-    """
-    if inverse_depth:
-        depth_max = sweep_depth_max(view, num_depths, interval_scale)
-        check_depth_range(view.depth_min, view.depth_interval, depth_max, f"view {view.id}")
-        values = hypotheses.inverse_depth_hypotheses(view.depth_min, depth_max, num_depths)
-    else:
-        check_depth_range(view.depth_min, view.depth_interval, None, f"view {view.id}")
-        values = hypotheses.linear_hypotheses(view.depth_min, view.depth_interval * interval_scale, num_depths)
-    return np.asarray(values, dtype=np.float32)
 
 
 # Background preparation --------------------------------------------------------------------------------

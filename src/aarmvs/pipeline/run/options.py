@@ -14,6 +14,7 @@ from pathlib import Path
 from aarmvs.errors import AarmvsError
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.options import FusionOptions
+from aarmvs.sfm.options import SfmOptions
 
 
 @dataclass
@@ -46,17 +47,31 @@ class ReconstructOptions:
     """All settings of one reconstruction (saved as ``settings.json``)."""
 
     preset: str = "dtu"
+    """The preset depth and fusion came from; ``auto`` picks one when the scene is known
+    (``aarmvs.pipeline.run.presets``) and applies ``given`` on top of it."""
     depth: DepthOptions = field(default_factory=DepthOptions)
     fusion: FusionOptions = field(default_factory=FusionOptions)
     evaluation: EvaluationOptions = field(default_factory=EvaluationOptions)
+    given: dict = field(default_factory=dict)
+    """The settings the user gave, ``{"depth": {...}, "fusion": {...}}`` (what ``auto`` keeps)."""
+    masks: Path | None = None
+    """One mask per view, named like the image (``aarmvs.io.masks.find_mask``; nonzero = keep), applied to
+    the depth maps before fusion and, for photos, to SfM features; unset: the scene's masks/ folder."""
+    sfm: SfmOptions = field(default_factory=SfmOptions)
+    """Structure from motion, for a folder of photos."""
     overwrite: bool = False
     show_progress: bool = True
+    verbose: bool = False
+    """Also COLMAP's own log."""
 
     def validate(self) -> ReconstructOptions:
         """These options, checked (every stage's, so that a bad one fails before the network runs)."""
         self.depth.validate()
         self.fusion.validate()
         self.evaluation.validate()
+        self.sfm.validate()
+        if self.masks is not None and not Path(self.masks).is_dir():
+            raise AarmvsError(f"{self.masks}: mask folder does not exist")
         return self
 
     def to_dict(self) -> dict:
@@ -65,7 +80,8 @@ class ReconstructOptions:
         fusion["levels"] = list(fusion["levels"])
         evaluation = dataclasses.asdict(self.evaluation)
         evaluation["gt"] = str(self.evaluation.gt) if self.evaluation.gt else None
-        return {"preset": self.preset, "depth": self.depth.fingerprint(),
+        return {"preset": self.preset, "given": self.given, "depth": self.depth.fingerprint(),
+                "masks": str(self.masks) if self.masks else None, "sfm": self.sfm.to_dict(),
                 "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
                               "feature_cache_mb": self.depth.feature_cache_mb, "workers": self.depth.workers},
                 "fusion": fusion, "evaluation": evaluation}
