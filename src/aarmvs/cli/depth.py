@@ -34,6 +34,9 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
     group.add_argument("--resize-convention", choices=("mvsnet", "exact"), default=defaults.resize_convention,
                        help="intrinsics on resize: 'mvsnet' scales fx,fy,cx,cy by s (the authors; the released weights), "
                             "'exact' maps u -> s(u+0.5)-0.5")
+    group.add_argument("--refine", choices=("none", "parabola", "window"), default=defaults.refine,
+                       help="sub-hypothesis depth from the winner's neighbours: a parabola through their "
+                            "log-probabilities, their expectation, or none (the authors' winner-take-all)")
     group.add_argument("--ref-views", type=parse_id_list, default=None, metavar="IDS",
                        help="reference views to compute, e.g. 0,24 or 0-9 (None: every view of pair.txt)")
     group.add_argument("--dtype", choices=("fp32", "bf16"), default=defaults.dtype, help="network precision")
@@ -47,7 +50,7 @@ def add_depth_arguments(parser: argparse.ArgumentParser, options=None) -> None:
 
 
 DEPTH_FIELDS = ("weights", "num_views", "num_depths", "interval_scale", "inverse_depth", "max_size", "fit",
-                "resize_convention", "ref_views", "dtype", "device", "feature_cache_mb")
+                "resize_convention", "ref_views", "dtype", "device", "feature_cache_mb", "refine")
 
 
 def depth_overrides(args: argparse.Namespace) -> dict:

@@ -12,7 +12,9 @@ Evaluates a reconstruction and writes REPORT/report.json, metrics.csv, plots/*.p
 PRED is either
   a PLY file: compared with the GT PLY; the DTU protocol with --dtu-mask and --dtu-plane (lengths in mm),
     Tanks and Temples with --tau or --tanks-scene (plus --tanks-crop, --tanks-align), otherwise the
-    generic comparison (--bbox, --thin, --max-dist, --threshold);
+    generic comparison (--bbox, --thin, --max-dist, --threshold; with a threshold both clouds are
+    voxel-thinned at --voxel-factor x threshold first, as Tanks and Temples: --area-weighting none for
+    the raw clouds);
   a folder: its depth/*.pfm (or the folder's own PFMs) against GT depth maps: GT may be a synthetic
     scene root (gt/depth, gt/mask, gt/points.ply), a folder with depth/ and mask/, or a folder of PFMs;
     when PRED holds one fused .ply and GT a points.ply, the clouds are compared too.
@@ -43,6 +45,10 @@ def register(subparsers) -> None:
         help="generic: evaluate only points inside this box",
     )
     cloud.add_argument("--thin", type=float, default=None, help="generic: thin the prediction to this spacing first")
+    cloud.add_argument("--area-weighting", choices=("voxel", "none"), default="voxel",
+                       help="generic: voxel-thin both clouds before the numbers (each area counts once) or not")
+    cloud.add_argument("--voxel-factor", type=float, default=0.5,
+                       help="generic: the thinning voxel as a fraction of --threshold")
     cloud.add_argument("--seed", type=int, default=0, help="seed of the random thinning order (DTU and generic)")
     cloud.add_argument(
         "--color-max", type=float, default=None,
@@ -93,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         tanks=TanksOptions(voxel_factor=args.tanks_voxel_factor),
         threshold=args.threshold, max_distance=args.max_dist, bbox=tuple(args.bbox) if args.bbox else None,
         thin_distance=args.thin, seed=args.seed, error_color_max=args.color_max,
+        area_weighting=args.area_weighting, voxel_factor=args.voxel_factor,
     )
     depth_options = DepthOptions(abs_thresholds=tuple(args.abs_thresholds), rel_thresholds=tuple(args.rel_thresholds))
     report_options = ReportOptions(plots=not args.no_plots, error_ply=not args.no_ply, max_view_plots=args.view_plots)

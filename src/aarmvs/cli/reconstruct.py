@@ -37,8 +37,12 @@ def register(subparsers) -> None:
     fusion = parser.add_argument_group("filtering and fusion", "each value defaults to the --preset's (shown as None)")
     fusion.add_argument("--confidence", type=float, default=None, help="keep pixels whose confidence is at least this")
     fusion.add_argument("--max-sources", type=int, default=None, help="source views of the geometric check")
-    fusion.add_argument("--pixel-factor", type=float, default=None, help="reprojection error per consistency level (px)")
-    fusion.add_argument("--depth-factor", type=float, default=None, help="relative depth difference per level")
+    fusion.add_argument("--pixel-factor", type=float, default=None,
+                        help="reprojection error per consistency level (px); unset: the paper's 0.25 scaled "
+                             "with the depth resolution")
+    fusion.add_argument("--depth-factor", type=float, default=None,
+                        help="relative depth difference per level; unset: the paper's 1/1300 scaled with the "
+                             "depth resolution")
     fusion.add_argument("--average-level", choices=("loosest", "strictest"), default=None,
                         help="which passing level's agreeing sources are averaged")
     evaluation = parser.add_argument_group("evaluation")

@@ -241,6 +241,12 @@ def voxel_downsample(
     return centroids, mean_colors
 
 
+def voxel_thin_both(pred: np.ndarray, gt: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Both clouds voxel-downsampled (:func:`voxel_downsample`) so that every occupied voxel of surface
+    counts once, wherever the cameras sampled it densely (the Tanks and Temples protocol, at tau / 2)."""
+    return voxel_downsample(pred, voxel_size)[0], voxel_downsample(gt, voxel_size)[0]
+
+
 def _voxel_keys(cells: np.ndarray) -> np.ndarray:
     """One sortable key per row of non-negative integer voxel coordinates (N, 3)."""
     extent = cells.max(axis=0) + 1

@@ -24,7 +24,7 @@ import math
 import time
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -54,6 +54,10 @@ class PointCloudOptions:
     bbox: tuple[float, float, float, float, float, float] | None = None  # generic: xmin ymin zmin xmax ymax zmax
     thin_distance: float | None = None  # generic: thin the prediction first (DTU-style), off when None
     seed: int = 0  # generic thinning seed
+    #: generic, with a threshold: "voxel" thins both clouds on a voxel grid of voxel_factor x threshold before
+    #: every number (as Tanks and Temples, so each area of surface counts once); "none": the raw clouds.
+    area_weighting: Literal["voxel", "none"] = "voxel"
+    voxel_factor: float = 0.5  # generic: the voxel size as a fraction of the threshold (Tanks: tau / 2)
     error_color_max: float | None = None  # error PLY colour scale top (default: per protocol)
 
     @property
@@ -86,7 +90,9 @@ class PointCloudOptions:
                 setattr(self, name, Path(value))
                 if not Path(value).is_file():
                     raise file_error(value, "file not found")
-        for name in ("tau", "threshold", "max_distance", "thin_distance", "error_color_max"):
+        if self.area_weighting not in ("voxel", "none"):
+            raise AarmvsError(f"area weighting must be 'voxel' or 'none', got {self.area_weighting!r}")
+        for name in ("tau", "threshold", "max_distance", "thin_distance", "error_color_max", "voxel_factor"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise AarmvsError(f"point-cloud option {name} must be positive, got {value!r}")
@@ -230,6 +236,7 @@ def _compare_generic(pred, gt, options):
         fscore_from_distances,
         inside_box,
         thin_points,
+        voxel_thin_both,
     )
 
     if options.thin_distance is not None:
@@ -237,8 +244,12 @@ def _compare_generic(pred, gt, options):
     if options.bbox is not None:
         bbox = (np.asarray(options.bbox[:3]), np.asarray(options.bbox[3:]))
         pred, gt = pred[inside_box(pred, *bbox)], gt[inside_box(gt, *bbox)]
+    voxel = None
+    if options.threshold is not None and options.area_weighting == "voxel":
+        voxel = options.voxel_factor * options.threshold
+        pred, gt = voxel_thin_both(pred, gt, voxel)
     result = accuracy_completeness(pred, gt, max_dist=options.max_distance)
-    metrics = result.to_dict()
+    metrics = result.to_dict() | {"area_weighting": "voxel" if voxel else "none", "voxel_size": voxel}
     histogram_max = _histogram_top(result.pred_distances, result.gt_distances, options)
     artefacts = _CloudArtefacts(
         "generic", "scene units", pred, result.pred_distances, gt, result.gt_distances,
@@ -247,7 +258,7 @@ def _compare_generic(pred, gt, options):
     if options.threshold is not None:
         scores = fscore_from_distances(result.pred_distances, result.gt_distances, options.threshold)
         metrics.update(scores.to_dict())
-        artefacts.curve_title = _scores_title(scores)
+        artefacts.curve_title = _scores_title(scores) + (f", clouds voxel-thinned at {voxel:g}" if voxel else "")
         distances = options.threshold / 100 * np.arange(1, 501)
         artefacts.threshold = options.threshold
         artefacts.curve_distances = distances

@@ -24,7 +24,7 @@ from aarmvs.evaluation.pointcloud import (
     cumulative_curve,
     fscore_from_distances,
     nearest_distances,
-    voxel_downsample,
+    voxel_thin_both,
 )
 
 #: Thresholds (scene units, metres) of the scenes whose ground truth is public (training set).
@@ -203,9 +203,7 @@ def evaluate_tanks(
     if crop is not None:
         pred, gt = pred[crop.contains(pred)], gt[crop.contains(gt)]
     if options.voxel_factor > 0:
-        voxel = options.voxel_factor * options.tau
-        pred, _ = voxel_downsample(pred, voxel)
-        gt, _ = voxel_downsample(gt, voxel)
+        pred, gt = voxel_thin_both(pred, gt, options.voxel_factor * options.tau)
     # Unbounded searches: every point counts (a far one as a miss), and the figures show all of them.
     pred_distances = nearest_distances(pred, gt)
     gt_distances = nearest_distances(gt, pred)

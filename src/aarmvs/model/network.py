@@ -35,7 +35,7 @@ from aarmvs.model.aggregation import FastReweighting, ViewReweighting, aggregate
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.features import FeatureNet
 from aarmvs.model.regularization import CellState, FusedRecurrence, RecurrentRegularization
-from aarmvs.model.streaming import OnlineSoftmaxArgmax
+from aarmvs.model.streaming import OnlineSoftmaxArgmax, depth_at
 
 # The two max-pools and transposed convs of the regulariser need H and W divisible by 4.
 SIZE_MULTIPLE = 4
@@ -191,6 +191,8 @@ class AARMVSNet(nn.Module):
         #: Optional callable applied to the per-hypothesis step of inference (e.g.
         #: ``functools.partial(torch.compile, dynamic=False)``); ``None`` runs it eagerly.
         self.step_compiler = None
+        #: Sub-hypothesis refinement of inference (``aarmvs.model.streaming``); "none" is the authors'.
+        self.refine = "none"
 
     def _inference_context(self) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if self.training else torch.no_grad()
@@ -240,20 +242,21 @@ class AARMVSNet(nn.Module):
     def _fused_index_and_confidence(
         self, view_features: Callable[[int, int], torch.Tensor], dtype: torch.dtype, projections: torch.Tensor,
         depth_values: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The fused engine, one batch item at a time; ``view_features(item, view) -> (C,H,W)``."""
-        indices, confidences = [], []
+        indices, confidences, offsets = [], [], []
         with torch.autocast(projections.device.type, enabled=False):
             for item in range(projections.shape[0]):
                 sweep = FusedSweep(self, lambda view: view_features(item, view), projections[item].float(), dtype)
-                accumulator = OnlineSoftmaxArgmax()
+                accumulator = OnlineSoftmaxArgmax(self.refine)
                 for depth in depth_values[item]:
                     accumulator.update(sweep.score(depth))
                 del sweep
                 index, confidence = accumulator.result()
                 indices.append(index)
                 confidences.append(confidence)
-        return torch.stack(indices), torch.stack(confidences)
+                offsets.append(accumulator.offset())
+        return torch.stack(indices), torch.stack(confidences), None if offsets[0] is None else torch.stack(offsets)
 
     def infer_from_features(
         self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"
@@ -266,15 +269,15 @@ class AARMVSNet(nn.Module):
         check_inputs(features, projections, depth_values)
         with self._inference_context():
             if self._fused_applies(features, engine):
-                index, confidence = self._fused_index_and_confidence(
+                index, confidence, offset = self._fused_index_and_confidence(
                     lambda item, view: features[item, view], engine_dtype(features), projections, depth_values
                 )
             else:
-                accumulator = OnlineSoftmaxArgmax()
+                accumulator = OnlineSoftmaxArgmax(self.refine)
                 for score in self._scores(features, projections, depth_values):
                     accumulator.update(score)
-                index, confidence = accumulator.result()
-            depth = _select_depth(depth_values, index)
+                (index, confidence), offset = accumulator.result(), accumulator.offset()
+            depth = depth_at(depth_values, index, offset)
         return {"depth": depth, "confidence": confidence, "index": index}
 
     def infer_from_view_features(
@@ -290,10 +293,10 @@ class AARMVSNet(nn.Module):
         with self._inference_context():
             if not self._fused_applies(probe, engine):
                 return self.infer_from_features(torch.stack(list(view_features))[None], projections, depth_values, engine=engine)
-            index, confidence = self._fused_index_and_confidence(
+            index, confidence, offset = self._fused_index_and_confidence(
                 lambda item, view: view_features[view], engine_dtype(probe), projections, depth_values
             )
-            return {"depth": _select_depth(depth_values, index), "confidence": confidence, "index": index}
+            return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
 
     def forward(
         self, images: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"
@@ -311,8 +314,8 @@ class AARMVSNet(nn.Module):
                     return self.feature(images[item, view][None])[0]
 
             with torch.no_grad():
-                index, confidence = self._fused_index_and_confidence(view_features, dtype, projections, depth_values)
-                return {"depth": _select_depth(depth_values, index), "confidence": confidence, "index": index}
+                index, confidence, offset = self._fused_index_and_confidence(view_features, dtype, projections, depth_values)
+                return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
         with self._inference_context():
             features = self.extract_features(images)
         return self.infer_from_features(features, projections, depth_values, engine=engine)
@@ -330,10 +333,3 @@ class AARMVSNet(nn.Module):
 # Former private names, kept for callers that used them.
 _Sweep = PlaneSweep
 _check_inputs = check_inputs
-
-
-def _select_depth(depth_values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """The hypothesis depth at each pixel's index ``(B,H,W)``."""
-    if depth_values.dim() == 2:
-        return torch.gather(depth_values, 1, index.flatten(1)).view_as(index).to(depth_values.dtype)
-    return torch.gather(depth_values, 1, index.unsqueeze(1)).squeeze(1)

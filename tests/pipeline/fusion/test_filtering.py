@@ -19,6 +19,7 @@ from aarmvs.pipeline.fusion.filtering import (
     FilterOptions,
     consistency_from_errors,
     depth_samples,
+    fixed_thresholds,
     geometric_consistency,
     photometric_mask,
     reproject,
@@ -38,7 +39,9 @@ def test_defaults_follow_the_paper_and_d2hc():
     options = FilterOptions()
     assert options.confidence_threshold == 0.3
     assert options.levels == tuple(range(2, 11))
-    assert options.pixel_factor == 0.25 and options.depth_factor == pytest.approx(1 / 1300)
+    # Unset factors are the paper's 1/4 px and 1/1300 (scaled only when the depth resolution is known).
+    assert options.pixel_factor is None and options.depth_factor is None
+    assert fixed_thresholds(options) == (0.25, 1 / 1300)
     assert options.max_sources == 10
     assert FilterOptions(levels=range(2, 5)).levels == (2, 3, 4)
     options.validate()

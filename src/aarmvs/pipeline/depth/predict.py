@@ -28,6 +28,7 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
 from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.model.streaming import REFINEMENTS, Refinement
 from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
@@ -53,6 +54,9 @@ class DepthOptions:
         device: ``"cpu"``, ``"cuda"`` or ``"auto"``.
         feature_cache_mb: memory for cached per-image features (0 disables the cache).
         colormap: matplotlib colormap of the depth previews.
+        refine: sub-hypothesis depth from the winner's neighbours (``aarmvs.model.streaming``):
+            ``"parabola"`` (default, measured best in docs/pipeline.md), ``"window"``, or ``"none"``
+            (the authors' winner-take-all).
     """
 
     weights: str = "dtu"
@@ -68,6 +72,7 @@ class DepthOptions:
     device: str = "auto"
     feature_cache_mb: int = 2048
     colormap: str = "viridis"
+    refine: Refinement = "parabola"
 
     def validate(self) -> None:
         """Raises :class:`AarmvsError` for impossible settings."""
@@ -81,6 +86,8 @@ class DepthOptions:
             raise AarmvsError(f"--dtype must be fp32 or bf16, got {self.dtype!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise AarmvsError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        if self.refine not in REFINEMENTS:
+            raise AarmvsError(f"--refine must be one of {', '.join(REFINEMENTS)}, got {self.refine!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         self.prepare_options().validate()
@@ -222,8 +229,9 @@ class DepthPredictor:
     """The network with its feature cache: depth and confidence for one view set at a time."""
 
     def __init__(self, model: torch.nn.Module, device: torch.device, dtype: DType = "fp32",
-                 feature_cache_mb: int = 2048) -> None:
+                 feature_cache_mb: int = 2048, refine: Refinement = "parabola") -> None:
         self.model = model.to(device).eval()
+        self.model.refine = refine
         self.device = device
         self.dtype = dtype
         self.cache = FeatureCache(feature_cache_mb * 2**20)
@@ -242,15 +250,17 @@ class DepthPredictor:
         return features
 
     @torch.inference_mode()
-    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+    def infer(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> dict[str, torch.Tensor]:
+        """The network's outputs (``depth``, ``confidence``, ``index``, each ``(1, H, W)``) for ``views[0]``."""
         features = torch.stack([self._features(view) for view in views])[None]
         projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
         hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
         with self._autocast():
-            result = self.model.infer_from_features(
-                features, projections[None].to(self.device), hypotheses.to(self.device)
-            )
+            return self.model.infer_from_features(features, projections[None].to(self.device), hypotheses.to(self.device))
+
+    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+        result = self.infer(views, depth_values)
         depth = result["depth"][0].float().cpu().numpy()
         confidence = result["confidence"][0].float().cpu().numpy()
         return depth, confidence
@@ -378,7 +388,7 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
 
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
-    return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
+    return DepthPredictor(model, device, options.dtype, options.feature_cache_mb, options.refine)
 
 
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,

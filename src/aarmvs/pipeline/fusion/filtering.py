@@ -19,11 +19,26 @@ script uses ``> 0.35`` and their Tanks and Temples script ``> 0.2``.
 The reprojection error is ``|p' - p|`` in pixels and the relative depth difference
 ``|d' - d_r(p)| / d_r(p)``. Source ``s`` *agrees at level i* when the error is below
 ``i * pixel_factor`` pixels and the difference below ``i * depth_factor``. A pixel passes when, at some
-level ``i`` in ``levels``, at least ``i`` sources agree (default levels 2..10, factors 1/4 px and
-1/1300: the strictest level asks for 2 sources within 0.5 px and 2/1300). The rule holds for any number
-of sources: a level whose ``i`` exceeds the number of sources can never pass, so with 4 sources only
-levels 2, 3 and 4 matter. (The authors' script also tests ``count at level 10 >= sources + 1``, which can
-never hold, and indexes past its level list with more than 10 sources; neither quirk is reproduced.)
+level ``i`` in ``levels``, at least ``i`` sources agree (default levels 2..10, the paper's factors 1/4 px
+and 1/1300: the strictest level asks for 2 sources within 0.5 px and 2/1300). The rule holds for any
+number of sources: a level whose ``i`` exceeds the number of sources can never pass, so with 4 sources
+only levels 2, 3 and 4 matter. (The authors' script also tests ``count at level 10 >= sources + 1``, which
+can never hold, and indexes past its level list with more than 10 sources; neither quirk is reproduced.)
+
+**Thresholds that follow the depth resolution** (not in the paper; the default when the hypotheses
+are known, see :class:`DepthResolution`). The paper set 1/4 px and 1/1300 for DTU at D=512 with 1 mm
+steps from 425 mm: a relative hypothesis spacing of at most ``1/425``. A depth map quantised more
+coarsely disagrees with its sources by more, so both factors grow in proportion, per pixel::
+
+    scale = max(1, effective_spacing(d) / d * 425)
+    pixel_factor = 1/4 * scale        depth_factor = 1/1300 * scale
+
+where ``effective_spacing(d)`` is the hypothesis spacing at the pixel's depth ``d`` (constant for a
+linear sweep, ``d^2`` times the inverse-depth step for an inverse one) times the refinement's residual
+(:data:`REFINED_SPACING`: 1 for winner-take-all, less for sub-hypothesis depth). At or below the
+paper's resolution the factors are exactly the paper's (the ``dtu`` preset at D=512); the depth factor
+never exceeds ``1 / (2 * largest level)``. A ``pixel_factor`` or ``depth_factor`` given in the options is
+used as it is, everywhere.
 
 **Fused depth.** A kept pixel's depth is the mean of its own depth and the reprojected depths ``d'`` of
 the sources agreeing at one of the levels it passes: by default the *loosest* passing level (the most
@@ -51,6 +66,14 @@ from aarmvs.geometry.camera import Camera
 
 AverageLevel = Literal["strictest", "loosest"]
 DEFAULT_LEVELS: tuple[int, ...] = tuple(range(2, 11))
+#: The paper's factors per level (D2HC-RMVSNet, AA-RMVSNet).
+PAPER_PIXEL_FACTOR = 0.25
+PAPER_DEPTH_FACTOR = 1.0 / 1300.0
+#: The coarsest relative hypothesis spacing the paper's factors were set for: 1 mm steps from 425 mm.
+PAPER_RELATIVE_SPACING = 1.0 / 425.0
+#: Depth error left after sub-hypothesis refinement, as a share of winner-take-all's (the ratio of the
+#: median absolute depth errors measured on generated scenes, docs/pipeline.md).
+REFINED_SPACING: dict[str, float] = {"none": 1.0, "parabola": 0.5, "window": 0.5}
 
 
 @dataclass
@@ -61,10 +84,12 @@ class FilterOptions:
     """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
     levels: tuple[int, ...] = DEFAULT_LEVELS
     """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor."""
-    pixel_factor: float = 0.25
-    """Reprojection-error threshold per level, in pixels."""
-    depth_factor: float = 1.0 / 1300.0
-    """Relative-depth-difference threshold per level."""
+    pixel_factor: float | None = None
+    """Reprojection-error threshold per level, in pixels; None: the paper's 1/4 px, scaled with the
+    depth resolution when it is known (see the module's docstring)."""
+    depth_factor: float | None = None
+    """Relative-depth-difference threshold per level; None: the paper's 1/1300, scaled with the depth
+    resolution when it is known."""
     max_sources: int = 10
     """Use the first this-many pair.txt sources (that have depth maps) of each reference view."""
     average_level: AverageLevel = "loosest"
@@ -92,9 +117,9 @@ class FilterOptions:
             raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
         for name in ("pixel_factor", "depth_factor"):
             value = getattr(self, name)
-            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+            if value is not None and not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
-        if max(levels) * self.depth_factor >= 1.0:
+        if self.depth_factor is not None and max(levels) * self.depth_factor >= 1.0:
             raise AarmvsError(
                 f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
                 "(a relative depth difference of 100%)"
@@ -103,6 +128,70 @@ class FilterOptions:
             raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
         if self.average_level not in ("strictest", "loosest"):
             raise AarmvsError(f"average level must be 'strictest' or 'loosest', got {self.average_level!r}")
+
+
+class Thresholds(NamedTuple):
+    """The factors per level: numbers, or ``(H, W)`` tensors (one per reference pixel)."""
+
+    pixel: float | torch.Tensor
+    depth: float | torch.Tensor
+
+
+@dataclass(frozen=True)
+class DepthResolution:
+    """The hypotheses a depth map was computed with: ``count`` from ``first`` to ``last``, uniform in
+    depth or (``inverse``) in inverse depth, and the refinement that was applied."""
+
+    first: float
+    last: float
+    count: int
+    inverse: bool = False
+    refine: str = "none"
+
+    @staticmethod
+    def from_cam(cam, refine: str = "none") -> "DepthResolution":
+        """From an MVSNet cam file whose depth line is ``first step count last`` (as the depth stage
+        writes it): linear when ``first + step (count - 1) == last``, else uniform in inverse depth."""
+        count = int(cam.num_depth or 0)
+        if count < 2 or cam.depth_max is None:
+            raise AarmvsError("the cam file's depth line needs first, step, count and last hypothesis")
+        linear_end = cam.depth_min + cam.depth_interval * (count - 1)
+        inverse = abs(linear_end - cam.depth_max) > 1e-3 * abs(cam.depth_interval) * count
+        return DepthResolution(float(cam.depth_min), float(cam.depth_max), count, inverse, refine)
+
+    def relative_spacing(self, depth: torch.Tensor) -> torch.Tensor:
+        """Hypothesis spacing at ``depth`` divided by ``depth`` (float64), times the refinement's residual."""
+        depth = depth.double()
+        if self.inverse:
+            inverse_step = abs(1.0 / self.first - 1.0 / self.last) / (self.count - 1)
+            spacing = depth * inverse_step
+        else:
+            spacing = abs(self.last - self.first) / (self.count - 1) / depth
+        return spacing * REFINED_SPACING[self.refine]
+
+
+def fixed_thresholds(options: FilterOptions) -> Thresholds:
+    """The options' factors, the paper's where unset."""
+    return Thresholds(
+        PAPER_PIXEL_FACTOR if options.pixel_factor is None else options.pixel_factor,
+        PAPER_DEPTH_FACTOR if options.depth_factor is None else options.depth_factor,
+    )
+
+
+def resolution_thresholds(options: FilterOptions, resolution: DepthResolution | None,
+                          depth: torch.Tensor) -> Thresholds:
+    """Per-pixel factors that follow the depth resolution (module docstring); fixed where the options set
+    them or ``resolution`` is None."""
+    fixed = fixed_thresholds(options)
+    if resolution is None or (options.pixel_factor is not None and options.depth_factor is not None):
+        return fixed
+    valid = valid_depth_mask(depth)
+    spacing = resolution.relative_spacing(torch.where(valid, depth, torch.ones_like(depth)))
+    ceiling = 1.0 / (2 * max(options.levels) * PAPER_DEPTH_FACTOR)
+    scale = torch.where(valid, spacing / PAPER_RELATIVE_SPACING, 1.0).clamp_(1.0, max(1.0, ceiling))
+    pixel = fixed.pixel if options.pixel_factor is not None else (PAPER_PIXEL_FACTOR * scale).to(depth.dtype)
+    depth_factor = fixed.depth if options.depth_factor is not None else (PAPER_DEPTH_FACTOR * scale).to(depth.dtype)
+    return Thresholds(pixel, depth_factor)
 
 
 class Reprojection(NamedTuple):
@@ -280,15 +369,13 @@ def reproject(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack) ->
                         valid.reshape(shape))
 
 
-def required_levels(
-    pixel_error: torch.Tensor, relative_error: torch.Tensor, options: FilterOptions
-) -> torch.Tensor:
+def required_levels(pixel_error: torch.Tensor, relative_error: torch.Tensor, thresholds: Thresholds) -> torch.Tensor:
     """Per source: the source agrees at level ``i`` exactly when ``i > required`` (NaN: never).
 
     ``required = max(pixel_error / pixel_factor, relative_error / depth_factor)``.
     """
-    required = pixel_error / options.pixel_factor
-    return torch.maximum(required, relative_error / options.depth_factor, out=required)
+    required = pixel_error / thresholds.pixel
+    return torch.maximum(required, relative_error / thresholds.depth, out=required)
 
 
 def agreement_counts(
@@ -330,9 +417,14 @@ def consistency_from_errors(
     pixel_error: torch.Tensor,
     relative_error: torch.Tensor,
     options: FilterOptions,
+    thresholds: Thresholds | None = None,
 ) -> ConsistencyResult:
-    """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths."""
-    required = required_levels(pixel_error, relative_error, options)
+    """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths.
+
+    ``thresholds``: the factors per level (default: :func:`fixed_thresholds` of the options).
+    """
+    thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
+    required = required_levels(pixel_error, relative_error, thresholds)
     counts, sums = agreement_counts(required, reprojected_depth, max(options.levels))
     level = select_level(counts, options)
     mask = level > 0
@@ -359,12 +451,14 @@ def geometric_consistency(
     src_depths: Sequence[torch.Tensor] | torch.Tensor,
     src_cams: Sequence[Camera],
     options: FilterOptions | None = None,
+    resolution: DepthResolution | None = None,
 ) -> ConsistencyResult:
     """The dynamic geometric test of one reference view against its sources (batched in one call).
 
     ``ref_depth`` is ``(H, W)``; ``src_depths`` a sequence of ``(H_s, W_s)`` maps (or an ``(S, H, W)``
     tensor), each with its camera at that map's resolution. All sources given are used (the caller
-    picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass.
+    picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass. With the
+    reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`).
     """
     options = options or FilterOptions()
     options.validate()
@@ -373,11 +467,12 @@ def geometric_consistency(
     for index, (depth, camera) in enumerate(zip(src_depths, src_cams)):
         check_depth_matches_camera(depth, camera, f"source {index}")
     sources = stack_sources([depth_samples(d.to(ref_depth)) for d in src_depths], src_cams)
-    return consistency_for_sources(ref_depth, ref_cam, sources, options)
+    return consistency_for_sources(ref_depth, ref_cam, sources, options, resolution_thresholds(options, resolution, ref_depth))
 
 
 def consistency_for_sources(
-    ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions
+    ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
+    thresholds: Thresholds | None = None,
 ) -> ConsistencyResult:
     """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated)."""
     if not sources.cameras:
@@ -387,5 +482,5 @@ def consistency_for_sources(
     depth, pixel_error, relative_error = _round_trip(ref_depth, ref_cam, sources)
     shape = (len(sources.cameras), *ref_depth.shape)
     return consistency_from_errors(
-        ref_depth, depth.reshape(shape), pixel_error.reshape(shape), relative_error.reshape(shape), options
+        ref_depth, depth.reshape(shape), pixel_error.reshape(shape), relative_error.reshape(shape), options, thresholds
     )

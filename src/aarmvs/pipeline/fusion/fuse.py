@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.fusion.filtering import (
+    DepthResolution,
     FilterOptions,
     SourceStack,
     check_depth_matches_camera,
@@ -34,6 +35,7 @@ from aarmvs.pipeline.fusion.filtering import (
     depth_samples,
     photometric_mask,
     pixel_coordinates,
+    resolution_thresholds,
     stack_sources,
     valid_depth_mask,
 )
@@ -76,6 +78,10 @@ class ViewStats:
     photometric: int
     geometric: int
     final: int
+    pixel_factor: tuple[float, float] = (0.0, 0.0)
+    """Smallest and largest reprojection threshold per level over the valid pixels (px)."""
+    depth_factor: tuple[float, float] = (0.0, 0.0)
+    """Smallest and largest relative depth threshold per level over the valid pixels."""
 
     def as_dict(self) -> dict:
         """JSON-ready."""
@@ -188,13 +194,16 @@ def fuse_scene(
     pairs: Mapping[int, Sequence],
     options: FilterOptions | None = None,
     progress: bool = True,
+    resolutions: Mapping[int, DepthResolution] | None = None,
 ) -> FusionResult:
     """Filters every depth map against its sources and fuses the survivors into one cloud.
 
     ``depths`` / ``confidences``: per view ``(H, W)`` float tensors on one device (confidences None:
     no photometric test). ``cameras``: per view at its depth map's resolution. ``images``: per view
     ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
-    pair order. Raises :class:`AarmvsError` when no point survives.
+    pair order. ``resolutions``: per view the hypotheses its depth map came from; the geometric
+    thresholds then follow them (see :mod:`aarmvs.pipeline.fusion.filtering`), else they are fixed.
+    Raises :class:`AarmvsError` when no point survives.
     """
     options = options if options is not None else FusionOptions()
     options.validate()
@@ -212,8 +221,9 @@ def fuse_scene(
     for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
         sources = source_ids(ref_id, pairs, depths, options.max_sources)
         stack = stack_sources([prepared[s] for s in sources], [cameras[s] for s in sources])
+        resolution = None if resolutions is None else resolutions.get(ref_id)
         view_masks, view_stats, piece = _fuse_view(
-            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt
+            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt, resolution
         )
         masks[ref_id], stats[ref_id] = view_masks, view_stats
         if piece.points.shape[0]:
@@ -272,11 +282,13 @@ def _fuse_view(
     sources: list[int],
     options: FilterOptions,
     normal_tilt: float,
+    resolution: DepthResolution | None = None,
 ) -> tuple[ViewMasks, ViewStats, _ViewPoints]:
     """Filters one reference view and returns its masks, counts and kept points."""
     depth = depths[ref_id].float()
     camera = cameras[ref_id]
-    consistency = consistency_for_sources(depth, camera, stack, options)
+    thresholds = resolution_thresholds(options, resolution, depth)
+    consistency = consistency_for_sources(depth, camera, stack, options, thresholds)
     valid = valid_depth_mask(depth)
     if confidences is not None:
         photometric = photometric_mask(confidences[ref_id].to(depth), options.confidence_threshold) & valid
@@ -300,9 +312,20 @@ def _fuse_view(
         photometric=int(view_masks.photometric.sum()),
         geometric=int(view_masks.geometric.sum()),
         final=int(final_np.sum()),
+        pixel_factor=_value_range(thresholds.pixel, valid),
+        depth_factor=_value_range(thresholds.depth, valid),
     )
     # Points leave the device view by view, so device memory holds one view's worth.
     return view_masks, view_stats, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)
+
+
+def _value_range(values: float | torch.Tensor, valid: torch.Tensor) -> tuple[float, float]:
+    """``(min, max)`` of a number or of a tensor over ``valid`` (the number twice when none is valid)."""
+    if not isinstance(values, torch.Tensor) or not bool(valid.any()):
+        value = float(values) if not isinstance(values, torch.Tensor) else float(values.flatten()[0])
+        return value, value
+    chosen = values[valid]
+    return float(chosen.min()), float(chosen.max())
 
 
 def _assemble(

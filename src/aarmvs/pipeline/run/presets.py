@@ -9,10 +9,12 @@
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
-the other filtering options keep the :class:`aarmvs.pipeline.fusion.fuse.FusionOptions` defaults, except
-in ``fast``: with 64 hypotheses a winner-take-all depth is quantised to ~1% of the depth, far coarser
-than the geometric test's 1/1300 per level, so ``fast`` allows 1/250 and 0.5 px per level (on a
-synthetic scene this lifts recall at 1% of the median depth from 74% to 83% at 99% precision).
+the other filtering options keep the :class:`aarmvs.pipeline.fusion.fuse.FusionOptions` defaults. The
+geometric test's factors per level follow the depth resolution of the hypotheses (and of the
+refinement) in every preset: the paper's 0.25 px and 1/1300 at the ``dtu`` preset's D=512, looser in
+proportion for coarser sweeps such as ``fast`` (see :mod:`aarmvs.pipeline.fusion.filtering`);
+``--pixel-factor`` and ``--depth-factor`` fix them instead. Every preset refines the depth below the
+hypothesis spacing (``--refine parabola``; ``--refine none`` is the authors' winner-take-all).
 
 ``dtu`` and ``tanks`` are the authors' evaluation settings (scripts/eval_dtu.sh, eval_tnt.sh); the
 authors pick the Tanks size per scene (1024 wide for most intermediate scenes, 960 for the rest).
@@ -43,7 +45,7 @@ PRESET_FUSION: dict[str, dict] = {
     "dtu": dict(confidence_threshold=0.3),
     "tanks": dict(confidence_threshold=0.2),
     "blendedmvs": dict(confidence_threshold=0.2),
-    "fast": dict(confidence_threshold=0.3, depth_factor=1.0 / 250.0, pixel_factor=0.5),
+    "fast": dict(confidence_threshold=0.3),
 }
 
 

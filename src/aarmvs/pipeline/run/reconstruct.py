@@ -109,6 +109,8 @@ class ReconstructSummary:
     ply: Path
     previews: Path
     evaluation: dict | None = None
+    thresholds: dict | None = None
+    """The geometric test's factors per level over all views: ``pixel`` and ``depth`` ``[min, max]``."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -121,6 +123,7 @@ class ReconstructSummary:
         lines = [
             f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
             f"points: {self.points}",
+            *([describe_thresholds(self.thresholds)] if self.thresholds else []),
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
@@ -131,6 +134,25 @@ class ReconstructSummary:
         return "\n".join(lines)
 
 
+def describe_thresholds(thresholds: dict) -> str:
+    """One line: the geometric test's factors per level (a range where they follow the depth resolution)."""
+    def span(values, text):
+        low, high = values
+        return text(low) if math.isclose(low, high, rel_tol=1e-6) else f"{text(low)} to {text(high)}"
+
+    return (f"geometric check per level: {span(thresholds['pixel'], lambda v: f'{v:.3g} px')}, "
+            f"depth {span(thresholds['depth'], lambda v: f'1/{1 / v:.0f}')}")
+
+
+def fusion_thresholds(stats: dict) -> dict:
+    """The factors' overall ``[min, max]`` (keys ``pixel``, ``depth``) from the per-view fusion stats."""
+    ranges = {}
+    for key, name in (("pixel", "pixel_factor"), ("depth", "depth_factor")):
+        values = [getattr(view, name) for view in stats.values()]
+        ranges[key] = [min(low for low, _ in values), max(high for _, high in values)]
+    return ranges
+
+
 def describe_evaluation(report: dict, path: Path) -> list[str]:
     """Summary lines of an evaluation report."""
     if "skipped" in report:
@@ -138,8 +160,9 @@ def describe_evaluation(report: dict, path: Path) -> list[str]:
     lines = []
     cloud = report.get("point_cloud", {}).get("metrics", {})
     if "precision" in cloud:
+        thinned = f", clouds voxel-thinned at {cloud['voxel_size']:.4g}" if cloud.get("voxel_size") else ""
         lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
-                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
+                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units{thinned})")
     depth = report.get("depth", {}).get("scene", {})
     if "median_abs_error" in depth:
         lines.append(f"depth maps: median abs error {depth['median_abs_error']:.4g}, "
@@ -212,14 +235,15 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
     return run
 
 
-def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
-    """The depth maps, confidences, cameras and images of the finished views, for fusion."""
+def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
+    """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion."""
     from aarmvs.geometry.camera import Camera
     from aarmvs.io.cams import read_cam
     from aarmvs.io.images import read_image
     from aarmvs.io.pfm import read_pfm
+    from aarmvs.pipeline.fusion.filtering import DepthResolution
 
-    depths, confidences, cameras, images = {}, {}, {}, {}
+    depths, confidences, cameras, images, resolutions = {}, {}, {}, {}, {}
     for view_id in ids:
         depth = read_pfm(outputs.depth(view_id))
         cam = read_cam(outputs.cam(view_id))
@@ -228,7 +252,8 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
             np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
         images[view_id] = read_image(outputs.image(view_id))
-    return depths, confidences, cameras, images
+        resolutions[view_id] = DepthResolution.from_cam(cam, refine)
+    return depths, confidences, cameras, images, resolutions
 
 
 def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
@@ -240,9 +265,10 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
     cloud_path = outputs.root / "fused.ply"
     if cloud_path.exists():
         cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
-    depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
+    depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
+                        resolutions=resolutions)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
     with atomic_path(cloud_path) as path:
@@ -365,7 +391,8 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
-                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
+                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
+                                 fusion_thresholds(fused.stats))
     summary.seconds["total"] = timer.total
     atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
     return summary

@@ -1,0 +1,166 @@
+"""Sub-hypothesis refinement and resolution-following fusion thresholds, on generated scenes.
+
+    .venv/bin/python benchmarks/bench_refinement.py --seeds 1 2 3 [-o OUT] [--modes parabola window]
+
+For each seed a synthetic scene (9 views at 640x512, exact ground truth) is generated once and its depth
+maps computed once per refinement mode at the acceptance setting: network input 320x256, N=5, D=128,
+interval scale 1.5, DTU weights. The winner-take-all maps (``--refine none``) come from the first mode's
+run (the same winners; only the offset differs), so ``none`` costs no network run. Then, for every
+(refinement, thresholds) variant, only fusion and evaluation run again:
+
+- depth maps against the ground truth (at the network resolution): median absolute error, and the
+  share of valid pixels within 0.25 and 0.5 of the hypothesis spacing;
+- the fused cloud with the ``dtu`` preset's fusion (confidence 0.3, levels 2..10) with either the
+  paper's fixed thresholds (0.25 px, 1/1300) or the thresholds that follow the depth resolution;
+- precision, recall and F-score at 1% of the median ground-truth depth, voxel-thinned at tau/2 (the
+  generic protocol's default) and unthinned.
+
+Prints one JSON object and writes it to OUT/bench.json. Resumes finished depth maps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+SIZE, NETWORK_INPUT = (640, 512), (320, 256)
+NUM_VIEWS, NUM_DEPTHS, INTERVAL_SCALE = 5, 128, 1.5
+PAPER_THRESHOLDS = dict(pixel_factor=0.25, depth_factor=1.0 / 1300.0)
+
+
+def depth_options(mode: str):
+    from aarmvs.pipeline.depth.predict import DepthOptions
+
+    return DepthOptions(weights="dtu", num_views=NUM_VIEWS, num_depths=NUM_DEPTHS, interval_scale=INTERVAL_SCALE,
+                        max_size=NETWORK_INPUT, refine=mode, device="cpu")
+
+
+def ensure_scene(root: Path, seed: int) -> Path:
+    from aarmvs.synthetic.scene import generate_scene
+
+    if not (root / "gt" / "points.ply").is_file():
+        generate_scene(root, overwrite=True, views=9, size=SIZE, seed=seed)
+    return root
+
+
+def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> None:
+    """Depth maps of every view with ``mode`` into ``out/depth_<mode>`` (and winner-take-all into
+    ``out/depth_none``); finished views are kept."""
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predict import (
+        DepthOutputs, build_predictor, reference_views, save_settings, view_set, write_pairs_for, write_view_outputs,
+    )
+    from aarmvs.pipeline.depth.prepare import ViewLoader, depth_hypotheses
+
+    scene = read_scene(scene_root)
+    options = depth_options(mode)
+    targets = {mode: DepthOutputs(out / f"depth_{mode}")}
+    if with_none:
+        targets["none"] = DepthOutputs(out / "depth_none")
+    ids = reference_views(scene, options)
+    todo = [v for v in ids if not all(t.is_finished(v) for t in targets.values())]
+    for name, target in targets.items():
+        save_settings(target.settings, {"depth": depth_options(name).fingerprint()})
+        write_pairs_for(target, scene)
+    if not todo:
+        return
+    predictor = build_predictor(options)
+    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+        for ref_id in todo:
+            start = time.perf_counter()
+            hypotheses = depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale,
+                                          options.inverse_depth)
+            views = [loader.get(v) for v in view_set(scene, ref_id, options.num_views)]
+            result = predictor.infer(views, hypotheses)
+            confidence = result["confidence"][0].float().cpu().numpy()
+            maps = {mode: result["depth"][0].float().cpu().numpy()}
+            if with_none:
+                maps["none"] = np.asarray(hypotheses, dtype=np.float32)[result["index"][0].cpu().numpy()]
+            for name, depth in maps.items():
+                write_view_outputs(targets[name], views[0], depth, confidence, hypotheses, options.colormap)
+            print(f"  {out.name} view {ref_id} ({mode}): {time.perf_counter() - start:.1f} s", flush=True)
+
+
+def depth_errors(scene_root: Path, depth_dir: Path) -> dict:
+    """Median absolute error and shares within 0.25 / 0.5 of the hypothesis spacing (network resolution)."""
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.pfm import read_pfm
+
+    errors, spacings = [], []
+    for path in sorted((depth_dir / "depth").glob("*.pfm")):
+        # The network input is the image at half size (mvsnet convention): its pixel centres are
+        # the ground truth's even pixel centres.
+        truth = np.asarray(read_pfm(scene_root / "gt" / "depth" / path.name))[::2, ::2]
+        predicted = np.asarray(read_pfm(path))
+        cam = read_cam(depth_dir / "cams" / f"{path.stem}_cam.txt")
+        valid = np.isfinite(truth) & (truth > 0)
+        errors.append(np.abs(predicted[valid] - truth[valid]))
+        spacings.append(np.full(int(valid.sum()), cam.depth_interval))
+    error, spacing = np.concatenate(errors), np.concatenate(spacings)
+    return {"median_abs_error": float(np.median(error)),
+            "within_quarter_spacing": float(np.mean(error < 0.25 * spacing)),
+            "within_half_spacing": float(np.mean(error < 0.5 * spacing)),
+            "spacing": float(np.median(spacing))}
+
+
+def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, thresholds: str, report: Path) -> dict:
+    """Fusion with the dtu preset's options (``thresholds``: "paper" or "resolution"), then the F-scores."""
+    from aarmvs.evaluation.report import PointCloudOptions, evaluate_point_cloud
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides
+    from aarmvs.pipeline.run.reconstruct import ReconstructOptions, fuse_outputs, fusion_thresholds, median_depth
+
+    scene = read_scene(scene_root)
+    outputs = DepthOutputs(depth_dir)
+    ids = sorted(scene.views)
+    fusion = preset_fusion_options("dtu")
+    if thresholds == "paper":
+        fusion = with_overrides(fusion, PAPER_THRESHOLDS)
+    options = ReconstructOptions(preset="dtu", depth=depth_options(refine), fusion=fusion, show_progress=False)
+    result = fuse_outputs(outputs, scene, ids, options)
+    tau = 0.01 * median_depth(scene_root / "gt" / "depth", ids, {})
+    scores = {"points": int(len(result.points)), "tau": tau, "factors": fusion_thresholds(result.stats)}
+    for protocol, weighting in (("thinned", "voxel"), ("unthinned", "none")):
+        cloud = PointCloudOptions(threshold=tau, area_weighting=weighting)
+        metrics = evaluate_point_cloud(depth_dir / "fused.ply", scene_root / "gt" / "points.ply", cloud,
+                                       report / f"{refine}_{thresholds}_{protocol}")["point_cloud"]["metrics"]
+        scores[protocol] = {k: metrics[k] for k in ("precision", "recall", "fscore")}
+    return scores
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
+    parser.add_argument("--modes", nargs="+", default=["parabola", "window"], help="refinements with a network run")
+    parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/refinement"), help="output folder")
+    args = parser.parse_args()
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+
+    table: dict = {"setting": {"scene": "9 views 640x512", "input": list(NETWORK_INPUT), "num_views": NUM_VIEWS,
+                               "num_depths": NUM_DEPTHS, "interval_scale": INTERVAL_SCALE}, "seeds": {}}
+    for seed in args.seeds:
+        out = args.output / f"seed{seed}"
+        scene_root = ensure_scene(out / "scene", seed)
+        for position, mode in enumerate(args.modes):
+            compute_depths(scene_root, out, mode, with_none=position == 0)
+        rows = {}
+        for refine in ["none", *args.modes]:
+            depth_dir = out / f"depth_{refine}"
+            rows[refine] = {"depth": depth_errors(scene_root, depth_dir)}
+            for thresholds in ("paper", "resolution"):
+                rows[refine][thresholds] = fuse_and_score(scene_root, depth_dir, refine, thresholds, out / "reports")
+        table["seeds"][str(seed)] = rows
+        print(json.dumps({seed: rows}, indent=2), flush=True)
+    args.output.mkdir(parents=True, exist_ok=True)
+    (args.output / "bench.json").write_text(json.dumps(table, indent=2) + "\n")
+    print(json.dumps(table, indent=2))
+
+
+if __name__ == "__main__":
+    main()
