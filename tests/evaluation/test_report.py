@@ -56,6 +56,29 @@ def test_generic_point_cloud_report(tmp_path):
     assert float(fscore_row["value"]) == 1.0 and fscore_row["section"] == "point_cloud:generic"
 
 
+def test_generic_fscore_counts_every_area_once(tmp_path):
+    # The ground truth samples its second plane 16x more densely (as points unprojected from depth maps
+    # crowd where cameras look closely); the prediction covers only the first plane.
+    sparse = two_planes()[:3600]
+    fine = np.arange(240) * 0.0025 + 0.001
+    x, y = np.meshgrid(fine, fine, indexing="ij")
+    dense = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.5)], axis=1)
+    write_ply(tmp_path / "gt.ply", np.concatenate([sparse, dense]), dtype=np.float64)
+    write_ply(tmp_path / "pred.ply", sparse + [0, 0, 0.001], dtype=np.float64)
+    arguments = ["evaluate", str(tmp_path / "pred.ply"), "--gt", str(tmp_path / "gt.ply"), "--threshold", "0.02",
+                 "--no-plots", "--no-ply"]
+    assert main(arguments + ["-o", str(tmp_path / "thinned")]) == 0
+    metrics = json.loads((tmp_path / "thinned" / "report.json").read_text())["point_cloud"]["metrics"]
+    # Voxels of 0.01 (tau / 2): 60 x 60 of the first plane, 61 x 61 of the second.
+    assert metrics["area_weighting"] == "voxel" and metrics["voxel_size"] == pytest.approx(0.01)
+    assert metrics["gt_points_used"] == 3600 + 61 * 61
+    assert metrics["precision"] == 1.0 and metrics["recall"] == pytest.approx(3600 / (3600 + 61 * 61))
+    assert main(arguments + ["--area-weighting", "none", "-o", str(tmp_path / "raw")]) == 0
+    raw = json.loads((tmp_path / "raw" / "report.json").read_text())["point_cloud"]["metrics"]
+    assert raw["area_weighting"] == "none" and raw["voxel_size"] is None
+    assert raw["recall"] == pytest.approx(3600 / (3600 + 240 * 240))
+
+
 def test_dtu_report_through_the_cli(tmp_path):
     box = np.array([[0.0, 0, 0], [40, 40, 40]])
     savemat(tmp_path / "ObsMask1_10.mat", {"ObsMask": np.ones((41, 41, 41), bool), "BB": box, "Res": 1.0})

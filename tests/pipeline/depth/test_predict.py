@@ -18,8 +18,9 @@ DTU = SHARED / "data" / "dtu_scan24_mvsnet"
 TINY = SHARED / "reference" / "scan24_tiny.npz"
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 
+# The authors' winner-take-all (refine none) reproduces their reference outputs.
 TINY_OPTIONS = dict(weights=str(WEIGHTS), num_views=3, num_depths=64, interval_scale=3.0, max_size=(160, 120),
-                    ref_views=[0, 24], device="cpu")
+                    ref_views=[0, 24], device="cpu", refine="none")
 
 
 @pytest.fixture(scope="module")
@@ -134,6 +135,6 @@ def test_colorize_spans_the_range_and_blacks_out_invalid() -> None:
 
 def test_options_validate() -> None:
     for bad in (dict(num_views=1), dict(num_depths=1), dict(interval_scale=0.0), dict(dtype="fp16"),
-                dict(max_size=(4, 4))):
+                dict(max_size=(4, 4)), dict(refine="cubic")):
         with pytest.raises(AarmvsError):
             DepthOptions(**bad).validate()

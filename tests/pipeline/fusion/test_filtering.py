@@ -16,6 +16,8 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.fusion.filtering import (
+    REFINED_SPACING,
+    DepthResolution,
     FilterOptions,
     consistency_from_errors,
     depth_samples,
@@ -23,6 +25,7 @@ from aarmvs.pipeline.fusion.filtering import (
     geometric_consistency,
     photometric_mask,
     reproject,
+    resolution_thresholds,
     stack_sources,
 )
 from tests.analytic_scenes import (
@@ -300,3 +303,72 @@ def test_cuda_matches_cpu():
     assert (cuda.mask.cpu() != cpu.mask).sum() <= 0.001 * cpu.mask.numel()  # threshold ties only
     same = cuda.mask.cpu() & cpu.mask
     assert torch.allclose(cuda.fused_depth.cpu()[same], cpu.fused_depth[same], rtol=1e-5)
+
+
+# Thresholds that follow the depth resolution ------------------------------------------------------
+def _linear_resolution(first, step, count, refine="none"):
+    return DepthResolution(first, first + step * (count - 1), count, False, refine)
+
+
+def test_the_paper_sweep_keeps_the_paper_factors_exactly():
+    # DTU at D=512 x 0.4: 1 mm steps from 425 mm; every depth the sweep (and refinement) can give.
+    depth = torch.linspace(425.0, 936.0, 2000).view(40, 50)
+    for refine in ("none", "parabola", "window"):
+        thresholds = resolution_thresholds(FilterOptions(), _linear_resolution(425.0, 1.0, 512, refine), depth)
+        assert torch.all(thresholds.pixel == 0.25) and torch.all(thresholds.depth == torch.tensor(1 / 1300))
+
+
+def test_coarser_sweeps_loosen_in_proportion_per_pixel():
+    depth = torch.tensor([[425.0, 850.0, 0.0]])
+    coarse = _linear_resolution(425.0, 3.75, 128)  # 3.75x the paper's step
+    thresholds = resolution_thresholds(FilterOptions(), coarse, depth)
+    torch.testing.assert_close(thresholds.pixel[0, :2], torch.tensor([0.25 * 3.75, 0.25 * 3.75 / 2]))
+    torch.testing.assert_close(thresholds.depth[0, :2], torch.tensor([3.75, 3.75 / 2]) / 1300)
+    assert thresholds.pixel[0, 2] == 0.25  # no depth: the paper's (it never passes anyway)
+    refined = resolution_thresholds(FilterOptions(), _linear_resolution(425.0, 3.75, 128, "parabola"), depth)
+    factor = REFINED_SPACING["parabola"]
+    torch.testing.assert_close(refined.depth[0, 0], torch.tensor(max(1.0, 3.75 * factor) / 1300))
+    # A factor given in the options is used as it is; the other one still follows the resolution.
+    fixed = resolution_thresholds(FilterOptions(pixel_factor=0.4), coarse, depth)
+    assert fixed.pixel == 0.4 and fixed.depth[0, 0] == thresholds.depth[0, 0]
+    assert resolution_thresholds(FilterOptions(pixel_factor=0.4, depth_factor=0.01), coarse, depth) == (0.4, 0.01)
+    assert resolution_thresholds(FilterOptions(), None, depth) == (0.25, 1 / 1300)
+    # Very coarse sweeps stop where the largest level would allow a 50% depth difference.
+    huge = resolution_thresholds(FilterOptions(), _linear_resolution(10.0, 400.0, 4), torch.tensor([[10.0]]))
+    assert huge.depth.item() == pytest.approx(1 / 20)
+
+
+def test_inverse_sweeps_are_recognised_from_the_cam_file(tmp_path):
+    from aarmvs.io.cams import read_cam, write_cam
+
+    inverse = 1.0 / np.linspace(1 / 500.0, 1 / 5000.0, 64)
+    linear = 425.0 + 3.75 * np.arange(128)
+    for name, values in (("inverse", inverse), ("linear", linear)):
+        write_cam(tmp_path / name, np.eye(4), np.eye(3), float(values[0]), float(values[1] - values[0]),
+                  num_depth=len(values), depth_max=float(values[-1]))
+    linear_resolution = DepthResolution.from_cam(read_cam(tmp_path / "linear"), "window")
+    assert linear_resolution == DepthResolution(425.0, 425.0 + 3.75 * 127, 128, False, "window")
+    inverse_resolution = DepthResolution.from_cam(read_cam(tmp_path / "inverse"))
+    assert inverse_resolution.inverse and inverse_resolution.count == 64
+    # Inverse depth: the spacing at depth d is d^2 times the inverse step, relative d times it.
+    depth = torch.tensor([1000.0, 4000.0], dtype=torch.float64)
+    step = (1 / 500.0 - 1 / 5000.0) / 63
+    torch.testing.assert_close(inverse_resolution.relative_spacing(depth), depth * step)
+    with pytest.raises(AarmvsError, match="depth line"):
+        DepthResolution.from_cam(read_cam(tmp_path / "linear").__class__(np.eye(4), np.eye(3), 425.0, 2.5))
+
+
+def test_quantised_depths_pass_when_the_thresholds_follow_the_sweep():
+    # Exact plane depths rounded to a coarse linear sweep, as winner-take-all gives them.
+    cameras = arc_cameras(5)
+    step, first = 6.0, 400.0
+    quantised = [first + torch.round((d - first) / step) * step for d in plane_depths(cameras)]
+    resolution = _linear_resolution(first, step, 64)
+    sources = [1, 2, 3, 4]
+    arguments = (quantised[0], cameras[0], [quantised[i] for i in sources], [cameras[i] for i in sources])
+    paper = geometric_consistency(*arguments).mask.float().mean()
+    following = geometric_consistency(*arguments, resolution=resolution).mask.float().mean()
+    exact = geometric_consistency(plane_depths(cameras)[0], *arguments[1:2], [plane_depths(cameras)[i] for i in sources],
+                                  arguments[3]).mask.float().mean()
+    assert paper < 0.6 * exact  # the paper's 1/1300 rejects most of a correctly quantised surface
+    assert following > 0.95 * exact
