@@ -1,6 +1,7 @@
 """Sub-hypothesis refinement and resolution-following fusion thresholds, on generated scenes.
 
-    .venv/bin/python benchmarks/bench_refinement.py --seeds 1 2 3 [-o OUT] [--modes parabola window]
+    .venv/bin/python benchmarks/bench_refinement.py --seeds 1 2 3 [--modes parabola window] [-o OUT]
+    .venv/bin/python benchmarks/bench_refinement.py --table [-o OUT]
 
 For each seed a synthetic scene (9 views at 640x512, exact ground truth) is generated once and its depth
 maps computed once per refinement mode at the acceptance setting: network input 320x256, N=5, D=128,
@@ -15,7 +16,9 @@ run (the same winners; only the offset differs), so ``none`` costs no network ru
 - precision, recall and F-score at 1% of the median ground-truth depth, voxel-thinned at tau/2 (the
   generic protocol's default) and unthinned.
 
-Prints one JSON object and writes it to OUT/bench.json. Resumes finished depth maps.
+The variants are :data:`VARIANTS` (those whose refinement was computed). Each seed's numbers go to
+OUT/seed<N>/bench.json; ``--table`` prints the markdown tables of docs/pipeline.md from them. Finished
+depth maps are kept, so a second call with more ``--modes`` runs the network only for the new ones.
 """
 
 from __future__ import annotations
@@ -108,8 +111,19 @@ def depth_errors(scene_root: Path, depth_dir: Path) -> dict:
             "spacing": float(np.median(spacing))}
 
 
-def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, thresholds: str, report: Path) -> dict:
-    """Fusion with the dtu preset's options (``thresholds``: "paper" or "resolution"), then the F-scores."""
+#: (name, refinement, fusion options over the dtu preset's); "paper" fixes the paper's factors.
+VARIANTS = [
+    ("none, paper thresholds", "none", PAPER_THRESHOLDS),
+    ("none, thresholds follow D", "none", {}),
+    ("parabola, paper thresholds", "parabola", PAPER_THRESHOLDS),
+    ("parabola, thresholds follow D (default)", "parabola", {}),
+    ("window, thresholds follow D", "window", {}),
+    ("parabola, thresholds follow D, levels 1-10", "parabola", {"levels": tuple(range(1, 11))}),
+]
+
+
+def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, fusion_changes: dict, report: Path) -> dict:
+    """Fusion with the dtu preset's options changed by ``fusion_changes``, then the F-scores."""
     from aarmvs.evaluation.report import PointCloudOptions, evaluate_point_cloud
     from aarmvs.io.scene import read_scene
     from aarmvs.pipeline.depth.predict import DepthOutputs
@@ -119,9 +133,7 @@ def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, thresholds: s
     scene = read_scene(scene_root)
     outputs = DepthOutputs(depth_dir)
     ids = sorted(scene.views)
-    fusion = preset_fusion_options("dtu")
-    if thresholds == "paper":
-        fusion = with_overrides(fusion, PAPER_THRESHOLDS)
+    fusion = with_overrides(preset_fusion_options("dtu"), fusion_changes)
     options = ReconstructOptions(preset="dtu", depth=depth_options(refine), fusion=fusion, show_progress=False)
     result = fuse_outputs(outputs, scene, ids, options)
     tau = 0.01 * median_depth(scene_root / "gt" / "depth", ids, {})
@@ -129,7 +141,7 @@ def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, thresholds: s
     for protocol, weighting in (("thinned", "voxel"), ("unthinned", "none")):
         cloud = PointCloudOptions(threshold=tau, area_weighting=weighting)
         metrics = evaluate_point_cloud(depth_dir / "fused.ply", scene_root / "gt" / "points.ply", cloud,
-                                       report / f"{refine}_{thresholds}_{protocol}")["point_cloud"]["metrics"]
+                                       report / protocol)["point_cloud"]["metrics"]
         scores[protocol] = {k: metrics[k] for k in ("precision", "recall", "fscore")}
     return scores
 
@@ -137,29 +149,50 @@ def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, thresholds: s
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
-    parser.add_argument("--modes", nargs="+", default=["parabola", "window"], help="refinements with a network run")
+    parser.add_argument("--modes", nargs="+", default=["parabola"], help="refinements with a network run")
+    parser.add_argument("--table", action="store_true", help="only print the tables of the finished seeds")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/refinement"), help="output folder")
     args = parser.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
-
-    table: dict = {"setting": {"scene": "9 views 640x512", "input": list(NETWORK_INPUT), "num_views": NUM_VIEWS,
-                               "num_depths": NUM_DEPTHS, "interval_scale": INTERVAL_SCALE}, "seeds": {}}
+    if args.table:
+        print(markdown_tables(args.output))
+        return
     for seed in args.seeds:
         out = args.output / f"seed{seed}"
         scene_root = ensure_scene(out / "scene", seed)
         for position, mode in enumerate(args.modes):
             compute_depths(scene_root, out, mode, with_none=position == 0)
-        rows = {}
+        rows: dict = {"depth": {}, "fusion": {}}
         for refine in ["none", *args.modes]:
-            depth_dir = out / f"depth_{refine}"
-            rows[refine] = {"depth": depth_errors(scene_root, depth_dir)}
-            for thresholds in ("paper", "resolution"):
-                rows[refine][thresholds] = fuse_and_score(scene_root, depth_dir, refine, thresholds, out / "reports")
-        table["seeds"][str(seed)] = rows
-        print(json.dumps({seed: rows}, indent=2), flush=True)
-    args.output.mkdir(parents=True, exist_ok=True)
-    (args.output / "bench.json").write_text(json.dumps(table, indent=2) + "\n")
-    print(json.dumps(table, indent=2))
+            rows["depth"][refine] = depth_errors(scene_root, out / f"depth_{refine}")
+        for name, refine, changes in VARIANTS:
+            if refine in rows["depth"]:
+                rows["fusion"][name] = fuse_and_score(scene_root, out / f"depth_{refine}", refine, changes,
+                                                      out / "reports" / name.replace(" ", "_").replace(",", ""))
+                print(f"seed {seed}, {name}: {rows['fusion'][name]['thinned']}", flush=True)
+        (out / "bench.json").write_text(json.dumps(rows, indent=2) + "\n")
+    print(markdown_tables(args.output))
+
+
+def markdown_tables(output: Path) -> str:
+    """The depth-error table and the F-score table over every finished seed."""
+    seeds = {int(p.parent.name[4:]): json.loads(p.read_text()) for p in sorted(output.glob("seed*/bench.json"))}
+    lines = ["| seed | refine | median abs error (mm) | within 0.25 spacing | within 0.5 spacing |",
+             "| --- | --- | --- | --- | --- |"]
+    for seed, rows in sorted(seeds.items()):
+        for refine, errors in rows["depth"].items():
+            lines.append(f"| {seed} | {refine} | {errors['median_abs_error']:.2f} | "
+                         f"{100 * errors['within_quarter_spacing']:.1f}% | {100 * errors['within_half_spacing']:.1f}% |")
+    lines += ["", "| seed | variant | factors per level | P | R | F | F unthinned |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for seed, rows in sorted(seeds.items()):
+        for name, scores in rows["fusion"].items():
+            pixel, depth = scores["factors"]["pixel"], scores["factors"]["depth"]
+            factors = (f"{pixel[0]:.2f}-{pixel[1]:.2f} px, 1/{1 / depth[0]:.0f}-1/{1 / depth[1]:.0f}"
+                       if pixel[0] != pixel[1] else f"{pixel[0]:.2f} px, 1/{1 / depth[0]:.0f}")
+            thinned = scores["thinned"]
+            lines.append(f"| {seed} | {name} | {factors} | {100 * thinned['precision']:.1f} | "
+                         f"{100 * thinned['recall']:.1f} | {100 * thinned['fscore']:.1f} | "
+                         f"{100 * scores['unthinned']['fscore']:.1f} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

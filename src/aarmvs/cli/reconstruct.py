@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from aarmvs.cli._common import add_command
+from aarmvs.cli._common import add_command, parse_id_list
 
 FUSION_FLAGS = {
     "confidence": "confidence_threshold",
@@ -13,6 +13,7 @@ FUSION_FLAGS = {
     "pixel_factor": "pixel_factor",
     "depth_factor": "depth_factor",
     "average_level": "average_level",
+    "levels": "levels",
 }
 
 
@@ -43,6 +44,8 @@ def register(subparsers) -> None:
     fusion.add_argument("--depth-factor", type=float, default=None,
                         help="relative depth difference per level; unset: the paper's 1/1300 scaled with the "
                              "depth resolution")
+    fusion.add_argument("--levels", type=parse_id_list, default=None, metavar="LEVELS",
+                        help="consistency levels i (i sources within i x the factors), e.g. 2-10 (the paper's) or 1-10")
     fusion.add_argument("--average-level", choices=("loosest", "strictest"), default=None,
                         help="which passing level's agreeing sources are averaged")
     evaluation = parser.add_argument_group("evaluation")

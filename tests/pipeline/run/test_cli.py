@@ -52,11 +52,21 @@ def test_preset_values_and_overrides() -> None:
     assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, 0.4)
     assert dtu.fusion.confidence_threshold == 0.3 and not dtu.depth.inverse_depth
     assert json.dumps(dtu.to_dict())  # the settings are JSON-ready
+    # Refined depth and factors that follow the depth resolution unless fixed; fast sets none by hand.
+    assert dtu.depth.refine == "parabola" and dtu.fusion.pixel_factor is None and dtu.fusion.depth_factor is None
+    fast = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "fast"]))
+    assert fast.fusion.pixel_factor is None and fast.fusion.depth_factor is None
+    authors = options_from_args(build_parser().parse_args(
+        ["reconstruct", "S", "-o", "O", "--refine", "none", "--pixel-factor", "0.25", "--depth-factor", "0.00077",
+         "--levels", "1-10"]))
+    assert authors.depth.refine == "none" and (authors.fusion.pixel_factor, authors.fusion.depth_factor) == (0.25, 0.00077)
+    assert authors.fusion.levels == tuple(range(1, 11))
 
 
 def test_depth_defaults_parse() -> None:
     args = build_parser().parse_args(["depth", "S", "-o", "O", "--ref-views", "0,3-5", "--max-size", "160x120"])
     assert args.ref_views == [0, 3, 4, 5] and args.max_size == (160, 120) and args.resize_convention == "mvsnet"
+    assert args.refine == "parabola"
 
 
 def test_missing_scene_folder(capsys, tmp_path: Path) -> None:

@@ -129,3 +129,32 @@ def read_pfm_depth(scene: Path, view_id: int) -> np.ndarray:
 
     depth = read_pfm(scene / "gt" / "depth" / f"{view_id:08d}.pfm")
     return depth[depth > 0]
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_dtu_preset_at_512_hypotheses_keeps_the_paper_thresholds(tmp_path: Path) -> None:
+    import torch
+
+    from aarmvs.io.cams import read_cam
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.pipeline.depth.predict import run_depth
+    from aarmvs.pipeline.fusion.filtering import DepthResolution, resolution_thresholds
+
+    scene = SHARED / "data" / "dtu_scan24_mvsnet"
+    if not (scene.is_dir() and WEIGHTS.exists()):
+        pytest.skip("needs ../shared/data/dtu_scan24_mvsnet and weights/model_dtu_v2.ckpt")
+    depth = with_overrides(preset_depth_options("dtu"), dict(weights=str(WEIGHTS), max_size=(80, 60), num_views=3,
+                                                             ref_views=[0, 1, 9], device="cpu"))
+    assert (depth.num_depths, depth.interval_scale, depth.refine) == (512, 0.4, "parabola")
+    run_depth(scene, tmp_path / "out", depth, show_progress=False)
+    fusion = preset_fusion_options("dtu")
+    for view_id in depth.ref_views:
+        cam = read_cam(tmp_path / "out" / "cams" / f"{view_id:08d}_cam.txt")
+        resolution = DepthResolution.from_cam(cam, depth.refine)
+        assert not resolution.inverse and (resolution.first, resolution.last, resolution.count) == (425.0, 936.0, 512)
+        refined = torch.from_numpy(read_pfm(tmp_path / "out" / "depth" / f"{view_id:08d}.pfm").copy())
+        assert (refined != refined.round()).float().mean() > 0.5  # sub-hypothesis depths, between the 1 mm steps
+        # The paper's sweep (1 mm steps from 425 mm) gets the paper's factors exactly, at every pixel.
+        thresholds = resolution_thresholds(fusion, resolution, refined)
+        assert torch.all(thresholds.pixel == 0.25) and torch.all(thresholds.depth == torch.tensor(1 / 1300))
