@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from aarmvs.errors import AarmvsError
-from aarmvs.pipeline.fusion.filtering import FilterOptions
+from aarmvs.pipeline.fusion.filtering import DepthResolution, FilterOptions
 from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene, source_ids
 from aarmvs.pipeline.fusion.normals import depth_normals
 from tests.analytic_scenes import (
@@ -212,3 +212,21 @@ def test_the_fused_cloud_writes_one_binary_ply(tmp_path):
     assert np.array_equal(cloud.colors, result.colors)
     assert np.allclose(cloud.normals, result.normals)
     assert len(result.point_cloud()) == len(result.points)
+
+
+def test_quantised_depth_maps_fuse_with_factors_that_follow_their_sweep():
+    depths, confidences, cameras, images, pairs = plane_scene()
+    step, first = 6.0, 400.0
+    quantised = {v: first + torch.round((d - first) / step) * step for v, d in depths.items()}
+    resolutions = {v: DepthResolution(first, first + 63 * step, 64) for v in depths}
+    paper = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False)
+    following = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False, resolutions=resolutions)
+    exact = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    assert len(paper.points) < 0.6 * len(exact.points) and len(following.points) > 0.95 * len(exact.points)
+    stats = following.stats[0]
+    depth = quantised[0]
+    # 6 mm steps: 6 / d * 425 times the paper's factors at each depth d of the map.
+    low, high = 6 * 425 / float(depth.max()), 6 * 425 / float(depth.min())
+    assert stats.pixel_factor == pytest.approx((0.25 * low, 0.25 * high), rel=1e-5)
+    assert stats.depth_factor == pytest.approx((low / 1300, high / 1300), rel=1e-5)
+    assert paper.stats[0].pixel_factor == (0.25, 0.25)
