@@ -31,10 +31,12 @@ def demo_run(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.weights
 def test_synthetic_scene_precision_and_recall(demo_run: Path) -> None:
-    """7 views at 640x512 with the DTU weights: precision >= 85%, recall >= 75% at 1% of the median depth."""
+    """7 views at 640x512 with the DTU weights: precision >= 95%, recall >= 70% at 1% of the median depth,
+    both clouds voxel-thinned at half that distance (measured: 98.5%, 74.5%; docs/pipeline.md)."""
     evaluation = json.loads((demo_run / "synthetic" / "evaluation" / "report.json").read_text())
     cloud = evaluation["point_cloud"]["metrics"]
-    assert cloud["precision"] >= 0.85 and cloud["recall"] >= 0.75, cloud
+    assert cloud["area_weighting"] == "voxel" and cloud["voxel_size"] == pytest.approx(cloud["threshold"] / 2)
+    assert cloud["precision"] >= 0.95 and cloud["recall"] >= 0.70, cloud
     assert (demo_run / "synthetic_scene" / "images").is_dir()
     assert len(list((demo_run / "synthetic" / "depth_png").glob("*.png"))) == 7
 

@@ -73,7 +73,7 @@ PAPER_DEPTH_FACTOR = 1.0 / 1300.0
 PAPER_RELATIVE_SPACING = 1.0 / 425.0
 #: Depth error left after sub-hypothesis refinement, as a share of winner-take-all's (the ratio of the
 #: median absolute depth errors measured on generated scenes, docs/pipeline.md).
-REFINED_SPACING: dict[str, float] = {"none": 1.0, "parabola": 0.64, "window": 0.64}
+REFINED_SPACING: dict[str, float] = {"none": 1.0, "parabola": 0.64, "window": 0.70}
 
 
 @dataclass
