@@ -24,12 +24,13 @@ hypotheses in depth or, for sweeps uniform in inverse depth, in inverse depth.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import get_args
 
 import torch
 
-Refinement = Literal["none", "parabola", "window"]
-REFINEMENTS: tuple[str, ...] = ("none", "parabola", "window")
+from aarmvs.model.config import Refinement
+
+REFINEMENTS: tuple[str, ...] = get_args(Refinement)
 
 
 class OnlineSoftmaxArgmax:
@@ -137,12 +138,12 @@ def depth_at(depth_values: torch.Tensor, index: torch.Tensor, offset: torch.Tens
     depth is interpolated linearly between the winner and the neighbour on the offset's side, in inverse
     depth when the sweep is uniform in inverse depth (:func:`is_inverse_sweep`), else in depth.
     """
-    chosen = _gather(depth_values, index)
+    chosen = depth_at_index(depth_values, index)
     if offset is None:
         return chosen
     count = depth_values.shape[1]
     neighbour_index = torch.where(offset >= 0, index + 1, index - 1).clamp_(0, count - 1)
-    neighbour = _gather(depth_values, neighbour_index)
+    neighbour = depth_at_index(depth_values, neighbour_index)
     step = offset.abs().to(chosen.dtype)
     if is_inverse_sweep(depth_values):
         inverse = torch.lerp(chosen.reciprocal(), neighbour.reciprocal(), step)
@@ -152,8 +153,8 @@ def depth_at(depth_values: torch.Tensor, index: torch.Tensor, offset: torch.Tens
     return torch.where(offset == 0, chosen, refined)
 
 
-def _gather(depth_values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """The hypothesis depth at each pixel's index ``(B,H,W)``."""
+def depth_at_index(depth_values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """The hypothesis depth at each pixel's index ``(B,H,W)``, for ``depth_values (B,D)`` or ``(B,D,H,W)``."""
     if depth_values.dim() == 2:
         return torch.gather(depth_values, 1, index.flatten(1)).view_as(index).to(depth_values.dtype)
     return torch.gather(depth_values, 1, index.unsqueeze(1)).squeeze(1)

@@ -138,3 +138,18 @@ def test_options_validate() -> None:
                 dict(max_size=(4, 4)), dict(refine="cubic")):
         with pytest.raises(AarmvsError):
             DepthOptions(**bad).validate()
+
+
+@pytest.mark.slow
+@pytest.mark.weights
+def test_eager_kernels_give_the_same_depth_maps(tiny_run, tmp_path) -> None:
+    from aarmvs.io.pfm import read_pfm
+
+    maps = {}
+    for kernels in ("auto", "eager"):
+        options = DepthOptions(**{**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
+        assert run_depth(DTU, tmp_path / kernels, options, show_progress=False).computed == 1
+        maps[kernels] = [read_pfm(tmp_path / kernels / kind / "00000000.pfm") for kind in ("depth", "confidence")]
+    (depth, confidence), (eager_depth, eager_confidence) = maps["auto"], maps["eager"]
+    assert (depth == eager_depth).mean() >= 0.9999
+    np.testing.assert_allclose(confidence, eager_confidence, atol=1e-4)

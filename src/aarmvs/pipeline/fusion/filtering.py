@@ -53,9 +53,8 @@ travel as NaN (invalid reference depths as 0) and simply never agree.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -63,9 +62,8 @@ import torch.nn.functional as F
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
+from aarmvs.pipeline.fusion.options import FilterOptions
 
-AverageLevel = Literal["strictest", "loosest"]
-DEFAULT_LEVELS: tuple[int, ...] = tuple(range(2, 11))
 #: The paper's factors per level (D2HC-RMVSNet, AA-RMVSNet).
 PAPER_PIXEL_FACTOR = 0.25
 PAPER_DEPTH_FACTOR = 1.0 / 1300.0
@@ -74,60 +72,6 @@ PAPER_RELATIVE_SPACING = 1.0 / 425.0
 #: Depth error left after sub-hypothesis refinement, as a share of winner-take-all's (the ratio of the
 #: median absolute depth errors measured on generated scenes, docs/pipeline.md).
 REFINED_SPACING: dict[str, float] = {"none": 1.0, "parabola": 0.64, "window": 0.70}
-
-
-@dataclass
-class FilterOptions:
-    """Options of the photometric and dynamic geometric tests (defaults: the paper / D2HC)."""
-
-    confidence_threshold: float = 0.3
-    """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
-    levels: tuple[int, ...] = DEFAULT_LEVELS
-    """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor."""
-    pixel_factor: float | None = None
-    """Reprojection-error threshold per level, in pixels; None: the paper's 1/4 px, scaled with the
-    depth resolution when it is known (see the module's docstring)."""
-    depth_factor: float | None = None
-    """Relative-depth-difference threshold per level; None: the paper's 1/1300, scaled with the depth
-    resolution when it is known."""
-    max_sources: int = 10
-    """Use the first this-many pair.txt sources (that have depth maps) of each reference view."""
-    average_level: AverageLevel = "loosest"
-    """Average the depths of the sources agreeing at the loosest or the strictest passing level."""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.levels, str):
-            try:
-                self.levels = tuple(self.levels)
-            except TypeError:
-                pass  # validate() reports it
-
-    def validate(self) -> None:
-        """Raises :class:`AarmvsError` naming the first bad option."""
-        if not (isinstance(self.confidence_threshold, numbers.Real) and 0.0 <= self.confidence_threshold <= 1.0):
-            raise AarmvsError(f"confidence threshold must be in [0, 1], got {self.confidence_threshold!r}")
-        levels = self.levels
-        if (
-            not isinstance(levels, tuple)
-            or not levels
-            or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 1 for i in levels)
-        ):
-            raise AarmvsError(f"consistency levels must be a non-empty list of integers >= 1, got {levels!r}")
-        if list(levels) != sorted(set(levels)):
-            raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
-        for name in ("pixel_factor", "depth_factor"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
-                raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
-        if self.depth_factor is not None and max(levels) * self.depth_factor >= 1.0:
-            raise AarmvsError(
-                f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
-                "(a relative depth difference of 100%)"
-            )
-        if not (isinstance(self.max_sources, int) and self.max_sources >= 1):
-            raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
-        if self.average_level not in ("strictest", "loosest"):
-            raise AarmvsError(f"average level must be 'strictest' or 'loosest', got {self.average_level!r}")
 
 
 class Thresholds(NamedTuple):
@@ -434,17 +378,6 @@ def consistency_from_errors(
     return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing)
 
 
-def consistency_from_reprojection(
-    ref_depth: torch.Tensor, reprojection: Reprojection, options: FilterOptions
-) -> ConsistencyResult:
-    """:func:`consistency_from_errors` on a :class:`Reprojection` (its ``valid`` is honoured)."""
-    nan = torch.full_like(reprojection.pixel_error, math.nan)
-    pixel_error = torch.where(reprojection.valid, reprojection.pixel_error, nan)
-    return consistency_from_errors(
-        ref_depth, reprojection.depth, pixel_error, reprojection.relative_depth_error, options
-    )
-
-
 def geometric_consistency(
     ref_depth: torch.Tensor,
     ref_cam: Camera,
@@ -460,8 +393,7 @@ def geometric_consistency(
     picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass. With the
     reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`).
     """
-    options = options or FilterOptions()
-    options.validate()
+    options = (options or FilterOptions()).validate()
     if len(src_depths) != len(src_cams):
         raise ValueError(f"{len(src_depths)} source depth maps but {len(src_cams)} cameras")
     for index, (depth, camera) in enumerate(zip(src_depths, src_cams)):

@@ -9,7 +9,7 @@
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
-the other filtering options keep the :class:`aarmvs.pipeline.fusion.fuse.FusionOptions` defaults. The
+the other filtering options keep the :class:`aarmvs.pipeline.fusion.options.FusionOptions` defaults. The
 geometric test's factors per level follow the depth resolution of the hypotheses (and of the
 refinement) in every preset: the paper's 0.25 px and 1/1300 at the ``dtu`` preset's D=512, looser in
 proportion for coarser sweeps such as ``fast`` (see :mod:`aarmvs.pipeline.fusion.filtering`);
@@ -25,7 +25,8 @@ from __future__ import annotations
 from dataclasses import fields, replace
 
 from aarmvs.errors import AarmvsError
-from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.fusion.options import FusionOptions
 
 TANKS_SIZES = {"1024": (1024, 544), "960": (960, 544)}
 
@@ -49,10 +50,8 @@ PRESET_FUSION: dict[str, dict] = {
 }
 
 
-def preset_fusion_options(name: str):
+def preset_fusion_options(name: str) -> FusionOptions:
     """The fusion (filtering) options of a preset."""
-    from aarmvs.pipeline.fusion.fuse import FusionOptions
-
     if name not in PRESET_FUSION:
         raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
     return FusionOptions(**PRESET_FUSION[name])
