@@ -37,7 +37,7 @@ PAPER_THRESHOLDS = dict(pixel_factor=0.25, depth_factor=1.0 / 1300.0)
 
 
 def depth_options(mode: str):
-    from aarmvs.pipeline.depth.predict import DepthOptions
+    from aarmvs.pipeline.depth.options import DepthOptions
 
     return DepthOptions(weights="dtu", num_views=NUM_VIEWS, num_depths=NUM_DEPTHS, interval_scale=INTERVAL_SCALE,
                         max_size=NETWORK_INPUT, refine=mode, device="cpu")
@@ -124,11 +124,13 @@ VARIANTS = [
 
 def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, fusion_changes: dict, report: Path) -> dict:
     """Fusion with the dtu preset's options changed by ``fusion_changes``, then the F-scores."""
-    from aarmvs.evaluation.report import PointCloudOptions, evaluate_point_cloud
+    from aarmvs.evaluation.options import PointCloudOptions
+    from aarmvs.evaluation.report import evaluate_point_cloud
     from aarmvs.io.scene import read_scene
     from aarmvs.pipeline.depth.predict import DepthOutputs
     from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides
-    from aarmvs.pipeline.run.reconstruct import ReconstructOptions, fuse_outputs, fusion_thresholds, median_depth
+    from aarmvs.pipeline.run.options import ReconstructOptions
+    from aarmvs.pipeline.run.reconstruct import fuse_outputs, fusion_thresholds, median_depth
 
     scene = read_scene(scene_root)
     outputs = DepthOutputs(depth_dir)
