@@ -354,8 +354,9 @@ def test_inverse_sweeps_are_recognised_from_the_cam_file(tmp_path):
     depth = torch.tensor([1000.0, 4000.0], dtype=torch.float64)
     step = (1 / 500.0 - 1 / 5000.0) / 63
     torch.testing.assert_close(inverse_resolution.relative_spacing(depth), depth * step)
-    with pytest.raises(AarmvsError, match="depth line"):
-        DepthResolution.from_cam(read_cam(tmp_path / "linear").__class__(np.eye(4), np.eye(3), 425.0, 2.5))
+    write_cam(tmp_path / "short", np.eye(4), np.eye(3), 425.0, 2.5)  # no count, no last hypothesis
+    with pytest.raises(AarmvsError, match="short: the depth line needs"):
+        DepthResolution.from_cam(read_cam(tmp_path / "short"), path=str(tmp_path / "short"))
 
 
 def test_quantised_depths_pass_when_the_thresholds_follow_the_sweep():

@@ -93,12 +93,14 @@ class DepthResolution:
     refine: str = "none"
 
     @staticmethod
-    def from_cam(cam, refine: str = "none") -> "DepthResolution":
-        """From an MVSNet cam file whose depth line is ``first step count last`` (as the depth stage
-        writes it): linear when ``first + step (count - 1) == last``, else uniform in inverse depth."""
+    def from_cam(cam, refine: str = "none", path: str = "cam file") -> "DepthResolution":
+        """From an MVSNet cam file (read from ``path``) whose depth line is ``first step count last``, as
+        the depth stage writes it: linear when ``first + step (count - 1) == last``, else uniform in
+        inverse depth."""
         count = int(cam.num_depth or 0)
         if count < 2 or cam.depth_max is None:
-            raise AarmvsError("the cam file's depth line needs first, step, count and last hypothesis")
+            raise AarmvsError(f"{path}: the depth line needs the first hypothesis, the step, the count (>= 2) "
+                              "and the last hypothesis, as the depth stage writes it")
         linear_end = cam.depth_min + cam.depth_interval * (count - 1)
         inverse = abs(linear_end - cam.depth_max) > 1e-3 * abs(cam.depth_interval) * count
         return DepthResolution(float(cam.depth_min), float(cam.depth_max), count, inverse, refine)

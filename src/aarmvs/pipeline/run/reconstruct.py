@@ -190,7 +190,7 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
             np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
         images[view_id] = read_image(outputs.image(view_id))
-        resolutions[view_id] = DepthResolution.from_cam(cam, refine)
+        resolutions[view_id] = DepthResolution.from_cam(cam, refine, str(outputs.cam(view_id)))
     return depths, confidences, cameras, images, resolutions
 
 
