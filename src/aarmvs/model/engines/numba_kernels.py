@@ -7,7 +7,7 @@ pixel-major buffers in place through NumPy views of the tensors; bfloat16 buffer
 
 Transcendentals: without a vector math library numba calls the scalar ``expf`` (about 3 ns each
 here), so ``exp`` is written out (range reduction, a polynomial, the exponent bits), which vectorises
-(AVX2/AVX-512); ``sigmoid(x) = 1 / (1 + exp(-x))``, ``tanh(x) = 1 - 2 / (exp(2x) + 1)``.
+(AVX2/AVX-512); ``sigmoid(x) = 1 / (2 + expm1(-x))``, ``tanh(x) = expm1(2x) / (expm1(2x) + 2)``.
 
 Compiled on first use (about 10-20 s for all kernels), cached on disk (numba's ``cache=True``).
 """
@@ -37,7 +37,7 @@ from numba.extending import intrinsic, overload  # noqa: E402
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 
 # exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
-# parts (Cody and Waite) so that n ln 2 is exact; exp(r) from its Taylor series to r^7 / 7!
+# parts (Cody and Waite) so that n ln 2 is exact; exp(r) - 1 from its Taylor series to r^7 / 7!
 # (truncation below 6e-9), 2^n from its exponent bits.
 _LOG2E = np.float32(1.4426950408889634)
 _LN2_HIGH = np.float32(0.693359375)
@@ -111,23 +111,27 @@ def _store_typed(array, row, column, value):
 
 
 @njit(inline="always", **_JIT)
-def _exp(x):
+def _expm1(x):
+    """``exp(x) - 1`` without cancellation near 0: ``2^n (exp(r) - 1) + (2^n - 1)``."""
     x = min(max(x, _EXP_LOW), _EXP_HIGH)
     n = np.floor(x * _LOG2E + _HALF)
     r = (x - n * _LN2_HIGH) - n * _LN2_LOW
-    taylor = ((((((_T7 * r + _T6) * r + _T5) * r + _T4) * r + _T3) * r + _T2) * r + _ONE) * r + _ONE
-    return taylor * _float_from_bits(np.uint32(np.int32(n) + 127) << np.uint32(23))
+    taylor = (((((((_T7 * r + _T6) * r + _T5) * r + _T4) * r + _T3) * r + _T2) * r + _ONE) * r)  # exp(r) - 1
+    scale = _float_from_bits(np.uint32(np.int32(n) + 127) << np.uint32(23))
+    return scale * taylor + (scale - _ONE)
 
 
 @njit(inline="always", **_JIT)
 def _sigmoid(x):
-    return _ONE / (_ONE + _exp(-x))
+    return _ONE / (_TWO + _expm1(-x))
 
 
 @njit(inline="always", **_JIT)
 def _tanh(x):
-    """``1 - 2 / (exp(2x) + 1)``: exactly +-1 where float32 ``tanh`` saturates, absolute error ~1e-7."""
-    return _ONE - _TWO / (_exp(_TWO * x) + _ONE)
+    """``expm1(2x) / (expm1(2x) + 2)``: exactly +-1 where float32 ``tanh`` saturates, relative accuracy
+    near 0."""
+    e = _expm1(_TWO * x)
+    return e / (e + _TWO)
 
 
 # Warp and matching cost ------------------------------------------------------------------------------
@@ -265,24 +269,32 @@ def reweight_and_accumulate(conv, norms, norm_eps, norm_groups, linear_weights, 
     _normalise(stem, norm_groups, norm_eps, norms[1, 0], norms[1, 1], stem_b, True)
     _linear(linear_weights[1], linear_biases[1], stem_b, stem)
     _normalise(stem, norm_groups, norm_eps, norms[2, 0], norms[2, 1], stem_b, False)
-    channels = cost.shape[1]
+    # The factors 1 + w for all pixels first (this loop vectorises along the planes), then the costs.
+    factor = planar[0]
     for p in range(pixels):
-        logit = last_bias
-        for k in range(hidden):
-            logit += last_weight[k] * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
-        factor = _ONE + _sigmoid(logit)
-        if target.shape[0] > 0 and first:  # a single source view
+        factor[p] = last_bias
+    for k in range(hidden):
+        w = last_weight[k]
+        for p in range(pixels):
+            factor[p] += w * max(stem_b[k, p] + hidden_a[k, p], np.float32(0.0))
+    for p in range(pixels):
+        factor[p] = _ONE + _sigmoid(factor[p])
+    channels = cost.shape[1]
+    write_target = target.shape[0] > 0
+    for p in range(pixels):
+        f = factor[p]
+        if write_target and first:  # a single source view
             for c in range(channels):
-                _store(target, p, c, factor * cost[p, c] / divisor)
-        elif target.shape[0] > 0:
+                _store(target, p, c, f * cost[p, c] / divisor)
+        elif write_target:
             for c in range(channels):
-                _store(target, p, c, (total[p, c] + factor * cost[p, c]) / divisor)
+                _store(target, p, c, (total[p, c] + f * cost[p, c]) / divisor)
         elif first:
             for c in range(channels):
-                total[p, c] = factor * cost[p, c]
+                total[p, c] = f * cost[p, c]
         else:
             for c in range(channels):
-                total[p, c] += factor * cost[p, c]
+                total[p, c] += f * cost[p, c]
 
 
 @njit(**_JIT)
@@ -296,15 +308,18 @@ def mean_cost_into(total, divisor, buffer):
 
 # ConvLSTM cell update --------------------------------------------------------------------------------
 @njit(**_JIT)
-def lstm_update(gates, cell, buffer, column, mirror, mirror_column):
+def lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled):
     """One ConvLSTM state update from the gate convolution ``gates (P, 4h)`` (order i, f, o, g).
 
     ``c' = sig(f) c + sig(i) tanh(g)``, ``h' = sig(o) tanh(c')``; ``cell (P, h)`` float32 in place; ``h'``
     into ``buffer[:, column:column+h]`` and, unless ``mirror`` is empty, ``mirror[:, mirror_column:...]``.
     The candidate gate's kernel rows are doubled by the engine (its eager form uses
-    ``tanh z = 2 sig(2z) - 1``), so ``g`` here is ``tanh(gates / 2)``.
+    ``tanh z = 2 sig(2z) - 1``), so ``g`` here is ``tanh(gates / 2)``. Unless ``pooled`` is empty, the
+    2x2 max-pool of ``h'`` (an image ``width`` pixels wide) goes into its first ``h`` columns, each pair
+    of rows as soon as it is done (while it is in cache).
     """
     pixels, hidden = cell.shape
+    pool = pooled.shape[0] > 0
     for p in range(pixels):
         for j in range(hidden):
             i = _sigmoid(_load(gates, p, j))
@@ -317,25 +332,25 @@ def lstm_update(gates, cell, buffer, column, mirror, mirror_column):
         if mirror.shape[0] > 0:
             for j in range(hidden):
                 mirror[p, mirror_column + j] = buffer[p, column + j]
+        if pool and (p + 1) % (2 * width) == 0:  # the second row of a pair is complete
+            _pool_row_pair(buffer, column, hidden, p + 1 - 2 * width, width, pooled)
 
 
-# Pooling and the upsampling's GroupNorm --------------------------------------------------------------
-@njit(**_JIT)
-def max_pool_into(source, column, channels, height, width, target):
-    """2x2 max-pool of ``source[:, column:column+channels]`` (an ``H x W`` pixel-major image) into
-    ``target[:, :channels]`` (``H/2 x W/2``)."""
+@njit(inline="always", **_JIT)
+def _pool_row_pair(source, column, channels, top_start, width, target):
+    """2x2 max-pool of the two image rows starting at pixel ``top_start`` into one row of ``target``."""
     half_width = width // 2
-    for y in range(height // 2):
-        for x in range(half_width):
-            top = (2 * y) * width + 2 * x
-            bottom = top + width
-            out = y * half_width + x
-            for c in range(channels):
-                a = max(_load(source, top, column + c), _load(source, top + 1, column + c))
-                b = max(_load(source, bottom, column + c), _load(source, bottom + 1, column + c))
-                _store(target, out, c, max(a, b))
+    out_start = top_start // 4
+    for x in range(half_width):
+        top = top_start + 2 * x
+        bottom = top + width
+        for c in range(channels):
+            a = max(_load(source, top, column + c), _load(source, top + 1, column + c))
+            b = max(_load(source, bottom, column + c), _load(source, bottom + 1, column + c))
+            _store(target, out_start + x, c, max(a, b))
 
 
+# The upsampling's GroupNorm --------------------------------------------------------------------------
 @njit(**_JIT)
 def affine_relu_into(values, scale, shift, target):
     """``target[:, :C] = relu(values * scale + shift)`` for a pixel-major ``values (P, C)`` (a GroupNorm
