@@ -12,6 +12,7 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 from aarmvs.errors import AarmvsError, file_error
 
@@ -151,6 +152,11 @@ class PointCloudOptions:
     error_color_max: float | None = None
     """Top of the PLY error colour scale (unset: DTU 10% of the cut-off, Tanks tau, generic the
     threshold or half the plotted range)."""
+    area_weighting: Literal["voxel", "none"] = "voxel"
+    """Generic, with a threshold: voxel thins both clouds on a grid of voxel_factor x threshold before
+    every number (as Tanks and Temples, so that each area of surface counts once); none: the raw clouds."""
+    voxel_factor: float = 0.5
+    """Generic: the thinning voxel as a fraction of the threshold (Tanks and Temples: tau / 2)."""
 
     @property
     def protocol(self) -> str:
@@ -186,9 +192,12 @@ class PointCloudOptions:
                 if not paths[name].is_file():
                     raise file_error(value, "file not found")
         for name, value in (("tau", tau), *((n, getattr(self, n)) for n in
-                                            ("threshold", "max_distance", "thin_distance", "error_color_max"))):
+                                            ("threshold", "max_distance", "thin_distance", "error_color_max",
+                                             "voxel_factor"))):
             if value is not None and not is_positive_number(value):
                 raise AarmvsError(f"point-cloud option {name} must be positive, got {value!r}")
+        if self.area_weighting not in ("voxel", "none"):
+            raise AarmvsError(f"area weighting must be 'voxel' or 'none', got {self.area_weighting!r}")
         box = self.bbox
         if box is not None:
             box = tuple(float(v) for v in box)

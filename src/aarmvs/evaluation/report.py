@@ -38,6 +38,7 @@ from aarmvs.evaluation.pointcloud import (
     fscore_from_distances,
     inside_box,
     thin_points,
+    voxel_thin_both,
 )
 from aarmvs.evaluation.tanks import CropVolume, evaluate_tanks, load_alignment
 from aarmvs.io.atomic import atomic_write_text
@@ -158,8 +159,12 @@ def _compare_generic(pred, gt, options):
     if options.bbox is not None:
         bbox = (np.asarray(options.bbox[:3]), np.asarray(options.bbox[3:]))
         pred, gt = pred[inside_box(pred, *bbox)], gt[inside_box(gt, *bbox)]
+    voxel = None
+    if options.threshold is not None and options.area_weighting == "voxel":
+        voxel = options.voxel_factor * options.threshold
+        pred, gt = voxel_thin_both(pred, gt, voxel)
     result = accuracy_completeness(pred, gt, max_dist=options.max_distance)
-    metrics = result.to_dict()
+    metrics = result.to_dict() | {"area_weighting": "voxel" if voxel else "none", "voxel_size": voxel}
     histogram_max = _histogram_top(result.pred_distances, result.gt_distances, options)
     artefacts = _CloudArtefacts(
         "generic", "scene units", pred, result.pred_distances, gt, result.gt_distances,
@@ -168,7 +173,7 @@ def _compare_generic(pred, gt, options):
     if options.threshold is not None:
         scores = fscore_from_distances(result.pred_distances, result.gt_distances, options.threshold)
         metrics.update(scores.to_dict())
-        artefacts.curve_title = _scores_title(scores)
+        artefacts.curve_title = _scores_title(scores) + (f", clouds voxel-thinned at {voxel:g}" if voxel else "")
         distances = options.threshold / 100 * np.arange(1, 501)
         artefacts.threshold = options.threshold
         artefacts.curve_distances = distances

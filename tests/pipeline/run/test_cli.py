@@ -52,6 +52,15 @@ def test_preset_values_and_overrides() -> None:
     assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, None)
     assert dtu.fusion.confidence_threshold == 0.3 and dtu.depth.inverse_depth is False
     assert json.dumps(dtu.to_dict())  # the settings are JSON-ready
+    # Refined depth and factors that follow the depth resolution unless fixed; fast sets none by hand.
+    assert dtu.depth.refine == "parabola" and dtu.fusion.pixel_factor is None and dtu.fusion.depth_factor is None
+    fast = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "fast"]))
+    assert fast.fusion.pixel_factor is None and fast.fusion.depth_factor is None
+    authors = options_from_args(build_parser().parse_args(
+        ["reconstruct", "S", "-o", "O", "--refine", "none", "--pixel-factor", "0.25", "--depth-factor", "0.00077",
+         "--levels", *map(str, range(1, 11))]))
+    assert authors.depth.refine == "none" and (authors.fusion.pixel_factor, authors.fusion.depth_factor) == (0.25, 0.00077)
+    assert authors.fusion.levels == tuple(range(1, 11))
     plain = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--num-depths", "48"]))
     assert plain.preset == "auto" and plain.given["depth"] == {"num_depths": 48} and plain.given["fusion"] == {}
 
@@ -74,7 +83,7 @@ def test_auto_picks_dtu_for_dtu_cams_and_general_for_others_and_sizes_for_the_cp
     name, depth, fusion = resolve_auto(read_scene(base_scene), cpu, {"max_size": (64, 48)}, {})
     assert name == "general" and depth.max_size == (64, 48) and depth.num_depths == CPU_LIMITS["num_depths"]
     assert depth.inverse_depth is None and fusion.confidence_threshold == 0.3
-    assert (fusion.depth_factor, fusion.pixel_factor) == (1 / 250, 0.5)  # fast's filter, made for D=64
+    assert (fusion.depth_factor, fusion.pixel_factor) == (None, None)  # they follow the sweep's resolution
 
 
 def test_config_file_then_flags(tmp_path: Path) -> None:
@@ -120,6 +129,7 @@ def test_device_cuda_n() -> None:
 def test_depth_defaults_parse() -> None:
     args = build_parser().parse_args(["depth", "S", "-o", "O", "--ref-views", "0,3-5", "--max-size", "160x120"])
     assert args.ref_views == [0, 3, 4, 5] and args.max_size == (160, 120) and args.resize_convention == "mvsnet"
+    assert args.refine == "parabola"
 
 
 def test_missing_scene_folder(capsys, tmp_path: Path) -> None:

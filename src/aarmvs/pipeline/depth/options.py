@@ -13,6 +13,7 @@ from typing import Literal, get_args
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
 from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings
+from aarmvs.model.config import Refinement
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
@@ -115,6 +116,10 @@ class DepthOptions:
     tensor operations (equal within float32 rounding)."""
     colormap: str = "viridis"
     """Matplotlib colormap of the depth previews."""
+    refine: Refinement = "parabola"
+    """Sub-hypothesis depth from the winner's neighbours: parabola (a parabola through their
+    log-probabilities; measured the most accurate, docs/pipeline.md), window (their expectation), or
+    none (the authors' winner-take-all)."""
 
     def validate(self) -> DepthOptions:
         """These options, checked; raises :class:`AarmvsError` for impossible settings."""
@@ -129,6 +134,8 @@ class DepthOptions:
             raise AarmvsError(f"--device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         if self.kernels not in get_args(Kernels):
             raise AarmvsError(f"--kernels must be one of {', '.join(get_args(Kernels))}, got {self.kernels!r}")
+        if self.refine not in get_args(Refinement):
+            raise AarmvsError(f"--refine must be one of {', '.join(get_args(Refinement))}, got {self.refine!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         parse_workers(self.workers)

@@ -188,15 +188,19 @@ class DepthPredictor:
         return features
 
     @torch.inference_mode()
-    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+    def infer(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> dict[str, torch.Tensor]:
+        """The network's outputs (``depth``, ``confidence``, ``index``, each ``(1, H, W)``) for ``views[0]``."""
         features = [self._features(view) for view in views]  # cached per view: no stacked copy
         projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
         hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
         with self._autocast():
-            result = self.model.infer_from_view_features(
+            return self.model.infer_from_view_features(
                 features, projections[None].to(self.device), hypotheses.to(self.device)
             )
+
+    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+        result = self.infer(views, depth_values)
         depth = result["depth"][0].float().cpu().numpy()
         confidence = result["confidence"][0].float().cpu().numpy()
         return depth, confidence
@@ -334,6 +338,7 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
     model.kernels = options.kernels
+    model.refine = options.refine
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
 
 

@@ -26,10 +26,12 @@ class FilterOptions:
     """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
     levels: tuple[int, ...] = DEFAULT_LEVELS
     """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor."""
-    pixel_factor: float = 0.25
-    """Reprojection-error threshold per level, in pixels."""
-    depth_factor: float = 1.0 / 1300.0
-    """Relative-depth-difference threshold per level."""
+    pixel_factor: float | None = None
+    """Reprojection-error threshold per level, in pixels; unset: the paper's 1/4 px, scaled with the depth
+    resolution of the hypotheses when it is known (:mod:`aarmvs.pipeline.fusion.filtering`)."""
+    depth_factor: float | None = None
+    """Relative-depth-difference threshold per level; unset: the paper's 1/1300, scaled with the depth
+    resolution of the hypotheses when it is known."""
     max_sources: int = 10
     """Use the first this-many pair.txt sources (that have depth maps) of each reference view."""
     average_level: AverageLevel = "loosest"
@@ -57,9 +59,9 @@ class FilterOptions:
             raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
         for name in ("pixel_factor", "depth_factor"):
             value = getattr(self, name)
-            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+            if value is not None and not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
-        if max(levels) * self.depth_factor >= 1.0:
+        if self.depth_factor is not None and max(levels) * self.depth_factor >= 1.0:
             raise AarmvsError(
                 f"depth factor {self.depth_factor:g} x largest level {max(levels)} must stay below 1 "
                 "(a relative depth difference of 100%)"

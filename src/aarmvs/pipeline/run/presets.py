@@ -24,10 +24,12 @@ sweep; flags still override both). The run prints its plan with a time estimate 
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
-the other filtering options keep the :class:`aarmvs.pipeline.fusion.options.FusionOptions` defaults, except
-in ``fast``: with 64 hypotheses a winner-take-all depth is quantised to ~1% of the depth, far coarser
-than the geometric test's 1/1300 per level, so ``fast`` allows 1/250 and 0.5 px per level (on a
-synthetic scene this lifts recall at 1% of the median depth from 74% to 83% at 99% precision).
+the other filtering options keep the :class:`aarmvs.pipeline.fusion.options.FusionOptions` defaults. The
+geometric test's factors per level follow the depth resolution of the hypotheses (and of the
+refinement) in every preset: the paper's 0.25 px and 1/1300 at the ``dtu`` preset's D=512, looser in
+proportion for coarser sweeps such as ``fast`` (see :mod:`aarmvs.pipeline.fusion.filtering`);
+``--pixel-factor`` and ``--depth-factor`` fix them instead. Every preset refines the depth below the
+hypothesis spacing (``--refine parabola``; ``--refine none`` is the authors' winner-take-all).
 
 ``dtu`` and ``tanks`` are the authors' evaluation settings (scripts/eval_dtu.sh, eval_tnt.sh); the
 authors pick the Tanks size per scene (1024 wide for most intermediate scenes, 960 for the rest).
@@ -62,12 +64,8 @@ PRESET_FUSION: dict[str, dict] = {
     "tanks": dict(confidence_threshold=0.2),
     "blendedmvs": dict(confidence_threshold=0.2),
     "general": dict(confidence_threshold=0.3),
-    "fast": dict(confidence_threshold=0.3, depth_factor=1.0 / 250.0, pixel_factor=0.5),
+    "fast": dict(confidence_threshold=0.3),
 }
-
-
-#: The geometric test ``auto`` uses on a CPU: ``fast``'s, made for a sweep of about 64 hypotheses.
-CPU_FUSION = {key: PRESET_FUSION["fast"][key] for key in ("depth_factor", "pixel_factor")}
 
 
 def preset_fusion_options(name: str) -> FusionOptions:
@@ -121,8 +119,8 @@ def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
     name = auto_preset(scene)
     depth, fusion = preset_depth_options(name), preset_fusion_options(name)
     if device.type == "cpu":
+        # A smaller sweep needs no other fusion settings: the geometric test follows its depth resolution.
         depth = cpu_sized(depth, {key for key, value in given_depth.items() if value is not None})
-        fusion = with_overrides(fusion, CPU_FUSION)
     return name, with_overrides(depth, given_depth), with_overrides(fusion, given_fusion)
 
 
