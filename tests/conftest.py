@@ -14,3 +14,11 @@ def single_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def fast_reconstruction(tmp_path_factory):
+    """A generated scene and its ``reconstruct --preset fast`` output (see ``tests/reconstructed.py``)."""
+    from tests.reconstructed import reconstruct_fast_scene
+
+    return reconstruct_fast_scene(tmp_path_factory.mktemp("fast"))

@@ -1,0 +1,105 @@
+"""A finished reconstruction (``aarmvs reconstruct`` output) or a scene, read for viewing and hand-off.
+
+The output folder of ``reconstruct`` is itself an MVSNet-layout scene (``images/``, ``cams/``,
+``pair.txt``) with ``depth/``, ``confidence/`` and ``fused.ply`` beside it; a plain scene folder
+has the first three and maybe ``gt/points.ply``. Images and maps are read only when asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import file_error
+from aarmvs.geometry.camera import Camera
+from aarmvs.io.pairs import Pairs
+
+FUSED_CLOUD = "fused.ply"
+GROUND_TRUTH_CLOUD = Path("gt") / "points.ply"
+#: Evaluation clouds coloured by error, by label.
+ERROR_CLOUDS = {"error of the reconstruction": Path("evaluation") / "errors_pred.ply",
+                "error of the ground truth": Path("evaluation") / "errors_gt.ply"}
+
+
+@dataclass(frozen=True)
+class ReconstructionView:
+    """One view: its camera at the image's resolution and the files of its image and maps."""
+
+    id: int
+    camera: Camera
+    image_path: Path
+    depth_path: Path
+    confidence_path: Path
+
+    @property
+    def name(self) -> str:
+        return f"{self.id:08d}"
+
+    def image(self) -> np.ndarray:
+        from aarmvs.io.images import read_image
+
+        return read_image(self.image_path)
+
+    def depth(self) -> np.ndarray | None:
+        """The depth map ``(H, W)`` float32, or None when the view has none."""
+        return _read_map(self.depth_path)
+
+    def confidence(self) -> np.ndarray | None:
+        """The confidence map ``(H, W)`` float32, or None when the view has none."""
+        return _read_map(self.confidence_path)
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """The views of a folder and where its clouds are."""
+
+    root: Path
+    views: dict[int, ReconstructionView]
+    pairs: Pairs
+
+    @property
+    def cloud_path(self) -> Path | None:
+        """``fused.ply``, else the ground-truth points of a scene, else None."""
+        for path in (self.root / FUSED_CLOUD, self.root / GROUND_TRUTH_CLOUD):
+            if path.is_file():
+                return path
+        return None
+
+    def error_cloud_paths(self) -> dict[str, Path]:
+        """The evaluation's error-coloured clouds that exist, by label."""
+        return {label: self.root / path for label, path in ERROR_CLOUDS.items() if (self.root / path).is_file()}
+
+    def fused_cloud(self):
+        """``fused.ply`` as a :class:`aarmvs.io.ply.PointCloud`; a clear error when it is missing."""
+        from aarmvs.io.ply import read_ply
+
+        path = self.root / FUSED_CLOUD
+        if not path.is_file():
+            raise file_error(path, "no fused point cloud (run `aarmvs reconstruct` into this folder first)")
+        return read_ply(path)
+
+
+def read_reconstruction(root: str | Path) -> Reconstruction:
+    """Reads the cameras and file layout of a reconstruction or scene folder."""
+    from aarmvs.io.scene import read_scene
+
+    root = Path(root)
+    if not root.is_dir():
+        raise file_error(root, "folder does not exist")
+    scene = read_scene(root)
+    views = {
+        view_id: ReconstructionView(view_id, view.camera, view.image_path, root / "depth" / f"{view_id:08d}.pfm",
+                                    root / "confidence" / f"{view_id:08d}.pfm")
+        for view_id, view in scene.views.items()
+    }
+    return Reconstruction(root, views, scene.pairs)
+
+
+def _read_map(path: Path) -> np.ndarray | None:
+    from aarmvs.io.pfm import read_pfm
+
+    if not path.is_file():
+        return None
+    return np.ascontiguousarray(read_pfm(path), dtype=np.float32)

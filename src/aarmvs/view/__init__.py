@@ -1,0 +1,1 @@
+"""Looking at results: the browser viewer (``aarmvs view``) and the HTML report of an output folder."""

@@ -1,0 +1,42 @@
+"""The settings of ``aarmvs view`` (light to import: ``--help`` reads their defaults)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from aarmvs.errors import AarmvsError
+
+
+@dataclass
+class ViewOptions:
+    """Settings of ``aarmvs view``.
+
+    Attributes:
+        host: address to bind; 127.0.0.1 keeps the viewer on this machine (0.0.0.0 shares it).
+        port: port to listen on (the next free one is taken when it is in use).
+        max_points: points shown at first (a uniform random subset; the panel's slider shows more or fewer).
+        point_size: initial point size as a share of the scene's extent.
+        texture_size: longest side of the frustum textures and map previews, in pixels.
+        frustum_share: frustum depth as a share of the scene's extent.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    max_points: int = 2_000_000
+    point_size: float = 0.002
+    texture_size: int = 256
+    frustum_share: float = 0.03
+
+    def validate(self) -> "ViewOptions":
+        if not 0 < self.port < 65536:
+            raise AarmvsError(f"--port must be between 1 and 65535, got {self.port}")
+        if self.max_points < 1:
+            raise AarmvsError(f"--max-points must be at least 1, got {self.max_points}")
+        if not (math.isfinite(self.point_size) and self.point_size > 0):
+            raise AarmvsError(f"--point-size must be positive, got {self.point_size}")
+        if self.texture_size < 16:
+            raise AarmvsError(f"--texture-size must be at least 16, got {self.texture_size}")
+        if not (math.isfinite(self.frustum_share) and self.frustum_share > 0):
+            raise AarmvsError(f"frustum share must be positive, got {self.frustum_share}")
+        return self

@@ -1,0 +1,33 @@
+"""One generated scene reconstructed with ``--preset fast``, shared by the tests of what reads an output folder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tests.support import SHARED
+
+WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+#: Small enough for this machine (about 20 s), large enough for a mesh of thousands of faces.
+VIEWS, SIZE = 5, "160x128"
+
+
+@dataclass(frozen=True)
+class FastReconstruction:
+    scene: Path
+    output: Path
+
+
+def reconstruct_fast_scene(root: Path) -> FastReconstruction:
+    """``aarmvs synth`` then ``aarmvs reconstruct --preset fast`` (with its evaluation) under ``root``."""
+    from aarmvs.cli import main
+
+    if not WEIGHTS.exists():
+        pytest.skip("needs the released DTU weights (../shared/weights/model_dtu_v2.ckpt)")
+    scene, output = root / "scene", root / "out"
+    assert main(["synth", str(scene), "--views", str(VIEWS), "--size", SIZE]) == 0
+    assert main(["reconstruct", str(scene), "-o", str(output), "--preset", "fast", "--weights", str(WEIGHTS),
+                 "--device", "cpu", "--quiet"]) == 0
+    return FastReconstruction(scene, output)

@@ -1,0 +1,113 @@
+"""``aarmvs view`` in a real browser (headless Chromium through Playwright) on a reconstructed scene."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aarmvs.cli import main
+from aarmvs.view.options import ViewOptions
+from tests.support import ROOT
+
+CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
+INSTALL_CHROMIUM = "apt-get install -y chromium-headless-shell"
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _start_viewer(folder: Path, port: int) -> tuple[subprocess.Popen, str]:
+    """``aarmvs view`` in a child process; returns it and the URL it printed."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), PYTHONUNBUFFERED="1")
+    process = subprocess.Popen([sys.executable, "-m", "aarmvs", "view", str(folder), "--port", str(port)],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    deadline = time.monotonic() + 60
+    for line in process.stdout:
+        match = re.search(r"(http://127\.0\.0\.1:\d+)", line)
+        if match and line.startswith("viewer of"):
+            return process, match.group(1)
+        if time.monotonic() > deadline:
+            break
+    process.kill()
+    raise AssertionError(f"the viewer printed no URL (exit {process.wait()})")
+
+
+def _distinct_colours(png: bytes) -> tuple[int, float]:
+    """Distinct colours of a screenshot and the share of pixels that are not the background."""
+    import io
+
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3)
+    colours, counts = np.unique(pixels, axis=0, return_counts=True)
+    return len(colours), 1.0 - counts.max() / len(pixels)
+
+
+@pytest.mark.slow
+def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, tmp_path: Path) -> None:
+    pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
+    playwright = pytest.importorskip("playwright.sync_api", reason="pip install 'aarmvs[view]'")
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(INSTALL_CHROMIUM)
+    from aarmvs.io.ply import read_ply
+
+    out = fast_reconstruction.output
+    points = len(read_ply(out / "fused.ply"))
+    cameras = len(list((out / "cams").glob("*_cam.txt")))
+    process, url = _start_viewer(out, _free_port())
+    try:
+        assert url.startswith("http://127.0.0.1:")  # bound to this machine unless --host says otherwise
+        with playwright.sync_playwright() as driver:
+            browser = driver.chromium.launch(executable_path=CHROMIUM,
+                                             args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+            page = browser.new_page(viewport={"width": 1100, "height": 760})
+            page.goto(url)
+            page.wait_for_function(f"document.body.innerText.includes('cameras: {cameras}')", timeout=30_000)
+            page.wait_for_timeout(2500)  # the cloud and textures arrive over the websocket
+            text = page.inner_text("body")
+            page.screenshot(path=str(tmp_path / "viewer.png"))
+            canvas = page.locator("canvas").first.screenshot()
+            browser.close()
+        assert f"cameras: {cameras}" in text and f"points: {points:,}" in text, text[:300]
+        assert cameras == 5 and points > 10_000
+        colours, covered = _distinct_colours(canvas)
+        assert colours > 500 and covered > 0.05, (colours, covered)  # the cloud and textured frustums, not blank
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            rest = process.communicate(timeout=20)[0]
+        except subprocess.TimeoutExpired:
+            process.kill()
+            raise
+    assert process.returncode == 0 and "viewer stopped" in rest  # Ctrl-C stops it cleanly
+
+
+def test_bad_folder_and_options_are_one_line_errors(tmp_path: Path, capsys) -> None:
+    assert main(["view", str(tmp_path / "missing")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.count("\n") == 0 and "missing" in error and "does not exist" in error
+    with pytest.raises(Exception, match="--port"):
+        ViewOptions(port=0).validate()
+    with pytest.raises(Exception, match="--max-points"):
+        ViewOptions(max_points=0).validate()
+
+
+def test_help_imports_no_viewer_mesh_or_colmap_library() -> None:
+    code = "import sys; from aarmvs.cli import build_parser; build_parser(); " \
+           "print(sorted(m for m in ('viser', 'open3d', 'pycolmap', 'playwright') if m in sys.modules))"
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+    assert printed.strip() == "[]"
