@@ -1,0 +1,1 @@
+"""Surfaces from fused clouds (``aarmvs mesh``)."""

@@ -1,0 +1,45 @@
+"""The settings of ``aarmvs mesh`` (light to import: ``--help`` reads their defaults)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from aarmvs.errors import AarmvsError
+
+MESH_SUFFIXES = (".ply", ".obj")
+
+
+@dataclass
+class MeshOptions:
+    """Screened Poisson reconstruction of a fused cloud with normals, then trimming.
+
+    Attributes:
+        depth: octree depth of the Poisson solve (2^depth cells along the longest side); 9 resolves
+            about 1/512 of the scene, more costs memory and time roughly fourfold per step.
+        trim: share of vertices with the lowest Poisson density removed (0 keeps them all); Poisson
+            closes the surface far from the samples, where the density is low.
+        max_spacing: also remove faces farther than this many median point spacings from every point
+            (0 disables it).
+        scale: Poisson's bounding-box scale (1.1: the solve's cube is 10% larger than the points).
+        point_weight: the screening weight (Kazhdan and Hoppe's alpha; 4 is their default).
+    """
+
+    depth: int = 9
+    trim: float = 0.05
+    max_spacing: float = 6.0
+    scale: float = 1.1
+    point_weight: float = 4.0
+
+    def validate(self) -> "MeshOptions":
+        if not 4 <= self.depth <= 14:
+            raise AarmvsError(f"--depth must be between 4 and 14, got {self.depth}")
+        if not (math.isfinite(self.trim) and 0.0 <= self.trim < 1.0):
+            raise AarmvsError(f"--trim must be in [0, 1), got {self.trim}")
+        if not (math.isfinite(self.max_spacing) and self.max_spacing >= 0):
+            raise AarmvsError(f"--max-spacing must be non-negative, got {self.max_spacing}")
+        if not (math.isfinite(self.scale) and self.scale >= 1.0):
+            raise AarmvsError(f"Poisson scale must be at least 1, got {self.scale}")
+        if not (math.isfinite(self.point_weight) and self.point_weight >= 0):
+            raise AarmvsError(f"point weight must be non-negative, got {self.point_weight}")
+        return self

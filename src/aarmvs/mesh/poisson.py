@@ -1,0 +1,112 @@
+"""Screened Poisson surface reconstruction (Open3D's implementation of Kazhdan and Hoppe 2013).
+
+The fused cloud's normals face the camera each point came from, so the Poisson indicator needs no
+re-orientation. Vertex colours are interpolated from the points by Open3D. Poisson's surface is
+watertight, so it also spans holes and the space around the scene: trimming removes vertices of low
+sample density (``trim``) and faces far from every point (``max_spacing``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.atomic import atomic_path
+from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
+
+OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
+                  "system package libusb-1.0-0: apt-get install -y libusb-1.0-0)")
+
+
+@dataclass(frozen=True)
+class MeshStats:
+    vertices: int
+    faces: int
+    removed_by_density: int
+    removed_by_distance: int
+
+
+def import_open3d():
+    """Open3D, or a one-line error saying how to install it."""
+    try:
+        import open3d
+    except (ImportError, OSError) as error:  # OSError: a missing shared library such as libusb
+        raise AarmvsError(f"{OPEN3D_MISSING} ({error})") from None
+    return open3d
+
+
+def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
+    """The median distance from a point to its nearest neighbour (on a random sample of points)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    chosen = points[rng.choice(len(points), size=min(sample, len(points)), replace=False)]
+    distances, _ = cKDTree(points).query(chosen, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, options: MeshOptions):
+    """A trimmed, coloured Poisson mesh (an ``open3d.geometry.TriangleMesh``) and what trimming removed."""
+    o3d = import_open3d()
+    options.validate()
+    if len(points) < 100:
+        raise AarmvsError(f"only {len(points)} points: too few for a surface")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    if colors is not None:
+        cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors, np.float64) / 255.0)
+    mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        cloud, depth=options.depth, scale=options.scale, linear_fit=False, point_weight=options.point_weight)
+    densities = np.asarray(densities)
+    low_density = densities < np.quantile(densities, options.trim) if options.trim > 0 else np.zeros(len(densities), bool)
+    far = np.zeros(len(densities), bool)
+    if options.max_spacing > 0:
+        from scipy.spatial import cKDTree
+
+        distances, _ = cKDTree(points).query(np.asarray(mesh.vertices), k=1)
+        far = distances > options.max_spacing * median_spacing(points)
+        far &= ~low_density
+    mesh.remove_vertices_by_mask(low_density | far)
+    mesh.remove_unreferenced_vertices()
+    mesh.compute_vertex_normals()
+    if mesh.has_vertex_colors():  # interpolation can overshoot [0, 1] slightly
+        mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
+    stats = MeshStats(len(mesh.vertices), len(mesh.triangles), int(low_density.sum()), int(far.sum()))
+    return mesh, stats
+
+
+def write_mesh(path: str | Path, mesh) -> Path:
+    """Writes a mesh as PLY (binary) or OBJ by the suffix, atomically."""
+    o3d = import_open3d()
+    path = Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise file_error(path, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
+    with atomic_path(path) as temporary:
+        if not o3d.io.write_triangle_mesh(str(temporary), mesh, write_ascii=False, write_vertex_colors=True):
+            raise file_error(path, "Open3D could not write the mesh")
+    return path
+
+
+def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions) -> MeshStats:
+    """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
+    from aarmvs.io.ply import read_ply
+
+    options.validate()
+    output = Path(output)
+    if output.suffix.lower() not in MESH_SUFFIXES:
+        raise file_error(output, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
+    folder = Path(folder)
+    cloud_path = folder / "fused.ply" if folder.is_dir() else folder
+    if not cloud_path.is_file():
+        raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
+    cloud = read_ply(cloud_path)
+    if cloud.normals is None:
+        raise file_error(cloud_path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")
+    mesh, stats = poisson_mesh(cloud.points, cloud.normals, cloud.colors, options)
+    if stats.faces == 0:
+        raise AarmvsError(f"{cloud_path}: trimming left no faces; lower --trim or raise --max-spacing")
+    write_mesh(output, mesh)
+    return stats
