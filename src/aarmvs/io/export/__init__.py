@@ -1,0 +1,1 @@
+"""Handing a reconstruction to other tools (``aarmvs export``)."""
