@@ -115,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
                                          pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
+    from aarmvs.view.report import write_index
+
+    page = write_index(pred if pred.is_dir() else Path(args.output), evaluation_dir=args.output)
+    print(f"HTML report: {page}")
     return 0
 
 

@@ -10,6 +10,8 @@ from aarmvs.io.atomic import atomic_path
 
 #: Colour of points/pixels whose error was not used (outside masks, beyond the cut-off).
 UNUSED_COLOR = (160, 160, 160)
+#: Percentile of a view's errors at which its error map's colour range ends.
+ERROR_PERCENTILE = 99.0
 
 
 def _pyplot():
@@ -47,11 +49,12 @@ def plot_histograms(
         if len(values) == 0:
             continue
         weights = np.full(len(values), 1.0 / len(values))
+        beyond = float(np.mean(values > max_value))
         axes.hist(np.minimum(values, max_value), bins=bins, weights=weights, histtype="step", linewidth=1.5,
-                  label=f"{label} (n={len(values)}, mean={values.mean():.4g})")
+                  label=f"{label} (n={len(values)}, mean={values.mean():.4g}, {100 * beyond:.1f}% > {max_value:g})")
     if threshold is not None:
         axes.axvline(threshold, color="k", linestyle="--", linewidth=1, label=f"threshold {threshold:g}")
-    axes.set_xlabel(xlabel)
+    axes.set_xlabel(f"{xlabel} (the last bin also counts everything > {max_value:g})")
     axes.set_ylabel("share of used values")
     axes.set_title(title or "error histogram (last bin includes larger values)")
     axes.legend(fontsize=8)
@@ -84,6 +87,13 @@ def plot_cumulative(
     return _save(figure, path)
 
 
+def error_colour_top(error: np.ndarray, threshold: float, percentile: float = ERROR_PERCENTILE) -> float:
+    """The top of an error map's colour range: the ``percentile`` of its finite errors (the threshold if none)."""
+    finite = error[np.isfinite(error)]
+    top = float(np.percentile(finite, percentile)) if finite.size else threshold
+    return top if top > 0 else max(threshold, 1e-12)
+
+
 def plot_depth_view(
     path: str | Path,
     pred: np.ndarray,
@@ -92,7 +102,14 @@ def plot_depth_view(
     title: str,
     error_max: float,
 ) -> Path:
-    """Three panels: predicted depth, ground-truth depth (same colour range) and absolute error."""
+    """Three panels: predicted depth, ground-truth depth (same colour range) and absolute error.
+
+    The error's colours are linear up to ``error_max`` (the evaluation's largest threshold, marked on
+    the colour bar) and logarithmic beyond, up to the view's 99th-percentile error: neither the small
+    errors nor the large ones are saturated by a fixed clip.
+    """
+    from matplotlib.colors import Normalize, SymLogNorm
+
     plt = _pyplot()
     with np.errstate(invalid="ignore"):
         gt_valid = gt[np.isfinite(gt) & (gt > 0)]
@@ -101,18 +118,25 @@ def plot_depth_view(
     low, high = (np.percentile(gt_valid, [1, 99]) if len(gt_valid) else (0.0, 1.0))
     if not high > low:
         high = low + 1.0
+    error_top = error_colour_top(error, error_max)
     figure, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    error_norm = (SymLogNorm(linthresh=error_max, vmin=0.0, vmax=error_top, base=10) if 0 < error_max < error_top
+                  else Normalize(0.0, error_top))
     panels = [
-        (pred_shown, "prediction", "viridis", low, high),
-        (gt_shown, "ground truth", "viridis", low, high),
-        (error, f"|error| (clipped at {error_max:g})", "magma", 0.0, error_max),
+        (pred_shown, "prediction (depth)", "viridis", Normalize(low, high)),
+        (gt_shown, "ground truth (depth)", "viridis", Normalize(low, high)),
+        (error, f"|error| (log above {error_max:g}, to p{ERROR_PERCENTILE:g} = {error_top:.3g})", "magma", error_norm),
     ]
-    for axes_, (image, label, cmap, vmin, vmax) in zip(axes, panels):
+    for axes_, (image, label, cmap, norm) in zip(axes, panels):
         colormap = plt.get_cmap(cmap).with_extremes(bad=np.array(UNUSED_COLOR) / 255.0)
-        shown = axes_.imshow(np.ma.masked_invalid(image), cmap=colormap, vmin=vmin, vmax=vmax, interpolation="nearest")
+        shown = axes_.imshow(np.ma.masked_invalid(image), cmap=colormap, norm=norm, interpolation="nearest")
         axes_.set_title(label)
         axes_.axis("off")
-        figure.colorbar(shown, ax=axes_, fraction=0.046, pad=0.04)
+        bar = figure.colorbar(shown, ax=axes_, fraction=0.046, pad=0.04)
+        if image is error and 0 < error_max < error_top:
+            bar.ax.axhline(error_max, color="c", linewidth=2)
+            bar.ax.text(1.6, error_max, f"threshold {error_max:g}", transform=bar.ax.get_yaxis_transform(),
+                        va="center", fontsize=8, color="c")
     figure.suptitle(title)
     return _save(figure, path)
 

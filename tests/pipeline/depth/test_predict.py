@@ -63,7 +63,7 @@ def test_outputs_form_a_scene_at_network_resolution(tiny_run) -> None:
     np.testing.assert_allclose(projection, reference["proj_00000000"][0], rtol=1e-5, atol=1e-2)
     assert cam.depth_min == 425.0 and cam.num_depth == 64 and cam.depth_max == pytest.approx(425 + 63 * 7.5)
     assert read_image(out / "images" / "00000000.png").shape == (120, 160, 3)
-    assert read_image(out / "depth_png" / "00000024.png").shape == (120, 160, 3)
+    assert read_image(out / "depth_png" / "00000024.png").shape == (120 + 26, 160, 3)  # the map and its colour bar
     assert (out / "pair.txt").is_file()
     assert json.loads((out / "settings.json").read_text())["depth"]["num_depths"] == 64
 

@@ -28,6 +28,7 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
 from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.io.previews import colorize, confidence_preview, depth_preview  # noqa: F401 - colorize is re-exported
 from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
@@ -257,17 +258,6 @@ class DepthPredictor:
 
 
 # Writing ------------------------------------------------------------------------------------------------
-def colorize(values: np.ndarray, low: float, high: float, colormap: str) -> np.ndarray:
-    """``(H, W)`` values to RGB uint8 through a matplotlib colormap over ``[low, high]``; non-finite black."""
-    import matplotlib
-
-    finite = np.isfinite(values)
-    scaled = np.clip((np.where(finite, values, low) - low) / max(high - low, 1e-12), 0.0, 1.0)
-    rgb = (matplotlib.colormaps[colormap](scaled)[..., :3] * 255).round().astype(np.uint8)
-    rgb[~finite] = 0
-    return rgb
-
-
 def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndarray, confidence: np.ndarray,
                        depth_values: np.ndarray, colormap: str) -> None:
     """Writes one reference view's files, atomically, the two PFMs last."""
@@ -283,9 +273,9 @@ def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndar
         write_cam(path, view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
                   num_depth=len(depth_values), depth_max=float(depth_values[-1]))
     with atomic_path(outputs.depth_png(view_id)) as path:
-        write_image(path, colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
+        write_image(path, depth_preview(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
     with atomic_path(outputs.confidence_png(view_id)) as path:
-        write_image(path, colorize(confidence, 0.0, 1.0, "magma"))
+        write_image(path, confidence_preview(confidence))
     with atomic_path(outputs.confidence(view_id)) as path:
         write_pfm(path, confidence.astype(np.float32))
     with atomic_path(outputs.depth(view_id)) as path:

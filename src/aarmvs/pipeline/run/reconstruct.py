@@ -128,7 +128,9 @@ class ReconstructSummary:
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
-        return "\n".join(lines)
+        from aarmvs.view.report import closing_lines
+
+        return "\n".join(lines + closing_lines(self.output))
 
 
 def describe_evaluation(report: dict, path: Path) -> list[str]:
@@ -368,4 +370,7 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
     summary.seconds["total"] = timer.total
     atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
+    from aarmvs.view.report import write_index
+
+    write_index(output)
     return summary
