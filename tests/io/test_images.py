@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from aarmvs.errors import AarmvsError
-from aarmvs.io.images import decode_png, image_size, read_image, write_image
+from aarmvs.io.images import image_size, read_image, write_image
 from tests.support import SHARED
 
 
@@ -78,26 +78,33 @@ def test_png_16bit_rgba_hand_built_drops_alpha(tmp_path):
     assert read_image(tmp_path / "a.png").tolist() == [[[1, 2, 3], [65535, 256, 0]]]
 
 
-def test_png_decoder_matches_pillow_on_every_filter(tmp_path):
-    # Pillow's own encoder picks None/Sub/Up/Paeth per row; the decoder must agree with Pillow.
-    v, u = np.mgrid[0:60, 0:80]
-    colour = np.stack([u * 3 % 256, v * 7 % 256, (u * v) // 5 % 256], axis=-1).astype(np.uint8)
-    colour[20:40, 20:40] = np.random.default_rng(1).integers(0, 256, size=(20, 20, 3))
-    grey16 = ((u * v * 37) % 65536).astype(np.uint16)
-    for name, array in (("c8.png", colour), ("g16.png", grey16)):
-        Image.fromarray(array).save(tmp_path / name)
-        decoded = decode_png((tmp_path / name).read_bytes(), tmp_path / name)
-        assert np.array_equal(decoded.reshape(array.shape), np.asarray(Image.open(tmp_path / name)))
-    # The Average filter, by hand: rows [10 20 30] and [40 50 60], 8-bit grey.
-    rows = bytes([3, 10, 15, 20, 3, 35, 20, 20])
-    assert decode_png(_png(3, 2, 8, 0, rows), tmp_path / "avg.png")[..., 0].tolist() == [[10, 20, 30], [40, 50, 60]]
+def test_png_16bit_colour_rows_with_every_filter(tmp_path):
+    # Rows filtered by hand with None, Sub, Up, Average and Paeth over 16-bit RGB (6 bytes per pixel).
+    v, u = np.mgrid[0:5, 0:4]
+    image = np.stack([u * 9000 + v, v * 7000 + 3 * u, (u * v * 1111) % 65536], axis=-1).astype(">u2")
+    raw = image.view(np.uint8).reshape(5, -1).astype(np.int64)
+    rows, previous = [], np.zeros(raw.shape[1], np.int64)
+    for kind, line in enumerate(raw):
+        left = np.concatenate([np.zeros(6, np.int64), line[:-6]])
+        upper_left = np.concatenate([np.zeros(6, np.int64), previous[:-6]])
+        estimate = left + previous - upper_left
+        da, db, dc = np.abs(estimate - left), np.abs(estimate - previous), np.abs(estimate - upper_left)
+        paeth = np.where((da <= db) & (da <= dc), left, np.where(db <= dc, previous, upper_left))
+        predictor = [np.zeros_like(line), left, previous, (left + previous) // 2, paeth][kind]
+        filtered = (line - predictor) % 256  # the encoder predicts from the unfiltered bytes
+        rows.append(bytes([kind]) + bytes(filtered.astype(np.uint8)))
+        previous = line
+    (tmp_path / "f.png").write_bytes(_png(4, 5, 16, 2, b"".join(rows)))
+    assert np.array_equal(read_image(tmp_path / "f.png"), image.astype(np.uint16))
 
 
-def test_png_decoder_rejects_bad_data(tmp_path):
-    with pytest.raises(AarmvsError, match="unknown filter 7"):
-        decode_png(_png(1, 1, 8, 0, bytes([7, 0])), tmp_path / "f.png")
-    with pytest.raises(AarmvsError, match="truncated PNG"):
-        decode_png(_png(2, 2, 16, 2, b"\x00" * 13)[:-20], tmp_path / "t.png")
+def test_corrupt_16bit_colour_png_is_one_clear_error(tmp_path):
+    (tmp_path / "t.png").write_bytes(_png(2, 2, 16, 2, b"\x00" * 13)[:-20])
+    with pytest.raises(AarmvsError, match="t.png: cannot read image"):
+        read_image(tmp_path / "t.png")
+    (tmp_path / "f.png").write_bytes(_png(1, 1, 16, 2, bytes([7]) + b"\x00" * 6))
+    with pytest.raises(AarmvsError, match="f.png: cannot read image"):
+        read_image(tmp_path / "f.png")
 
 
 def test_image_size_reads_the_header_only(tmp_path):

@@ -2,15 +2,15 @@
 
 ``read_image`` always returns ``(H, W, 3)``: grey images are repeated into three channels and
 alpha is dropped. 8-bit files give uint8; 16-bit PNGs give uint16. Pillow reads 16-bit *colour*
-PNGs as 8-bit, so those (RGB and RGBA, not interlaced) are decoded and written here with ``zlib``;
-the Average and Paeth row filters are undone in pure Python (a few seconds per megapixel).
-EXIF orientation is ignored on purpose: calibrations refer to the stored pixel grid.
+PNGs as 8-bit, so those (RGB and RGBA) are read and written with imagecodecs (libpng): about 0.1 s
+to read and 0.4 s to write a 1000x1000 16-bit RGB PNG (``benchmarks/bench_png16.py``; a Python
+decoder of the PNG row filters needs about 5.5 s for the same file). EXIF orientation is ignored on
+purpose: calibrations refer to the stored pixel grid.
 """
 
 from __future__ import annotations
 
 import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,8 @@ from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_path
 
 JPEG_QUALITY = 95
+#: zlib level of 16-bit colour PNGs (3: about 4x faster to write than 6, files about 2% larger).
+PNG16_LEVEL = 3
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -71,7 +73,7 @@ def write_image(path: str | Path, array: np.ndarray, quality: int = JPEG_QUALITY
         if array.ndim == 3:
             if not (np.array_equal(array[..., 0], array[..., 1]) and np.array_equal(array[..., 0], array[..., 2])):
                 with atomic_path(path) as temporary:
-                    temporary.write_bytes(_encode_png16_rgb(array))
+                    temporary.write_bytes(_imagecodecs(path).png_encode(np.ascontiguousarray(array), level=PNG16_LEVEL))
                 return
             array = array[..., 0]
         image = Image.fromarray(np.ascontiguousarray(array, dtype="<u2").view(np.uint16))
@@ -114,95 +116,22 @@ def _is_sixteen_bit_colour_png(path: Path) -> bool:
     return bit_depth == 16 and colour_type in (2, 6)
 
 
-# A minimal PNG codec for what Pillow cannot do (16-bit colour) -------------------------------------------
-def _png_chunks(data: bytes, path: Path) -> list[tuple[bytes, bytes]]:
-    chunks, offset = [], 8
-    while offset + 12 <= len(data):
-        (length,) = struct.unpack(">I", data[offset : offset + 4])
-        kind, body = data[offset + 4 : offset + 8], data[offset + 8 : offset + 8 + length]
-        if len(body) != length:
-            break
-        chunks.append((kind, body))
-        offset += 12 + length
-        if kind == b"IEND":
-            return chunks
-    raise file_error(path, "cannot read image (truncated PNG)")
-
-
-def decode_png(data: bytes, path: Path) -> np.ndarray:
-    """Decodes a non-interlaced 8- or 16-bit grey/RGB/grey-alpha/RGBA PNG to ``(H, W, C)``."""
-    chunks = _png_chunks(data, path)
-    width, height, bit_depth, colour_type, _, _, interlace = struct.unpack(">IIBBBBB", chunks[0][1])
-    channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(colour_type)
-    if channels is None or bit_depth not in (8, 16) or interlace:
-        raise file_error(path, f"unsupported PNG (colour type {colour_type}, {bit_depth} bits, interlace {interlace})")
+# 16-bit colour PNGs, which Pillow cannot hold ---------------------------------------------------------
+def _imagecodecs(path: Path):
     try:
-        raw = zlib.decompress(b"".join(body for kind, body in chunks if kind == b"IDAT"))
-    except zlib.error as error:
-        raise file_error(path, f"cannot read image (corrupt PNG data: {error})") from None
-    bpp = channels * bit_depth // 8
-    stride = width * bpp
-    if len(raw) < height * (stride + 1):
-        raise file_error(path, "cannot read image (truncated PNG data)")
-    pixels = _unfilter(np.frombuffer(raw, np.uint8, count=height * (stride + 1)).reshape(height, stride + 1), bpp, path)
-    dtype = np.dtype(">u2") if bit_depth == 16 else np.dtype(np.uint8)
-    return pixels.view(dtype).reshape(height, width, channels).astype(dtype.newbyteorder("="))
-
-
-def _unfilter(rows: np.ndarray, bpp: int, path: Path) -> np.ndarray:
-    """Undoes the per-row PNG filters (None, Sub, Up, Average, Paeth)."""
-    height, stride = rows.shape[0], rows.shape[1] - 1
-    out = np.zeros((height, stride), np.uint8)
-    previous = np.zeros(stride, np.uint8)
-    for y in range(height):
-        kind, line = rows[y, 0], rows[y, 1:]
-        if kind == 0:
-            out[y] = line
-        elif kind == 1:
-            out[y] = np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.uint8).reshape(-1)
-        elif kind == 2:
-            out[y] = line + previous
-        elif kind in (3, 4):
-            out[y] = _unfilter_sequential(line.tolist(), previous.tolist(), bpp, kind == 4)
-        else:
-            raise file_error(path, f"cannot read image (PNG row {y} has unknown filter {kind})")
-        previous = out[y]
-    return out
-
-
-def _unfilter_sequential(line: list[int], above: list[int], bpp: int, paeth: bool) -> list[int]:
-    """The Average or Paeth filter of one row, byte by byte."""
-    current = [0] * len(line)
-    for x, value in enumerate(line):
-        left = current[x - bpp] if x >= bpp else 0
-        if paeth:
-            upper_left = above[x - bpp] if x >= bpp else 0
-            estimate = left + above[x] - upper_left
-            da, db, dc = abs(estimate - left), abs(estimate - above[x]), abs(estimate - upper_left)
-            predictor = left if da <= db and da <= dc else (above[x] if db <= dc else upper_left)
-        else:
-            predictor = (left + above[x]) >> 1
-        current[x] = (value + predictor) & 0xFF
-    return current
+        import imagecodecs
+    except ImportError:
+        raise file_error(path, "16-bit colour PNGs need imagecodecs: pip install imagecodecs") from None
+    return imagecodecs
 
 
 def _read_png16_colour(path: Path) -> np.ndarray:
+    codecs = _imagecodecs(path)
     try:
         data = path.read_bytes()
+        pixels = codecs.png_decode(data)
     except OSError as error:
         raise file_error(path, f"cannot read image ({error})") from None
-    return decode_png(data, path)[..., :3]
-
-
-def _encode_png16_rgb(array: np.ndarray) -> bytes:
-    """A 16-bit RGB PNG (filter None on every row)."""
-    height, width = array.shape[:2]
-    rows = np.zeros((height, 1 + width * 6), np.uint8)
-    rows[:, 1:] = np.ascontiguousarray(array, dtype=">u2").view(np.uint8).reshape(height, -1)
-
-    def chunk(kind: bytes, body: bytes) -> bytes:
-        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
-
-    header = struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0)
-    pixels = chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
-    return _PNG_SIGNATURE + chunk(b"IHDR", header) + pixels + chunk(b"IEND", b"")
+    except codecs.PngError as error:
+        raise file_error(path, f"cannot read image (corrupt PNG: {error})") from None
+    return np.ascontiguousarray(pixels[..., :3])
