@@ -115,3 +115,32 @@ def test_curve_runs_to_five_tau_and_known_scene_thresholds():
     assert len(distances) == 500
     assert distances[0] == pytest.approx(1e-4) and distances[-1] == pytest.approx(0.05)
     assert SCENE_TAU["Ignatius"] == 0.003 and SCENE_TAU["Courthouse"] == 0.025
+
+
+def _sorted_rows(points: np.ndarray) -> np.ndarray:
+    return points[np.lexsort(points.T[::-1])]
+
+
+def test_open3d_crop_and_voxels_equal_the_numpy_path(tmp_path):
+    pytest.importorskip("open3d", reason="pip install 'aarmvs[mesh]' (and apt-get install -y libusb-1.0-0)")
+    from aarmvs.evaluation.tanks import crop_points, downsample_points
+
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1.0, 2.0, size=(20_000, 3))
+    polygon = [(0.0, 0.0), (1.5, -0.2), (1.2, 1.4), (0.4, 0.9), (-0.3, 1.1)]  # concave
+    for axis, others in (("X", [1, 2]), ("Y", [0, 2]), ("Z", [0, 1])):
+        crop = CropVolume.from_json(write_crop(tmp_path / f"{axis}.json", polygon, (-0.4, 0.7), axis=axis))
+        crop = CropVolume(crop.axis, crop.axis_min, crop.axis_max, np.asarray(polygon))  # on the two other axes
+        assert [a for a in range(3) if a != crop.axis] == others
+        by_open3d, by_numpy = crop_points(points, crop, "open3d"), crop_points(points, crop, "numpy")
+        assert 1000 < len(by_numpy) < len(points) and np.array_equal(_sorted_rows(by_open3d), _sorted_rows(by_numpy))
+    for voxel in (0.05, 0.13):
+        by_open3d, by_numpy = downsample_points(points, voxel, "open3d"), downsample_points(points, voxel, "numpy")
+        assert len(by_open3d) == len(by_numpy) < len(points)
+        np.testing.assert_allclose(_sorted_rows(by_open3d), _sorted_rows(by_numpy), rtol=0, atol=1e-12)
+    plane = plane_grid(201, 0.005)
+    scores = [evaluate_tanks(plane + [0.0, 0.0, 0.004], plane, TanksOptions(tau=0.02, backend=backend)).scores
+              for backend in ("open3d", "numpy")]
+    assert scores[0] == scores[1]
+    with pytest.raises(AarmvsError, match="backend"):
+        TanksOptions(backend="gpu").validate()

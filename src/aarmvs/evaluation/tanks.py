@@ -6,6 +6,10 @@ benchmark's ``<scene>.json``), both are voxel-downsampled at ``tau / 2`` (Open3D
 grid), and distances go both ways. Precision and recall count distances strictly below tau; the
 cumulative curves run up to 5 tau in steps of tau / 100. The toolbox's trajectory registration and
 ICP refinement are not done here: the alignment given is used as it is (docs/evaluation.md).
+
+Cropping and downsampling run through Open3D where it is installed, as in the toolbox
+(``SelectionPolygonVolume.crop_point_cloud``, ``voxel_down_sample``); elsewhere the NumPy
+implementations here give the same points (tested equal).
 """
 
 from __future__ import annotations
@@ -133,6 +137,48 @@ def transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return homogeneous / w[:, None]
 
 
+def open3d_or_none():
+    """Open3D when it imports (its Linux wheel also needs libusb-1.0), else None."""
+    try:
+        import open3d
+    except (ImportError, OSError):
+        return None
+    return open3d
+
+
+def crop_points(points: np.ndarray, crop: CropVolume, backend: str = "auto") -> np.ndarray:
+    """The points inside ``crop``: Open3D's ``SelectionPolygonVolume`` (``auto`` where installed) or NumPy."""
+    o3d = open3d_or_none() if backend != "numpy" else None
+    if o3d is None:
+        if backend == "open3d":
+            raise AarmvsError("Tanks backend 'open3d' asked for, but Open3D does not import")
+        return points[crop.contains(points)]
+    volume = o3d.visualization.SelectionPolygonVolume()
+    volume.orthogonal_axis = "XYZ"[crop.axis]
+    volume.axis_min, volume.axis_max = crop.axis_min, crop.axis_max
+    vertices = np.zeros((len(crop.polygon), 3))
+    vertices[:, [a for a in range(3) if a != crop.axis]] = crop.polygon
+    volume.bounding_polygon = o3d.utility.Vector3dVector(vertices)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(volume.crop_point_cloud(cloud).points)
+
+
+def downsample_points(points: np.ndarray, voxel: float, backend: str = "auto") -> np.ndarray:
+    """Centroids of the occupied voxels: Open3D's ``voxel_down_sample`` (``auto`` where installed) or NumPy."""
+    o3d = open3d_or_none() if backend != "numpy" else None
+    if o3d is None:
+        if backend == "open3d":
+            raise AarmvsError("Tanks backend 'open3d' asked for, but Open3D does not import")
+        return voxel_downsample(points, voxel)[0]
+    if len(points) == 0:
+        return points.copy()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(cloud.voxel_down_sample(voxel).points)
+
+
+TANKS_BACKENDS = ("auto", "open3d", "numpy")
+
+
 @dataclass
 class TanksOptions:
     """Settings of the Tanks and Temples evaluation (defaults: the benchmark's)."""
@@ -141,6 +187,7 @@ class TanksOptions:
     voxel_factor: float = 0.5  # both clouds are voxel-downsampled at voxel_factor * tau (0 = off)
     curve_stretch: float = 5.0  # cumulative curves run up to curve_stretch * tau
     curve_steps_per_tau: int = 100  # curve resolution: tau / curve_steps_per_tau
+    backend: str = "auto"  # cropping and downsampling: Open3D where installed ("auto"), "open3d" or "numpy"
 
     def validate(self) -> "TanksOptions":
         if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau) and self.tau > 0):
@@ -153,6 +200,8 @@ class TanksOptions:
             raise AarmvsError(
                 f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}"
             )
+        if self.backend not in TANKS_BACKENDS:
+            raise AarmvsError(f"Tanks option backend must be one of {', '.join(TANKS_BACKENDS)}, got {self.backend!r}")
         return self
 
     def to_dict(self) -> dict:
@@ -201,11 +250,11 @@ def evaluate_tanks(
     if alignment is not None:
         pred = transform_points(pred, np.asarray(alignment, dtype=np.float64).reshape(4, 4))
     if crop is not None:
-        pred, gt = pred[crop.contains(pred)], gt[crop.contains(gt)]
+        pred, gt = crop_points(pred, crop, options.backend), crop_points(gt, crop, options.backend)
     if options.voxel_factor > 0:
         voxel = options.voxel_factor * options.tau
-        pred, _ = voxel_downsample(pred, voxel)
-        gt, _ = voxel_downsample(gt, voxel)
+        pred = downsample_points(pred, voxel, options.backend)
+        gt = downsample_points(gt, voxel, options.backend)
     # Unbounded searches: every point counts (a far one as a miss), and the figures show all of them.
     pred_distances = nearest_distances(pred, gt)
     gt_distances = nearest_distances(gt, pred)
