@@ -232,6 +232,9 @@ def test_colmap_image_without_points_needs_a_range(tmp_path):
     model, _ = _synthetic_colmap(tmp_path)
     first = model.images[10]
     model.images[10] = ColmapImage(first.id, first.qvec, first.tvec, first.camera_id, first.name)
+    for point in model.points.values():  # a valid model: no track names the image's dropped points
+        kept = point.image_ids != 10
+        point.image_ids, point.point2d_idxs = point.image_ids[kept], point.point2d_idxs[kept]
     write_model(tmp_path / "sparse", model, binary=False)
     with pytest.raises(AarmvsError, match=r"no depth range known for .*img_5.png sees 0 sparse points"):
         load_source(tmp_path)
@@ -244,7 +247,7 @@ def test_colmap_truncated_binary(tmp_path):
     folder = write_model(tmp_path / "sparse", model, binary=True)
     data = (folder / "images.bin").read_bytes()
     (folder / "images.bin").write_bytes(data[:-7])
-    with pytest.raises(AarmvsError, match="images.bin: malformed COLMAP binary file"):
+    with pytest.raises(AarmvsError, match="sparse: malformed COLMAP binary model"):
         load_source(tmp_path)
 
 
@@ -292,3 +295,20 @@ def test_colmap_files_interoperate_with_pycolmap(tmp_path, binary):
     (tmp_path / "theirs").mkdir()
     (reconstruction.write_binary if binary else reconstruction.write_text)(str(tmp_path / "theirs"))
     _assert_same_model(model, read_model(tmp_path / "theirs"))
+
+
+@pytest.mark.parametrize("camera_line", ["1 PINHOLE 64 abc 1 2 3", "1 PINHOLE 64 48 1 2 3"])
+def test_colmap_malformed_text_is_one_line_error(tmp_path, camera_line):
+    (tmp_path / "cameras.txt").write_text(camera_line + "\n")
+    (tmp_path / "images.txt").write_text("")
+    (tmp_path / "points3D.txt").write_text("")
+    with pytest.raises(AarmvsError, match=r"malformed COLMAP text model \(.*Check failed") as caught:
+        read_model(tmp_path)
+    assert "\n" not in str(caught.value)
+
+
+def test_colmap_model_writing_leaves_no_staging_folder(tmp_path):
+    model, _ = _synthetic_colmap(tmp_path)
+    folder = write_model(tmp_path / "sparse", model, binary=True)
+    assert sorted(p.name for p in folder.iterdir()) == ["cameras.bin", "frames.bin", "images.bin", "points3D.bin",
+                                                       "rigs.bin"]

@@ -1,8 +1,9 @@
-"""COLMAP sparse models (text and binary), read and written by this module, and their import.
+"""COLMAP sparse models (text and binary), read and written through pycolmap, and their import.
 
 Formats as documented by COLMAP ("Output Format"): ``cameras``, ``images`` and ``points3D`` as
-``.txt`` (``#`` comments; each image takes two lines, the second its 2D points, possibly empty)
-or little-endian ``.bin``. Poses are world-to-camera: quaternion ``qw qx qy qz`` and ``t``.
+``.txt`` or little-endian ``.bin`` (pycolmap also writes ``rigs`` and ``frames``). Poses are
+world-to-camera: quaternion ``qw qx qy qz`` and ``t``. The model is held in this module's plain
+dataclasses, so the importer needs no pycolmap types.
 
 Only the pinhole part of a camera model is used. For models with distortion the images must
 already be undistorted (``colmap image_undistorter``); a warning says so when any coefficient is
@@ -12,7 +13,8 @@ non-zero. Depth ranges and view selection come from the sparse points (see :mod:
 from __future__ import annotations
 
 import logging
-import struct
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +22,6 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.geometry.camera import Camera
-from aarmvs.io.atomic import atomic_path, atomic_write_text
 from aarmvs.io.images import image_size
 from aarmvs.io.importers.common import (
     assemble_scene,
@@ -51,7 +52,6 @@ CAMERA_MODELS: dict[str, tuple[int, int, str]] = {
     "THIN_PRISM_FISHEYE": (10, 12, "fxfy"),
     "RAD_TAN_THIN_PRISM_FISHEYE": (11, 16, "fxfy"),
 }
-_MODEL_BY_ID = {model_id: name for name, (model_id, _, _) in CAMERA_MODELS.items()}
 MIN_POINTS_FOR_RANGE = 5
 
 
@@ -149,238 +149,102 @@ def find_model_folder(src: Path) -> Path | None:
     return None
 
 
+def _pycolmap(path: Path):
+    try:
+        import pycolmap
+    except ImportError:
+        raise file_error(path, "reading and writing COLMAP models needs pycolmap: pip install 'aarmvs[colmap]'") from None
+    return pycolmap
+
+
 def read_model(folder: str | Path) -> ColmapModel:
-    """Reads a COLMAP sparse model, binary if ``cameras.bin`` exists, else text."""
+    """Reads a COLMAP sparse model with pycolmap: binary if ``cameras.bin`` exists, else text."""
     folder = Path(folder)
     binary = (folder / "cameras.bin").is_file()
     ext = ".bin" if binary else ".txt"
-    paths = [folder / f"{name}{ext}" for name in ("cameras", "images", "points3D")]
-    for path in paths:
+    for path in (folder / f"{name}{ext}" for name in ("cameras", "images", "points3D")):
         if not path.is_file():
             raise file_error(path, "missing part of the COLMAP model")
-    readers = (_read_cameras_bin, _read_images_bin, _read_points_bin) if binary else (
-        _read_cameras_txt, _read_images_txt, _read_points_txt)  # fmt: skip
-    parts = []
-    for reader, path in zip(readers, paths):
-        try:
-            parts.append(reader(path))
-        except (ValueError, IndexError, KeyError, struct.error, UnicodeDecodeError) as error:
-            raise file_error(path, f"malformed COLMAP {'binary' if binary else 'text'} file ({error})") from None
-    return ColmapModel(*parts)
+    pycolmap = _pycolmap(folder)
+    reconstruction = pycolmap.Reconstruction()
+    try:
+        (reconstruction.read_binary if binary else reconstruction.read_text)(str(folder))
+    except (RuntimeError, ValueError, IndexError, OverflowError) as error:
+        reason = str(error).strip().splitlines()[-1] if str(error).strip() else type(error).__name__
+        raise file_error(folder, f"malformed COLMAP {'binary' if binary else 'text'} model ({reason})") from None
+    return _from_reconstruction(reconstruction, folder)
 
 
-def _text_lines(path: Path) -> list[str]:
-    """The lines of a COLMAP text file without comment lines (empty lines are kept)."""
-    return [line.strip() for line in path.read_text().splitlines() if not line.lstrip().startswith("#")]
-
-
-def _check_model(name: str, count: int) -> None:
-    if name not in CAMERA_MODELS:
-        raise ValueError(f"unknown camera model {name!r}")
-    if count != CAMERA_MODELS[name][1]:
-        raise ValueError(f"camera model {name} takes {CAMERA_MODELS[name][1]} parameters, got {count}")
-
-
-def _read_cameras_txt(path: Path) -> dict[int, ColmapCamera]:
+def _from_reconstruction(reconstruction, folder: Path) -> ColmapModel:
+    """pycolmap's reconstruction as this module's plain dataclasses."""
     cameras = {}
-    for line in _text_lines(path):
-        if not line:
-            continue
-        tokens = line.split()
-        params = np.array([float(v) for v in tokens[4:]])
-        _check_model(tokens[1], len(params))
-        cameras[int(tokens[0])] = ColmapCamera(int(tokens[0]), tokens[1], int(tokens[2]), int(tokens[3]), params)
-    return cameras
-
-
-def _read_images_txt(path: Path) -> dict[int, ColmapImage]:
-    lines = _text_lines(path)
+    for camera_id, camera in reconstruction.cameras.items():
+        name = camera.model.name
+        if name not in CAMERA_MODELS:
+            raise file_error(folder, f"camera {camera_id} has a camera model this importer does not know ({name})")
+        cameras[camera_id] = ColmapCamera(camera_id, name, camera.width, camera.height,
+                                          np.array(camera.params, dtype=np.float64))
     images = {}
-    k = 0
-    while k < len(lines):
-        if not lines[k]:
-            k += 1
-            continue
-        tokens = lines[k].split()
-        if len(tokens) < 10:
-            raise ValueError(f"image line {tokens!r} has fewer than 10 fields")
-        values = [float(v) for v in tokens[1:8]]
-        points = lines[k + 1].split() if k + 1 < len(lines) else []
-        if len(points) % 3:
-            raise ValueError(f"points line of image {tokens[0]} has {len(points)} fields, not a multiple of 3")
-        table = np.array(points, dtype=np.float64).reshape(-1, 3)
-        images[int(tokens[0])] = ColmapImage(
-            int(tokens[0]), np.array(values[:4]), np.array(values[4:]), int(tokens[8]), " ".join(tokens[9:]),
-            table[:, :2], table[:, 2].astype(np.int64),
-        )  # fmt: skip
-        k += 2
-    return images
-
-
-def _read_points_txt(path: Path) -> dict[int, ColmapPoint]:
+    for image_id, image in reconstruction.images.items():
+        if not image.has_pose:
+            continue  # not registered: no pose to import
+        pose = image.cam_from_world()
+        x, y, z, w = pose.rotation.quat
+        points2d = image.points2D
+        xys = np.array([point.xy for point in points2d], dtype=np.float64).reshape(-1, 2)
+        ids = np.array([point.point3D_id if point.has_point3D() else -1 for point in points2d], dtype=np.int64)
+        images[image_id] = ColmapImage(image_id, np.array([w, x, y, z]), np.array(pose.translation, dtype=np.float64),
+                                       image.camera_id, image.name, xys, ids)
     points = {}
-    for line in _text_lines(path):
-        if not line:
-            continue
-        tokens = line.split()
-        track = np.array(tokens[8:], dtype=np.int64).reshape(-1, 2)
-        point_id = int(tokens[0])
+    for point_id, point in reconstruction.points3D.items():
+        elements = point.track.elements
         points[point_id] = ColmapPoint(
-            point_id, np.array([float(v) for v in tokens[1:4]]), np.array([int(v) for v in tokens[4:7]], np.uint8),
-            float(tokens[7]), track[:, 0], track[:, 1],
+            point_id, np.array(point.xyz, dtype=np.float64), np.array(point.color, dtype=np.uint8), float(point.error),
+            np.array([e.image_id for e in elements], dtype=np.int64),
+            np.array([e.point2D_idx for e in elements], dtype=np.int64),
         )  # fmt: skip
-    return points
+    return ColmapModel(cameras, images, points)
 
 
-class _Reader:
-    """Little-endian reads from a byte buffer."""
-
-    def __init__(self, data: bytes) -> None:
-        self.data, self.offset = data, 0
-
-    def read(self, fmt: str) -> tuple:
-        size = struct.calcsize("<" + fmt)
-        values = struct.unpack_from("<" + fmt, self.data, self.offset)
-        self.offset += size
-        return values
-
-    def array(self, dtype: str, count: int) -> np.ndarray:
-        dtype = np.dtype(dtype)
-        if self.offset + dtype.itemsize * count > len(self.data):
-            raise ValueError("file ends early")
-        values = np.frombuffer(self.data, dtype=dtype, count=count, offset=self.offset)
-        self.offset += dtype.itemsize * count
-        return values
-
-    def string(self) -> str:
-        end = self.data.index(b"\x00", self.offset)
-        text = self.data[self.offset : end].decode("utf-8")
-        self.offset = end + 1
-        return text
-
-    def finish(self) -> None:
-        if self.offset != len(self.data):
-            raise ValueError(f"{len(self.data) - self.offset} unexpected bytes at the end")
-
-
-def _read_cameras_bin(path: Path) -> dict[int, ColmapCamera]:
-    reader = _Reader(path.read_bytes())
-    cameras = {}
-    for _ in range(reader.read("Q")[0]):
-        camera_id, model_id, width, height = reader.read("iiQQ")
-        if model_id not in _MODEL_BY_ID:
-            raise ValueError(f"unknown camera model id {model_id}")
-        name = _MODEL_BY_ID[model_id]
-        params = reader.array("<f8", CAMERA_MODELS[name][1]).astype(np.float64)
-        cameras[camera_id] = ColmapCamera(camera_id, name, width, height, params)
-    reader.finish()
-    return cameras
-
-
-def _read_images_bin(path: Path) -> dict[int, ColmapImage]:
-    reader = _Reader(path.read_bytes())
-    images = {}
-    for _ in range(reader.read("Q")[0]):
-        image_id, *pose, camera_id = reader.read("i7di")
-        name = reader.string()
-        count = reader.read("Q")[0]
-        table = reader.array([("x", "<f8"), ("y", "<f8"), ("id", "<i8")], count)
-        xys = np.stack([table["x"], table["y"]], axis=1)
-        images[image_id] = ColmapImage(
-            image_id, np.array(pose[:4]), np.array(pose[4:]), camera_id, name, xys, table["id"].astype(np.int64)
-        )
-    reader.finish()
-    return images
-
-
-def _read_points_bin(path: Path) -> dict[int, ColmapPoint]:
-    reader = _Reader(path.read_bytes())
-    points = {}
-    for _ in range(reader.read("Q")[0]):
-        point_id, x, y, z, r, g, b, error, length = reader.read("Q3d3BdQ")
-        track = reader.array([("image", "<i4"), ("index", "<i4")], length)
-        points[point_id] = ColmapPoint(
-            point_id, np.array([x, y, z]), np.array([r, g, b], np.uint8), error,
-            track["image"].astype(np.int64), track["index"].astype(np.int64),
-        )  # fmt: skip
-    reader.finish()
-    return points
+def _to_reconstruction(model: ColmapModel, folder: Path):
+    """The dataclasses as a pycolmap reconstruction (one trivial rig per camera, one frame per image)."""
+    pycolmap = _pycolmap(folder)
+    reconstruction = pycolmap.Reconstruction()
+    for c in model.cameras.values():
+        reconstruction.add_camera_with_trivial_rig(pycolmap.Camera(
+            camera_id=c.id, model=c.model, width=c.width, height=c.height, params=np.asarray(c.params, np.float64)))
+    for im in model.images.values():
+        image = pycolmap.Image(name=im.name, keypoints=np.asarray(im.xys, np.float64).reshape(-1, 2),
+                               camera_id=im.camera_id, image_id=im.id)
+        w, x, y, z = np.asarray(im.qvec, np.float64)
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([x, y, z, w])), np.asarray(im.tvec, np.float64))
+        reconstruction.add_image_with_trivial_frame(image, pose)
+    for p in model.points.values():
+        track = pycolmap.Track()
+        for image_id, index in zip(p.image_ids.tolist(), p.point2d_idxs.tolist()):
+            track.add_element(image_id, index)
+        point = pycolmap.Point3D(xyz=np.asarray(p.xyz, np.float64), color=np.asarray(p.rgb, np.uint8),
+                                 error=float(p.error), track=track)
+        reconstruction.add_point3D_with_id(p.id, point)
+        for image_id, index in zip(p.image_ids.tolist(), p.point2d_idxs.tolist()):
+            reconstruction.images[image_id].set_point3D_for_point2D(index, p.id)
+    return reconstruction
 
 
 # Writing ---------------------------------------------------------------------------------------------------
 def write_model(folder: str | Path, model: ColmapModel, binary: bool = True) -> Path:
-    """Writes a COLMAP sparse model (``.bin`` or ``.txt``) into ``folder``; returns ``folder``."""
+    """Writes a COLMAP sparse model (``.bin`` or ``.txt``) into ``folder`` with pycolmap; returns ``folder``.
+
+    Each file is written beside its final name and renamed into place.
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    if binary:
-        parts = (("cameras", _cameras_bin(model)), ("images", _images_bin(model)), ("points3D", _points_bin(model)))
-        for name, data in parts:
-            with atomic_path(folder / f"{name}.bin") as temporary:
-                temporary.write_bytes(data)
-    else:
-        atomic_write_text(folder / "cameras.txt", _cameras_txt(model))
-        atomic_write_text(folder / "images.txt", _images_txt(model))
-        atomic_write_text(folder / "points3D.txt", _points_txt(model))
+    reconstruction = _to_reconstruction(model, folder)
+    with tempfile.TemporaryDirectory(prefix=".colmap-model-", dir=folder) as staging:
+        (reconstruction.write_binary if binary else reconstruction.write_text)(staging)
+        for written in sorted(Path(staging).iterdir()):
+            os.replace(written, folder / written.name)  # a rename: the final name never holds half a file
     return folder
-
-
-def _cameras_txt(model: ColmapModel) -> str:
-    lines = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]"]
-    for c in model.cameras.values():
-        lines.append(" ".join([str(c.id), c.model, str(c.width), str(c.height), *(repr(float(p)) for p in c.params)]))
-    return "\n".join(lines) + "\n"
-
-
-def _images_txt(model: ColmapModel) -> str:
-    lines = [
-        "# Image list with two lines of data per image:",
-        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-    ]
-    for im in model.images.values():
-        pose = [repr(float(v)) for v in (*im.qvec, *im.tvec)]
-        lines.append(" ".join([str(im.id), *pose, str(im.camera_id), im.name]))
-        lines.append(" ".join(f"{x!r} {y!r} {int(p)}" for (x, y), p in zip(im.xys.tolist(), im.point3d_ids)))
-    return "\n".join(lines) + "\n"
-
-
-def _points_txt(model: ColmapModel) -> str:
-    lines = ["# 3D point list with one line of data per point:",
-             "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]  # fmt: skip
-    for p in model.points.values():
-        track = " ".join(f"{int(i)} {int(k)}" for i, k in zip(p.image_ids, p.point2d_idxs))
-        values = [str(p.id), *(repr(float(v)) for v in p.xyz), *(str(int(v)) for v in p.rgb), repr(float(p.error))]
-        lines.append(" ".join(values + ([track] if track else [])))
-    return "\n".join(lines) + "\n"
-
-
-def _cameras_bin(model: ColmapModel) -> bytes:
-    out = [struct.pack("<Q", len(model.cameras))]
-    for c in model.cameras.values():
-        out.append(struct.pack("<iiQQ", c.id, CAMERA_MODELS[c.model][0], c.width, c.height))
-        out.append(np.asarray(c.params, dtype="<f8").tobytes())
-    return b"".join(out)
-
-
-def _images_bin(model: ColmapModel) -> bytes:
-    out = [struct.pack("<Q", len(model.images))]
-    for im in model.images.values():
-        out.append(struct.pack("<i7di", im.id, *im.qvec, *im.tvec, im.camera_id))
-        out.append(im.name.encode("utf-8") + b"\x00")
-        table = np.zeros(len(im.point3d_ids), dtype=[("x", "<f8"), ("y", "<f8"), ("id", "<i8")])
-        table["x"], table["y"], table["id"] = im.xys[:, 0], im.xys[:, 1], im.point3d_ids
-        out.append(struct.pack("<Q", len(table)) + table.tobytes())
-    return b"".join(out)
-
-
-def _points_bin(model: ColmapModel) -> bytes:
-    out = [struct.pack("<Q", len(model.points))]
-    for p in model.points.values():
-        out.append(struct.pack("<Q3d3BdQ", p.id, *p.xyz, *(int(v) for v in p.rgb), p.error, len(p.image_ids)))
-        track = np.zeros(len(p.image_ids), dtype=[("image", "<i4"), ("index", "<i4")])
-        track["image"], track["index"] = p.image_ids, p.point2d_idxs
-        out.append(track.tobytes())
-    return b"".join(out)
 
 
 # Import ----------------------------------------------------------------------------------------------------
