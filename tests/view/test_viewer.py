@@ -111,3 +111,28 @@ def test_help_imports_no_viewer_mesh_or_colmap_library() -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
     printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
     assert printed.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_selecting_a_camera_shows_its_maps_and_the_error_clouds_are_offered(fast_reconstruction) -> None:
+    pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
+    from aarmvs.view.server import IMAGE_COLOURS, open_viewer
+
+    viewer = open_viewer(fast_reconstruction.output, ViewOptions(port=_free_port()))
+    try:
+        assert list(viewer.clouds) == [IMAGE_COLOURS, "error of the reconstruction", "error of the ground truth"]
+        first_depth = viewer.images["depth"].image.copy()
+        viewer.selected.value = "00000003"
+        assert not np.array_equal(viewer.images["depth"].image, first_depth)
+        assert [f.color for f in viewer.frustums].index((230, 80, 30)) == 3
+        viewer.colouring.value = "error of the reconstruction"
+        viewer.shown.value = 5000
+        assert viewer.summary.content.endswith("shown: 5,000")
+    finally:
+        viewer.stop()
+    scene_viewer = open_viewer(fast_reconstruction.scene, ViewOptions(port=_free_port()))
+    try:  # a scene folder: its ground-truth points, and no maps to show
+        assert viewer.total_points != scene_viewer.total_points > 0
+        assert not scene_viewer.images["depth"].visible and scene_viewer.images["image"].visible
+    finally:
+        scene_viewer.stop()

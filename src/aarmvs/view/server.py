@@ -166,7 +166,7 @@ class ReconstructionViewer:
         up = ups.mean(axis=0)
         self.server.scene.set_up_direction(up / (np.linalg.norm(up) or 1.0))
         centres = np.stack([view.camera.center for view in self.views])
-        start = self.centre + 1.6 * (centres.mean(axis=0) - self.centre)
+        start = self.centre + 1.25 * (centres.mean(axis=0) - self.centre)
         self.server.initial_camera.position = tuple(float(v) for v in start)
         self.server.initial_camera.look_at = tuple(float(v) for v in self.centre)
         self.server.initial_camera.up = tuple(float(v) for v in up / (np.linalg.norm(up) or 1.0))
@@ -197,7 +197,7 @@ class ReconstructionViewer:
                 "/cloud", cloud.points[:count], cloud.colors[:count],
                 point_size=float(self.point_size.value) * self.size, point_shape="rounded", precision="float32",
             )  # fmt: skip
-            self.summary.content = summary_line(len(self.views), self.total_points, min(count, self.total_points))
+            self.summary.content = summary_line(len(self.views), self.total_points, count)
 
     def _show_view(self, name: str) -> None:
         view = next(v for v in self.views if v.name == name)
