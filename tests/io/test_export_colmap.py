@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import struct
 from pathlib import Path
 
@@ -92,6 +93,13 @@ def test_fused_cloud_visibility_and_colmaps_own_fusion(fast_reconstruction, work
     radius = np.linalg.norm(truth.max(axis=0) - truth.min(axis=0)) / 2
     assert len(colmap_points) > 500  # about 1,100; 39 when the normal maps' channels are interleaved
     assert np.median(cKDTree(cloud.points).query(colmap_points)[0]) < 0.005 * radius
+
+    # COLMAP's Poisson mesher takes the workspace's fused.ply (its default trim of 10 is for larger clouds).
+    poisson = pycolmap.PoissonMeshingOptions()
+    poisson.depth, poisson.trim, poisson.num_threads = 7, 5.0, 1
+    pycolmap.poisson_meshing(str(workspace / "fused.ply"), str(workspace / "poisson.ply"), poisson)
+    header = (workspace / "poisson.ply").read_bytes()[:200].decode("ascii", "replace")
+    assert int(re.search(r"element vertex (\d+)", header).group(1)) > 1000
 
 
 def test_array_format_round_trip_and_errors(tmp_path: Path, capsys) -> None:
