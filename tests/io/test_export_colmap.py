@@ -102,6 +102,14 @@ def test_fused_cloud_visibility_and_colmaps_own_fusion(fast_reconstruction, work
     assert int(re.search(r"element vertex (\d+)", header).group(1)) > 1000
 
 
+def test_visibility_records_list_each_points_images_in_order(tmp_path: Path) -> None:
+    from aarmvs.io.export.colmap import write_vis
+
+    seen = [np.array([0, 2, 3]), np.array([], np.int64), np.array([3, 0])]
+    write_vis(tmp_path / "v.vis", seen, 5)
+    assert _read_vis(tmp_path / "v.vis") == [[0, 2], [], [0], [0, 2], []]
+
+
 def test_array_format_round_trip_and_errors(tmp_path: Path, capsys) -> None:
     normals = np.random.default_rng(0).standard_normal((3, 4, 3)).astype(np.float32)
     write_colmap_array(tmp_path / "n.bin", normals)

@@ -22,6 +22,7 @@ def register(subparsers) -> None:
                         help="folder to write (replaced as a whole when the export succeeds)")
     parser.add_argument("--unfiltered", action="store_true",
                         help="export every depth-map pixel, not only those filtering kept")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
 
@@ -31,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from aarmvs.io.export.colmap import ColmapExportOptions, export_colmap
 
     start = time.perf_counter()
-    result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered))
+    result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered),
+                           show_progress=not args.quiet)
     print(f"wrote {result.workspace}: COLMAP dense workspace of {result.images} images and {result.points:,} points "
           f"in {time.perf_counter() - start:.1f} s")
     if result.unseen_points:

@@ -24,6 +24,7 @@ def register(subparsers) -> None:
                         help="share of lowest-density vertices removed (0 keeps all)")
     parser.add_argument("--max-spacing", type=float, default=defaults.max_spacing,
                         help="remove faces farther than this many median point spacings from the points (0: off)")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
 
@@ -35,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing).validate()
     start = time.perf_counter()
-    stats = mesh_reconstruction(args.folder, args.output, options)
+    stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "
           f"{time.perf_counter() - start:.1f} s (trimmed {stats.removed_by_density:,} low-density and "
           f"{stats.removed_by_distance:,} far vertices)")

@@ -90,9 +90,11 @@ def write_mesh(path: str | Path, mesh) -> Path:
     return path
 
 
-def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions) -> MeshStats:
+def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions,
+                        show_progress: bool = True) -> MeshStats:
     """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
     from aarmvs.io.ply import read_ply
+    from aarmvs.pipeline.progress import log
 
     options.validate()
     output = Path(output)
@@ -105,6 +107,7 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud = read_ply(cloud_path)
     if cloud.normals is None:
         raise file_error(cloud_path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")
+    log(f"screened Poisson on {len(cloud):,} points (octree depth {options.depth})", show_progress)
     mesh, stats = poisson_mesh(cloud.points, cloud.normals, cloud.colors, options)
     if stats.faces == 0:
         raise AarmvsError(f"{cloud_path}: trimming left no faces; lower --trim or raise --max-spacing")

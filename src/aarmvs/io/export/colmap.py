@@ -149,17 +149,26 @@ def point_visibility(points: np.ndarray, reconstruction: Reconstruction, depths:
     return seen
 
 
+def visibility_records(seen: list[np.ndarray], count: int) -> np.ndarray:
+    """The uint32 body of ``fused.ply.vis``: per point its number of images, then their indices (ascending)."""
+    points = np.concatenate([np.asarray(indices, np.int64) for indices in seen]) if seen else np.zeros(0, np.int64)
+    images = np.concatenate([np.full(len(indices), k, np.int64) for k, indices in enumerate(seen)]) \
+        if seen else np.zeros(0, np.int64)
+    order = np.lexsort((images, points))
+    points, images = points[order], images[order]
+    counts = np.bincount(points, minlength=count)
+    starts = np.concatenate([[0], np.cumsum(counts + 1)[:-1]])  # where each point's record begins
+    records = np.zeros(count + len(points), dtype="<u4")
+    records[starts] = counts
+    rank = np.arange(len(points)) - np.concatenate([[0], np.cumsum(counts)[:-1]])[points]
+    records[starts[points] + 1 + rank] = images
+    return records
+
+
 def write_vis(path: Path, seen: list[np.ndarray], count: int) -> None:
     """``fused.ply.vis``: uint64 point count, then per point a uint32 count and uint32 image indices."""
-    per_point: list[list[int]] = [[] for _ in range(count)]
-    for image_index, indices in enumerate(seen):
-        for point in indices.tolist():
-            per_point[point].append(image_index)
-    parts = [struct.pack("<Q", count)]
-    for images in per_point:
-        parts.append(struct.pack(f"<I{len(images)}I", len(images), *images))
     with atomic_path(path) as temporary:
-        temporary.write_bytes(b"".join(parts))
+        temporary.write_bytes(struct.pack("<Q", count) + visibility_records(seen, count).tobytes())
 
 
 def sparse_model(reconstruction: Reconstruction, views: list[ReconstructionView], cloud, seen: list[np.ndarray],
@@ -203,9 +212,11 @@ def stereo_configs(reconstruction: Reconstruction, views: list[ReconstructionVie
     return "\n".join(patch_match) + "\n", "\n".join(names[v.id] for v in views) + "\n"
 
 
-def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExportOptions | None = None) -> ColmapExport:
+def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExportOptions | None = None,
+                  show_progress: bool = True) -> ColmapExport:
     """Writes the COLMAP dense workspace of the reconstruction in ``folder`` to ``workspace`` (as a whole)."""
     from aarmvs.io.importers.colmap import write_model
+    from aarmvs.pipeline.progress import progress_bar
 
     options = (options or ColmapExportOptions()).validate()
     folder, workspace = Path(folder), Path(workspace)
@@ -214,7 +225,7 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
     views = [reconstruction.views[v] for v in sorted(reconstruction.views)]
     depths = {view.id: exported_depth(view, folder, options.filtered) for view in views}
     with atomic_folder(workspace) as staging:
-        for view in views:
+        for view in progress_bar(views, desc="export", enabled=show_progress):
             name = image_name(view)
             (staging / "images").mkdir(exist_ok=True)
             shutil.copyfile(view.image_path, staging / "images" / name)
