@@ -18,6 +18,7 @@ from aarmvs.evaluation.tanks import (
     point_in_polygon,
     transform_points,
 )
+from tests.support import open3d_or_skip
 
 
 def plane_grid(count: int, spacing: float) -> np.ndarray:
@@ -122,7 +123,7 @@ def _sorted_rows(points: np.ndarray) -> np.ndarray:
 
 
 def test_open3d_crop_and_voxels_equal_the_numpy_path(tmp_path):
-    pytest.importorskip("open3d", reason="pip install 'aarmvs[mesh]' (and apt-get install -y libusb-1.0-0)")
+    open3d_or_skip()
     from aarmvs.evaluation.tanks import crop_points, downsample_points
 
     rng = np.random.default_rng(3)

@@ -10,8 +10,7 @@ import pytest
 from aarmvs.cli import main
 from aarmvs.io.ply import read_ply
 from aarmvs.mesh.options import MeshOptions
-
-o3d = pytest.importorskip("open3d", reason="pip install 'aarmvs[mesh]' (and apt-get install -y libusb-1.0-0)")
+from tests.support import open3d_or_skip
 
 
 def _scene_radius(points: np.ndarray) -> float:
@@ -23,6 +22,7 @@ def test_mesh_lies_on_the_ground_truth_and_has_no_faces_far_from_the_points(fast
                                                                             capsys) -> None:
     from scipy.spatial import cKDTree
 
+    o3d = open3d_or_skip()
     out = fast_reconstruction.output
     truth = read_ply(fast_reconstruction.scene / "gt" / "points.ply").points
     fused = read_ply(out / "fused.ply").points
@@ -59,3 +59,19 @@ def test_bad_inputs_are_one_line_errors(tmp_path: Path, capsys) -> None:
     for bad in (MeshOptions(depth=3), MeshOptions(trim=1.0), MeshOptions(max_spacing=-1)):
         with pytest.raises(Exception, match="--"):
             bad.validate()
+
+
+def test_without_open3d_the_command_says_what_to_install(tmp_path: Path, capsys, monkeypatch) -> None:
+    import sys
+
+    from aarmvs.io.ply import write_ply
+
+    rng = np.random.default_rng(0)
+    write_ply(tmp_path / "fused.ply", rng.random((500, 3)), normals=np.tile([0.0, 0.0, 1.0], (500, 1)))
+    monkeypatch.setitem(sys.modules, "open3d", None)  # as when the wheel or its libusb is missing
+    assert main(["mesh", str(tmp_path), "-o", str(tmp_path / "m.ply"), "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert "pip install 'aarmvs[mesh]'" in error and "libusb-1.0-0" in error and error.count("\n") == 1
+    from aarmvs.evaluation.tanks import downsample_points
+
+    assert len(downsample_points(rng.random((100, 3)), 0.5)) <= 8  # the Tanks evaluation falls back to NumPy
