@@ -74,4 +74,5 @@ def test_without_open3d_the_command_says_what_to_install(tmp_path: Path, capsys,
     assert "pip install 'aarmvs[mesh]'" in error and "libusb-1.0-0" in error and error.count("\n") == 1
     from aarmvs.evaluation.tanks import downsample_points
 
-    assert len(downsample_points(rng.random((100, 3)), 0.5)) <= 8  # the Tanks evaluation falls back to NumPy
+    points = rng.random((100, 3))
+    assert np.array_equal(downsample_points(points, 0.5), downsample_points(points, 0.5, "numpy"))  # Tanks: NumPy
