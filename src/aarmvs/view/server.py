@@ -135,7 +135,7 @@ class ReconstructionViewer:
 
     # Building -----------------------------------------------------------------------------------
     def _build(self) -> None:
-        gui, scene = self.server.gui, self.server.scene
+        gui = self.server.gui
         shown = min(self.total_points, self.options.max_points)
         self.summary = gui.add_markdown(summary_line(len(self.views), self.total_points, shown))
         self._set_up_and_camera()

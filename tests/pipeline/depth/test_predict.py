@@ -10,7 +10,8 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.pipeline.depth.predict import DepthOptions, DepthPredictor, FeatureCache, colorize, run_depth
+from aarmvs.io.previews import colorize
+from aarmvs.pipeline.depth.predict import DepthOptions, DepthPredictor, FeatureCache, run_depth
 from aarmvs.pipeline.depth.prepare import PreparedView
 from tests.support import SHARED
 

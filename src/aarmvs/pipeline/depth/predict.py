@@ -28,7 +28,7 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
 from aarmvs.io.atomic import atomic_path, atomic_write_text
-from aarmvs.io.previews import colorize, confidence_preview, depth_preview  # noqa: F401 - colorize is re-exported
+from aarmvs.io.previews import confidence_preview, depth_preview
 from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
