@@ -36,7 +36,6 @@ from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 
 
-
 @dataclass
 class ColmapExportOptions:
     """Settings of the COLMAP export.
@@ -45,13 +44,11 @@ class ColmapExportOptions:
         filtered: zero the depth-map pixels that filtering rejected (``OUT/masks``); False exports them all.
         visibility_tolerance: relative depth difference within which an image sees a point.
         sparse_points: fused points (a uniform random subset) stored as the sparse model's points3D.
-        binary: write the sparse model as ``.bin`` (the ``.txt`` copy is always written too).
     """
 
     filtered: bool = True
     visibility_tolerance: float = 0.01
     sparse_points: int = 20_000
-    binary: bool = True
 
     def validate(self) -> "ColmapExportOptions":
         if not (math.isfinite(self.visibility_tolerance) and 0 < self.visibility_tolerance < 1):
