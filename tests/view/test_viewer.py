@@ -73,10 +73,10 @@ def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, 
         with playwright.sync_playwright() as driver:
             browser = driver.chromium.launch(executable_path=CHROMIUM,
                                              args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-            page = browser.new_page(viewport={"width": 1100, "height": 760})
+            page = browser.new_page(viewport={"width": 960, "height": 640})
             page.goto(url)
             page.wait_for_function(f"document.body.innerText.includes('cameras: {cameras}')", timeout=30_000)
-            page.wait_for_timeout(2500)  # the cloud and textures arrive over the websocket
+            page.wait_for_timeout(1500)  # the cloud and textures arrive over the websocket
             text = page.inner_text("body")
             page.screenshot(path=str(tmp_path / "viewer.png"))
             canvas = page.locator("canvas").first.screenshot()
