@@ -31,11 +31,12 @@ class MeshStats:
 
 def import_open3d():
     """Open3D, or a one-line error saying how to install it."""
-    try:
-        import open3d
-    except (ImportError, OSError) as error:  # OSError: a missing shared library such as libusb
-        raise AarmvsError(f"{OPEN3D_MISSING} ({error})") from None
-    return open3d
+    from aarmvs.evaluation.tanks import open3d_or_none
+
+    o3d = open3d_or_none()
+    if o3d is None:
+        raise AarmvsError(OPEN3D_MISSING)
+    return o3d
 
 
 def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
