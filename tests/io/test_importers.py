@@ -9,7 +9,7 @@ import pytest
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.images import write_image
-from aarmvs.io.importers import detect_format, import_scene, load_source
+from aarmvs.io.importers.convert import detect_format, import_scene, load_source
 from aarmvs.io.importers.colmap import (
     ColmapCamera,
     ColmapImage,
@@ -20,7 +20,7 @@ from aarmvs.io.importers.colmap import (
     rotation_to_quaternion,
     write_model,
 )
-from aarmvs.io.importers.common import ImportOptions
+from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.scene import read_scene
 from tests.support import SHARED
 
@@ -312,3 +312,18 @@ def test_colmap_model_writing_leaves_no_staging_folder(tmp_path):
     folder = write_model(tmp_path / "sparse", model, binary=True)
     assert sorted(p.name for p in folder.iterdir()) == ["cameras.bin", "frames.bin", "images.bin", "points3D.bin",
                                                        "rigs.bin"]
+
+
+def test_import_checks_its_options_once(tmp_path, monkeypatch):
+    camera = Camera(np.array([[60.0, 0, 31.5], [0, 60, 23.5], [0, 0, 1]]), np.eye(3), [0, 0, 5.0], 64, 48)
+    matrices = {}
+    for k in range(3):
+        write_image(tmp_path / "src" / "image" / f"{k:06d}.png", np.zeros((48, 64, 3), np.uint8))
+        matrices[f"world_mat_{k}"] = Camera(camera.K, camera.R, camera.t + [0.2 * k, 0, 0], 64, 48).projection
+    np.savez(tmp_path / "src" / "cameras.npz", **matrices)
+    calls = []
+    validate = ImportOptions.validate
+    monkeypatch.setattr(ImportOptions, "validate", lambda self: calls.append(self) or validate(self))
+    options = ImportOptions(depth_min=4.0, depth_max=6.0)
+    scene = import_scene(tmp_path / "src", tmp_path / "out", options)
+    assert len(calls) == 1 and len(scene.views) == 3

@@ -14,7 +14,8 @@ UNUSED_COLOR = (160, 160, 160)
 ERROR_PERCENTILE = 99.0
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display), imported when first drawn."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -23,11 +24,12 @@ def _pyplot():
     return plt
 
 
-def _save(figure, path: str | Path) -> Path:
+def save_figure(figure, path: str | Path) -> Path:
+    """Writes ``figure`` as a PNG, atomically, and closes it."""
     path = Path(path)
     with atomic_path(path) as temporary:
         figure.savefig(temporary, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(figure)
+    pyplot().close(figure)
     return path
 
 
@@ -40,7 +42,7 @@ def plot_histograms(
     title: str = "",
 ) -> Path:
     """Histograms (as shares of each series' used values) of several error series on ``[0, max_value]``."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(7, 4))
     bins = np.linspace(0.0, max_value, 81)
     for label, values in series.items():
@@ -59,7 +61,7 @@ def plot_histograms(
     axes.set_title(title or "error histogram (last bin includes larger values)")
     axes.legend(fontsize=8)
     axes.grid(alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_cumulative(
@@ -71,7 +73,7 @@ def plot_cumulative(
     title: str = "",
 ) -> Path:
     """Cumulative curves (share below a distance, in %) such as precision and recall."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(7, 4))
     for label, values in curves.items():
         axes.plot(distances, 100.0 * np.asarray(values), linewidth=2, label=label)
@@ -84,7 +86,7 @@ def plot_cumulative(
     axes.set_title(title or "cumulative precision and recall")
     axes.legend(fontsize=8, loc="lower right")
     axes.grid(alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def error_colour_top(error: np.ndarray, threshold: float, percentile: float = ERROR_PERCENTILE) -> float:
@@ -110,7 +112,7 @@ def plot_depth_view(
     """
     from matplotlib.colors import Normalize, SymLogNorm
 
-    plt = _pyplot()
+    plt = pyplot()
     with np.errstate(invalid="ignore"):
         gt_valid = gt[np.isfinite(gt) & (gt > 0)]
         pred_shown = np.where(np.isfinite(pred) & (pred > 0), pred, np.nan)
@@ -138,12 +140,12 @@ def plot_depth_view(
             bar.ax.text(1.6, error_max, f"threshold {error_max:g}", transform=bar.ax.get_yaxis_transform(),
                         va="center", fontsize=8, color="c")
     figure.suptitle(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def error_colors(distances: np.ndarray, max_value: float, colormap: str = "jet") -> np.ndarray:
     """uint8 RGB per distance: the colormap over ``[0, max_value]`` (clipped), grey where not finite."""
-    plt = _pyplot()
+    plt = pyplot()
     distances = np.asarray(distances, dtype=np.float64)
     finite = np.isfinite(distances)
     scaled = np.clip(np.where(finite, distances, 0.0) / max(max_value, 1e-12), 0.0, 1.0)

@@ -74,11 +74,11 @@ def test_compiled_reweighting_accumulation_equals_eager(dtype):
     torch.testing.assert_close(totals[1], totals[0], atol=2e-5, rtol=2e-5)
 
 
-@pytest.mark.parametrize("turn", [0.0, 0.9])  # 0.9 rad: part of the plane is behind the source camera
-def test_compiled_engine_equals_eager_engine(turn):
+@pytest.mark.parametrize("views", [2, 4])  # one source view is the first and the last at once
+def test_compiled_engine_equals_eager_engine(views):
     torch.manual_seed(4)
     model = AARMVSNet().eval()
-    features, projections, depth_values = engine_inputs(views=4)
+    features, projections, depth_values = engine_inputs(views=views)
     dense = depth_values[:, :, None, None].expand(-1, -1, HEIGHT, WIDTH).contiguous()  # per-pixel hypotheses too
     for hypotheses in (depth_values, dense):
         outputs = {}
@@ -128,3 +128,18 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once():
     assert result.stdout.strip() == f"(1, {HEIGHT}, {WIDTH})"
     lines = [line for line in result.stderr.splitlines() if "compiled CPU kernels unavailable" in line]
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_warm_up_loads_the_kernels_of_its_dtype(dtype):
+    script = (
+        "import torch\n"
+        "from aarmvs.model.engines import numba_kernels, warm_up\n"
+        "from aarmvs.model.network import AARMVSNet\n"
+        "assert not numba_kernels.lstm_update.signatures\n"
+        f"warm_up(AARMVSNet().eval(), torch.{dtype})\n"
+        "print(' '.join(str(s) for s in numba_kernels.lstm_update.signatures))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert ("uint16" in result.stdout) == (dtype == "bfloat16") and "float32" in result.stdout
