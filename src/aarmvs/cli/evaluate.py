@@ -32,7 +32,8 @@ CLOUD_FLAGS = {
 DTU_FLAGS = {"thin_distance": Flag(("--dtu-thin",)), "max_distance": Flag(("--dtu-max-dist",)),
              "block_size": Flag(("--dtu-block-size",))}
 TANKS_FLAGS = {"voxel_factor": Flag(("--tanks-voxel-factor",)), "curve_stretch": Flag(("--tanks-curve-stretch",)),
-               "curve_steps_per_tau": Flag(("--tanks-curve-steps",))}
+               "curve_steps_per_tau": Flag(("--tanks-curve-steps",)),
+               "backend": Flag(("--tanks-backend",), metavar="{auto,open3d,numpy}")}
 REPORT_FLAGS = {"error_ply": Flag(("--ply",)), "max_view_plots": Flag(("--view-plots",))}
 
 
