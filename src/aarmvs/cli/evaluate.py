@@ -34,7 +34,8 @@ CLOUD_FLAGS = {
 DTU_FLAGS = {"thin_distance": Flag(("--dtu-thin",)), "max_distance": Flag(("--dtu-max-dist",)),
              "block_size": Flag(("--dtu-block-size",))}
 TANKS_FLAGS = {"voxel_factor": Flag(("--tanks-voxel-factor",)), "curve_stretch": Flag(("--tanks-curve-stretch",)),
-               "curve_steps_per_tau": Flag(("--tanks-curve-steps",))}
+               "curve_steps_per_tau": Flag(("--tanks-curve-steps",)),
+               "backend": Flag(("--tanks-backend",), metavar="{auto,open3d,numpy}")}
 REPORT_FLAGS = {"error_ply": Flag(("--ply",)), "max_view_plots": Flag(("--view-plots",))}
 
 
@@ -100,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
                                          pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
+    from aarmvs.view.report import write_index
+
+    page = write_index(pred if pred.is_dir() else Path(args.output), evaluation_dir=args.output)
+    print(f"HTML report: {page}")
     return 0
 
 

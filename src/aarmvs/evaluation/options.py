@@ -89,6 +89,9 @@ class DtuOptions:
         return asdict(self)
 
 
+TANKS_BACKENDS = ("auto", "open3d", "numpy")
+
+
 @dataclass
 class TanksOptions:
     """Settings of the Tanks and Temples evaluation (defaults: the benchmark's)."""
@@ -101,6 +104,8 @@ class TanksOptions:
     """Cumulative curves run up to curve_stretch * tau."""
     curve_steps_per_tau: int = 100
     """Curve resolution: tau / curve_steps_per_tau."""
+    backend: str = "auto"
+    """Cropping and downsampling: Open3D where installed ("auto", as the toolbox), "open3d" or "numpy"."""
 
     def validate(self) -> TanksOptions:
         """These options, checked; raises :class:`AarmvsError` naming the first bad one."""
@@ -114,6 +119,8 @@ class TanksOptions:
             raise AarmvsError(
                 f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}"
             )
+        if self.backend not in TANKS_BACKENDS:
+            raise AarmvsError(f"Tanks option backend must be one of {', '.join(TANKS_BACKENDS)}, got {self.backend!r}")
         return self
 
     def to_dict(self) -> dict:

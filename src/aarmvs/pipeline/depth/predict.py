@@ -32,6 +32,7 @@ from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.cams import write_cam
 from aarmvs.io.images import write_image
 from aarmvs.io.pairs import write_pairs
+from aarmvs.io.previews import confidence_preview, depth_preview
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.scene import read_scene
 from aarmvs.model.weights import load_network
@@ -207,17 +208,6 @@ class DepthPredictor:
 
 
 # Writing ------------------------------------------------------------------------------------------------
-def colorize(values: np.ndarray, low: float, high: float, colormap: str) -> np.ndarray:
-    """``(H, W)`` values to RGB uint8 through a matplotlib colormap over ``[low, high]``; non-finite black."""
-    import matplotlib
-
-    finite = np.isfinite(values)
-    scaled = np.clip((np.where(finite, values, low) - low) / max(high - low, 1e-12), 0.0, 1.0)
-    rgb = (matplotlib.colormaps[colormap](scaled)[..., :3] * 255).round().astype(np.uint8)
-    rgb[~finite] = 0
-    return rgb
-
-
 def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndarray, confidence: np.ndarray,
                        depth_values: np.ndarray, colormap: str) -> None:
     """Writes one reference view's files (each writer is atomic), the two PFMs last."""
@@ -226,8 +216,9 @@ def write_view_outputs(outputs: DepthOutputs, view: PreparedView, depth: np.ndar
     interval = float(depth_values[1] - depth_values[0])
     write_cam(outputs.cam(view_id), view.camera.extrinsic, view.camera.K, float(depth_values[0]), interval,
               num_depth=len(depth_values), depth_max=float(depth_values[-1]))
-    write_image(outputs.depth_png(view_id), colorize(depth, float(depth_values[0]), float(depth_values[-1]), colormap))
-    write_image(outputs.confidence_png(view_id), colorize(confidence, 0.0, 1.0, "magma"))
+    write_image(outputs.depth_png(view_id), depth_preview(depth, float(depth_values[0]), float(depth_values[-1]),
+                                                          colormap))
+    write_image(outputs.confidence_png(view_id), confidence_preview(confidence))
     write_pfm(outputs.confidence(view_id), confidence.astype(np.float32))
     write_pfm(outputs.depth(view_id), depth.astype(np.float32))
 

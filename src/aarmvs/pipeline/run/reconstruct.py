@@ -46,6 +46,7 @@ from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
+from aarmvs.view.report import closing_lines
 
 
 @dataclass
@@ -84,7 +85,7 @@ class ReconstructSummary:
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
-        return "\n".join(lines + self.warnings)
+        return "\n".join(lines + self.warnings + closing_lines(self.output))
 
 
 def describe_thresholds(thresholds: dict) -> str:
@@ -412,6 +413,9 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
                                  warnings, fusion_thresholds(fused.stats))
     summary.seconds["total"] = timer.total
     atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
+    from aarmvs.view.report import write_index
+
+    write_index(output)
     return summary
 
 
