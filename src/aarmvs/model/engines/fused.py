@@ -72,7 +72,11 @@ class FusedSweep:
         if self.kernels is not None:  # compiled loops: one pass per view into reused buffers
             self.cost = torch.empty(pixels, channels, dtype=precise, device=device)
             self.cost_low = None if dtype == precise else torch.empty(pixels, channels, dtype=dtype, device=device)
-            self.total = torch.empty(pixels, channels, dtype=precise, device=device)
+            # The running sum over the views: in float32 the first cell's buffer itself (its first C columns),
+            # which the last view's accumulation turns into minus the mean in place.
+            in_buffer = dtype == precise and self.reweighting is not None
+            self.total = self.recurrence.cells[0].buffer if in_buffer else torch.empty(pixels, channels, dtype=precise,
+                                                                                       device=device)
             self.rays, self.trans = self.geometry.rays.numpy(), self.geometry.trans[:, :, 0].contiguous().numpy()
             self.first_row = np.empty(pixels, np.int64)
             self.tap_weights = np.empty((4, pixels), np.float32)

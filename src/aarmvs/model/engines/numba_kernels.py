@@ -255,9 +255,10 @@ def reweight_and_accumulate(conv, norms, norm_eps, norm_groups, linear_weights, 
 
     ``conv`` is float32 or bfloat16 bits; ``norms (3, 2, K)`` the three GroupNorms' weights and biases,
     ``linear_weights (2, K, K)``/``linear_biases (2, K)`` the residual block's 1x1 convs, ``last_weight
-    (K,)``/``last_bias`` the head; ``first``: the first view (``total`` is overwritten). For the last
-    view pass ``target`` (else an empty array): it receives ``total / divisor`` in its first ``C``
-    columns instead of ``total``. ``scratch (4, K, P)``.
+    (K,)``/``last_bias`` the head; ``first``: the first view (``total`` is overwritten). ``total`` holds
+    the sum in its first ``C`` columns (it may be ``target`` itself). For the last view pass ``target``
+    (else an empty array): it receives ``total / divisor`` in its first ``C`` columns instead of
+    ``total``. ``scratch (4, K, P)``.
     """
     pixels, hidden = conv.shape
     planar, hidden_a, stem, stem_b = scratch[0], scratch[1], scratch[2], scratch[3]
