@@ -100,9 +100,9 @@ def test_every_fusion_field_is_a_reconstruct_flag() -> None:
     from aarmvs.cli import build_parser
     from aarmvs.cli.reconstruct import options_from_args
 
-    args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "fast", "--levels", "2", "3",
+    args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "tanks", "--levels", "2", "3",
                                       "--normal-max-tilt", "60", "--no-eval-plots", "--ref-views", "none"])
     options = options_from_args(args)
     assert options.fusion.levels == (2, 3) and options.fusion.normal_max_tilt == 60.0
-    assert options.fusion.pixel_factor == 0.5  # the fast preset's, not the dataclass default
+    assert options.fusion.confidence_threshold == 0.2  # the tanks preset's, not the dataclass default (0.3)
     assert not options.evaluation.plots and options.depth.ref_views is None

@@ -28,6 +28,7 @@ from aarmvs.evaluation.pointcloud import (
     cumulative_curve,
     fscore_from_distances,
     nearest_distances,
+    voxel_downsample,
 )
 
 _AXES = {"x": 0, "y": 1, "z": 2}
