@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from aarmvs.training.config import TrainConfig
+from aarmvs.training.state import read_state
 from aarmvs.training.trainer import Trainer, depth_from_log_probabilities
 from tests.support import SHARED
 
@@ -144,10 +145,10 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
             process.kill()
     assert process.returncode == 130, stderr[-2000:]
     name = (run / "checkpoints" / "latest").read_text().strip()
-    assert name.startswith("step_") and (run / "checkpoints" / name / "state.pt").is_file()
+    assert name.startswith("step_") and (run / "checkpoints" / name / "state.json").is_file()
     stopped_at = int(name[5:])
     assert stopped_at >= 1
-    state = torch.load(run / "checkpoints" / name / "state.pt", weights_only=False)
+    state = read_state(run / "checkpoints" / name)
     assert state["global_step"] == stopped_at
     resumed = subprocess.run([str(aarmvs), "train", "--resume", "latest", "--out-dir", str(run),
                               "--max-steps", str(stopped_at + 1)], env=env, capture_output=True, text=True,

@@ -4,17 +4,29 @@ Every module in this package that defines ``register(subparsers)`` adds one subc
 subcommand's parser gets ``func`` set to a callable taking the parsed arguments and returning an
 exit code. Command modules import heavy dependencies inside their run functions, so
 ``aarmvs --help`` stays fast.
+
+Errors a user can fix (:class:`aarmvs.errors.AarmvsError`, and operating-system errors such as a full
+disk or a read-only folder) print one line naming the file and the cause and exit with 2; ``--verbose``
+(before or after the command) or ``AARMVS_TRACEBACK=1`` prints the traceback too. Anything else is a bug
+and shows its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
+import traceback
 
 from aarmvs import __version__
 from aarmvs.errors import AarmvsError
+
+
+#: Set to 1 to print the traceback of user-facing errors too (as ``--verbose`` does), for bug reports.
+TRACEBACK_ENV = "AARMVS_TRACEBACK"
+VERBOSE_HELP = f"on an error, print the traceback too (for bug reports; or set {TRACEBACK_ENV}=1)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="AA-RMVSNet multi-view stereo: depth maps, fusion, evaluation, training.",
     )
     parser.add_argument("--version", action="version", version=f"aarmvs {__version__}")
+    parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -31,7 +44,28 @@ def build_parser() -> argparse.ArgumentParser:
         register = getattr(module, "register", None)
         if register is not None:
             register(subparsers)
+    for command in _subcommand_parsers(parser):
+        command.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
     return parser
+
+
+def _subcommand_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every (nested) subcommand's parser, so that ``--verbose`` may follow the command too."""
+    found = []
+    for action in parser._actions:  # argparse has no public walk over subparsers
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):
+                found.extend([child, *_subcommand_parsers(child)])
+    return found
+
+
+def os_error_message(error: OSError) -> str:
+    """``<path>: <cause>`` of an operating-system error (a full disk, a read-only or missing folder)."""
+    cause = error.strerror or str(error) or type(error).__name__
+    if error.filename is None:
+        return cause
+    target = f"{error.filename} -> {error.filename2}" if error.filename2 else str(error.filename)
+    return f"{target}: {cause}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,10 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    verbose = args.verbose or os.environ.get(TRACEBACK_ENV, "") not in ("", "0")
     try:
         return int(args.func(args) or 0)
-    except AarmvsError as error:
-        print(f"aarmvs {args.command}: error: {error}", file=sys.stderr)
+    except (AarmvsError, OSError) as error:
+        if verbose:
+            traceback.print_exc()
+        message = os_error_message(error) if isinstance(error, OSError) else str(error)
+        print(f"aarmvs {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"aarmvs {args.command}: interrupted", file=sys.stderr)

@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from aarmvs.errors import file_error
+    from aarmvs.io.lock import output_lock
     from aarmvs.evaluation.depth import DepthOptions
     from aarmvs.evaluation.dtu import DtuOptions
     from aarmvs.evaluation.report import (
@@ -99,20 +100,21 @@ def run(args: argparse.Namespace) -> int:
     pred, gt = Path(args.pred), Path(args.gt)
     if not pred.exists():
         raise file_error(pred, "prediction not found")
-    if pred.is_file():
-        if pred.suffix.lower() != ".ply":
-            raise file_error(pred, "a prediction file must be a .ply point cloud (or give a folder of depth maps)")
-        report = evaluate_point_cloud(pred, gt, cloud_options, args.output, report_options)
-    elif args.gt_mask is not None or not (pred / args.depth_subdir).is_dir():
-        truth = find_ground_truth(gt)
-        depth_dir = pred / args.depth_subdir if (pred / args.depth_subdir).is_dir() else pred
-        if truth["depth"] is None:
-            raise file_error(gt, "no ground-truth depth maps (.pfm) found")
-        report = evaluate_depth(depth_dir, truth["depth"], args.gt_mask or truth["mask"], depth_options,
-                                args.output, report_options, scene_root=truth["scene"])
-    else:
-        report = evaluate_reconstruction(pred, gt, args.output, depth_options, cloud_options, report_options,
-                                         pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
+    with output_lock(args.output, "evaluate"):  # one run at a time per report folder
+        if pred.is_file():
+            if pred.suffix.lower() != ".ply":
+                raise file_error(pred, "a prediction file must be a .ply point cloud (or give a folder of depth maps)")
+            report = evaluate_point_cloud(pred, gt, cloud_options, args.output, report_options)
+        elif args.gt_mask is not None or not (pred / args.depth_subdir).is_dir():
+            truth = find_ground_truth(gt)
+            depth_dir = pred / args.depth_subdir if (pred / args.depth_subdir).is_dir() else pred
+            if truth["depth"] is None:
+                raise file_error(gt, "no ground-truth depth maps (.pfm) found")
+            report = evaluate_depth(depth_dir, truth["depth"], args.gt_mask or truth["mask"], depth_options,
+                                    args.output, report_options, scene_root=truth["scene"])
+        else:
+            report = evaluate_reconstruction(pred, gt, args.output, depth_options, cloud_options, report_options,
+                                             pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
     return 0

@@ -79,10 +79,10 @@ def run_convert(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from aarmvs.model.weights import RELEASED, cache_dir, find_released, load_network, sha256_file
+    from aarmvs.model.weights import cache_dir, load_network, sha256_file, weights_file
 
     model = load_network(args.weights)
-    path = find_released(args.weights) if args.weights in RELEASED else args.weights
+    path = weights_file(args.weights)
     print(f"weights: {path} (sha256 {sha256_file(path)})")
     print(f"cache folder: {cache_dir()}")
     _print_counts(model)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.atomic import visible_files
 
 
 @dataclass
@@ -237,7 +238,7 @@ def _view_key(path: Path) -> str:
 
 
 def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+    files = [p for p in visible_files(folder) if p.suffix.lower() in suffixes]
     index: dict[str, Path] = {}
     for path in files:
         key = _view_key(path)

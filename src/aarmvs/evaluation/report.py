@@ -33,7 +33,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.depth import DepthOptions, DepthEvaluation, error_map, evaluate_depth_maps, load_view
 from aarmvs.evaluation.dtu import DtuOptions
 from aarmvs.evaluation.tanks import SCENE_TAU, TanksOptions
-from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.atomic import atomic_write_text, visible_files
 
 
 @dataclass
@@ -438,7 +438,7 @@ def find_ground_truth(gt_root: str | Path) -> dict[str, Path | None]:
     if root.is_file():
         return {"depth": None, "mask": None, "cloud": root, "scene": None}
     base = root / "gt" if (root / "gt").is_dir() else root
-    depth = base / "depth" if (base / "depth").is_dir() else (base if any(base.glob("*.pfm")) else None)
+    depth = base / "depth" if (base / "depth").is_dir() else (base if visible_files(base, "*.pfm") else None)
     mask = depth.parent / "mask" if depth is not None and (depth.parent / "mask").is_dir() else None
     cloud = base / "points.ply" if (base / "points.ply").is_file() else None
     scene = next((p for p in (root, base.parent, root.parent, root.parent.parent) if (p / "cams").is_dir()), None)
@@ -491,7 +491,7 @@ def evaluate_reconstruction(
 
 
 def _single_ply(folder: Path) -> Path | None:
-    candidates = sorted(folder.glob("*.ply"))
+    candidates = visible_files(folder, "*.ply")
     if len(candidates) > 1:
         raise file_error(folder, f"several .ply files ({', '.join(p.name for p in candidates)}); name the fused cloud")
     return candidates[0] if candidates else None

@@ -1,16 +1,24 @@
 """Atomic file output: write to a temporary name in the same folder, then rename.
 
-No run leaves a half-written file under the final name, even when it is killed midway.
+No run leaves a half-written file under the final name, even when it is killed midway. A run killed
+between writing and renaming leaves a hidden temporary (``.NAME.<random>.tmp.SUFFIX``, a folder
+``.NAME.tmp-<random>`` or ``.NAME.old-<random>``): readers skip these names (:func:`is_temporary`) and the
+next run into the folder removes them, under the output lock (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator
+
+#: The names of this module's temporaries: a dot, the final name, then ``.tmp`` (with a suffix or
+#: ``-random``) or ``.old-random``.
+_TEMPORARY_NAME = re.compile(r"^\..+\.(tmp($|[.-])|old-)")
 
 
 @contextlib.contextmanager
@@ -69,3 +77,33 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Writes ``text`` to ``path`` atomically."""
     with atomic_path(path) as temporary:
         temporary.write_text(text)
+
+
+def is_temporary(path: str | Path) -> bool:
+    """True for the names of the temporaries :func:`atomic_path` and :func:`atomic_folder` create."""
+    return _TEMPORARY_NAME.match(Path(path).name) is not None
+
+
+def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
+    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs."""
+    return sorted(path for path in Path(folder).glob(pattern) if path.is_file() and not is_temporary(path))
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Removes the temporaries that interrupted runs left anywhere under ``folder``; returns them.
+
+    Call it only while holding the folder's output lock (:func:`aarmvs.io.lock.output_lock`), so
+    that no live run's temporary is removed.
+    """
+    removed = []
+    for root, folders, files in os.walk(folder):
+        for name in [*files, *folders]:
+            if _TEMPORARY_NAME.match(name):
+                path = Path(root) / name
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
+                removed.append(path)
+        folders[:] = [name for name in folders if not _TEMPORARY_NAME.match(name)]
+    return removed

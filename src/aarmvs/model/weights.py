@@ -102,6 +102,21 @@ def strip_module_prefix(state: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
     return {key.removeprefix("module."): value for key, value in state.items()}
 
 
+#: Lines of torch's weights-only failure message that are advice, not the reason (the advice to load
+#: with ``weights_only=False`` is exactly what must never be done with an untrusted file).
+_TORCH_ADVICE = ("Weights only load failed", "Please file an issue", "Check the documentation", "In PyTorch 2.6")
+
+
+def unpickling_reason(error: Exception) -> str:
+    """The one informative line of a ``torch.load`` failure, without torch's advice."""
+    lines = [line.strip().removeprefix("WeightsUnpickler error:").strip() for line in str(error).splitlines()]
+    reasons = [line for line in lines if line and not line.startswith(_TORCH_ADVICE)]
+    reason = reasons[0] if reasons else type(error).__name__
+    if "GLOBAL" in reason:
+        reason = f"{reason.rstrip('.')}; only tensors and plain values are loaded, so it was not run"
+    return reason
+
+
 def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
     """The state dict of a legacy ``.ckpt``/``.pth`` (``{'model': ...}`` or a bare state dict), on the CPU."""
     path = Path(path)
@@ -110,7 +125,7 @@ def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
     try:
         content = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - any unpickling failure is a bad file for the user
-        raise file_error(path, f"not a readable PyTorch checkpoint ({type(error).__name__}: {error})") from None
+        raise file_error(path, f"not a readable PyTorch checkpoint ({unpickling_reason(error)})") from None
     state = content.get("model", content.get("state_dict", content)) if isinstance(content, dict) else None
     if not isinstance(state, dict) or not all(isinstance(value, torch.Tensor) for value in state.values()):
         raise file_error(path, "checkpoint holds no state dict of tensors (expected a 'model' entry)")
@@ -157,15 +172,54 @@ def save_network(model: AARMVSNet, path: str | Path, extra: dict | None = None) 
     return path
 
 
+def describe_key_mismatch(expected: list[str], given: list[str], shown: int = 3) -> str:
+    """Which keys are missing and which unexpected (the first ``shown`` of each), in one phrase."""
+    missing = [key for key in expected if key not in set(given)]
+    unexpected = [key for key in given if key not in set(expected)]
+    parts = []
+    for label, keys in (("missing", missing), ("unexpected", unexpected)):
+        if keys:
+            more = f" and {len(keys) - shown} more" if len(keys) > shown else ""
+            parts.append(f"{len(keys)} {label} ({', '.join(keys[:shown])}{more})")
+    return "; ".join(parts)
+
+
+def load_state_strictly(model: torch.nn.Module, state: dict[str, torch.Tensor], source: str | Path) -> None:
+    """Loads ``state`` into ``model`` strictly; a mismatch names ``source``, the keys and the expected layout."""
+    expected = model.state_dict()
+    config = getattr(model, "config", None)
+    layout = f"the {config.layout} network" if config is not None else "the network"
+    keys = describe_key_mismatch(list(expected), list(state))
+    if keys:
+        raise file_error(source, f"weights do not fit {layout}: keys {keys}")
+    shapes = [f"{key} {tuple(value.shape)} (expected {tuple(expected[key].shape)})"
+              for key, value in state.items() if tuple(value.shape) != tuple(expected[key].shape)]
+    if shapes:
+        more = f" and {len(shapes) - 3} more" if len(shapes) > 3 else ""
+        raise file_error(source, f"weights do not fit {layout}: shapes differ: {', '.join(shapes[:3])}{more}")
+    model.load_state_dict(state, strict=True)
+
+
 def build_loaded(state: dict[str, torch.Tensor], config: NetworkConfig, source: str | Path) -> AARMVSNet:
     """An :class:`AARMVSNet` with ``state`` loaded strictly; a mismatch names ``source``."""
     model = AARMVSNet(config)
-    try:
-        model.load_state_dict(state, strict=True)
-    except RuntimeError as error:
-        first_line = str(error).splitlines()[0] if str(error) else "state dict mismatch"
-        raise file_error(source, f"weights do not fit the {config.layout} network: {first_line}") from None
+    load_state_strictly(model, state, source)
     return model
+
+
+def weights_file(spec: str | Path) -> Path:
+    """The file behind ``spec``: a released name, a weights file, or a checkpoint folder's model.safetensors."""
+    spec_text = str(spec)
+    if spec_text in RELEASED:
+        return find_released(spec_text)
+    path = Path(spec_text)
+    if path.is_dir():
+        if not (path / "model.safetensors").is_file():
+            raise file_error(path, "a folder, but not a training checkpoint (no model.safetensors in it)")
+        return path / "model.safetensors"
+    if not path.is_file():
+        raise file_error(path, f"no such weights file (or use one of: {', '.join(RELEASED)})")
+    return path
 
 
 def load_network(spec: str | Path, device: str | torch.device = "cpu", config: NetworkConfig | None = None) -> AARMVSNet:
@@ -174,15 +228,7 @@ def load_network(spec: str | Path, device: str | torch.device = "cpu", config: N
 
     Legacy checkpoints use ``config`` (default: the released v2 layout). Returned in eval mode.
     """
-    spec_text = str(spec)
-    if spec_text in RELEASED:
-        path = find_released(spec_text)
-    else:
-        path = Path(spec_text)
-        if path.is_dir():
-            path = path / "model.safetensors"
-        if not path.is_file():
-            raise file_error(path, f"no such weights file (or use one of: {', '.join(RELEASED)})")
+    path = weights_file(spec)
     if path.suffix == ".safetensors":
         state, stored_config = read_safetensors(path)
         model = build_loaded(state, config or stored_config, path)

@@ -7,7 +7,8 @@ Outputs in ``out_dir``::
     train.csv                        step, epoch, lr, loss, train depth error, seconds (every log_every steps)
     validation.csv / validation.png  per-epoch validation (mean absolute error, share within thresholds)
     checkpoints/epoch_003/           after 3 epochs: model.safetensors + model.json (load_network / aarmvs depth)
-                                      and state.pt (everything needed to resume exactly)
+                                      and state.json + state.safetensors (everything else needed to resume
+                                      exactly; see :mod:`aarmvs.training.state`: loading it runs no code)
     checkpoints/step_000123/         written when a run stops mid-epoch (max_steps, Ctrl-C)
     checkpoints/latest               the name of the newest checkpoint folder
     checkpoints/best/                a copy of the checkpoint with the lowest validation error
@@ -41,14 +42,17 @@ from torch.utils.data import DataLoader
 
 from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
-from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
+from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
 from aarmvs.training.schedule import LearningRateSchedule
+from aarmvs.training.state import STATE_JSON, read_state, require, write_state
 
-STATE_FORMAT = 1
+STATE_FORMAT = 2
 MODEL_FILE = "model.safetensors"
-STATE_FILE = "state.pt"
+STATE_KEYS = ("format", "epoch", "step_in_epoch", "global_step", "optimizer", "scaler", "rng", "best", "history",
+              "train_log")
 
 
 # Small pieces ---------------------------------------------------------------------------------------
@@ -192,24 +196,32 @@ def resolve_checkpoint(spec: str, out_dir: Path) -> Path:
         folder = pointer.parent / pointer.read_text().strip()
     else:
         folder = Path(spec)
-    if not (folder / STATE_FILE).is_file():
-        raise file_error(folder, f"not a training checkpoint (no {STATE_FILE})")
+    if not folder.is_dir():
+        raise file_error(folder, "no such checkpoint folder")
     return folder
 
 
 def write_checkpoint(folder: Path, network: nn.Module, state: dict[str, Any]) -> None:
-    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, and state.pt) atomically:
-    into a temporary folder first, then renamed."""
+    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, state.json +
+    state.safetensors) atomically: into a staging folder first, then swapped in."""
     from aarmvs.model.weights import save_network
 
-    temporary = folder.parent / f".{folder.name}.tmp"
-    shutil.rmtree(temporary, ignore_errors=True)
-    temporary.mkdir(parents=True)
-    save_network(network, temporary / MODEL_FILE)
-    torch.save(state, temporary / STATE_FILE)
-    if folder.exists():
-        shutil.rmtree(folder)
-    os.replace(temporary, folder)
+    with atomic_folder(folder) as staging:
+        save_network(network, staging / MODEL_FILE)
+        write_state(staging, state)
+
+
+def load_checkpoint_state(folder: Path, network: nn.Module) -> dict[str, Any]:
+    """The training state of checkpoint ``folder``, with its network weights loaded into ``network``."""
+    from aarmvs.model.weights import load_state_strictly, read_safetensors
+
+    state = read_state(folder)
+    require(state, STATE_KEYS, folder / STATE_JSON)
+    if state["format"] != STATE_FORMAT:
+        raise file_error(folder / STATE_JSON, f"unknown checkpoint format {state['format']!r} (expected {STATE_FORMAT})")
+    weights, _ = read_safetensors(folder / MODEL_FILE)
+    load_state_strictly(network, weights, folder / MODEL_FILE)
+    return state
 
 
 # The trainer -------------------------------------------------------------------------------------
@@ -264,7 +276,7 @@ class Trainer:
         if self.steps_per_epoch < 1:
             raise AarmvsError(f"train: {len(self.train_set)} samples give no full step of batch "
                               f"{config.batch_size} x {self.info.world_size} processes; lower batch_size")
-        self.writer = self._tensorboard() if self.info.is_main else None
+        self.writer = None
 
     # Set-up helpers ----------------------------------------------------------------------------
     def _tensorboard(self):
@@ -275,12 +287,12 @@ class Trainer:
         return SummaryWriter(str(self.out_dir / "tensorboard"))
 
     def _resume(self, folder: Path) -> None:
-        state = torch.load(folder / STATE_FILE, map_location="cpu", weights_only=False)
-        if state.get("format") != STATE_FORMAT:
-            raise file_error(folder / STATE_FILE, f"unknown checkpoint format {state.get('format')!r}")
-        self.network.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scaler.load_state_dict(state["scaler"])
+        state = load_checkpoint_state(folder, self.network)
+        try:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scaler.load_state_dict(state["scaler"])
+        except (ValueError, KeyError, TypeError) as error:
+            raise file_error(folder / STATE_JSON, f"optimiser state does not fit this network ({error})") from None
         self.epoch, self.step_in_epoch = state["epoch"], state["step_in_epoch"]
         self.global_step = state["global_step"]
         self.best, self.history, self.train_log = state["best"], state["history"], state["train_log"]
@@ -295,7 +307,13 @@ class Trainer:
 
     # The loop ----------------------------------------------------------------------------------
     def run(self) -> TrainResult:
-        """Trains until ``epochs`` (or ``max_steps``); a checkpoint is written on Ctrl-C."""
+        """Trains until ``epochs`` (or ``max_steps``); a checkpoint is written on Ctrl-C. The output
+        folder is locked for the run (:func:`aarmvs.io.lock.output_lock`)."""
+        with main_rank_output_lock(self.out_dir, "train", self.info):
+            return self._run_locked()
+
+    def _run_locked(self) -> TrainResult:
+        self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
             save_config(self.config, self.out_dir / "config.json")
         try:
@@ -488,7 +506,7 @@ class Trainer:
             state = {
                 "format": STATE_FORMAT, "config": self.config.to_dict(), "epoch": self.epoch,
                 "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
-                "model": self.network.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
                 "scaler": self.scaler.state_dict(), "rng": rng_state(), "best": self.best,
                 "history": self.history, "train_log": self.train_log,
             }
@@ -511,13 +529,9 @@ def write_csv(path: Path, rows: list[dict[str, float]]) -> None:
 
 
 def copy_checkpoint(source: Path, target: Path) -> None:
-    """Replaces ``target`` with a copy of ``source`` (through a temporary folder)."""
-    temporary = target.parent / f".{target.name}.tmp"
-    shutil.rmtree(temporary, ignore_errors=True)
-    shutil.copytree(source, temporary)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(temporary, target)
+    """Replaces ``target`` with a copy of ``source`` (through a staging folder)."""
+    with atomic_folder(target) as staging:
+        shutil.copytree(source, staging, dirs_exist_ok=True)
 
 
 def plot_validation(history: list[dict[str, float]], path: Path) -> None:

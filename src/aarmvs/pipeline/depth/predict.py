@@ -9,13 +9,17 @@ file atomically, with the cameras and images at the network's input resolution::
     cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
 
 so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
-evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged.
+evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged. When they
+changed, the results of the old settings move to ``previous/<key>/`` (not deleted) and stay there until
+every view is finished with the new ones; a rerun with the old settings brings them back.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
 import time
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
@@ -27,7 +31,7 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import ResizeConvention
-from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text, visible_files
 from aarmvs.pipeline.depth.prepare import FitMode, PreparedView, PrepareOptions, ViewLoader, depth_hypotheses
 from aarmvs.pipeline.progress import log, progress_bar
 
@@ -381,32 +385,109 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
 
 
+def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
+    """Everything about the views that could fail mid-run, checked before any output changes: each
+    reference's view set, the sizes within it and its depth hypotheses."""
+    for ref_id in ids:
+        check_view_set_sizes(scene, view_set(scene, ref_id, options.num_views))
+        depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale, options.inverse_depth)
+
+
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
-    """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings."""
+    """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings.
+
+    The options, the scene, the views and the weights are all checked before the output folder is
+    touched, and the folder is locked for the run (:func:`aarmvs.io.lock.output_lock`).
+    """
+    from aarmvs.io.lock import output_lock
     from aarmvs.io.scene import read_scene
 
     options.validate()
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)
-    refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
-    return predict_depths(scene, out_dir, options, view_ids=ids, resume=not overwrite, show_progress=show_progress)
+    check_views(scene, ids, options)
+    predictor = build_predictor(options)
+    with output_lock(out_dir, "depth"):
+        refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
+        run = predict_depths(scene, out_dir, options, predictor=predictor, view_ids=ids, resume=not overwrite,
+                             show_progress=show_progress)
+        discard_earlier_results(outputs, ids, show_progress)
+    return run
+
+
+# Results of other settings ------------------------------------------------------------------------------
+PREVIOUS_DIR = "previous"
+#: What one set of settings produces in an output folder (reconstruct adds the fused cloud and the rest).
+RESULT_ENTRIES = ("depth", "confidence", "depth_png", "confidence_png", "cams", "images", "masks", "fused.ply",
+                  "summary.json", "evaluation", SETTINGS_FILE)
+
+
+def settings_key(settings: dict | None) -> str:
+    """A short name for a set of depth settings (the folder name under ``previous/``)."""
+    import hashlib
+
+    if not settings or "depth" not in settings:
+        return "unknown"
+    text = json.dumps(settings["depth"], sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def has_depth_maps(outputs: DepthOutputs) -> bool:
+    return any(visible_files(outputs.root / "depth", "*.pfm")) if (outputs.root / "depth").is_dir() else False
+
+
+def move_entries(source: Path, target: Path) -> None:
+    """Moves the result entries present in ``source`` into ``target`` (each one a rename)."""
+    target.mkdir(parents=True, exist_ok=True)
+    for name in RESULT_ENTRIES:
+        if (source / name).exists():
+            os.replace(source / name, target / name)
+
+
+def remove_entry(path: Path) -> None:
+    """Removes a file or folder if present."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def set_aside_results(outputs: DepthOutputs, new_settings: dict, show_progress: bool = True) -> None:
+    """Settings changed: moves the finished results of the old ones to ``previous/<key>/`` instead of
+    deleting them, and brings back results of the new settings kept there by an earlier run."""
+    root = outputs.root
+    if has_depth_maps(outputs):
+        key = settings_key(load_settings(outputs.settings))
+        log(f"{root}: settings changed; the results of the earlier settings are kept in "
+            f"{root / PREVIOUS_DIR / key} until this run has finished", show_progress)
+        with atomic_folder(root / PREVIOUS_DIR / key) as staging:
+            move_entries(root, staging)
+    kept = root / PREVIOUS_DIR / settings_key(new_settings)
+    if kept.is_dir():
+        log(f"{root}: resuming the results of these settings from {kept}", show_progress)
+        for name in RESULT_ENTRIES:
+            if (kept / name).exists():
+                remove_entry(root / name)
+        move_entries(kept, root)
+        shutil.rmtree(kept)
+
+
+def discard_earlier_results(outputs: DepthOutputs, ids: Sequence[int], show_progress: bool = True) -> None:
+    """Once every view is finished with the new settings, the results of earlier ones are dropped."""
+    previous = outputs.root / PREVIOUS_DIR
+    if previous.is_dir() and all(outputs.is_finished(view_id) for view_id in ids):
+        log(f"{outputs.root}: all {len(ids)} views done; removing the results of earlier settings in {previous}",
+            show_progress)
+        shutil.rmtree(previous)
 
 
 def refresh_output(outputs: DepthOutputs, scene, options: DepthOptions, settings: dict,
                    show_progress: bool = True) -> None:
-    """Before computing: drops depth maps of other settings, saves ``settings`` and the pair list."""
+    """Before computing (holding the output lock): sets aside results of other settings, saves
+    ``settings`` and the pair list."""
     if not can_resume(outputs, options):
-        discard_stale_depths(outputs, show_progress)
+        set_aside_results(outputs, {"depth": options.fingerprint()}, show_progress)
     save_settings(outputs.settings, settings)
     write_pairs_for(outputs, scene)
-
-
-def discard_stale_depths(outputs: DepthOutputs, show_progress: bool = True) -> None:
-    """Removes depth maps made with other settings, so that no later run mistakes them for finished."""
-    stale = sorted((outputs.root / "depth").glob("*.pfm")) + sorted((outputs.root / "confidence").glob("*.pfm"))
-    if stale:
-        log(f"{outputs.root}: settings changed, recomputing {len(stale) // 2} depth map(s)", show_progress)
-    for path in stale:
-        path.unlink()

@@ -26,6 +26,7 @@ import torch
 from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.pipeline.depth.predict import (
     DepthOptions,
     DepthOutputs,
@@ -168,48 +169,51 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, show
         from aarmvs.sfm.colmap import photos_to_scene
 
         scene_dir = output / "sfm_scene"
-        error: BaseException | None = None
-        if context.is_main:
-            try:
-                photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
-            except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
-                error = caught
-        if not context.agree(error is None):
-            if error is not None:
-                raise error
-            raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
+        together(context, lambda: photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
+                 if context.is_main else None,
+                 f"{scene_root}: structure from motion failed on rank 0 (see its message)")
         scene_root = scene_dir
     return read_scene(scene_root)
 
 
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
-    """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
+    """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
 
 
-def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
-                    context: DistributedContext):
-    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+def prepare_predictor(options: ReconstructOptions, context: DistributedContext):
+    """Every rank loads the weights before any output changes (all ranks fail together)."""
     from aarmvs.pipeline.depth.predict import build_predictor
 
+    return together(context, lambda: build_predictor(options.depth, resolve_device(options.depth.device, context)),
+                    "another rank could not load the weights (see its message above)")
+
+
+def together(context: DistributedContext, work, other_failed: str):
+    """Runs ``work()`` on every rank; when it fails on one, every rank raises (that one its own error)."""
     error: BaseException | None = None
-    run = None
+    result = None
     try:
-        mine = context.shard(ids)
-        pending = [v for v in mine if options.overwrite or not outputs.is_finished(v)]
-        predictor = build_predictor(options.depth, resolve_device(options.depth.device, context)) if pending else None
-        run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
-                             resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+        result = work()
     except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
         error = caught
     if not context.agree(error is None):
         if error is not None:
             raise error
-        raise AarmvsError("another rank failed while computing depth maps (see its message above)")
-    return run
+        raise AarmvsError(other_failed)
+    return result
+
+
+def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+                    context: DistributedContext, predictor):
+    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+    return together(context, lambda: predict_depths(
+        scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
+        resume=not options.overwrite, show_progress=options.show_progress and context.is_main),
+        "another rank failed while computing depth maps (see its message above)")
 
 
 def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
@@ -238,8 +242,6 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
 
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
-    if cloud_path.exists():
-        cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
     depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
     result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
@@ -342,17 +344,28 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
 
 def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
                  context: DistributedContext) -> ReconstructSummary | None:
+    """Checks the weights, then holds the output lock for the stages."""
+    predictor = prepare_predictor(options, context)
+    with main_rank_output_lock(output, "reconstruct", context):
+        return _run_stages(scene_root, output, options, context, predictor)
+
+
+def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions, context: DistributedContext,
+                predictor) -> ReconstructSummary | None:
+    from aarmvs.pipeline.depth.predict import check_views, discard_earlier_results
+
     timer = StageTimer()
     show = options.show_progress and context.is_main
     with timer.stage("scene"):
         scene = load_scene(scene_root, output, context, show)
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
+        check_views(scene, ids, options.depth)
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context)
+        run_depth_stage(scene, outputs, ids, options, context, predictor)
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -367,5 +380,7 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
     summary.seconds["total"] = timer.total
-    atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
+    record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
+    atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
+    discard_earlier_results(outputs, ids, show)
     return summary

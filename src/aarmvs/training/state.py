@@ -1,0 +1,139 @@
+"""The training state of a checkpoint, stored so that loading it runs no code.
+
+A checkpoint folder holds ``state.json`` (plain values) and ``state.safetensors`` (the tensors: optimiser
+moments, RNG states). Nested values are encoded in JSON with three markers, and nothing else is
+accepted when reading:
+
+* ``{"$tensor": "t3"}``: tensor ``t3`` of the safetensors file (``"dtype": "uint32"`` marks a numpy
+  array stored as int64, as numpy's RNG key);
+* ``{"$tuple": [...]}``: a tuple (Python's and numpy's RNG states are tuples);
+* ``{"$items": [[key, value], ...]}``: a dict whose keys are not all strings (the optimiser's
+  per-parameter state is keyed by integers).
+
+Pickled states (``state.pt``) are refused: unpickling a crafted file can run any code.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from aarmvs.errors import file_error
+from aarmvs.io.atomic import atomic_path
+
+STATE_JSON = "state.json"
+STATE_TENSORS = "state.safetensors"
+PICKLED_STATE = "state.pt"
+MARKERS = ("$tensor", "$tuple", "$items")
+
+
+class _Encoder:
+    """Splits a nested value into JSON-ready data and a flat dict of tensors."""
+
+    def __init__(self) -> None:
+        self.tensors: dict[str, torch.Tensor] = {}
+
+    def _store(self, tensor: torch.Tensor) -> str:
+        key = f"t{len(self.tensors)}"
+        self.tensors[key] = tensor.detach().cpu().contiguous().clone()
+        return key
+
+    def encode(self, value: Any) -> Any:
+        if isinstance(value, torch.Tensor):
+            return {"$tensor": self._store(value)}
+        if isinstance(value, np.ndarray):
+            return {"$tensor": self._store(torch.from_numpy(value.astype(np.int64))), "dtype": str(value.dtype)}
+        if isinstance(value, tuple):
+            return {"$tuple": [self.encode(item) for item in value]}
+        if isinstance(value, list):
+            return [self.encode(item) for item in value]
+        if isinstance(value, dict):
+            if all(isinstance(key, str) and not key.startswith("$") for key in value):
+                return {key: self.encode(item) for key, item in value.items()}
+            return {"$items": [[self.encode(key), self.encode(item)] for key, item in value.items()]}
+        if value is None or isinstance(value, (bool, int, float, str)):
+            return value
+        if isinstance(value, (np.integer, np.floating, np.bool_)):
+            return value.item()
+        raise TypeError(f"training state: cannot store a {type(value).__name__}")
+
+
+def _decode(value: Any, tensors: dict[str, torch.Tensor], path: Path) -> Any:
+    """The inverse of :meth:`_Encoder.encode`; anything unexpected is a bad file."""
+    if isinstance(value, list):
+        return [_decode(item, tensors, path) for item in value]
+    if not isinstance(value, dict):
+        return value
+    markers = [key for key in value if key.startswith("$")]
+    if not markers:
+        return {key: _decode(item, tensors, path) for key, item in value.items()}
+    if len(markers) != 1 or markers[0] not in MARKERS:
+        raise file_error(path, f"unknown entry {sorted(value)} (expected one of {', '.join(MARKERS)})")
+    marker = markers[0]
+    if marker == "$tensor":
+        key = value["$tensor"]
+        if key not in tensors:
+            raise file_error(path, f"names tensor {key!r}, which {STATE_TENSORS} does not hold")
+        if "dtype" in value:
+            return tensors[key].numpy().astype(np.dtype(str(value["dtype"])))
+        return tensors[key]
+    if marker == "$tuple":
+        return tuple(_decode(item, tensors, path) for item in value["$tuple"])
+    pairs = value["$items"]
+    if not all(isinstance(pair, list) and len(pair) == 2 for pair in pairs):
+        raise file_error(path, "a '$items' entry must be a list of [key, value] pairs")
+    return {_decode(key, tensors, path): _decode(item, tensors, path) for key, item in pairs}
+
+
+def write_state(folder: Path, state: dict[str, Any]) -> None:
+    """Writes ``state`` as ``state.json`` + ``state.safetensors`` in ``folder`` (each atomically)."""
+    from safetensors.torch import save_file
+
+    encoder = _Encoder()
+    data = encoder.encode(state)
+    with atomic_path(folder / STATE_TENSORS) as temporary:
+        save_file(encoder.tensors, str(temporary))
+    with atomic_path(folder / STATE_JSON) as temporary:
+        temporary.write_text(json.dumps(data, indent=1) + "\n")
+
+
+def has_state(folder: Path) -> bool:
+    """True when ``folder`` holds a training state (in this format)."""
+    return (folder / STATE_JSON).is_file() and (folder / STATE_TENSORS).is_file()
+
+
+def read_state(folder: Path) -> dict[str, Any]:
+    """The state written by :func:`write_state`; a pickled or malformed state is refused with one line."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    folder = Path(folder)
+    if not has_state(folder):
+        if (folder / PICKLED_STATE).is_file():
+            raise file_error(folder / PICKLED_STATE, "a pickled training state is never loaded (unpickling a crafted "
+                             f"file can run code); resume needs {STATE_JSON} and {STATE_TENSORS}")
+        raise file_error(folder, f"not a training checkpoint (no {STATE_JSON} and {STATE_TENSORS})")
+    json_path, tensor_path = folder / STATE_JSON, folder / STATE_TENSORS
+    try:
+        data = json.loads(json_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise file_error(json_path, f"not readable JSON ({error})") from None
+    try:
+        tensors = load_file(str(tensor_path), device="cpu")
+    except (SafetensorError, OSError, ValueError) as error:
+        raise file_error(tensor_path, f"not a readable safetensors file ({error})") from None
+    state = _decode(data, tensors, json_path)
+    if not isinstance(state, dict):
+        raise file_error(json_path, "the training state must be a JSON object")
+    return state
+
+
+def require(state: dict[str, Any], keys: tuple[str, ...], path: Path) -> None:
+    """Raises :class:`~aarmvs.errors.AarmvsError` naming ``path`` when ``state`` lacks one of ``keys``."""
+    missing = [key for key in keys if key not in state]
+    if missing:
+        raise file_error(path, f"training state lacks {', '.join(missing)}")
