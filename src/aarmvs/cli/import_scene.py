@@ -34,6 +34,8 @@ def register(subparsers) -> None:
     p.add_argument("--depth-margin", type=float, default=None,
                    help="widening of computed ranges (None: 0.05 for volumes, 0.2 for sparse points)")  # fmt: skip
     p.add_argument("--num-sources", type=int, default=10, help="source views per view in computed pairs")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a non-empty output folder (its old contents go only once the new scene is complete)")
     p.set_defaults(func=run)
 
 
@@ -51,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         depth_margin=args.depth_margin,
         num_sources=args.num_sources,
         images=args.images,
+        overwrite=args.overwrite,
     ).validate()
     scene = import_scene(args.src, args.output, options)
     paired = sum(1 for sources in scene.pairs.values() if sources)

@@ -83,6 +83,19 @@ def write_cam(
     depth_max: float | None = None,
 ) -> None:
     """Writes an MVSNet cam file atomically (``depth_max`` needs ``num_depth``)."""
+    atomic_write_text(path, format_cam(path, extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max))
+
+
+def format_cam(
+    path: str | Path,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    depth_min: float,
+    depth_interval: float,
+    num_depth: int | None = None,
+    depth_max: float | None = None,
+) -> str:
+    """The text of a cam file, checked with the reader's rules (errors name ``path``)."""
     extrinsic = np.asarray(extrinsic, dtype=np.float64)
     intrinsic = np.asarray(intrinsic, dtype=np.float64)
     if extrinsic.shape == (3, 4):
@@ -101,7 +114,7 @@ def write_cam(
     )
     # Check what we write with the reader's rules, so no invalid file is ever produced.
     parse_cam(text, path)
-    atomic_write_text(path, text)
+    return text
 
 
 # Parsing helpers -----------------------------------------------------------------------------------

@@ -21,8 +21,8 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.geometry.camera import Camera
-from aarmvs.io.atomic import atomic_path
-from aarmvs.io.cams import check_depth_range, read_cam, write_cam
+from aarmvs.io.atomic import atomic_path, atomic_write_text
+from aarmvs.io.cams import check_depth_range, format_cam, read_cam
 from aarmvs.io.images import image_size, read_image, write_image
 from aarmvs.io.pairs import Pairs, read_pair_file, write_pairs
 
@@ -176,20 +176,42 @@ def write_scene(root: str | Path, scene: Scene, images: dict[int, np.ndarray] | 
     root = Path(root)
     images = images or {}
     _refuse_foreign_views(root, scene)
+    cam_texts = _checked_cam_texts(scene)
     for view_id in scene.view_ids:
-        view = scene.views[view_id]
-        _write_view_image(root, view, images.get(view_id))
-        write_cam(
-            root / "cams" / f"{view_id:08d}_cam.txt",
-            view.camera.extrinsic,
-            view.camera.K,
-            view.depth_min,
-            view.depth_interval,
-            view.num_depth,
-            view.depth_max,
-        )
+        _check_view_image(scene.views[view_id], images.get(view_id))
+    for view_id in scene.view_ids:
+        _write_view_image(root, scene.views[view_id], images.get(view_id))
+        atomic_write_text(root / "cams" / f"{view_id:08d}_cam.txt", cam_texts[view_id])
     write_pairs(root / "pair.txt", scene.pairs)
     return root
+
+
+def _checked_cam_texts(scene: Scene) -> dict[int, str]:
+    """Every view's cam file text, all checked before the first file is written; errors name the view
+    and its source image."""
+    texts = {}
+    for view_id in scene.view_ids:
+        view = scene.views[view_id]
+        where = f"view {view_id} (image {view.image_path})"
+        camera = view.camera
+        texts[view_id] = format_cam(where, camera.extrinsic, camera.K, view.depth_min, view.depth_interval,
+                                    view.num_depth, view.depth_max)
+    return texts
+
+
+def _check_view_image(view: View, array: np.ndarray | None) -> None:
+    """The image of ``view`` decodes completely (no truncated file) and has the camera's size."""
+    if array is not None:
+        if array.shape[:2] != (view.camera.height, view.camera.width):
+            raise AarmvsError(
+                f"view {view.id}: image array is {array.shape[1]}x{array.shape[0]}, "
+                f"camera is {view.camera.width}x{view.camera.height}"
+            )
+        return
+    height, width = read_image(view.image_path).shape[:2]
+    if (width, height) != view.camera.size:
+        camera = f"{view.camera.width}x{view.camera.height}"
+        raise file_error(view.image_path, f"image is {width}x{height}, camera is {camera}")
 
 
 def _refuse_foreign_views(root: Path, scene: Scene) -> None:
@@ -211,18 +233,10 @@ def _write_view_image(root: Path, view: View, array: np.ndarray | None) -> None:
 
 
 def _write_image_file(target: Path, view: View, array: np.ndarray | None) -> None:
+    """Writes (or copies) a view's image, checked by :func:`_check_view_image` before."""
     if array is not None:
-        if array.shape[:2] != (view.camera.height, view.camera.width):
-            raise AarmvsError(
-                f"view {view.id}: image array is {array.shape[1]}x{array.shape[0]}, "
-                f"camera is {view.camera.width}x{view.camera.height}"
-            )
         write_image(target, array)
         return
-    width, height = image_size(view.image_path)
-    if (width, height) != view.camera.size:
-        camera = f"{view.camera.width}x{view.camera.height}"
-        raise file_error(view.image_path, f"image is {width}x{height}, camera is {camera}")
     if target.exists() and target.resolve() == view.image_path.resolve():
         return
     if target.suffix == _COPIED_SUFFIXES.get(view.image_path.suffix.lower()):

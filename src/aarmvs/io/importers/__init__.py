@@ -3,7 +3,8 @@
 ``import_scene(src, out, options)`` detects (or is told) the format, builds a :class:`Scene`
 whose views point at the source images (view ids 0..N-1 in the source's image order), writes it
 with :func:`write_scene`, and records the source, the options and each view's source image in
-``out/import.json``.
+``out/import.json``. The output folder must be empty or absent, unless ``overwrite`` replaces it
+(only after the new scene is complete).
 
 Formats: ``idr`` (IDR/NeuS ``cameras_sphere.npz``), ``middlebury`` (``*_par.txt``), ``colmap``
 (sparse model, text or binary). Depth ranges and view selection: see :mod:`.common`.
@@ -16,7 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from aarmvs.errors import file_error
-from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.importers.common import ImportOptions
 from aarmvs.io.scene import Scene, read_scene, write_scene
 
@@ -66,16 +67,23 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
     src, out = Path(src), Path(out)
     if out.exists() and src.exists() and out.resolve() == (src if src.is_dir() else src.parent).resolve():
         raise file_error(out, "the output folder must differ from the source folder")
+    if out.exists() and not out.is_dir():
+        raise file_error(out, "the output path is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not options.overwrite:
+        raise file_error(out, "the output folder is not empty; pass --overwrite to replace it")
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = load_source(src, _with_format(options, fmt))
-    write_scene(out, scene)
     record = {
         "source": str(src.resolve()),
         "format": fmt,
         "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
         "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
     }
-    atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
+    # Written into a staging folder that replaces ``out`` only when complete: a failed import leaves
+    # nothing behind, and --overwrite removes the old scene (its gt/ too) only once the new one is there.
+    with atomic_folder(out) as staging:
+        write_scene(staging, scene)
+        atomic_write_text(staging / "import.json", json.dumps(record, indent=2) + "\n")
     return read_scene(out)
 
 

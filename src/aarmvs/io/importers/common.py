@@ -55,6 +55,7 @@ class ImportOptions:
     depth_margin: float | None = None  # widening of computed ranges (volume 0.05, sparse points 0.2)
     num_sources: int = 10  # source views per reference view in computed pairs
     images: Path | None = None  # image folder, when not where the format puts it
+    overwrite: bool = False  # replace a non-empty output folder (only once the new scene is complete)
 
     def validate(self) -> "ImportOptions":
         """Raises :class:`AarmvsError` for inconsistent options; returns self."""

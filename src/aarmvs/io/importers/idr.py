@@ -10,6 +10,7 @@ used for view selection.
 from __future__ import annotations
 
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -71,9 +72,12 @@ def _image_paths(folder: Path, options: ImportOptions) -> list[Path]:
 def _load_matrices(camera_file: Path, count: int) -> dict[str, list[np.ndarray]]:
     """``world_mat`` (and ``scale_mat`` if all present) for images 0..count-1, checked."""
     try:
-        with np.load(camera_file) as data:
+        data = np.load(camera_file, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("a single array (.npy), not an .npz archive of world_mat_i arrays")
+        with data:
             arrays = {key: np.asarray(data[key], dtype=np.float64) for key in data.files}
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
         raise file_error(camera_file, f"cannot read camera file ({error})") from None
     world_count = sum(1 for key in arrays if re.fullmatch(r"world_mat_\d+", key))
     if world_count != count:

@@ -63,7 +63,9 @@ def read_par_file(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndar
         try:
             values = np.array([float(v) for v in tokens[1:]])
         except ValueError:
-            raise file_error(path, f"image line {number - 1} ({tokens[0]}) has a non-number") from None
+            raise file_error(path, f"line {number}: image line {number - 1} ({tokens[0]}) has a non-number") from None
+        if not np.all(np.isfinite(values)):
+            raise file_error(path, f"line {number}: image line {number - 1} ({tokens[0]}) has a non-finite number")
         cameras.append((tokens[0], values[:9].reshape(3, 3), values[9:18].reshape(3, 3), values[18:]))
     return cameras
 
