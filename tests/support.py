@@ -7,3 +7,22 @@ from pathlib import Path
 #: The repository's root folder and ``../shared`` beside it (real data, released weights, references).
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
+
+
+def run_aarmvs(*args: str, timeout: float = 300, **popen) -> "subprocess.CompletedProcess[str]":
+    """Runs the real ``aarmvs`` command (this interpreter's entry point) with one torch thread."""
+    import os
+    import subprocess
+    import sys
+
+    command = [str(Path(sys.executable).with_name("aarmvs")), *args]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, **popen)
+
+
+def one_error_line(result: "subprocess.CompletedProcess[str]") -> str:
+    """The single stderr line of a command that failed as a user error (exit 2, no traceback)."""
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in result.stderr, result.stderr[-3000:]
+    return lines[0]

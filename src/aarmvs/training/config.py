@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -106,6 +107,9 @@ class TrainConfig:
     """fp32, bf16 (CPU or CUDA autocast) or fp16 (CUDA autocast with loss scaling)."""
     seed: int = 1
     """Seed of initialisation and data order."""
+    deterministic: bool = False
+    """Bit-repeatable runs: torch's deterministic algorithms (cuDNN without autotuning, a fixed
+    cuBLAS workspace) and one CPU thread per process; slower. See docs/training.md."""
 
     # Run -------------------------------------------------------------------------------------
     out_dir: str = "runs/train"
@@ -133,6 +137,11 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raises AarmvsError naming the first bad option."""
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            values = value if isinstance(value, list) else [value]
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                raise AarmvsError(f"train: {item.name} must be a finite number, got {value}")
         _choice("layout", self.layout, LAYOUTS)
         _choice("hypotheses", self.hypotheses, HYPOTHESES)
         _choice("schedule", self.schedule, SCHEDULES)

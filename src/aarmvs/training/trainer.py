@@ -95,6 +95,16 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def make_deterministic() -> None:
+    """Deterministic kernels and one CPU thread, so that two runs with one seed give the same bits
+    (the cuBLAS workspace setting takes effect when CUDA is first used, so it is set before)."""
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True)
+    torch.backends.cudnn.benchmark = False
+    torch.backends.cudnn.deterministic = True
+    torch.set_num_threads(1)
+
+
 def seed_everything(seed: int) -> None:
     """Seeds torch, numpy and python."""
     torch.manual_seed(seed)
@@ -249,6 +259,8 @@ class Trainer:
         self.device = choose_device(config.device, env_local_rank)
         autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
+        if config.deterministic:
+            make_deterministic()
         seed_everything(config.seed)
         from aarmvs.training.datasets import build_datasets
 
