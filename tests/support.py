@@ -9,14 +9,15 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 
 
-def run_aarmvs(*args: str, timeout: float = 300, **popen) -> "subprocess.CompletedProcess[str]":
+def run_aarmvs(*args: str, timeout: float = 300, env_extra: dict[str, str] | None = None,
+               **popen) -> "subprocess.CompletedProcess[str]":
     """Runs the real ``aarmvs`` command (this interpreter's entry point) with one torch thread."""
     import os
     import subprocess
     import sys
 
     command = [str(Path(sys.executable).with_name("aarmvs")), *args]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", **(env_extra or {})}
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, **popen)
 
 

@@ -19,6 +19,7 @@ import os
 import pkgutil
 import sys
 import traceback
+from pathlib import Path
 
 from aarmvs import __version__
 from aarmvs.errors import AarmvsError
@@ -62,6 +63,8 @@ def _subcommand_parsers(parser: argparse.ArgumentParser) -> list[argparse.Argume
 def os_error_message(error: OSError) -> str:
     """``<path>: <cause>`` of an operating-system error (a full disk, a read-only or missing folder)."""
     cause = error.strerror or str(error) or type(error).__name__
+    if isinstance(error, (FileExistsError, NotADirectoryError)) and error.filename and Path(error.filename).is_file():
+        cause = "is a file, where a folder is needed"
     if error.filename is None:
         return cause
     target = f"{error.filename} -> {error.filename2}" if error.filename2 else str(error.filename)

@@ -16,6 +16,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from aarmvs.errors import file_error
+
 #: The names of this module's temporaries: a dot, the final name, then ``.tmp`` (with a suffix or
 #: ``-random``) or ``.old-random``.
 _TEMPORARY_NAME = re.compile(r"^\..+\.(tmp($|[.-])|old-)")
@@ -28,8 +30,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     The temporary name keeps the suffix, so writers that choose a format by suffix still work.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    except OSError as error:
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     os.close(handle)
     temporary_path = Path(temporary)
     try:
@@ -37,6 +42,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         if temporary_path.exists():
             os.chmod(temporary_path, 0o666 & ~_current_umask())
         os.replace(temporary_path, path)
+    except OSError as error:
+        if error.filename not in (None, str(temporary_path)):
+            raise  # about another file: its own message names it
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     finally:
         if temporary_path.exists():
             temporary_path.unlink()
