@@ -206,3 +206,26 @@ def _encode_png16_rgb(array: np.ndarray) -> bytes:
     header = struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0)
     pixels = chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
     return _PNG_SIGNATURE + chunk(b"IHDR", header) + pixels + chunk(b"IEND", b"")
+
+
+def check_image_file(path: str | Path) -> None:
+    """Raises :class:`AarmvsError` naming ``path`` when the file is not a complete image, mostly without
+    decoding it: a PNG's chunk checksums up to IEND, a JPEG ending in its end marker (others, and JPEGs
+    with data after the marker, are decoded)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".png" and not _is_sixteen_bit_colour_png(path):
+            with Image.open(path) as image:
+                image.verify()
+            return
+        if suffix in (".jpg", ".jpeg"):
+            with open(path, "rb") as handle:
+                handle.seek(max(0, path.stat().st_size - 2))
+                if handle.read() == b"\xff\xd9":
+                    return
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as error:
+        raise file_error(path, f"cannot read image ({error})") from None
+    read_image(path)

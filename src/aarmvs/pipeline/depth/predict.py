@@ -387,10 +387,17 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
 
 def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
     """Everything about the views that could fail mid-run, checked before any output changes: each
-    reference's view set, the sizes within it and its depth hypotheses."""
+    reference's view set, the sizes within it, its depth hypotheses, and that every image is whole."""
+    from aarmvs.io.images import check_image_file
+
+    used = set()
     for ref_id in ids:
-        check_view_set_sizes(scene, view_set(scene, ref_id, options.num_views))
+        views = view_set(scene, ref_id, options.num_views)
+        check_view_set_sizes(scene, views)
         depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale, options.inverse_depth)
+        used.update(views)
+    for view_id in sorted(used):
+        check_image_file(scene.views[view_id].image_path)
 
 
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,

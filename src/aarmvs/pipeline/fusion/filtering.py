@@ -80,7 +80,7 @@ class FilterOptions:
     def validate(self) -> None:
         """Raises :class:`AarmvsError` naming the first bad option."""
         if not (isinstance(self.confidence_threshold, numbers.Real) and 0.0 <= self.confidence_threshold <= 1.0):
-            raise AarmvsError(f"confidence threshold must be in [0, 1], got {self.confidence_threshold!r}")
+            raise AarmvsError(f"--confidence (threshold) must be in [0, 1], got {self.confidence_threshold!r}")
         levels = self.levels
         if (
             not isinstance(levels, tuple)

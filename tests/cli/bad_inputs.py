@@ -1,0 +1,387 @@
+"""The bad-input matrix: missing or malformed cams, pairs, images, PFM, PLY, weights, options and output
+paths, each given to the real CLI. Every case must exit with 2 and print one line on stderr that names
+the file (or the option), no traceback, and leave the output folder as it was (a finished one unchanged,
+a new one not created).
+
+``tests/cli/test_bad_inputs.py`` runs every case in-process; this module run as a script runs them as
+subprocesses of the ``aarmvs`` command and prints a table (``python -m tests.cli.bad_inputs``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import pickle
+import shutil
+import sys
+import time
+from contextlib import redirect_stderr, redirect_stdout
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from tests.support import SHARED
+
+WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "20", "--device", "cpu",
+        "--quiet"]
+
+
+@dataclass
+class Workspace:
+    """One case's folder: ``scene`` (a small synthetic scene), ``finished`` (its reconstruction), and room
+    for damaged copies."""
+
+    root: Path
+    scene: Path
+    finished: Path
+
+    def run_args(self, command: str, output: Path | None = None, *extra: str) -> list[str]:
+        """``aarmvs COMMAND scene -o OUTPUT`` with the tiny settings and the DTU weights."""
+        return [command, str(self.scene), "-o", str(output or self.finished), *TINY, "--weights", str(WEIGHTS),
+                *extra]
+
+
+@dataclass(frozen=True)
+class Case:
+    """A bad input: ``damage`` changes the workspace and returns the command line and what the error line
+    must name (a path or an option)."""
+
+    name: str
+    kind: str
+    description: str
+    damage: Callable[[Workspace], tuple[list[str], str]]
+
+
+def _rewrite(path: Path, change: Callable[[str], str]) -> None:
+    path.write_text(change(path.read_text()))
+
+
+def _truncate(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+class RunsACommand:
+    """A pickle that runs a shell command when loaded (a crafted checkpoint)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (f"touch {self.marker}",)
+
+
+# Cases ---------------------------------------------------------------------------------------------------
+def _cam(ws: Workspace, change: Callable[[str], str], command: str = "depth"):
+    cam = ws.scene / "cams" / "00000001_cam.txt"
+    _rewrite(cam, change)
+    return ws.run_args(command, None, "--overwrite"), str(cam)
+
+
+def _cam_missing(ws: Workspace):
+    (ws.scene / "cams" / "00000001_cam.txt").unlink()
+    return ws.run_args("reconstruct"), "cams/00000001_cam.txt"
+
+
+def _nan_focal(text: str) -> str:
+    lines = text.splitlines()
+    index = lines.index("intrinsic") + 1
+    lines[index] = "nan " + " ".join(lines[index].split()[1:])
+    return "\n".join(lines) + "\n"
+
+
+def _pair(ws: Workspace, change: Callable[[str], str] | None):
+    pair = ws.scene / "pair.txt"
+    if change is None:
+        pair.unlink()
+    else:
+        _rewrite(pair, change)
+    return ws.run_args("reconstruct"), str(pair)
+
+
+def _image(ws: Workspace, change: str):
+    image = ws.scene / "images" / "00000001.png"
+    if change == "missing":
+        image.unlink()
+        return ws.run_args("depth", None, "--overwrite"), "view 1"
+    if change == "truncated":
+        _truncate(image)
+    else:
+        image.write_text("not an image\n")
+    return ws.run_args("depth", None, "--overwrite"), str(image)
+
+
+def _output_pfm(ws: Workspace, change: str):
+    pfm = ws.finished / "depth" / "00000001.pfm"
+    if change == "truncated":
+        _truncate(pfm)
+    else:
+        pfm.write_bytes(b"Pf\n64 48\n-1.0\nshort")
+    return ws.run_args("reconstruct"), str(pfm)
+
+
+def _gt_pfm(ws: Workspace):
+    pfm = ws.scene / "gt" / "depth" / "00000001.pfm"
+    _truncate(pfm, 0.3)
+    return ["evaluate", str(ws.finished), "--gt", str(ws.scene), "-o", str(ws.root / "report"), "--no-plots"], str(pfm)
+
+
+def _ply(ws: Workspace, which: str):
+    if which == "gt":
+        ply = ws.scene / "gt" / "points.ply"
+        _truncate(ply, 0.4)
+        return ["evaluate", str(ws.finished / "fused.ply"), "--gt", str(ply), "-o", str(ws.root / "report")], str(ply)
+    ply = ws.finished / "fused.ply"
+    ply.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nend_header\n")
+    return ["evaluate", str(ply), "--gt", str(ws.scene / "gt" / "points.ply"), "-o", str(ws.root / "report")], str(ply)
+
+
+def _weights(ws: Workspace, kind: str):
+    path = ws.root / "weights.ckpt"
+    if kind == "garbage":
+        path.write_bytes(b"\x80\x04 not a checkpoint")
+    elif kind == "crafted":
+        path.write_bytes(pickle.dumps({"model": RunsACommand(ws.root / "code-ran")}))
+    elif kind == "wrong-keys":
+        import torch
+        from safetensors.torch import save_file
+
+        path = ws.root / "weights.safetensors"
+        save_file({"feature.conv0.weight": torch.zeros(3), "unknown.bias": torch.zeros(2)}, str(path))
+    elif kind == "folder":
+        path = ws.root / "a-folder"
+        path.mkdir()
+    args = ws.run_args("depth", None, "--overwrite")
+    args[args.index("--weights") + 1] = str(path)
+    return args, str(path)
+
+
+def _option(command: str, flag: str, value: str, expected: str | None = None):
+    def damage(ws: Workspace):
+        if command == "train":
+            return ["train", "--layout", "synthetic", "--root", str(ws.root / "scenes"), "--out-dir",
+                    str(ws.root / "run"), flag, value], flag.lstrip("-").replace("-", "_")
+        return ws.run_args(command, ws.root / "fresh", flag, value), expected or flag
+    return damage
+
+
+def _output_is_file(ws: Workspace):
+    target = ws.root / "a-file"
+    target.write_text("keep\n")
+    return ws.run_args("reconstruct", target), str(target)
+
+
+def _output_under_file(ws: Workspace):
+    target = ws.root / "a-file"
+    target.write_text("keep\n")
+    return ws.run_args("depth", target / "out"), str(target)
+
+
+def _evaluate_output_is_file(ws: Workspace):
+    target = ws.root / "a-file"
+    target.write_text("keep\n")
+    ply = ws.scene / "gt" / "points.ply"
+    return ["evaluate", str(ply), "--gt", str(ply), "-o", str(target)], str(target)
+
+
+def _middlebury(ws: Workspace, problem: str):
+    from aarmvs.io.images import read_image, write_image
+
+    src = ws.root / "middlebury"
+    src.mkdir()
+    lines = []
+    for view_id in range(3):
+        name = f"view{view_id}.png"
+        write_image(src / name, read_image(ws.scene / "images" / f"{view_id:08d}.png"))
+        lines.append(f"{name} 50 0 32 0 50 24 0 0 1 1 0 0 0 1 0 0 0 1 {0.1 * view_id} 0 2")
+    if problem == "nan":
+        lines[1] = lines[1].replace("view1.png 50", "view1.png nan")
+    elif problem == "truncated-image":
+        _truncate(src / "view2.png")
+    (src / "scene_par.txt").write_text(f"{len(lines)}\n" + "\n".join(lines) + "\n")
+    args = ["import", str(src), "-o", str(ws.root / "imported"), "--depth-min", "1", "--depth-max", "3"]
+    return args, str(src / "scene_par.txt") + ": line 3" if problem == "nan" else str(src / "view2.png")
+
+
+def _import_into_a_scene(ws: Workspace):
+    _, _ = _middlebury(ws, "none")
+    return ["import", str(ws.root / "middlebury"), "-o", str(ws.scene), "--depth-min", "1", "--depth-max", "3"], \
+        f"{ws.scene}: the output folder is not empty"
+
+
+def _idr(ws: Workspace, problem: str):
+    import numpy as np
+
+    src = ws.root / "idr"
+    (src / "image").mkdir(parents=True)
+    for view_id in range(2):
+        shutil.copy(ws.scene / "images" / f"{view_id:08d}.png", src / "image" / f"{view_id:03d}.png")
+    cameras = src / "cameras_sphere.npz"
+    if problem == "zip":
+        cameras.write_bytes(b"PK\x03\x04 broken")
+    else:
+        with cameras.open("wb") as handle:
+            np.save(handle, np.eye(4))
+    return ["import", str(src), "-o", str(ws.root / "imported")], str(cameras)
+
+
+CASES = [
+    Case("cam-missing", "cams", "a view's cam file is missing", _cam_missing),
+    Case("cam-garbage", "cams", "a cam file holds no camera", lambda ws: _cam(ws, lambda t: "hello\n")),
+    Case("cam-truncated", "cams", "a cam file cut in the intrinsic block", lambda ws: _cam(ws, lambda t: t[: len(t) * 2 // 3])),
+    Case("cam-nan-focal", "cams", "a focal length is nan", lambda ws: _cam(ws, _nan_focal)),
+    Case("cam-negative-depth", "cams", "depth_min is negative",
+         lambda ws: _cam(ws, lambda t: t.rsplit("\n", 2)[0] + "\n-5 2.5\n")),
+    Case("pair-missing", "pairs", "no pair.txt", lambda ws: _pair(ws, None)),
+    Case("pair-unknown-view", "pairs", "a source view that does not exist",
+         lambda ws: _pair(ws, lambda t: "3\n0\n2 7 100.0 1 50.0\n1\n2 0 100.0 2 50.0\n2\n2 0 100.0 1 50.0\n")),
+    Case("pair-bad-count", "pairs", "the first line is not a count", lambda ws: _pair(ws, lambda t: "x" + t)),
+    Case("pair-truncated", "pairs", "the last source line is missing",
+         lambda ws: _pair(ws, lambda t: "\n".join(t.splitlines()[:-1]) + "\n")),
+    Case("image-missing", "images", "a view's image is missing", lambda ws: _image(ws, "missing")),
+    Case("image-truncated", "images", "a PNG cut in half", lambda ws: _image(ws, "truncated")),
+    Case("image-text", "images", "a text file named .png", lambda ws: _image(ws, "text")),
+    Case("pfm-truncated-output", "PFM", "a finished depth map cut in half (resumed, then fused)",
+         lambda ws: _output_pfm(ws, "truncated")),
+    Case("pfm-garbage-output", "PFM", "a finished depth map with a short body", lambda ws: _output_pfm(ws, "garbage")),
+    Case("pfm-truncated-gt", "PFM", "a ground-truth depth map cut short (evaluate)", _gt_pfm),
+    Case("ply-truncated-gt", "PLY", "ground-truth points cut short (evaluate)", lambda ws: _ply(ws, "gt")),
+    Case("ply-header-only", "PLY", "a fused cloud whose header promises 10 points (evaluate)",
+         lambda ws: _ply(ws, "pred")),
+    Case("weights-missing", "weights", "--weights names no file", lambda ws: _weights(ws, "missing")),
+    Case("weights-garbage", "weights", "--weights is not a checkpoint", lambda ws: _weights(ws, "garbage")),
+    Case("weights-crafted", "weights", "--weights is a pickle that runs a command", lambda ws: _weights(ws, "crafted")),
+    Case("weights-wrong-keys", "weights", "safetensors with keys of another network",
+         lambda ws: _weights(ws, "wrong-keys")),
+    Case("weights-folder", "weights", "--weights is a folder without model.safetensors",
+         lambda ws: _weights(ws, "folder")),
+    Case("option-num-views", "options", "--num-views 1", _option("depth", "--num-views", "1")),
+    Case("option-num-depths", "options", "--num-depths 1", _option("reconstruct", "--num-depths", "1")),
+    Case("option-interval-scale", "options", "--interval-scale -1", _option("depth", "--interval-scale", "-1")),
+    Case("option-confidence", "options", "--confidence 2", _option("reconstruct", "--confidence", "2")),
+    Case("option-eval-fraction", "options", "--eval-fraction 0", _option("reconstruct", "--eval-fraction", "0")),
+    Case("option-ref-views", "options", "--ref-views 99 (not in the scene)", _option("depth", "--ref-views", "99", "reference view(s) [99]")),
+    Case("option-train-lr", "options", "train --lr nan", _option("train", "--lr", "nan")),
+    Case("output-is-file", "output paths", "-o names a file", _output_is_file),
+    Case("output-under-file", "output paths", "-o is inside a file", _output_under_file),
+    Case("report-is-file", "output paths", "evaluate -o names a file", _evaluate_output_is_file),
+    Case("import-middlebury-nan", "import", "a Middlebury focal length is nan", lambda ws: _middlebury(ws, "nan")),
+    Case("import-truncated-png", "import", "an imported PNG cut in half", lambda ws: _middlebury(ws, "truncated-image")),
+    Case("import-idr-broken-zip", "import", "cameras_sphere.npz is a broken zip", lambda ws: _idr(ws, "zip")),
+    Case("import-idr-npy", "import", "cameras_sphere.npz is a plain .npy", lambda ws: _idr(ws, "npy")),
+    Case("import-over-a-scene", "import", "-o is a non-empty folder (no --overwrite)", _import_into_a_scene),
+]
+
+
+# Running -------------------------------------------------------------------------------------------------
+def snapshot(folder: Path) -> dict[str, str] | None:
+    """``relative path -> sha256`` of every file under ``folder`` (None when it does not exist)."""
+    if not folder.exists():
+        return None
+    if folder.is_file():
+        return {"": hashlib.sha256(folder.read_bytes()).hexdigest()}
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def make_workspace(base_scene: Path, base_finished: Path, root: Path) -> Workspace:
+    root.mkdir(parents=True)
+    scene, finished = root / "scene", root / "finished"
+    shutil.copytree(base_scene, scene)
+    shutil.copytree(base_finished, finished)
+    return Workspace(root, scene, finished)
+
+
+@dataclass
+class Outcome:
+    code: int
+    stderr: str
+    expected: str
+    changed: list[str]
+
+    def problems(self) -> list[str]:
+        """What is wrong with this outcome (empty when the case passed)."""
+        lines = self.stderr.strip().splitlines()
+        found = []
+        if self.code != 2:
+            found.append(f"exit {self.code}, not 2")
+        if len(lines) != 1:
+            found.append(f"{len(lines)} lines on stderr")
+        if "Traceback" in self.stderr:
+            found.append("a traceback")
+        if self.expected not in self.stderr:
+            found.append(f"the message does not name {self.expected!r}")
+        found.extend(f"changed {name}" for name in self.changed)
+        return found
+
+
+def run_case(case: Case, ws: Workspace, runner: Callable[[list[str]], tuple[int, str]]) -> Outcome:
+    """Damages ``ws``, runs the command with ``runner`` and compares every output folder before and after."""
+    args, expected = case.damage(ws)
+    watched = [ws.finished, ws.scene, ws.root / "fresh", ws.root / "report", ws.root / "imported", ws.root / "run",
+               ws.root / "a-file"]
+    before = {path: snapshot(path) for path in watched}
+    code, stderr = runner(args)
+    changed = [str(path.relative_to(ws.root)) for path in watched if snapshot(path) != before[path]]
+    if (ws.root / "code-ran").exists():
+        changed.append("code-ran (the crafted pickle ran its command)")
+    return Outcome(code, stderr, expected, changed)
+
+
+def in_process(args: list[str]) -> tuple[int, str]:
+    """Runs ``aarmvs ARGS`` in this process (``aarmvs.cli.main``); returns the exit code and stderr."""
+    from aarmvs.cli import main
+
+    err, out = io.StringIO(), io.StringIO()
+    with redirect_stderr(err), redirect_stdout(out):
+        code = main(args)
+    return code, err.getvalue()
+
+
+def as_subprocess(args: list[str]) -> tuple[int, str]:
+    """Runs the ``aarmvs`` command as a separate process."""
+    from tests.support import run_aarmvs
+
+    result = run_aarmvs(*args)
+    return result.returncode, result.stderr
+
+
+def base_inputs(root: Path) -> tuple[Path, Path]:
+    """The synthetic scene (3 views, 64x48, with ground truth) and its finished reconstruction."""
+    from aarmvs.cli import main
+    from aarmvs.synthetic.scene import generate_scene
+
+    scene = generate_scene(root / "scene", views=3, size=(64, 48), seed=5)
+    finished = root / "finished"
+    code = main(["reconstruct", str(scene), "-o", str(finished), *TINY, "--weights", str(WEIGHTS)])
+    assert code == 0, "the base reconstruction failed"
+    return scene, finished
+
+
+def main() -> int:
+    """Runs every case through the ``aarmvs`` command; prints one row per case; exit 1 if any failed."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        with redirect_stdout(io.StringIO()):
+            scene, finished = base_inputs(root / "base")
+        failures = 0
+        print(f"{'case':<24} {'kind':<13} {'s':>5}  result")
+        for case in CASES:
+            start = time.perf_counter()
+            outcome = run_case(case, make_workspace(scene, finished, root / case.name), as_subprocess)
+            problems = outcome.problems()
+            failures += bool(problems)
+            line = outcome.stderr.strip().splitlines()[-1] if outcome.stderr.strip() else ""
+            verdict = "FAIL: " + "; ".join(problems) if problems else "ok: " + line[:110]
+            print(f"{case.name:<24} {case.kind:<13} {time.perf_counter() - start:5.1f}  {verdict}", flush=True)
+        print(f"{len(CASES) - failures} of {len(CASES)} cases passed")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
