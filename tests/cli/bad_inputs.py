@@ -144,7 +144,7 @@ def _weights(ws: Workspace, kind: str):
     if kind == "garbage":
         path.write_bytes(b"\x80\x04 not a checkpoint")
     elif kind == "crafted":
-        path.write_bytes(pickle.dumps({"model": RunsACommand(ws.root / "code-ran")}))
+        path.write_bytes(pickle.dumps({"model": RunsACommand(ws.root / "code-ran")}, protocol=2))
     elif kind == "wrong-keys":
         import torch
         from safetensors.torch import save_file

@@ -70,12 +70,41 @@ def test_save_and_load_an_ablation_network(tmp_path):
 
 
 def test_mismatched_weights_name_the_file(dtu_checkpoint, tmp_path):
-    with pytest.raises(AarmvsError, match="do not fit the paper network"):
+    with pytest.raises(AarmvsError, match="do not fit the paper network") as mismatch:
         W.load_network(dtu_checkpoint, config=NetworkConfig("paper"))
+    # Which keys, the first few of them, and how many more: one line.
+    assert "keys 18 unexpected (feature.intraAA." in str(mismatch.value) and "and 15 more)" in str(mismatch.value)
+    assert "\n" not in str(mismatch.value)
+    state = W.read_checkpoint(dtu_checkpoint)
+    state.pop("cost_regularization.cell_list.0.conv.weight")
+    with pytest.raises(AarmvsError, match=r"keys 1 missing \(cost_regularization\.cell_list\.0\.conv\.weight\)$"):
+        W.build_loaded(state, NetworkConfig(), "edited")
+    state = W.read_checkpoint(dtu_checkpoint)
+    state["cost_regularization.cell_list.0.conv.bias"] = torch.zeros(3)
+    with pytest.raises(AarmvsError, match=r"shapes differ: cost_regularization\.cell_list\.0\.conv\.bias \(3,\) "
+                                          r"\(expected \(64,\)\)"):
+        W.build_loaded(state, NetworkConfig(), "edited")
     bad = tmp_path / "garbage.ckpt"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(AarmvsError, match="garbage.ckpt"):
         W.load_network(bad)
+
+
+def test_an_unreadable_pickle_is_one_line_without_torchs_advice(tmp_path):
+    import os
+    import pickle
+
+    class RunsACommand:
+        def __reduce__(self):
+            return os.system, (f"touch {tmp_path / 'code-ran'}",)
+
+    crafted = tmp_path / "crafted.ckpt"
+    crafted.write_bytes(pickle.dumps({"model": RunsACommand()}, protocol=2))  # as torch.save writes
+    with pytest.raises(AarmvsError) as refused:
+        W.read_checkpoint(crafted)
+    message = str(refused.value)
+    assert message.startswith(f"{crafted}: not a readable PyTorch checkpoint (") and "posix.system" in message
+    assert "\n" not in message and "weights_only" not in message and not (tmp_path / "code-ran").exists()
 
 
 def test_missing_released_weights_say_how_to_get_them(empty_cache, monkeypatch):

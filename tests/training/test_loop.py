@@ -5,6 +5,7 @@ weights on the real 2-view DTU sample reports its validation error."""
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -155,3 +156,22 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
                              timeout=240)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert f"trained {stopped_at + 1} steps" in resumed.stdout
+
+
+@pytest.mark.slow
+def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
+    from tests.support import run_aarmvs
+
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
+             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--no-progress", "--log-every", "1", "--deterministic"]
+    runs = []
+    for name in ("first", "second"):
+        result = run_aarmvs("train", *flags, "--out-dir", str(tmp_path / name), env_extra={"OMP_NUM_THREADS": "2"})
+        assert result.returncode == 0, result.stderr[-2000:]
+        config = json.loads((tmp_path / name / "config.json").read_text())
+        assert config["deterministic"] is True
+        runs.append(((tmp_path / name / "checkpoints" / "epoch_001" / "model.safetensors").read_bytes(),
+                     [row["loss"] for row in csv.DictReader((tmp_path / name / "train.csv").open())]))
+    assert runs[0] == runs[1]
