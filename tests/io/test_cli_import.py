@@ -92,3 +92,38 @@ def test_output_must_differ_from_source(tmp_path, capsys):
     assert main(["import", str(copy / "templeSR_par.txt"), "-o", str(copy)]) == 2
     assert "the output folder must differ from the source folder" in capsys.readouterr().err
     assert not (copy / "cams").exists()
+
+
+def test_import_over_a_scene_needs_overwrite_and_replaces_it_whole(tmp_path, capsys):
+    from aarmvs.synthetic.scene import generate_scene
+
+    src = DATA / "middlebury_dinoSR"
+    if not src.exists():
+        pytest.skip("shared Middlebury dinoSR data not available")
+    out = generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=1)  # a scene with its own gt/
+    before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    assert main(["import", str(src), "-o", str(out)]) == 2
+    assert "the output folder is not empty; pass --overwrite" in capsys.readouterr().err
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
+    assert main(["import", str(src), "-o", str(out), "--overwrite"]) == 0
+    assert not (out / "gt").exists() and len(read_scene(out).views) == 16  # nothing of the old scene is left
+
+
+def test_a_bad_camera_line_names_the_input_and_writes_nothing(tmp_path, capsys):
+    src = DATA / "middlebury_dinoSR"
+    if not src.exists():
+        pytest.skip("shared Middlebury dinoSR data not available")
+    copy = tmp_path / "dino"
+    copy.mkdir()
+    for path in src.iterdir():
+        (copy / path.name).symlink_to(path)
+    par = next(copy.glob("*_par.txt"))
+    lines = par.read_text().splitlines()
+    fields = lines[4].split()
+    lines[4] = " ".join([fields[0], "nan", *fields[2:]])
+    par.unlink()
+    par.write_text("\n".join(lines) + "\n")
+    assert main(["import", str(copy), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"{par}: line 5: image line 4 ({fields[0]}) has a non-finite number")
+    assert not (tmp_path / "out").exists()
