@@ -13,6 +13,15 @@ from tests.support import SHARED
 DATA = SHARED / "data"
 
 
+def _linked_copy(src, copy, skip: str = ""):
+    """A folder of links to ``src``'s files (but ``skip``), so a regression cannot write into the shared data."""
+    copy.mkdir()
+    for path in src.iterdir():
+        if path.name != skip:
+            (copy / path.name).symlink_to(path)
+    return copy
+
+
 @pytest.mark.slow
 def test_idr_import_reproduces_the_mvsnet_dtu_scene(tmp_path, capsys):
     src, reference = DATA / "dtu_scan24", DATA / "dtu_scan24_mvsnet"
@@ -71,11 +80,7 @@ def test_missing_depth_range_message(tmp_path, capsys):
     src = DATA / "middlebury_templeSR"
     if not src.exists():
         pytest.skip("shared Middlebury templeSR data not available")
-    copy = tmp_path / "temple"
-    copy.mkdir()
-    for path in src.iterdir():
-        if path.name != "README.txt":
-            (copy / path.name).symlink_to(path)
+    copy = _linked_copy(src, tmp_path / "temple", skip="README.txt")
     assert main(["import", str(copy), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert f"no depth range known for {copy}" in err and "pass --depth-min and --depth-max" in err
@@ -85,10 +90,7 @@ def test_output_must_differ_from_source(tmp_path, capsys):
     src = DATA / "middlebury_templeSR"
     if not src.exists():
         pytest.skip("shared Middlebury templeSR data not available")
-    copy = tmp_path / "temple"  # links, so a regression cannot write into the shared data
-    copy.mkdir()
-    for path in src.iterdir():
-        (copy / path.name).symlink_to(path)
+    copy = _linked_copy(src, tmp_path / "temple")
     assert main(["import", str(copy / "templeSR_par.txt"), "-o", str(copy)]) == 2
     assert "the output folder must differ from the source folder" in capsys.readouterr().err
     assert not (copy / "cams").exists()
@@ -113,10 +115,7 @@ def test_a_bad_camera_line_names_the_input_and_writes_nothing(tmp_path, capsys):
     src = DATA / "middlebury_dinoSR"
     if not src.exists():
         pytest.skip("shared Middlebury dinoSR data not available")
-    copy = tmp_path / "dino"
-    copy.mkdir()
-    for path in src.iterdir():
-        (copy / path.name).symlink_to(path)
+    copy = _linked_copy(src, tmp_path / "dino")
     par = next(copy.glob("*_par.txt"))
     lines = par.read_text().splitlines()
     fields = lines[4].split()

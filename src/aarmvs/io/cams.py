@@ -73,17 +73,11 @@ def parse_cam(text: str, path: str | Path = "<cam>") -> CamFile:
     return CamFile(extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max)
 
 
-def write_cam(
-    path: str | Path,
-    extrinsic: np.ndarray,
-    intrinsic: np.ndarray,
-    depth_min: float,
-    depth_interval: float,
-    num_depth: int | None = None,
-    depth_max: float | None = None,
-) -> None:
-    """Writes an MVSNet cam file atomically (``depth_max`` needs ``num_depth``)."""
-    atomic_write_text(path, format_cam(path, extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max))
+def write_cam(path: str | Path, *camera_and_depths, **named) -> None:
+    """Writes an MVSNet cam file atomically; the arguments after ``path`` are those of :func:`format_cam`
+    (extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max; ``depth_max`` needs
+    ``num_depth``)."""
+    atomic_write_text(path, format_cam(path, *camera_and_depths, **named))
 
 
 def format_cam(
