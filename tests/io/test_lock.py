@@ -101,3 +101,21 @@ def test_readers_skip_temporaries(tmp_path: Path) -> None:
         temporary.write_text("ply")
         assert is_temporary(temporary) and visible_files(tmp_path, "*.ply") == []
     assert visible_files(tmp_path, "*.ply") == [tmp_path / "fused.ply"]
+
+
+def test_evaluate_and_train_respect_the_lock(tmp_path: Path, holder) -> None:
+    from aarmvs.synthetic.scene import generate_scene
+    from tests.support import one_error_line, run_aarmvs
+
+    scene = generate_scene(tmp_path / "scene", views=3, size=(32, 24), seed=2)
+    points = str(scene / "gt" / "points.ply")
+    out = tmp_path / "out"
+    commands = (["evaluate", points, "--gt", points, "-o", str(out)],
+                ["train", "--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+                 "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32",
+                 "--height", "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0",
+                 "--no-validation", "--no-progress", "--out-dir", str(out)])
+    for command in commands:
+        line = one_error_line(run_aarmvs(*command))
+        assert f"{out}: in use by 'aarmvs holder' (pid {holder.pid}" in line, command
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]

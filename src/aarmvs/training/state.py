@@ -115,7 +115,8 @@ def read_state(folder: Path) -> dict[str, Any]:
     if not has_state(folder):
         if (folder / PICKLED_STATE).is_file():
             raise file_error(folder / PICKLED_STATE, "a pickled training state is never loaded (unpickling a crafted "
-                             f"file can run code); resume needs {STATE_JSON} and {STATE_TENSORS}")
+                             f"file can run code); resume needs {STATE_JSON} and {STATE_TENSORS} (--init {folder} "
+                             "still starts from the checkpoint's model.safetensors)")
         raise file_error(folder, f"not a training checkpoint (no {STATE_JSON} and {STATE_TENSORS})")
     json_path, tensor_path = folder / STATE_JSON, folder / STATE_TENSORS
     try:
