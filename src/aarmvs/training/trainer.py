@@ -44,6 +44,7 @@ from aarmvs.distributed import DistributedContext, close_distributed, setup_dist
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.model.streaming import depth_at_index
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
 from aarmvs.training.schedule import LearningRateSchedule
@@ -112,13 +113,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
-def depth_from_log_probabilities(log_probs: torch.Tensor, depth_values: torch.Tensor) -> torch.Tensor:
-    """Winner-take-all depth ``(B, H, W)``: the hypothesis of the most probable slice."""
-    index = log_probs.argmax(dim=1, keepdim=True)
-    values = depth_values.to(log_probs.dtype)[:, :, None, None].expand(-1, -1, *log_probs.shape[2:])
-    return torch.gather(values, 1, index)[:, 0]
-
-
 @dataclass
 class DepthErrorSums:
     """Sums for the depth metrics over many pixels (they add up over batches and ranks)."""
@@ -176,7 +170,7 @@ class TrainingForward(nn.Module):
             log_probs = self.network.log_probabilities(images, projections, depth_values)
         log_probs = log_probs.float()
         loss = masked_cross_entropy(log_probs, depth, mask, depth_values)
-        return loss, depth_from_log_probabilities(log_probs.detach(), depth_values)
+        return loss, depth_at_index(depth_values, log_probs.detach().argmax(dim=1))
 
 
 # Networks and checkpoints ---------------------------------------------------------------------------
