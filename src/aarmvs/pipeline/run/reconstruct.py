@@ -9,7 +9,9 @@ available. Output folder::
     depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
-recomputes them); fusion always runs again (it is cheap next to the network).
+recomputes them); fusion always runs again (it is cheap next to the network), and ``fused.ply`` and
+``summary.json`` are replaced only when it succeeds. The weights, scene and images are checked before
+the folder changes, and the folder is locked for the run (:mod:`aarmvs.io.lock`).
 """
 
 from __future__ import annotations
