@@ -1,7 +1,8 @@
-"""Paths shared by the test modules."""
+"""Paths and helpers shared by the test modules (the real `aarmvs` command in a subprocess)."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 #: The repository's root folder and ``../shared`` beside it (real data, released weights, references).
@@ -10,10 +11,9 @@ SHARED = ROOT.parent / "shared"
 
 
 def run_aarmvs(*args: str, timeout: float = 300, env_extra: dict[str, str] | None = None,
-               **popen) -> "subprocess.CompletedProcess[str]":
+               **popen) -> subprocess.CompletedProcess[str]:
     """Runs the real ``aarmvs`` command (this interpreter's entry point) with one torch thread."""
     import os
-    import subprocess
     import sys
 
     command = [str(Path(sys.executable).with_name("aarmvs")), *args]
@@ -21,7 +21,7 @@ def run_aarmvs(*args: str, timeout: float = 300, env_extra: dict[str, str] | Non
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, **popen)
 
 
-def one_error_line(result: "subprocess.CompletedProcess[str]") -> str:
+def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
     """The single stderr line of a command that failed as a user error (exit 2, no traceback)."""
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2, result.stderr[-3000:]
