@@ -268,6 +268,8 @@ CASES = [
     Case("output-is-file", "output paths", "-o names a file", _output_is_file),
     Case("output-under-file", "output paths", "-o is inside a file", _output_under_file),
     Case("report-is-file", "output paths", "evaluate -o names a file", _evaluate_output_is_file),
+    Case("output-is-the-scene", "output paths", "-o is the scene folder itself",
+         lambda ws: (ws.run_args("depth", ws.scene), f"{ws.scene}: the output folder must differ from the scene")),
     Case("import-middlebury-nan", "import", "a Middlebury focal length is nan", lambda ws: _middlebury(ws, "nan")),
     Case("import-truncated-png", "import", "an imported PNG cut in half", lambda ws: _middlebury(ws, "truncated-image")),
     Case("import-idr-broken-zip", "import", "cameras_sphere.npz is a broken zip", lambda ws: _idr(ws, "zip")),

@@ -400,6 +400,13 @@ def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
         check_image_file(scene.views[view_id].image_path)
 
 
+def check_output_is_not_the_scene(scene_root: str | Path, out_dir: str | Path) -> None:
+    """The outputs include ``images/`` and ``cams/`` at the network's resolution: never over the scene's own."""
+    if Path(out_dir).exists() and Path(out_dir).resolve() == Path(scene_root).resolve():
+        raise AarmvsError(f"{out_dir}: the output folder must differ from the scene folder (its images/ and cams/ "
+                          "would be replaced)")
+
+
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
     """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings.
@@ -411,6 +418,7 @@ def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions
     from aarmvs.io.scene import read_scene
 
     options.validate()
+    check_output_is_not_the_scene(scene_root, out_dir)
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)

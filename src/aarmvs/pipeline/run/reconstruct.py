@@ -32,6 +32,7 @@ from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.pipeline.depth.predict import (
     DepthOptions,
     DepthOutputs,
+    check_output_is_not_the_scene,
     predict_depths,
     reference_views,
     refresh_output,
@@ -337,6 +338,7 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
     options.validate()
     output = Path(output)
+    check_output_is_not_the_scene(scene_root, output)
     context = setup_distributed(options.depth.device)
     try:
         return _reconstruct(Path(scene_root), output, options, context)
