@@ -59,9 +59,12 @@ def test_a_killed_owners_lock_is_taken_over_and_its_temporaries_removed(tmp_path
     finished.parent.mkdir(parents=True)
     finished.write_bytes(b"finished work")
     # What a kill between writing and renaming leaves behind, as atomic_path and atomic_folder name them.
-    stray_file = out / "depth" / ".00000002.k3j_x9.tmp.pfm"
-    stray_folder = out / "checkpoints" / ".epoch_002.tmp-a8b"
+    stray_file = out / "depth" / ".00000002.k3j_x9ab.tmp.pfm"
+    stray_folder = out / "checkpoints" / ".epoch_002.tmp-a8b2c4d6"
     stray_file.write_bytes(b"half")
+    not_ours = [out / ".notes.tmp", out / ".cache.old-x"]  # hidden names that aarmvs never writes
+    for path in not_ours:
+        path.write_text("mine")
     stray_folder.mkdir(parents=True)
     (stray_folder / "model.safetensors").write_bytes(b"half")
     assert is_temporary(stray_file) and is_temporary(stray_folder)
@@ -70,7 +73,7 @@ def test_a_killed_owners_lock_is_taken_over_and_its_temporaries_removed(tmp_path
     assert (out / LOCK_NAME).exists()  # a kill leaves the file: the kernel lock is what tells it is stale
     with output_lock(out, "reconstruct"):
         assert not stray_file.exists() and not stray_folder.exists()
-        assert finished.read_bytes() == b"finished work"
+        assert finished.read_bytes() == b"finished work" and all(path.read_text() == "mine" for path in not_ours)
     assert f"taking over the stale lock of 'aarmvs holder' (pid {holder.pid}" in capsys.readouterr().err
 
 

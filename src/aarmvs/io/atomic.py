@@ -18,9 +18,12 @@ from typing import Iterator
 
 from aarmvs.errors import file_error
 
-#: The names of this module's temporaries: a dot, the final name, then ``.tmp`` (with a suffix or
-#: ``-random``) or ``.old-random``.
-_TEMPORARY_NAME = re.compile(r"^\..+\.(tmp($|[.-])|old-)")
+#: The names of this module's temporaries (``tempfile`` adds 8 random characters of ``[a-z0-9_]``):
+#: ``.NAME.<random>.tmp[.SUFFIX]`` for files, ``.NAME.tmp-<random>`` and ``.NAME.old-<random>`` for folders.
+_TEMPORARY_NAME = re.compile(r"^\..+\.([a-z0-9_]{8}\.tmp(\.[^.]+)?|(tmp|old)-[a-z0-9_]{8})$")
+#: The folder levels :func:`remove_stale_temporaries` searches: the output folder and three below it
+#: (outputs nest at most as ``previous/<key>/depth/``), so a run into a large folder does not walk it all.
+_TEMPORARY_LEVELS = 4
 
 
 @contextlib.contextmanager
@@ -99,12 +102,14 @@ def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
 
 
 def remove_stale_temporaries(folder: str | Path) -> list[Path]:
-    """Removes the temporaries that interrupted runs left anywhere under ``folder``; returns them.
+    """Removes the temporaries that interrupted runs left in ``folder`` (and up to three levels below
+    it); returns them.
 
     Call it only while holding the folder's output lock (:func:`aarmvs.io.lock.output_lock`), so
     that no live run's temporary is removed.
     """
     removed = []
+    top = len(Path(folder).parts)
     for root, folders, files in os.walk(folder):
         for name in [*files, *folders]:
             if _TEMPORARY_NAME.match(name):
@@ -114,5 +119,6 @@ def remove_stale_temporaries(folder: str | Path) -> list[Path]:
                 else:
                     path.unlink()
                 removed.append(path)
-        folders[:] = [name for name in folders if not _TEMPORARY_NAME.match(name)]
+        deepest = len(Path(root).parts) - top >= _TEMPORARY_LEVELS - 1
+        folders[:] = [] if deepest else [name for name in folders if not _TEMPORARY_NAME.match(name)]
     return removed

@@ -5,8 +5,9 @@ lasts; the kernel releases that lock when the process ends, however it ends. A s
 same folder stops at once with one line naming the owner. A lock file left by a process that is gone
 (killed, machine rebooted) is stale: the kernel lock is free although the file names an owner. On the
 same host it is taken over, with a note; one from another host is not (a network filesystem may not
-carry the kernel lock between hosts), and the message says which file to remove if that run is gone. Holding the lock, the run then removes the temporary files that earlier,
-killed runs of aarmvs left in the folder (see :func:`aarmvs.io.atomic.remove_stale_temporaries`).
+carry the kernel lock between hosts), and the message says which file to remove if that run is gone.
+Holding the lock, the run then removes the temporary files that earlier, killed runs of aarmvs left
+in the folder (see :func:`aarmvs.io.atomic.remove_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ LOCK_NAME = ".aarmvs.lock"
 
 
 def lock_path(folder: str | Path) -> Path:
+    """The lock file of output ``folder``."""
     return Path(folder) / LOCK_NAME
 
 

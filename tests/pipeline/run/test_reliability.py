@@ -140,7 +140,7 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
 
     def plant() -> list[Path]:
         """What a SIGKILL between writing and renaming leaves: hidden temporaries beside the real files."""
-        strays = [depth / ".00000002.x8k2_q.tmp.pfm", output / ".fused.ab12cd.tmp.ply"]
+        strays = [depth / ".00000002.x8k2_q7m.tmp.pfm", output / ".fused.ab12cd34.tmp.ply"]
         shutil.copy(depth / "00000002.pfm", strays[0])
         shutil.copy(output / "fused.ply", strays[1])
         return strays
