@@ -74,11 +74,11 @@ def test_compiled_reweighting_accumulation_equals_eager(dtype):
     torch.testing.assert_close(totals[1], totals[0], atol=2e-5, rtol=2e-5)
 
 
-@pytest.mark.parametrize("turn", [0.0, 0.9])  # 0.9 rad: part of the plane is behind the source camera
-def test_compiled_engine_equals_eager_engine(turn):
+@pytest.mark.parametrize("views", [2, 4])  # one source view is the first and the last at once
+def test_compiled_engine_equals_eager_engine(views):
     torch.manual_seed(4)
     model = AARMVSNet().eval()
-    features, projections, depth_values = engine_inputs(views=4)
+    features, projections, depth_values = engine_inputs(views=views)
     dense = depth_values[:, :, None, None].expand(-1, -1, HEIGHT, WIDTH).contiguous()  # per-pixel hypotheses too
     for hypotheses in (depth_values, dense):
         outputs = {}
@@ -128,3 +128,13 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once():
     assert result.stdout.strip() == f"(1, {HEIGHT}, {WIDTH})"
     lines = [line for line in result.stderr.splitlines() if "compiled CPU kernels unavailable" in line]
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_warm_up_loads_the_kernels_of_both_dtypes(dtype):
+    from aarmvs.model.engines import numba_kernels, warm_up
+
+    warm_up(AARMVSNet().eval(), dtype)
+    low = dtype == torch.bfloat16
+    signatures = [str(signature) for signature in numba_kernels.lstm_update.signatures]
+    assert any(("uint16" in signature) == low for signature in signatures)
