@@ -228,6 +228,17 @@ def _idr(ws: Workspace, problem: str):
     return ["import", str(src), "-o", str(ws.root / "imported")], str(cameras)
 
 
+def _colmap_nan_focal(ws: Workspace):
+    src = ws.root / "colmap"
+    (src / "images").mkdir(parents=True)
+    shutil.copy(ws.scene / "images" / "00000000.png", src / "images" / "view0.png")
+    (src / "cameras.txt").write_text("# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n1 PINHOLE 64 48 nan 50 32 24\n")
+    (src / "images.txt").write_text("1 1 0 0 0 0 0 2 1 view0.png\n\n")
+    (src / "points3D.txt").write_text("")
+    return ["import", str(src), "-o", str(ws.root / "imported"), "--depth-min", "1", "--depth-max", "3"], \
+        f"{src / 'cameras.txt'}: camera 1 has a non-finite parameter"
+
+
 CASES = [
     Case("cam-missing", "cams", "a view's cam file is missing", _cam_missing),
     Case("cam-garbage", "cams", "a cam file holds no camera", lambda ws: _cam(ws, lambda t: "hello\n")),
@@ -274,6 +285,7 @@ CASES = [
     Case("import-truncated-png", "import", "an imported PNG cut in half", lambda ws: _middlebury(ws, "truncated-image")),
     Case("import-idr-broken-zip", "import", "cameras_sphere.npz is a broken zip", lambda ws: _idr(ws, "zip")),
     Case("import-idr-npy", "import", "cameras_sphere.npz is a plain .npy", lambda ws: _idr(ws, "npy")),
+    Case("import-colmap-nan", "import", "a COLMAP camera's focal length is nan", _colmap_nan_focal),
     Case("import-over-a-scene", "import", "-o is a non-empty folder (no --overwrite)", _import_into_a_scene),
 ]
 

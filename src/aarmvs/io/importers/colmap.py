@@ -166,7 +166,18 @@ def read_model(folder: str | Path) -> ColmapModel:
             parts.append(reader(path))
         except (ValueError, IndexError, KeyError, struct.error, UnicodeDecodeError) as error:
             raise file_error(path, f"malformed COLMAP {'binary' if binary else 'text'} file ({error})") from None
+    _check_finite(parts[0], parts[1], paths)
     return ColmapModel(*parts)
+
+
+def _check_finite(cameras: dict, images: dict, paths: list[Path]) -> None:
+    """Every camera's parameters and every image's pose are finite (checked before anything is written)."""
+    for camera in cameras.values():
+        if not np.all(np.isfinite(camera.params)):
+            raise file_error(paths[0], f"camera {camera.id} has a non-finite parameter ({camera.params.tolist()})")
+    for image in images.values():
+        if not (np.all(np.isfinite(image.qvec)) and np.all(np.isfinite(image.tvec))):
+            raise file_error(paths[1], f"image {image.id} ({image.name}) has a non-finite pose")
 
 
 def _text_lines(path: Path) -> list[str]:
