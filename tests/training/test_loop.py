@@ -176,3 +176,20 @@ def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
         runs.append(((tmp_path / name / "checkpoints" / "epoch_001" / "model.safetensors").read_bytes(),
                      [row["loss"] for row in csv.DictReader((tmp_path / name / "train.csv").open())]))
     assert runs[0] == runs[1]
+
+
+@pytest.mark.slow
+def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
+    from tests.support import one_error_line, run_aarmvs
+
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
+             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--no-progress", "--out-dir", str(tmp_path / "run")]
+    assert run_aarmvs("train", *flags).returncode == 0
+    files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
+    before = {p: p.read_bytes() for p in files}
+    line = one_error_line(run_aarmvs("train", *flags, "--lr", "0.01"))
+    assert f"{tmp_path / 'run'}: already holds a training run (checkpoints/latest: epoch_001)" in line
+    assert {p: p.read_bytes() for p in files} == before
+    assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files

@@ -295,7 +295,19 @@ class Trainer:
         """Trains until ``epochs`` (or ``max_steps``); a checkpoint is written on Ctrl-C. The output
         folder is locked for the run (:func:`aarmvs.io.lock.output_lock`)."""
         with main_rank_output_lock(self.out_dir, "train", self.info):
+            self._refuse_to_replace_an_earlier_run()
             return self._run_locked()
+
+    def _refuse_to_replace_an_earlier_run(self) -> None:
+        """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
+        problem = None
+        pointer = self.out_dir / "checkpoints" / "latest"
+        if self.info.is_main and not self.config.resume and pointer.is_file():
+            problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
+                                 f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
+                                 "another --out-dir")
+        if not self.info.agree(problem is None):
+            raise problem or AarmvsError(f"{self.out_dir}: rank 0 found an earlier run there (see its message)")
 
     def _run_locked(self) -> TrainResult:
         self.writer = self._tensorboard() if self.info.is_main else None
