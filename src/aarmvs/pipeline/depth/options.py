@@ -17,6 +17,7 @@ from aarmvs.geometry.conventions import ResizeConvention
 FitMode = Literal["crop", "pad"]
 DType = Literal["fp32", "bf16"]
 Kernels = Literal["auto", "numba", "eager"]
+Workers = int | Literal["auto"]
 # Device names, turned into torch devices by aarmvs.distributed.resolve_device.
 DEVICE_NAME = re.compile(r"auto|cpu|cuda(:\d+)?")
 
@@ -53,6 +54,19 @@ class PrepareOptions:
         return self
 
 
+def parse_workers(value: int | str) -> Workers:
+    """``"auto"`` or a positive worker count (an int or its digits); raises :class:`AarmvsError` otherwise."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except (TypeError, ValueError):
+        count = 0
+    if count < 1 or (isinstance(value, float) and value != count):
+        raise AarmvsError(f"--workers must be 'auto' or a positive number, got {value!r}")
+    return count
+
+
 @dataclass
 class DepthOptions:
     """Everything that decides the depth maps (saved in ``settings.json``)."""
@@ -81,7 +95,12 @@ class DepthOptions:
     device: str = "auto"
     """Where the network runs: auto (CUDA when available), cpu, cuda or cuda:N."""
     feature_cache_mb: int = 2048
-    """Memory for per-image features reused across reference views (0 disables the cache)."""
+    """Memory for per-image features reused across reference views (0 disables the cache); split evenly
+    between the workers."""
+    workers: Workers = "auto"
+    """Processes computing whole reference views at once, one torch thread each: auto = one per physical
+    CPU core (one per GPU on CUDA), or a number; 1 computes in-line with torch's threads. Any number
+    of workers writes the same bytes as one."""
     kernels: Kernels = "auto"
     """The CPU engine's element-wise work: auto (compiled with numba when it imports), numba, or eager
     tensor operations (equal within float32 rounding)."""
@@ -104,6 +123,7 @@ class DepthOptions:
             raise AarmvsError(f"--kernels must be one of {', '.join(get_args(Kernels))}, got {self.kernels!r}")
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
+        parse_workers(self.workers)
         self.prepare_options().validate()
         return self
 
@@ -115,7 +135,7 @@ class DepthOptions:
         """The settings a finished depth map depends on (device, kernels and caching change at most the
         last bits)."""
         values = asdict(self)
-        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap"):
+        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap", "workers"):
             values.pop(key)
         values["max_size"] = list(self.max_size)
         return values
