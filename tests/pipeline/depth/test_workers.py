@@ -135,7 +135,7 @@ def test_a_worker_error_ends_the_run_in_one_line_naming_the_view(scene: Path, tm
     code = main(["depth", str(scene), "-o", str(out), *FLAGS, "--workers", "2", "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1, err
-    assert err.startswith("aarmvs depth: error: view 4: IsADirectoryError") and "00000004.png" in err
+    assert err.startswith("aarmvs depth: error: view 4: ") and "00000004.png: cannot write (Is a directory)" in err
     assert _children(os.getpid()) == []  # every worker stopped
     assert _leftovers(out) == []
 
