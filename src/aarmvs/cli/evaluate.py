@@ -15,7 +15,9 @@ Evaluates a reconstruction and writes REPORT/report.json, metrics.csv, plots/*.p
 PRED is either
   a PLY file: compared with the GT PLY; the DTU protocol with --dtu-mask and --dtu-plane (lengths in mm),
     Tanks and Temples with --tau or --tanks-scene (plus --tanks-crop, --tanks-align), otherwise the
-    generic comparison (--bbox, --thin, --max-dist, --threshold);
+    generic comparison (--bbox, --thin, --max-dist, --threshold; with a threshold both clouds are
+    voxel-thinned at --voxel-factor x threshold first, as Tanks and Temples: --area-weighting none for
+    the raw clouds);
   a folder: its depth/*.pfm (or the folder's own PFMs) against GT depth maps: GT may be a synthetic
     scene root (gt/depth, gt/mask, gt/points.ply), a folder with depth/ and mask/, or a folder of PFMs;
     when PRED holds one fused .ply and GT a points.ply, the clouds are compared too.

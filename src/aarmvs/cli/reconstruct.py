@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import fields
+from pathlib import Path
 
 from aarmvs.cli._common import add_command
 from aarmvs.cli._options import Flag, add_option_flags, given_options, show_value
@@ -12,9 +13,12 @@ from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.options import FusionOptions
 from aarmvs.pipeline.run import presets
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
-from aarmvs.pipeline.run.presets import PRESETS, TANKS_SIZES, preset_depth_options, preset_fusion_options
+from aarmvs.pipeline.run.presets import AUTO, PRESET_NAMES, PRESETS, TANKS_SIZES, preset_depth_options, preset_fusion_options
+from aarmvs.cli.sfm import add_sfm_arguments, sfm_options_from_args
 
 FUSION_FLAGS = {"confidence_threshold": Flag(("--confidence",))}
+# ReconstructOptions fields set by other flags (--preset, --overwrite, --quiet) or not flags at all.
+RUN_FIELDS_NOT_FLAGS = ("preset", "given", "overwrite", "show_progress")
 EVALUATION_FLAGS = {
     "distance_fraction": Flag(("--eval-fraction",)),
     "distance": Flag(("--eval-distance",)),
@@ -52,12 +56,17 @@ def register(subparsers) -> None:
     )
     parser.add_argument("scene", help="scene folder, or a folder of photos")
     parser.add_argument("-o", "--output", required=True, help="output folder")
-    parser.add_argument("--preset", choices=tuple(PRESETS), default="dtu", help="settings to start from")
+    parser.add_argument("--preset", choices=PRESET_NAMES, default=None,
+                        help="settings to start from (default: the --config file's, else auto)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="settings of an earlier run (its settings.json) or a TOML file; flags override it")
+    add_option_flags(parser, ReconstructOptions, base=ReconstructOptions(), skip=RUN_FIELDS_NOT_FLAGS)
     parser.add_argument("--tanks-size", choices=tuple(TANKS_SIZES), default="1024",
                         help="width of the tanks preset's input (the authors use 1024 or 960 per scene)")
     depth_variants = {name: [preset_depth_options(name, size) for size in (TANKS_SIZES if name == "tanks" else [""])]
                       for name in PRESETS}
     add_depth_arguments(parser, None, preset_notes(depth_variants, DEPTH_FLAGS))
+    add_sfm_arguments(parser)
     fusion = parser.add_argument_group("filtering and fusion")
     fusion_variants = {name: [preset_fusion_options(name)] for name in PRESETS}
     add_option_flags(fusion, FusionOptions, notes=preset_notes(fusion_variants, FUSION_FLAGS), flags=FUSION_FLAGS)
@@ -68,12 +77,19 @@ def register(subparsers) -> None:
 
 def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
     """The effective ReconstructOptions: the preset, then every flag that was given."""
-    depth = presets.with_overrides(preset_depth_options(args.preset, args.tanks_size),
-                                   given_options(args, DepthOptions))
-    fusion = presets.with_overrides(preset_fusion_options(args.preset), given_options(args, FusionOptions))
-    return ReconstructOptions(preset=args.preset, depth=depth, fusion=fusion,
+    from aarmvs.pipeline.run.config import read_config
+
+    config = read_config(args.config) if args.config is not None else {"preset": None, "depth": {}, "fusion": {}}
+    preset = args.preset or config["preset"] or AUTO
+    given = {"depth": {**config["depth"], **given_options(args, DepthOptions)},
+             "fusion": {**config["fusion"], **given_options(args, FusionOptions)}}
+    depth = presets.with_overrides(preset_depth_options(preset, args.tanks_size), given["depth"])
+    fusion = presets.with_overrides(preset_fusion_options(preset), given["fusion"])
+    run = {key: value for key, value in given_options(args, ReconstructOptions).items() if key not in RUN_FIELDS_NOT_FLAGS}
+    return ReconstructOptions(preset=preset, depth=depth, fusion=fusion, given=given,
                               evaluation=EvaluationOptions(**given_options(args, EvaluationOptions)),
-                              overwrite=args.overwrite, show_progress=not args.quiet)
+                              sfm=sfm_options_from_args(args, run.get("masks")), overwrite=args.overwrite,
+                              show_progress=not args.quiet, **run)
 
 
 def run(args: argparse.Namespace) -> int:

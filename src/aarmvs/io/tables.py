@@ -1,12 +1,16 @@
-"""CSV tables, written atomically."""
+"""Tables: CSV written atomically, and settings files (a JSON object or a TOML table) read with one
+clear error per problem."""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
+import tomllib
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_write_text
 
 
@@ -20,3 +24,19 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
     writer.writeheader()
     writer.writerows({key: ("" if value is None else value) for key, value in row.items()} for row in rows)
     atomic_write_text(path, buffer.getvalue())
+
+
+def read_table_file(path: str | Path) -> dict[str, Any]:
+    """The table in a ``.toml`` file, or the object in a JSON file (any other suffix)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise file_error(path, f"cannot read config ({error.strerror})") from None
+    try:
+        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
+        raise file_error(path, f"not valid {path.suffix.lstrip('.') or 'JSON'}: {error}") from None
+    if not isinstance(data, dict):
+        raise file_error(path, "the config must be a table/object of options")
+    return data

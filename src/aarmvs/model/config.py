@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, fields
+from typing import Literal
 
 from aarmvs.errors import AarmvsError
+
+#: Sub-hypothesis refinement of the streamed winner-take-all (:mod:`aarmvs.model.streaming`).
+Refinement = Literal["none", "parabola", "window"]
 
 LAYOUTS = ("v2", "paper")
 

@@ -22,7 +22,7 @@ from aarmvs.model.engines import ViewFeatures, choose_engine, engine_dtype, swee
 from aarmvs.model.engines.reference import ReferenceSweep
 from aarmvs.model.features import FeatureNet
 from aarmvs.model.regularization import RecurrentRegularization
-from aarmvs.model.streaming import depth_at_index
+from aarmvs.model.streaming import depth_at
 
 # The two max-pools and transposed convs of the regulariser need H and W divisible by 4.
 SIZE_MULTIPLE = 4
@@ -60,6 +60,8 @@ class AARMVSNet(nn.Module):
         #: The fused engine's element-wise backend (:data:`aarmvs.model.engines.compiled.KERNELS`):
         #: compiled CPU loops when available ("auto"), or "eager" tensor operations, or "numba".
         self.kernels = "auto"
+        #: Sub-hypothesis refinement of inference (:mod:`aarmvs.model.streaming`); "none" is the authors'.
+        self.refine = "none"
 
     def _inference_context(self) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if self.training else torch.no_grad()
@@ -84,8 +86,8 @@ class AARMVSNet(nn.Module):
         # The fused engine runs its own dtypes; a caller's autocast stays on for the encoder only.
         no_autocast = torch.autocast(projections.device.type, enabled=False) if chosen == "fused" else contextlib.nullcontext()
         with no_autocast:
-            index, confidence = sweep_winners(self, features, projections, depth_values, chosen, dtype)
-        return {"depth": depth_at_index(depth_values, index), "confidence": confidence, "index": index}
+            index, confidence, offset = sweep_winners(self, features, projections, depth_values, chosen, dtype)
+        return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
 
     def infer_from_features(
         self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"

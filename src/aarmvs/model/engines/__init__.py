@@ -91,8 +91,9 @@ def flushed_subnormals(enabled: bool) -> Iterator[None]:
 
 
 def sweep_winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
-                  engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    """Winner-take-all index ``(B,H,W)`` long and its softmax probability ``(B,H,W)`` over all hypotheses.
+                  engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Winner-take-all index ``(B,H,W)`` long, its softmax probability ``(B,H,W)`` over all hypotheses and
+    the sub-hypothesis offset ``(B,H,W)`` of ``network.refine`` (None for "none").
 
     ``engine`` is "fused" or "reference" (:func:`choose_engine`); ``network.step_compiler``, when set,
     wraps each sweep's per-hypothesis step. The fused engine on the CPU runs with subnormals flushed.
@@ -102,18 +103,19 @@ def sweep_winners(network: AARMVSNet, features: ViewFeatures, projections: torch
 
 
 def _winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
-             engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    indices, confidences = [], []
+             engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    indices, confidences, offsets = [], [], []
     for items, sweep in _sweeps(network, features, projections, engine, dtype):
         step = sweep.score if network.step_compiler is None else network.step_compiler(sweep.score)
-        accumulator = OnlineSoftmaxArgmax()
+        accumulator = OnlineSoftmaxArgmax(network.refine)
         for d in range(depth_values.shape[1]):
             accumulator.update(step(depth_values[items, d]))
         del sweep, step
         index, confidence = accumulator.result()
         indices.append(index)
         confidences.append(confidence)
-    return torch.cat(indices), torch.cat(confidences)
+        offsets.append(accumulator.offset())
+    return torch.cat(indices), torch.cat(confidences), None if offsets[0] is None else torch.cat(offsets)
 
 
 def warm_up(network: AARMVSNet, dtype: torch.dtype) -> None:

@@ -41,7 +41,8 @@ from aarmvs.io.pfm import write_pfm
 from aarmvs.io.scene import read_scene
 from aarmvs.model.weights import load_network
 from aarmvs.pipeline.depth.options import DepthOptions, DType
-from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader, depth_hypotheses
+from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
 from aarmvs.pipeline.progress import log, progress_bar
 
@@ -192,15 +193,19 @@ class DepthPredictor:
         return features
 
     @torch.inference_mode()
-    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+    def infer(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> dict[str, torch.Tensor]:
+        """The network's outputs (``depth``, ``confidence``, ``index``, each ``(1, H, W)``) for ``views[0]``."""
         features = [self._features(view) for view in views]  # cached per view: no stacked copy
         projections = torch.from_numpy(np.stack([view.camera.projection for view in views]).astype(np.float32))
         hypotheses = torch.from_numpy(np.asarray(depth_values, dtype=np.float32))[None]
         with self._autocast():
-            result = self.model.infer_from_view_features(
+            return self.model.infer_from_view_features(
                 features, projections[None].to(self.device), hypotheses.to(self.device)
             )
+
+    def predict(self, views: Sequence[PreparedView], depth_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth and confidence ``(H, W)`` float32 of ``views[0]`` with the others as sources."""
+        result = self.infer(views, depth_values)
         depth = result["depth"][0].float().cpu().numpy()
         confidence = result["confidence"][0].float().cpu().numpy()
         return depth, confidence
@@ -293,8 +298,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
     if not todo:
         return run
     sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in todo}
-    hypotheses = {ref_id: depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale,
-                                           options.inverse_depth) for ref_id in todo}
+    hypotheses = {ref_id: sweep_hypotheses(scene.views[ref_id], options.sweep()) for ref_id in todo}
     for ids_of_set in sets.values():
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:
@@ -339,6 +343,7 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
     device = device or resolve_device(options.device)
     model = load_network(options.weights, device=str(device))
     model.kernels = options.kernels
+    model.refine = options.refine
     return DepthPredictor(model, device, options.dtype, options.feature_cache_mb)
 
 

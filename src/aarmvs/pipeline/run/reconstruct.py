@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,10 +47,11 @@ from aarmvs.pipeline.depth.predict import (
     refresh_output,
 )
 from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
-from aarmvs.pipeline.progress import StageTimer, log
+from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
-from aarmvs.sfm.colmap import list_photos, photos_to_scene
+from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 
 
 @dataclass
@@ -65,6 +67,9 @@ class ReconstructSummary:
     ply: Path
     previews: Path
     evaluation: dict | None = None
+    warnings: list[str] = field(default_factory=list)
+    thresholds: dict | None = None
+    """The geometric test's factors per level over all views: ``pixel`` and ``depth`` ``[min, max]``."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -77,6 +82,7 @@ class ReconstructSummary:
         lines = [
             f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
             f"points: {self.points}",
+            *([describe_thresholds(self.thresholds)] if self.thresholds else []),
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
@@ -84,7 +90,26 @@ class ReconstructSummary:
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
-        return "\n".join(lines)
+        return "\n".join(lines + self.warnings)
+
+
+def describe_thresholds(thresholds: dict) -> str:
+    """One line: the geometric test's factors per level (a range where they follow the depth resolution)."""
+    def span(values, text):
+        low, high = values
+        return text(low) if math.isclose(low, high, rel_tol=1e-6) else f"{text(low)} to {text(high)}"
+
+    return (f"geometric check per level: {span(thresholds['pixel'], lambda v: f'{v:.3g} px')}, "
+            f"depth {span(thresholds['depth'], lambda v: f'1/{1 / v:.0f}')}")
+
+
+def fusion_thresholds(stats: dict) -> dict:
+    """The factors' overall ``[min, max]`` (keys ``pixel``, ``depth``) from the per-view fusion stats."""
+    ranges = {}
+    for key, name in (("pixel", "pixel_factor"), ("depth", "depth_factor")):
+        values = [getattr(view, name) for view in stats.values()]
+        ranges[key] = [min(low for low, _ in values), max(high for _, high in values)]
+    return ranges
 
 
 def describe_evaluation(report: dict, path: Path) -> list[str]:
@@ -94,8 +119,9 @@ def describe_evaluation(report: dict, path: Path) -> list[str]:
     lines = []
     cloud = report.get("point_cloud", {}).get("metrics", {})
     if "precision" in cloud:
+        thinned = f", clouds voxel-thinned at {cloud['voxel_size']:.4g}" if cloud.get("voxel_size") else ""
         lines.append(f"precision {100 * cloud['precision']:.1f}%, recall {100 * cloud['recall']:.1f}%, "
-                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units)")
+                     f"F-score {100 * cloud['fscore']:.1f}% at {cloud['threshold']:.4g} (scene units{thinned})")
     depth = report.get("depth", {}).get("scene", {})
     if "median_abs_error" in depth:
         lines.append(f"depth maps: median abs error {depth['median_abs_error']:.4g}, "
@@ -111,18 +137,49 @@ def is_photo_folder(root: Path) -> bool:
         and bool(list_photos(root))
 
 
-def load_scene(scene_root: Path, output: Path, context: DistributedContext, show_progress: bool):
-    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0)."""
+def load_scene(scene_root: Path, output: Path, context: DistributedContext, options: ReconstructOptions):
+    """The scene to reconstruct; a folder of photos goes through SfM first (on rank 0; a finished SfM
+    of the same photos and options in ``OUT/sfm_scene`` is reused)."""
     scene_root = Path(scene_root)
     if not scene_root.exists():
         raise AarmvsError(f"{scene_root}: scene folder does not exist")
     if is_photo_folder(scene_root):
         scene_dir = output / "sfm_scene"
-        together(context, lambda: photos_to_scene(scene_root, scene_dir, show_progress=show_progress)
-                 if context.is_main else None,
-                 f"{scene_root}: structure from motion failed on rank 0 (see its message)")
+        error: BaseException | None = None
+        if context.is_main:
+            try:
+                sfm = dataclasses.replace(options.sfm, masks=options.sfm.masks or options.masks or photo_masks(scene_root))
+                summary = photos_to_scene(scene_root, scene_dir, sfm, options.show_progress, options.verbose)
+                log(summary.describe(), options.show_progress)
+            except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
+                error = caught
+        if not context.agree(error is None):
+            if error is not None:
+                raise error
+            raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
         scene_root = scene_dir
     return read_scene(scene_root)
+
+
+def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
+    """Where the masks applied before fusion are: ``--masks`` (for a scene; photos' masks were undistorted
+    into the SfM scene), else the scene's ``masks/``, else None."""
+    if options.masks is not None and not photos:
+        return Path(options.masks)
+    candidate = Path(scene.root) / "masks"
+    return candidate if candidate.is_dir() else None
+
+
+def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
+    """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
+    resized and cropped like its image: bool ``(H, W)``."""
+    from aarmvs.io.masks import mask_image, read_mask, require_mask
+    from aarmvs.pipeline.depth.prepare import preview_image
+
+    keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
+    keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
+    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
+    return preview_image(keep, geometry)[..., 0] > 127
 
 
 # Stages ------------------------------------------------------------------------------------------------
@@ -131,6 +188,22 @@ def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, co
     if context.is_main:
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
+
+
+def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: torch.device,
+                  options: ReconstructOptions, context: DistributedContext) -> None:
+    """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
+    from aarmvs.pipeline.depth.predict import view_set
+    from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
+
+    if not context.is_main:
+        return
+    rate = None
+    if predictor is not None and pending:
+        views = view_set(scene, pending[0], options.depth.num_views)
+        rate = probe_workers_rate(predictor, scene, views, options.depth, device)
+    plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
+    log(plan.describe(), options.show_progress)
 
 
 def prepare_predictor(options: ReconstructOptions, context: DistributedContext):
@@ -158,15 +231,20 @@ def together(context: DistributedContext, work, other_failed: str):
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
                     context: DistributedContext, predictor):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
-    return together(context, lambda: predict_depths(
-        scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
-        resume=not options.overwrite, show_progress=options.show_progress and context.is_main),
-        "another rank failed while computing depth maps (see its message above)")
+
+    def work():
+        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
+        device = resolve_device(options.depth.device, context.local_rank)
+        announce_plan(scene, ids, pending_all, predictor, device, options, context)
+        return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
+                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+
+    return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
 
-def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device):
-    """The depth maps, confidences, cameras and images of the finished views, for fusion."""
-    depths, confidences, cameras, images = {}, {}, {}, {}
+def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
+    """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion."""
+    depths, confidences, cameras, images, resolutions = {}, {}, {}, {}, {}
     for view_id in ids:
         depth = read_pfm(outputs.depth(view_id))
         cam = read_cam(outputs.cam(view_id))
@@ -175,16 +253,25 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
             np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
         images[view_id] = read_image(outputs.image(view_id))
-    return depths, confidences, cameras, images
+        resolutions[view_id] = DepthResolution.from_cam(cam, refine, str(outputs.cam(view_id)))
+    return depths, confidences, cameras, images, resolutions
 
 
-def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions):
-    """Filters and fuses the depth maps; writes ``fused.ply`` and ``masks/%08d.png``."""
+def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
+                 mask_dir: Path | None = None):
+    """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first); writes
+    ``fused.ply`` and ``masks/%08d.png``."""
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
-    depths, confidences, cameras, images = load_depth_outputs(outputs, ids, device)
+    depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
+    if mask_dir is not None:
+        for view_id in ids:
+            keep = torch.from_numpy(load_view_mask(mask_dir, scene.views[view_id], options.depth)).to(device)
+            depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
+            confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress)
+    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
+                        resolutions=resolutions)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
     result.write_ply(cloud_path)
@@ -277,23 +364,54 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
 
 def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
                  context: DistributedContext) -> ReconstructSummary | None:
-    """Checks the weights, then holds the output lock for the stages."""
-    predictor = prepare_predictor(options, context)
+    """Holds the output lock (rank 0) for every stage; rank 0 also keeps ``log.txt``."""
     with main_rank_output_lock(output, "reconstruct", context):
-        return _run_stages(scene_root, output, options, context, predictor)
+        if not context.is_main:
+            return _run_stages(scene_root, output, options, context)
+        with log_file(output / "log.txt"):
+            note("settings: " + json.dumps(options.to_dict(), default=str))
+            summary = _run_stages(scene_root, output, options, context)
+            note(summary.describe())
+        return summary
 
 
-def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions, context: DistributedContext,
-                predictor) -> ReconstructSummary | None:
+def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
+    """``auto`` replaced by the preset it stands for on this scene and device (other presets unchanged)."""
+    from aarmvs.pipeline.run.presets import AUTO, resolve_auto
+
+    if options.preset != AUTO:
+        return options
+    device = resolve_device(options.depth.device, context.local_rank)
+    name, depth, fusion = resolve_auto(scene, device, options.given.get("depth", {}), options.given.get("fusion", {}))
+    resolved = dataclasses.replace(options, preset=f"{AUTO}:{name}", depth=depth, fusion=fusion)
+    resolved.validate()
+    return resolved
+
+
+def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
+                context: DistributedContext) -> ReconstructSummary | None:
+    from aarmvs.pipeline.depth.sweep import coverage_warning
+
     timer = StageTimer()
     show = options.show_progress and context.is_main
-    with timer.stage("scene"):
-        scene = load_scene(scene_root, output, context, show)
+    photos = is_photo_folder(Path(scene_root))
+    with timer.stage("sfm" if photos else "scene"):
+        scene = load_scene(scene_root, output, context, options)
+        if options.preset == "auto":
+            options = resolved_options(options, scene, context)
+            note("resolved settings: " + json.dumps(options.to_dict(), default=str))
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         check_views(scene, ids, options.depth)
+        predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+    if options.preset.startswith("auto:"):
+        log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
+            show)
+    warning = coverage_warning(scene, ids, options.depth.sweep())
+    if warning and context.is_main:
+        log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
         run_depth_stage(scene, outputs, ids, options, context, predictor)
@@ -301,7 +419,10 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions, con
         return None
     with timer.stage("fusion"):
         log("filtering and fusion", show)
-        fused = fuse_outputs(outputs, scene, ids, options)
+        fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos))
+    warnings = poor_fusion_warnings(outputs, ids, int(len(fused.points)), options.depth)
+    for line in warnings:
+        log(line)
     evaluation = None
     gt = ground_truth_folder(scene_root, options.evaluation)
     if gt is not None:
@@ -309,9 +430,23 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions, con
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
-                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation)
+                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
+                                 warnings, fusion_thresholds(fused.stats))
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
     atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
     discard_earlier_results(outputs, ids, show)
     return summary
+
+
+def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
+    """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
+    from aarmvs.pipeline.run.plan import fusion_warnings
+
+    depths, sweeps = {}, {}
+    for view_id in ids:
+        cam = read_cam(outputs.cam(view_id))
+        depths[view_id] = np.asarray(read_pfm(outputs.depth(view_id)))
+        sweeps[view_id] = (cam.depth_min, cam.depth_max, cam.num_depth)
+    user_range = any(value is not None for value in (options.interval_scale, options.depth_min, options.depth_max))
+    return fusion_warnings(points, depths, sweeps, user_range)
