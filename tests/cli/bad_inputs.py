@@ -23,7 +23,7 @@ from typing import Callable
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
-TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "20", "--device", "cpu",
+TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
         "--quiet"]
 
 
@@ -291,14 +291,18 @@ CASES = [
 
 
 # Running -------------------------------------------------------------------------------------------------
+#: ``reconstruct``'s run log: every run, a failed one too, appends its lines (it is not a result).
+RUN_LOG = "log.txt"
+
+
 def snapshot(folder: Path) -> dict[str, str] | None:
-    """``relative path -> sha256`` of every file under ``folder`` (None when it does not exist)."""
+    """``relative path -> sha256`` of every file under ``folder`` but the run log (None when it does not exist)."""
     if not folder.exists():
         return None
     if folder.is_file():
         return {"": hashlib.sha256(folder.read_bytes()).hexdigest()}
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != RUN_LOG}
 
 
 def make_workspace(base_scene: Path, base_finished: Path, root: Path) -> Workspace:

@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         if register is not None:
             register(subparsers)
     for command in _subcommand_parsers(parser):
-        command.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
+        if "--verbose" not in command._option_string_actions:  # a command's own --verbose also adds the traceback
+            command.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
     return parser
 
 

@@ -17,7 +17,7 @@ import pytest
 from tests.support import SHARED, one_error_line, run_aarmvs
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
-TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "20", "--device", "cpu",
+TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
         "--quiet", "--weights", str(WEIGHTS)]
 
 pytestmark = [pytest.mark.weights, pytest.mark.skipif(not WEIGHTS.exists(), reason="needs ../shared/weights")]

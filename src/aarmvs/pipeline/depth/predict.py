@@ -354,7 +354,7 @@ def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
     for ref_id in ids:
         views = view_set(scene, ref_id, options.num_views)
         check_view_set_sizes(scene, views)
-        depth_hypotheses(scene.views[ref_id], options.num_depths, options.interval_scale, options.inverse_depth)
+        sweep_hypotheses(scene.views[ref_id], options.sweep())
         used.update(views)
     for view_id in sorted(used):
         check_image_file(scene.views[view_id].image_path)
