@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.cli.bad_inputs import snapshot
 from tests.support import SHARED, one_error_line, run_aarmvs
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
@@ -21,12 +22,6 @@ TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--inter
         "--quiet", "--weights", str(WEIGHTS)]
 
 pytestmark = [pytest.mark.weights, pytest.mark.skipif(not WEIGHTS.exists(), reason="needs ../shared/weights")]
-
-
-def snapshot(folder: Path) -> dict[str, str]:
-    """``relative path -> sha256`` of every file under ``folder``."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
