@@ -1,7 +1,8 @@
-"""Paths shared by the test modules."""
+"""Paths and helpers shared by the test modules (the real `aarmvs` command in a subprocess)."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 #: The repository's root folder and ``../shared`` beside it (real data, released weights, references).
@@ -18,3 +19,22 @@ def open3d_or_skip():
     except (ImportError, OSError) as error:
         pytest.skip(f"needs Open3D: pip install 'aarmvs[mesh]' and apt-get install -y libusb-1.0-0 ({error})")
     return open3d
+
+
+def run_aarmvs(*args: str, timeout: float = 300, env_extra: dict[str, str] | None = None,
+               **popen) -> subprocess.CompletedProcess[str]:
+    """Runs the real ``aarmvs`` command (this interpreter's entry point) with one torch thread."""
+    import os
+    import sys
+
+    command = [str(Path(sys.executable).with_name("aarmvs")), *args]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", **(env_extra or {})}
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, **popen)
+
+
+def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
+    """The single stderr line of a command that failed as a user error (exit 2, no traceback)."""
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in result.stderr, result.stderr[-3000:]
+    return lines[0]

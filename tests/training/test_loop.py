@@ -5,6 +5,7 @@ weights on the real 2-view DTU sample reports its validation error."""
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ import torch
 
 from aarmvs.training.config import TrainConfig
 from aarmvs.model.streaming import depth_at_index
+from aarmvs.training.state import read_state
 from aarmvs.training.trainer import Trainer
 from tests.support import SHARED
 
@@ -145,13 +147,49 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
             process.kill()
     assert process.returncode == 130, stderr[-2000:]
     name = (run / "checkpoints" / "latest").read_text().strip()
-    assert name.startswith("step_") and (run / "checkpoints" / name / "state.pt").is_file()
+    assert name.startswith("step_") and (run / "checkpoints" / name / "state.json").is_file()
     stopped_at = int(name[5:])
     assert stopped_at >= 1
-    state = torch.load(run / "checkpoints" / name / "state.pt", weights_only=False)
+    state = read_state(run / "checkpoints" / name)
     assert state["global_step"] == stopped_at
     resumed = subprocess.run([str(aarmvs), "train", "--resume", "latest", "--out-dir", str(run),
                               "--max-steps", str(stopped_at + 1)], env=env, capture_output=True, text=True,
                              timeout=240)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert f"trained {stopped_at + 1} steps" in resumed.stdout
+
+
+@pytest.mark.slow
+def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
+    from tests.support import run_aarmvs
+
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
+             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--no-progress", "--log-every", "1", "--deterministic"]
+    runs = []
+    for name in ("first", "second"):
+        result = run_aarmvs("train", *flags, "--out-dir", str(tmp_path / name), env_extra={"OMP_NUM_THREADS": "2"})
+        assert result.returncode == 0, result.stderr[-2000:]
+        config = json.loads((tmp_path / name / "config.json").read_text())
+        assert config["deterministic"] is True
+        runs.append(((tmp_path / name / "checkpoints" / "epoch_001" / "model.safetensors").read_bytes(),
+                     [row["loss"] for row in csv.DictReader((tmp_path / name / "train.csv").open())]))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.slow
+def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
+    from tests.support import one_error_line, run_aarmvs
+
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
+             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--no-progress", "--out-dir", str(tmp_path / "run")]
+    assert run_aarmvs("train", *flags).returncode == 0
+    files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
+    before = {p: p.read_bytes() for p in files}
+    line = one_error_line(run_aarmvs("train", *flags, "--lr", "0.01"))
+    assert f"{tmp_path / 'run'}: already holds a training run (checkpoints/latest: epoch_001)" in line
+    assert {p: p.read_bytes() for p in files} == before
+    assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files

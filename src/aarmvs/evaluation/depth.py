@@ -26,6 +26,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.options import DepthMetricOptions
+from aarmvs.io.atomic import visible_files
 from aarmvs.io.images import IMAGE_SUFFIXES, read_image
 from aarmvs.io.pfm import read_pfm
 
@@ -215,7 +216,7 @@ def _view_key(path: Path) -> str:
 
 
 def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+    files = [p for p in visible_files(folder) if p.suffix.lower() in suffixes]
     index: dict[str, Path] = {}
     for path in files:
         key = _view_key(path)

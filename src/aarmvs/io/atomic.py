@@ -1,16 +1,29 @@
 """Atomic file output: write to a temporary name in the same folder, then rename.
 
-No run leaves a half-written file under the final name, even when it is killed midway.
+No run leaves a half-written file under the final name, even when it is killed midway. A run killed
+between writing and renaming leaves a hidden temporary (``.NAME.<random>.tmp.SUFFIX``, a folder
+``.NAME.tmp-<random>`` or ``.NAME.old-<random>``): readers skip these names (:func:`is_temporary`) and the
+next run into the folder removes them, under the output lock (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator
+
+from aarmvs.errors import file_error
+
+#: The names of this module's temporaries (``tempfile`` adds 8 random characters of ``[a-z0-9_]``):
+#: ``.NAME.<random>.tmp[.SUFFIX]`` for files, ``.NAME.tmp-<random>`` and ``.NAME.old-<random>`` for folders.
+_TEMPORARY_NAME = re.compile(r"^\..+\.([a-z0-9_]{8}\.tmp(\.[^.]+)?|(tmp|old)-[a-z0-9_]{8})$")
+#: The folder levels :func:`remove_stale_temporaries` searches: the output folder and three below it
+#: (outputs nest at most as ``previous/<key>/depth/``), so a run into a large folder does not walk it all.
+_TEMPORARY_LEVELS = 4
 
 
 @contextlib.contextmanager
@@ -20,8 +33,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     The temporary name keeps the suffix, so writers that choose a format by suffix still work.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    except OSError as error:
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     os.close(handle)
     temporary_path = Path(temporary)
     try:
@@ -29,6 +45,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         if temporary_path.exists():
             os.chmod(temporary_path, 0o666 & ~_current_umask())
         os.replace(temporary_path, path)
+    except OSError as error:
+        if error.filename not in (None, str(temporary_path)):
+            raise  # about another file: its own message names it
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     finally:
         if temporary_path.exists():
             temporary_path.unlink()
@@ -69,3 +89,36 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Writes ``text`` to ``path`` atomically."""
     with atomic_path(path) as temporary:
         temporary.write_text(text)
+
+
+def is_temporary(path: str | Path) -> bool:
+    """True for the names of the temporaries :func:`atomic_path` and :func:`atomic_folder` create."""
+    return _TEMPORARY_NAME.match(Path(path).name) is not None
+
+
+def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
+    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs."""
+    return sorted(path for path in Path(folder).glob(pattern) if path.is_file() and not is_temporary(path))
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Removes the temporaries that interrupted runs left in ``folder`` (and up to three levels below
+    it); returns them.
+
+    Call it only while holding the folder's output lock (:func:`aarmvs.io.lock.output_lock`), so
+    that no live run's temporary is removed.
+    """
+    removed = []
+    top = len(Path(folder).parts)
+    for root, folders, files in os.walk(folder):
+        for name in [*files, *folders]:
+            if _TEMPORARY_NAME.match(name):
+                path = Path(root) / name
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
+                removed.append(path)
+        deepest = len(Path(root).parts) - top >= _TEMPORARY_LEVELS - 1
+        folders[:] = [] if deepest else [name for name in folders if not _TEMPORARY_NAME.match(name)]
+    return removed

@@ -73,7 +73,14 @@ def parse_cam(text: str, path: str | Path = "<cam>") -> CamFile:
     return CamFile(extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max)
 
 
-def write_cam(
+def write_cam(path: str | Path, *camera_and_depths, **named) -> None:
+    """Writes an MVSNet cam file atomically; the arguments after ``path`` are those of :func:`format_cam`
+    (extrinsic, intrinsic, depth_min, depth_interval, num_depth, depth_max; ``depth_max`` needs
+    ``num_depth``)."""
+    atomic_write_text(path, format_cam(path, *camera_and_depths, **named))
+
+
+def format_cam(
     path: str | Path,
     extrinsic: np.ndarray,
     intrinsic: np.ndarray,
@@ -81,8 +88,8 @@ def write_cam(
     depth_interval: float,
     num_depth: int | None = None,
     depth_max: float | None = None,
-) -> None:
-    """Writes an MVSNet cam file atomically (``depth_max`` needs ``num_depth``)."""
+) -> str:
+    """The text of a cam file, checked with the reader's rules (errors name ``path``)."""
     extrinsic = np.asarray(extrinsic, dtype=np.float64)
     intrinsic = np.asarray(intrinsic, dtype=np.float64)
     if extrinsic.shape == (3, 4):
@@ -101,7 +108,7 @@ def write_cam(
     )
     # Check what we write with the reader's rules, so no invalid file is ever produced.
     parse_cam(text, path)
-    atomic_write_text(path, text)
+    return text
 
 
 # Parsing helpers -----------------------------------------------------------------------------------

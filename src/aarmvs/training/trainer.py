@@ -7,7 +7,8 @@ Outputs in ``out_dir``::
     train.csv                        step, epoch, lr, loss, train depth error, seconds (every log_every steps)
     validation.csv / validation.png  per-epoch validation (mean absolute error, share within thresholds)
     checkpoints/epoch_003/           after 3 epochs: model.safetensors + model.json (load_network / aarmvs depth)
-                                      and state.pt (everything needed to resume exactly)
+                                      and state.json + state.safetensors (everything else needed to resume
+                                      exactly; see :mod:`aarmvs.training.state`: loading it runs no code)
     checkpoints/step_000123/         written when a run stops mid-epoch (max_steps, Ctrl-C)
     checkpoints/latest               the name of the newest checkpoint folder
     checkpoints/best/                a copy of the checkpoint with the lowest validation error
@@ -41,21 +42,24 @@ from aarmvs.distributed import DistributedContext, close_distributed, resolve_de
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.tables import write_csv
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.streaming import depth_at_index
-from aarmvs.model.weights import load_network, save_network
+from aarmvs.model.weights import load_network, load_state_strictly, read_safetensors, save_network
 from aarmvs.training import distributed as dist_utils
 from aarmvs.training.config import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
+from aarmvs.training.state import STATE_JSON, read_state, require, write_state
 
-STATE_FORMAT = 1
+STATE_FORMAT = 2
 MODEL_FILE = "model.safetensors"
-STATE_FILE = "state.pt"
+STATE_KEYS = ("format", "epoch", "step_in_epoch", "global_step", "optimizer", "scaler", "rng", "best", "history",
+              "train_log")
 
 
 # Small pieces ---------------------------------------------------------------------------------------
@@ -84,6 +88,16 @@ def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def make_deterministic() -> None:
+    """Deterministic kernels and one CPU thread, so that two runs with one seed give the same bits
+    (the cuBLAS workspace setting takes effect when CUDA is first used, so it is set before)."""
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True)
+    torch.backends.cudnn.benchmark = False
+    torch.backends.cudnn.deterministic = True
+    torch.set_num_threads(1)
 
 
 def seed_everything(seed: int) -> None:
@@ -172,16 +186,28 @@ def resolve_checkpoint(spec: str, out_dir: Path) -> Path:
         folder = pointer.parent / pointer.read_text().strip()
     else:
         folder = Path(spec)
-    if not (folder / STATE_FILE).is_file():
-        raise file_error(folder, f"not a training checkpoint (no {STATE_FILE})")
+    if not folder.is_dir():
+        raise file_error(folder, "no such checkpoint folder")
     return folder
 
 
 def write_checkpoint(folder: Path, network: nn.Module, state: dict[str, Any]) -> None:
-    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, and state.pt) atomically."""
+    """Writes ``folder`` (model.safetensors + model.json via ``save_network``, state.json +
+    state.safetensors) atomically: into a staging folder first, then swapped in."""
     with atomic_folder(folder) as staging:
         save_network(network, staging / MODEL_FILE)
-        torch.save(state, staging / STATE_FILE)
+        write_state(staging, state)
+
+
+def load_checkpoint_state(folder: Path, network: nn.Module) -> dict[str, Any]:
+    """The training state of checkpoint ``folder``, with its network weights loaded into ``network``."""
+    state = read_state(folder)
+    require(state, STATE_KEYS, folder / STATE_JSON)
+    if state["format"] != STATE_FORMAT:
+        raise file_error(folder / STATE_JSON, f"unknown checkpoint format {state['format']!r} (expected {STATE_FORMAT})")
+    weights, _ = read_safetensors(folder / MODEL_FILE)
+    load_state_strictly(network, weights, folder / MODEL_FILE)
+    return state
 
 
 # The trainer -------------------------------------------------------------------------------------
@@ -208,6 +234,8 @@ class Trainer:
         self.device = resolve_device(config.device, env_local_rank)
         autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
+        if config.deterministic:
+            make_deterministic()
         seed_everything(config.seed)
         self.train_set, self.val_set = build_datasets(config)
         self.network = network.to(self.device) if network is not None else build_network(config, self.device)
@@ -233,7 +261,7 @@ class Trainer:
         if self.steps_per_epoch < 1:
             raise AarmvsError(f"train: {len(self.train_set)} samples give no full step of batch "
                               f"{config.batch_size} x {self.info.world_size} processes; lower batch_size")
-        self.writer = self._tensorboard() if self.info.is_main else None
+        self.writer = None
 
     # Set-up helpers ----------------------------------------------------------------------------
     def _tensorboard(self):
@@ -244,12 +272,12 @@ class Trainer:
         return SummaryWriter(str(self.out_dir / "tensorboard"))
 
     def _resume(self, folder: Path) -> None:
-        state = torch.load(folder / STATE_FILE, map_location="cpu", weights_only=False)
-        if state.get("format") != STATE_FORMAT:
-            raise file_error(folder / STATE_FILE, f"unknown checkpoint format {state.get('format')!r}")
-        self.network.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scaler.load_state_dict(state["scaler"])
+        state = load_checkpoint_state(folder, self.network)
+        try:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scaler.load_state_dict(state["scaler"])
+        except (ValueError, KeyError, TypeError) as error:
+            raise file_error(folder / STATE_JSON, f"optimiser state does not fit this network ({error})") from None
         self.epoch, self.step_in_epoch = state["epoch"], state["step_in_epoch"]
         self.global_step = state["global_step"]
         self.best, self.history, self.train_log = state["best"], state["history"], state["train_log"]
@@ -264,7 +292,25 @@ class Trainer:
 
     # The loop ----------------------------------------------------------------------------------
     def run(self) -> TrainResult:
-        """Trains until ``epochs`` (or ``max_steps``); a checkpoint is written on Ctrl-C."""
+        """Trains until ``epochs`` (or ``max_steps``); a checkpoint is written on Ctrl-C. The output
+        folder is locked for the run (:func:`aarmvs.io.lock.output_lock`)."""
+        with main_rank_output_lock(self.out_dir, "train", self.info):
+            self._refuse_to_replace_an_earlier_run()
+            return self._run_locked()
+
+    def _refuse_to_replace_an_earlier_run(self) -> None:
+        """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
+        problem = None
+        pointer = self.out_dir / "checkpoints" / "latest"
+        if self.info.is_main and not self.config.resume and pointer.is_file():
+            problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
+                                 f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
+                                 "another --out-dir")
+        if not self.info.agree(problem is None):
+            raise problem or AarmvsError(f"{self.out_dir}: rank 0 found an earlier run there (see its message)")
+
+    def _run_locked(self) -> TrainResult:
+        self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
             save_config(self.config, self.out_dir / "config.json")
         try:
@@ -457,7 +503,7 @@ class Trainer:
             state = {
                 "format": STATE_FORMAT, "config": self.config.to_dict(), "epoch": self.epoch,
                 "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
-                "model": self.network.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
                 "scaler": self.scaler.state_dict(), "rng": rng_state(), "best": self.best,
                 "history": self.history, "train_log": self.train_log,
             }

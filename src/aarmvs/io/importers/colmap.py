@@ -172,7 +172,19 @@ def read_model(folder: str | Path) -> ColmapModel:
     except (RuntimeError, ValueError, IndexError, OverflowError) as error:
         reason = str(error).strip().splitlines()[-1] if str(error).strip() else type(error).__name__
         raise file_error(folder, f"malformed COLMAP {'binary' if binary else 'text'} model ({reason})") from None
-    return _from_reconstruction(reconstruction, folder)
+    model = _from_reconstruction(reconstruction, folder)
+    _check_finite(model.cameras, model.images, [folder / f"cameras{ext}", folder / f"images{ext}"])
+    return model
+
+
+def _check_finite(cameras: dict, images: dict, paths: list[Path]) -> None:
+    """Every camera's parameters and every image's pose are finite (checked before anything is written)."""
+    for camera in cameras.values():
+        if not np.all(np.isfinite(camera.params)):
+            raise file_error(paths[0], f"camera {camera.id} has a non-finite parameter ({camera.params.tolist()})")
+    for image in images.values():
+        if not (np.all(np.isfinite(image.qvec)) and np.all(np.isfinite(image.tvec))):
+            raise file_error(paths[1], f"image {image.id} ({image.name}) has a non-finite pose")
 
 
 def _from_reconstruction(reconstruction, folder: Path) -> ColmapModel:

@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from aarmvs.errors import file_error
-from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.importers.colmap import find_model_folder, load_colmap
 from aarmvs.io.importers.idr import find_camera_file, load_idr
 from aarmvs.io.importers.middlebury import find_par_file, load_middlebury
@@ -58,18 +58,25 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
     src, out = Path(src), Path(out)
     if out.exists() and src.exists() and out.resolve() == (src if src.is_dir() else src.parent).resolve():
         raise file_error(out, "the output folder must differ from the source folder")
+    if out.exists() and not out.is_dir():
+        raise file_error(out, "the output path is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not options.overwrite:
+        raise file_error(out, "the output folder is not empty; pass --overwrite to replace it")
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = _load(src, options, fmt)
-    write_scene(out, scene)
-    masks = import_masks(scene, out)
-    record = {
-        "source": str(src.resolve()),
-        "format": fmt,
-        "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
-        "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
-        "masks": {str(view_id): str(path) for view_id, path in masks.items()},
-    }
-    atomic_write_text(out / "import.json", json.dumps(record, indent=2) + "\n")
+    # Written into a staging folder that replaces ``out`` only when complete: a failed import leaves
+    # nothing behind, and --overwrite removes the old scene (its gt/ too) only once the new one is there.
+    with atomic_folder(out) as staging:
+        write_scene(staging, scene)
+        masks = import_masks(scene, staging)
+        record = {
+            "source": str(src.resolve()),
+            "format": fmt,
+            "options": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(options).items()},
+            "views": {str(view_id): str(scene.views[view_id].image_path) for view_id in scene.view_ids},
+            "masks": {str(view_id): str(path) for view_id, path in masks.items()},
+        }
+        atomic_write_text(staging / "import.json", json.dumps(record, indent=2) + "\n")
     return read_scene(out)
 
 

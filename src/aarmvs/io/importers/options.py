@@ -34,6 +34,8 @@ class ImportOptions:
     """Source views per view in computed pairs."""
     images: Path | None = None
     """Image folder, if not where the format expects it."""
+    overwrite: bool = False
+    """Replace a non-empty output folder (its old contents go only once the new scene is complete)."""
 
     def validate(self) -> ImportOptions:
         """These options, checked; raises :class:`AarmvsError` for inconsistent options."""

@@ -9,7 +9,9 @@ available. Output folder::
     depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
-recomputes them); fusion always runs again (it is cheap next to the network).
+recomputes them); fusion always runs again (it is cheap next to the network), and ``fused.ply`` and
+``summary.json`` are replaced only when it succeeds. The weights, scene and images are checked before
+the folder changes, and the folder is locked for the run (:mod:`aarmvs.io.lock`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
@@ -36,6 +39,9 @@ from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
     DepthOutputs,
     build_predictor,
+    check_output_is_not_the_scene,
+    check_views,
+    discard_earlier_results,
     predict_depths,
     reference_views,
     refresh_output,
@@ -46,7 +52,7 @@ from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
-from aarmvs.view.report import closing_lines
+from aarmvs.view.report import closing_lines, write_index
 
 
 @dataclass
@@ -179,7 +185,7 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
 
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
-    """Rank 0 drops depth maps made with other settings and saves the new settings and pairs."""
+    """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
@@ -201,27 +207,40 @@ def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: 
     log(plan.describe(), options.show_progress)
 
 
-def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
-                    context: DistributedContext):
-    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+def prepare_predictor(options: ReconstructOptions, context: DistributedContext):
+    """Every rank loads the weights before any output changes (all ranks fail together)."""
+    device = resolve_device(options.depth.device, context.local_rank)
+    return together(context, lambda: build_predictor(options.depth, device),
+                    "another rank could not load the weights (see its message above)")
+
+
+def together(context: DistributedContext, work, other_failed: str):
+    """Runs ``work()`` on every rank; when it fails on one, every rank raises (that one its own error)."""
     error: BaseException | None = None
-    run = None
+    result = None
     try:
-        mine = context.shard(ids)
-        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
-        pending = [v for v in mine if v in pending_all]
-        device = resolve_device(options.depth.device, context.local_rank)
-        predictor = build_predictor(options.depth, device) if pending or (context.is_main and pending_all) else None
-        announce_plan(scene, ids, pending_all, predictor, device, options, context)
-        run = predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=mine,
-                             resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+        result = work()
     except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
         error = caught
     if not context.agree(error is None):
         if error is not None:
             raise error
-        raise AarmvsError("another rank failed while computing depth maps (see its message above)")
-    return run
+        raise AarmvsError(other_failed)
+    return result
+
+
+def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+                    context: DistributedContext, predictor):
+    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+
+    def work():
+        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
+        device = resolve_device(options.depth.device, context.local_rank)
+        announce_plan(scene, ids, pending_all, predictor, device, options, context)
+        return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
+                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+
+    return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
 
 def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
@@ -245,8 +264,6 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
     ``fused.ply`` and ``masks/%08d.png``."""
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
-    if cloud_path.exists():
-        cloud_path.unlink()  # a cloud of earlier settings must not outlive a failed fusion
     depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
     if mask_dir is not None:
         for view_id in ids:
@@ -338,6 +355,7 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
     options = options.validate()
     output = Path(output)
+    check_output_is_not_the_scene(scene_root, output)
     context = setup_distributed(options.depth.device)
     try:
         return _reconstruct(Path(scene_root), output, options, context)
@@ -347,13 +365,15 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
 
 def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
                  context: DistributedContext) -> ReconstructSummary | None:
-    if not context.is_main:
-        return _run_stages(scene_root, output, options, context)
-    with log_file(output / "log.txt"):
-        note("settings: " + json.dumps(options.to_dict(), default=str))
-        summary = _run_stages(scene_root, output, options, context)
-        note(summary.describe())
-    return summary
+    """Holds the output lock (rank 0) for every stage; rank 0 also keeps ``log.txt``."""
+    with main_rank_output_lock(output, "reconstruct", context):
+        if not context.is_main:
+            return _run_stages(scene_root, output, options, context)
+        with log_file(output / "log.txt"):
+            note("settings: " + json.dumps(options.to_dict(), default=str))
+            summary = _run_stages(scene_root, output, options, context)
+            note(summary.describe())
+        return summary
 
 
 def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
@@ -383,6 +403,8 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
             note("resolved settings: " + json.dumps(options.to_dict(), default=str))
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
+        check_views(scene, ids, options.depth)
+        predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
     if options.preset.startswith("auto:"):
@@ -393,7 +415,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context)
+        run_depth_stage(scene, outputs, ids, options, context, predictor)
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -412,9 +434,9 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
                                  warnings, fusion_thresholds(fused.stats))
     summary.seconds["total"] = timer.total
-    atomic_write_text(output / "summary.json", json.dumps(summary.to_dict(), indent=2, default=float) + "\n")
-    from aarmvs.view.report import write_index
-
+    record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
+    atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
+    discard_earlier_results(outputs, ids, show)
     write_index(output)
     return summary
 
