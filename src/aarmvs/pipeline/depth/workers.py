@@ -234,6 +234,8 @@ class WorkerPool:
 
     def __init__(self, count: int, predictor, cache_bytes: int, compute_view) -> None:
         context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
+        if predictor.device.type == "cpu":  # load (or compile) the CPU kernels once: the forked workers share them
+            warm_up(predictor.model, torch.bfloat16 if predictor.dtype == "bf16" else torch.float32)
         self.tasks = context.Queue()
         self.results = context.Queue()
         self.current: dict[int, int] = {}
