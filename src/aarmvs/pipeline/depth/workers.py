@@ -315,13 +315,9 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
     finished: list[tuple[int, float]] = []
     peaks: list[int] = []
     cache_bytes = feature_cache_mb * 2**20 // workers
-    keep = (2 * workers + 1) * len(sets[todo[0]]) + 2  # the views of every task in flight
-    with torch_threads(1):
-        # The compiled kernels are loaded once, here, and shared with the workers (not once per worker).
-        warm_up(predictor.model, torch.bfloat16 if predictor.dtype == "bf16" else torch.float32)
-        # The loader's thread starts only after the fork.
-        with WorkerPool(workers, predictor, cache_bytes, compute_view) as pool, \
-                ViewLoader(scene, prepare_options, keep=keep) as loader:
+    with torch_threads(1), WorkerPool(workers, predictor, cache_bytes, compute_view) as pool:
+        # The loader's thread starts only now, after the fork; it keeps the views of every task in flight.
+        with ViewLoader(scene, prepare_options, keep=(2 * workers + 1) * len(sets[todo[0]]) + 2) as loader:
             bar = progress_counter(len(todo), "depth maps", show_progress)
             sent, exited = 0, 0
             try:
