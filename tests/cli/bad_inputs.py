@@ -236,7 +236,7 @@ def _colmap_nan_focal(ws: Workspace):
     (src / "images.txt").write_text("1 1 0 0 0 0 0 2 1 view0.png\n\n")
     (src / "points3D.txt").write_text("")
     return ["import", str(src), "-o", str(ws.root / "imported"), "--depth-min", "1", "--depth-max", "3"], \
-        f"{src / 'cameras.txt'}: camera 1 has a non-finite parameter"
+        f"{src}: malformed COLMAP text model"  # pycolmap's reader checks the camera parameters
 
 
 CASES = [

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import file_error
+from aarmvs.io.images import read_image
 
 
 def find_mask(mask_dir: str | Path, image_name: str) -> Path | None:
@@ -38,8 +39,6 @@ def require_mask(mask_dir: str | Path, image_name: str) -> Path:
 
 def read_mask(path: str | Path, size: tuple[int, int] | None = None, threshold: int = 0) -> np.ndarray:
     """A mask file as bool ``(H, W)``: any channel above ``threshold`` keeps; checked against ``size`` (W, H)."""
-    from aarmvs.io.images import read_image
-
     values = np.asarray(read_image(path))
     values = values.max(axis=2) if values.ndim == 3 else values
     if size is not None and values.shape != (size[1], size[0]):

@@ -15,6 +15,10 @@ import numpy as np
 from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.pairs import Pairs
+from aarmvs.io.images import read_image
+from aarmvs.io.ply import read_ply
+from aarmvs.io.scene import read_scene
+from aarmvs.io.pfm import read_pfm
 
 FUSED_CLOUD = "fused.ply"
 GROUND_TRUTH_CLOUD = Path("gt") / "points.ply"
@@ -38,8 +42,6 @@ class ReconstructionView:
         return f"{self.id:08d}"
 
     def image(self) -> np.ndarray:
-        from aarmvs.io.images import read_image
-
         return read_image(self.image_path)
 
     def depth(self) -> np.ndarray | None:
@@ -73,8 +75,6 @@ class Reconstruction:
 
     def fused_cloud(self):
         """``fused.ply`` as a :class:`aarmvs.io.ply.PointCloud`; a clear error when it is missing."""
-        from aarmvs.io.ply import read_ply
-
         path = self.root / FUSED_CLOUD
         if not path.is_file():
             raise file_error(path, "no fused point cloud (run `aarmvs reconstruct` into this folder first)")
@@ -83,8 +83,6 @@ class Reconstruction:
 
 def read_reconstruction(root: str | Path) -> Reconstruction:
     """Reads the cameras and file layout of a reconstruction or scene folder."""
-    from aarmvs.io.scene import read_scene
-
     root = Path(root)
     if not root.is_dir():
         raise file_error(root, "folder does not exist")
@@ -98,8 +96,6 @@ def read_reconstruction(root: str | Path) -> Reconstruction:
 
 
 def _read_map(path: Path) -> np.ndarray | None:
-    from aarmvs.io.pfm import read_pfm
-
     if not path.is_file():
         return None
     return np.ascontiguousarray(read_pfm(path), dtype=np.float32)

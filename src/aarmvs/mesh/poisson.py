@@ -16,6 +16,9 @@ import numpy as np
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
+from aarmvs.evaluation.tanks import open3d_or_none
+from aarmvs.io.ply import read_ply
+from aarmvs.pipeline.progress import log
 
 OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
                   "system package libusb-1.0-0: apt-get install -y libusb-1.0-0)")
@@ -31,8 +34,6 @@ class MeshStats:
 
 def import_open3d():
     """Open3D, or a one-line error saying how to install it."""
-    from aarmvs.evaluation.tanks import open3d_or_none
-
     o3d = open3d_or_none()
     if o3d is None:
         raise AarmvsError(OPEN3D_MISSING)
@@ -94,9 +95,6 @@ def write_mesh(path: str | Path, mesh) -> Path:
 def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions,
                         show_progress: bool = True) -> MeshStats:
     """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
-    from aarmvs.io.ply import read_ply
-    from aarmvs.pipeline.progress import log
-
     options.validate()
     output = Path(output)
     if output.suffix.lower() not in MESH_SUFFIXES:

@@ -44,6 +44,9 @@ from aarmvs.io.images import IMAGE_SUFFIXES, image_size, write_image
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
 from aarmvs.pipeline.progress import log, progress_counter
 from aarmvs.sfm.options import SfmOptions
+from aarmvs.io.importers.colmap import load_colmap
+from aarmvs.io.importers.common import ImportOptions
+from aarmvs.io.scene import write_scene
 
 SFM_FILE = "sfm.json"
 #: Photo pairs matched per call at least (fewer calls keep COLMAP's matching threads busy).
@@ -255,10 +258,6 @@ def undistorted_masks(pycolmap, photos: list[Path], options: SfmOptions, sparse_
 
 def write_mvsnet_scene(scene_dir: Path, dense_dir: Path, masks: dict[str, np.ndarray], options: SfmOptions) -> list:
     """The MVSNet layout and ``sparse/`` in ``scene_dir``; per view ``(id, photo name, near, far)``."""
-    from aarmvs.io.importers.colmap import load_colmap
-    from aarmvs.io.importers.common import ImportOptions
-    from aarmvs.io.scene import write_scene
-
     scene = load_colmap(dense_dir, ImportOptions(num_sources=options.num_sources).validate())
     write_scene(scene_dir, scene)
     shutil.copytree(dense_dir / "sparse", scene_dir / "sparse")

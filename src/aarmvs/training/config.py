@@ -16,6 +16,7 @@ from typing import Any, Literal, get_args
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.geometry.conventions import ResizeConvention
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.tables import read_table_file
 
 Layout = Literal["dtu", "blended", "scene", "synthetic"]
 Hypotheses = Literal["auto", "linear", "inverse"]
@@ -202,8 +203,6 @@ def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """The option values in a JSON or TOML file, sections flattened."""
-    from aarmvs.io.tables import read_table_file
-
     data = read_table_file(path)
     flat: dict[str, Any] = {}
     for key, value in data.items():

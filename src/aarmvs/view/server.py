@@ -23,6 +23,8 @@ import numpy as np
 from aarmvs.errors import AarmvsError
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.view.options import ViewOptions
+from aarmvs.io.ply import read_ply
+from aarmvs.io.previews import confidence_preview, depth_preview, value_range
 
 IMAGE_COLOURS = "image colours"
 
@@ -36,8 +38,6 @@ class LoadedCloud:
 
     @classmethod
     def read(cls, path: Path, seed: int = 0) -> "LoadedCloud":
-        from aarmvs.io.ply import read_ply
-
         cloud = read_ply(path)
         order = np.random.default_rng(seed).permutation(len(cloud))
         colors = cloud.colors if cloud.colors is not None else np.full((len(cloud), 3), 200, np.uint8)
@@ -80,8 +80,6 @@ def camera_pose(view: ReconstructionView) -> tuple[np.ndarray, np.ndarray]:
 
 def map_previews(view: ReconstructionView, longest: int) -> dict[str, np.ndarray]:
     """The view's image, depth and confidence previews with colour bars (the maps it has)."""
-    from aarmvs.io.previews import confidence_preview, depth_preview, value_range
-
     previews = {"image": downsized(view.image(), longest)}
     depth, confidence = view.depth(), view.confidence()
     if depth is not None:

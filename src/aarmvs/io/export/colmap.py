@@ -34,6 +34,11 @@ import numpy as np
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
+from aarmvs.io.images import read_image
+from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
+from aarmvs.io.importers.colmap import write_model
+from aarmvs.pipeline.progress import progress_bar
 
 
 @dataclass
@@ -98,8 +103,6 @@ def image_name(view: ReconstructionView) -> str:
 
 def exported_depth(view: ReconstructionView, root: Path, filtered: bool) -> np.ndarray:
     """The view's depth map as exported: non-finite and (when ``filtered``) rejected pixels are 0."""
-    from aarmvs.io.images import read_image
-
     depth = view.depth()
     if depth is None:
         raise file_error(view.depth_path, "no depth map for this view (run `aarmvs reconstruct` first)")
@@ -119,8 +122,6 @@ def exported_depth(view: ReconstructionView, root: Path, filtered: bool) -> np.n
 def camera_normals(depth: np.ndarray, view: ReconstructionView) -> np.ndarray:
     """``(H, W, 3)`` unit camera-frame normals facing the camera; 0 where the depth is 0."""
     import torch
-
-    from aarmvs.pipeline.fusion.normals import depth_normals
 
     camera = view.camera
     camera_points = camera.world_to_camera(camera.backproject(depth))
@@ -171,8 +172,6 @@ def write_vis(path: Path, seen: list[np.ndarray], count: int) -> None:
 def sparse_model(reconstruction: Reconstruction, views: list[ReconstructionView], cloud, seen: list[np.ndarray],
                  options: ColmapExportOptions):
     """Cameras, posed images and a random subset of the fused points with their tracks."""
-    from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
-
     rng = np.random.default_rng(0)
     chosen = np.sort(rng.choice(len(cloud), size=min(options.sparse_points, len(cloud)), replace=False))
     point_ids = {int(p): k + 1 for k, p in enumerate(chosen)}
@@ -212,9 +211,6 @@ def stereo_configs(reconstruction: Reconstruction, views: list[ReconstructionVie
 def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExportOptions | None = None,
                   show_progress: bool = True) -> ColmapExport:
     """Writes the COLMAP dense workspace of the reconstruction in ``folder`` to ``workspace`` (as a whole)."""
-    from aarmvs.io.importers.colmap import write_model
-    from aarmvs.pipeline.progress import progress_bar
-
     options = (options or ColmapExportOptions()).validate()
     folder, workspace = Path(folder), Path(workspace)
     reconstruction = read_reconstruction(folder)

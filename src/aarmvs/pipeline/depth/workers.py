@@ -43,6 +43,7 @@ from aarmvs.model.engines import warm_up
 from aarmvs.pipeline.depth.options import parse_workers
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.progress import progress_counter
+from aarmvs.distributed import resolve_device
 
 #: Seconds the parent waits for a message before checking that every worker is still alive.
 POLL_SECONDS = 0.2
@@ -89,8 +90,6 @@ def resolved_workers(options, device: torch.device | None = None) -> int:
     (``LOCAL_WORLD_SIZE``), at least one. On CUDA each process drives one GPU: one worker (several GPUs
     run as several torchrun ranks); asking for more there is an error.
     """
-    from aarmvs.distributed import resolve_device
-
     requested = parse_workers(options.workers)
     device = device if device is not None else resolve_device(options.device)
     if device.type != "cpu":

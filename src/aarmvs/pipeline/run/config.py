@@ -20,6 +20,9 @@ from dataclasses import fields
 from pathlib import Path
 
 from aarmvs.errors import file_error
+from aarmvs.io.tables import read_table_file
+from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.fusion.fuse import FusionOptions
 
 #: Fields stored as lists in JSON or TOML that the options hold as tuples.
 TUPLE_FIELDS = ("max_size", "levels")
@@ -27,10 +30,6 @@ TUPLE_FIELDS = ("max_size", "levels")
 
 def read_config(path: str | Path) -> dict:
     """``{"preset": str | None, "depth": {...}, "fusion": {...}}`` from a settings.json or TOML file."""
-    from aarmvs.io.tables import read_table_file
-    from aarmvs.pipeline.depth.predict import DepthOptions
-    from aarmvs.pipeline.fusion.fuse import FusionOptions
-
     path = Path(path)
     values = read_table_file(path)
     preset = values.get("preset")

@@ -20,6 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from aarmvs.pipeline.depth.workers import resolved_workers
+from aarmvs.pipeline.depth.prepare import ViewLoader
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
+from aarmvs.pipeline.depth.predict import view_set
+from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.depth.workers import torch_threads
 
 #: A cloud with fewer points than this share of all depth-map pixels is called poor.
 POOR_CLOUD_SHARE = 0.01
@@ -31,8 +38,6 @@ AT_ENDS_SHARE = 0.5
 
 def planned_workers(options, device: torch.device) -> int:
     """Worker processes of the depth stage (``aarmvs.pipeline.depth.workers``)."""
-    from aarmvs.pipeline.depth.workers import resolved_workers
-
     return resolved_workers(options, device)
 
 
@@ -51,9 +56,6 @@ class ProbeRate:
 
 def probe_rate(predictor, scene, view_ids: list[int], options) -> ProbeRate:
     """Times one view set: prepare + features, then sweeps of 1 and 5 hypotheses (see the module notes)."""
-    from aarmvs.pipeline.depth.prepare import ViewLoader
-    from aarmvs.pipeline.depth.sweep import sweep_hypotheses
-
     # As in the depth stage, with the loader's thread alive: the network runs several times faster
     # on the CPU then (measured: 1.8 s instead of 12 s for one 160x120 sweep of 64 hypotheses).
     with ViewLoader(scene, options.prepare_options(), keep=len(view_ids)) as loader:
@@ -114,8 +116,6 @@ class RunPlan:
 
 def describe_sweep(scene, view_id: int, options) -> str:
     """``"linear 425-936"``: the spacing and range of one view's hypotheses."""
-    from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
-
     settings = options.sweep()
     near, far = sweep_range(scene.views[view_id], settings)
     spacing = "inverse depth" if uses_inverse_depth(near, far, settings) else "linear"
@@ -124,8 +124,6 @@ def describe_sweep(scene, view_id: int, options) -> str:
 
 def distinct_images(scene, view_ids: list[int], num_views: int) -> int:
     """How many different images the view sets of ``view_ids`` use."""
-    from aarmvs.pipeline.depth.predict import view_set
-
     return len({image for ref in view_ids for image in view_set(scene, ref, num_views)})
 
 
@@ -133,8 +131,6 @@ def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.
               ranks: int = 1) -> RunPlan:
     """The plan of the depth stage (``rate`` None: nothing pending; else measured as one worker runs,
     see :func:`probe_workers_rate`)."""
-    from aarmvs.pipeline.depth.prepare import plan_geometry
-
     first = scene.views[ids[0]].camera.size
     geometry = plan_geometry(*first, options.prepare_options())
     workers = planned_workers(options, device) * ranks
@@ -149,8 +145,6 @@ def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.
 def probe_workers_rate(predictor, scene, view_ids: list[int], options, device: torch.device) -> ProbeRate:
     """:func:`probe_rate` as one worker computes: with one torch thread when several CPU workers share the
     cores (each worker has one), with the process's threads otherwise."""
-    from aarmvs.pipeline.depth.workers import torch_threads
-
     if device.type == "cpu" and planned_workers(options, device) > 1:
         with torch_threads(1):
             return probe_rate(predictor, scene, view_ids, options)

@@ -53,6 +53,13 @@ from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.report import closing_lines, write_index
+from aarmvs.io.masks import mask_image, read_mask, require_mask
+from aarmvs.pipeline.depth.prepare import preview_image
+from aarmvs.pipeline.depth.predict import view_set
+from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
+from aarmvs.pipeline.run.presets import AUTO, resolve_auto
+from aarmvs.pipeline.depth.sweep import coverage_warning
+from aarmvs.pipeline.run.plan import fusion_warnings
 
 
 @dataclass
@@ -174,9 +181,6 @@ def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Pa
 def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
     """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
     resized and cropped like its image: bool ``(H, W)``."""
-    from aarmvs.io.masks import mask_image, read_mask, require_mask
-    from aarmvs.pipeline.depth.prepare import preview_image
-
     keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
     keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
     geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
@@ -194,9 +198,6 @@ def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, co
 def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: torch.device,
                   options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
-    from aarmvs.pipeline.depth.predict import view_set
-    from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
-
     if not context.is_main:
         return
     rate = None
@@ -378,8 +379,6 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
 
 def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
     """``auto`` replaced by the preset it stands for on this scene and device (other presets unchanged)."""
-    from aarmvs.pipeline.run.presets import AUTO, resolve_auto
-
     if options.preset != AUTO:
         return options
     device = resolve_device(options.depth.device, context.local_rank)
@@ -391,8 +390,6 @@ def resolved_options(options: ReconstructOptions, scene, context: DistributedCon
 
 def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
                 context: DistributedContext) -> ReconstructSummary | None:
-    from aarmvs.pipeline.depth.sweep import coverage_warning
-
     timer = StageTimer()
     show = options.show_progress and context.is_main
     photos = is_photo_folder(Path(scene_root))
@@ -443,8 +440,6 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
 
 def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
     """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
-    from aarmvs.pipeline.run.plan import fusion_warnings
-
     depths, sweeps = {}, {}
     for view_id in ids:
         cam = read_cam(outputs.cam(view_id))
