@@ -53,7 +53,7 @@ def test_defaults_follow_the_paper_and_d2hc():
 @pytest.mark.parametrize(
     "overrides, words",
     [
-        ({"confidence_threshold": 1.5}, "confidence threshold"),
+        ({"confidence_threshold": 1.5}, r"--confidence \(threshold\) must be in \[0, 1\]"),
         ({"levels": ()}, "levels"),
         ({"levels": (3, 2)}, "increasing"),
         ({"levels": (0, 1)}, "levels"),

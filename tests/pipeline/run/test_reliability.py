@@ -97,7 +97,8 @@ def test_a_failed_rerun_deletes_nothing(base_scene: Path, output: Path, tmp_path
 def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_scene: Path, output: Path) -> None:
     import json
 
-    before = {name: digest for name, digest in snapshot(output).items() if name != "pair.txt"}  # not per settings
+    # pair.txt and the HTML report of the folder are not results of one depth setting: they stay in place.
+    before = {name: digest for name, digest in snapshot(output).items() if name not in ("pair.txt", "index.html")}
     old_key = hashlib.sha256(json.dumps(json.loads((output / "settings.json").read_text())["depth"],
                                         sort_keys=True).encode()).hexdigest()[:12]
     kept = output / "previous" / old_key
