@@ -98,8 +98,8 @@ def strip_module_prefix(state: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
     return {key.removeprefix("module."): value for key, value in state.items()}
 
 
-#: Lines of torch's weights-only failure message that are advice, not the reason (the advice to load
-#: with ``weights_only=False`` is exactly what must never be done with an untrusted file).
+#: Lines of torch's weights-only failure message that are advice, not the reason (the advice to turn
+#: the weights-only mode off is exactly what must never be done with an untrusted file).
 _TORCH_ADVICE = ("Weights only load failed", "Please file an issue", "Check the documentation", "In PyTorch 2.6")
 
 
