@@ -14,6 +14,7 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.depth.options import PrepareOptions
 from aarmvs.pipeline.depth.prepare import (
     ViewLoader,
+    channel_statistics,
     plan_geometry,
     prepare_camera,
     prepare_image,
@@ -34,6 +35,27 @@ def test_standardize_gives_zero_mean_unit_population_std() -> None:
     np.testing.assert_allclose(out.mean(axis=(0, 1)), 0.0, atol=1e-5)
     np.testing.assert_allclose(out.std(axis=(0, 1)), 1.0, atol=1e-5)
     assert np.all(np.isfinite(standardize_image(np.full((4, 4, 3), 7, np.uint8))))
+
+
+@pytest.mark.parametrize("shape,dtype", [((37, 53, 3), np.uint8), ((1200, 1600, 3), np.uint8), ((61, 45, 3), np.uint16)])
+def test_channel_statistics_equal_numpy_float32_bit_for_bit(shape, dtype) -> None:
+    """The authors' statistics are NumPy's float32 mean and var over axes (0, 1), rounding included."""
+    image = np.random.default_rng(3).integers(0, np.iinfo(dtype).max + 1, size=shape, dtype=dtype)
+    pixels = image.astype(np.float32)
+    mean, std = channel_statistics(image)
+    assert mean.dtype == std.dtype == np.float32
+    np.testing.assert_array_equal(mean, pixels.mean(axis=(0, 1), keepdims=True))
+    np.testing.assert_array_equal(std, np.sqrt(pixels.var(axis=(0, 1), keepdims=True)))
+
+
+def test_resizing_before_standardising_equals_the_other_order() -> None:
+    image = np.random.default_rng(4).integers(0, 256, size=(300, 400, 3), dtype=np.uint8)
+    geometry = plan_geometry(400, 300, PrepareOptions(max_size=(160, 120)))
+    standardized = torch.from_numpy(standardize_image(image)).permute(2, 0, 1)[None]
+    resized = torch.nn.functional.interpolate(standardized, size=(120, 160), mode="bilinear", align_corners=False)[0]
+    top, left = geometry.offset[1], geometry.offset[0]
+    expected = resized[:, top : top + geometry.size[1], left : left + geometry.size[0]]
+    torch.testing.assert_close(prepare_image(image, geometry), expected, atol=2e-6, rtol=0)
 
 
 def test_crop_geometry_fits_and_rounds_to_multiple_of_eight() -> None:

@@ -17,7 +17,14 @@ import torch
 from aarmvs.cli import main
 from aarmvs.errors import AarmvsError
 from aarmvs.pipeline.depth.predict import DepthOptions, run_depth
-from aarmvs.pipeline.depth.workers import cgroup_cpu_limit, physical_cores, resolved_workers, torch_threads
+from aarmvs.pipeline.depth.workers import (
+    Schedule,
+    cgroup_cpu_limit,
+    choose_task,
+    physical_cores,
+    resolved_workers,
+    torch_threads,
+)
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
@@ -105,6 +112,34 @@ def test_workers_flag(capsys) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["depth", "S", "-o", "O", "--workers", "none"])
     assert "--workers: must be 'auto' or a positive number" in capsys.readouterr().err
+
+
+def test_choose_task_prefers_shared_views_then_the_next_position() -> None:
+    sets = {0: [0, 1, 2], 1: [1, 0, 2], 2: [2, 1, 3], 3: [3, 4, 2], 4: [4, 3, 5], 5: [5, 4, 6]}
+    position = {ref_id: ref_id for ref_id in sets}
+    assert choose_task([1, 2, 3, 4, 5], sets, recent=[0], after=0, position=position) == 1  # three shared views
+    assert choose_task([2, 3, 5], sets, recent=[0, 1], after=1, position=position) == 2
+    assert choose_task([2, 3, 4, 5], sets, recent=[], after=2, position=position) == 3  # no history: the next one
+    assert choose_task([0, 1], sets, recent=[], after=4, position=position) == 0  # wrapping around
+
+
+def test_schedule_starts_workers_apart_and_keeps_neighbours_together() -> None:
+    """Scan-like view sets (each reference with its neighbours): each worker takes a contiguous run."""
+    todo = list(range(12))
+    sets = {ref_id: [ref_id, *(v for v in (ref_id - 1, ref_id + 1, ref_id - 2, ref_id + 2) if 0 <= v < 12)]
+            for ref_id in todo}
+    schedule = Schedule(todo, sets, workers=3)
+    assert [schedule.peek(worker) for worker in range(3)] == [0, 4, 8]
+    taken: dict[int, list[int]] = {0: [], 1: [], 2: []}
+    while schedule.remaining:
+        for worker in range(3):
+            if schedule.remaining:
+                taken[worker].append(schedule.take(worker))
+    assert taken == {0: [0, 1, 2, 3], 1: [4, 5, 6, 7], 2: [8, 9, 10, 11]}
+    # A worker that runs out takes the remaining reference nearest its last views.
+    schedule = Schedule(todo, sets, workers=2)
+    first = [schedule.take(0) for _ in range(6)] + [schedule.take(1)]
+    assert first == [0, 1, 2, 3, 4, 5, 6] and schedule.take(0) == 7
 
 
 @pytest.mark.slow

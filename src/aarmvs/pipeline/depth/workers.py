@@ -7,9 +7,13 @@ single-threaded processes do not synchronise at all. How it works:
 - the parent reads the scene, loads the weights and then forks the workers (they share the weights
   copy-on-write and never read the scene themselves);
 - only the parent decodes and prepares images (:class:`ViewLoader`, ahead of need, each once while the
-  tasks in flight use it) and sends the workers whole tasks through one shared queue: the reference,
-  its sources and their hypotheses; at most two tasks per worker are in flight, so memory stays
-  bounded for any scene;
+  tasks in flight use it) and hands each worker one whole task at a time: the reference, its sources
+  and their hypotheses, on that worker's own queue. The workers start at evenly spaced positions of
+  the run's order, and a worker that finishes gets the remaining reference whose views overlap most
+  with the views of its last two tasks (their features are in its cache; :class:`Schedule`):
+  neighbouring references share most of their sources, so few features are computed by two workers.
+  A worker holds one task at a time, so none waits in one worker's queue while another is idle, and
+  memory stays bounded for any scene;
 - each worker computes the depth map with its own feature cache (``feature_cache_mb / workers`` each,
   so the total stays within the budget) and writes the view's files itself, atomically, the two PFMs
   last: a finished view survives whatever happens to the run;
@@ -235,12 +239,12 @@ class WorkerPool:
         context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
         if predictor.device.type == "cpu":  # load (or compile) the CPU kernels once: the forked workers share them
             warm_up(predictor.model, torch.bfloat16 if predictor.dtype == "bf16" else torch.float32)
-        self.tasks = context.Queue()
+        self.tasks = [context.Queue() for _ in range(count)]
         self.results = context.Queue()
         self.current: dict[int, int] = {}
         self.processes = [
             context.Process(target=_worker_main, name=f"aarmvs-depth-{index}", daemon=True,
-                            args=(index, predictor, cache_bytes, compute_view, self.tasks, self.results))
+                            args=(index, predictor, cache_bytes, compute_view, self.tasks[index], self.results))
             for index in range(count)
         ]
         try:
@@ -295,8 +299,9 @@ class WorkerPool:
             if process.is_alive():
                 process.kill()
                 process.join()
-        self.tasks.cancel_join_thread()  # tasks nobody will read must not keep the parent waiting
-        self.tasks.close()
+        for tasks in self.tasks:
+            tasks.cancel_join_thread()  # tasks nobody will read must not keep the parent waiting
+            tasks.close()
         self.results.close()
 
     def __enter__(self) -> "WorkerPool":
@@ -314,30 +319,73 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
     finished: list[tuple[int, float]] = []
     peaks: list[int] = []
     cache_bytes = feature_cache_mb * 2**20 // workers
+    schedule = Schedule(todo, sets, workers)
     with torch_threads(1), WorkerPool(workers, predictor, cache_bytes, compute_view) as pool:
-        # The loader's thread starts only now, after the fork; it keeps the views of every task in flight.
-        with ViewLoader(scene, prepare_options, keep=(2 * workers + 1) * len(sets[todo[0]]) + 2) as loader:
+        # The loader's thread starts only now, after the fork; it keeps the views of the tasks in flight
+        # and of each worker's likely next task.
+        with ViewLoader(scene, prepare_options, keep=2 * workers * len(sets[todo[0]]) + 2) as loader:
+            for worker in range(min(workers, len(todo))):
+                loader.prefetch(sets[schedule.peek(worker)])
             bar = progress_counter(len(todo), "depth maps", show_progress)
-            sent, exited = 0, 0
+            idle, exited = list(range(workers)), 0
             try:
                 while exited < workers:
-                    while sent < len(todo) and sent - len(finished) < 2 * workers:
-                        ref_id = todo[sent]
+                    for worker in idle:
+                        if not schedule.remaining:
+                            pool.tasks[worker].put(None)
+                            continue
+                        ref_id = schedule.take(worker)
                         views = [loader.get(view_id) for view_id in sets[ref_id]]
-                        pool.tasks.put(ViewTask.from_views(views, hypotheses[ref_id]))
-                        sent += 1
-                        if sent < len(todo):
-                            loader.prefetch(sets[todo[sent]])
-                        if sent == len(todo):
-                            for _ in range(workers):
-                                pool.tasks.put(None)
+                        pool.tasks[worker].put(ViewTask.from_views(views, hypotheses[ref_id]))
+                        if schedule.remaining:
+                            loader.prefetch(sets[schedule.peek(worker)])
+                    idle = []
                     message = pool.receive()
                     if message.kind == "done":
                         finished.append((message.view_id, message.seconds))
                         bar.update(1)
+                        idle = [message.worker]
                     elif message.kind == "exit":
                         exited += 1
                         peaks.append(message.peak_bytes)
             finally:
                 bar.close()
     return WorkerRun(finished, peaks)
+
+
+class Schedule:
+    """Which reference each worker computes next: evenly spaced starts, then the most shared views.
+
+    ``take(worker)`` removes and returns that worker's next reference; ``peek(worker)`` names it
+    without taking it. Worker ``k`` of ``n`` starts at position ``k * len(todo) // n``.
+    """
+
+    def __init__(self, todo: Sequence[int], sets: dict[int, list[int]], workers: int) -> None:
+        self.remaining = list(todo)
+        self._sets = sets
+        self._position = {ref_id: index for index, ref_id in enumerate(todo)}
+        self._after = [index * len(todo) // workers - 1 for index in range(workers)]
+        self._recent: list[list[int]] = [[] for _ in range(workers)]
+
+    def peek(self, worker: int) -> int:
+        return choose_task(self.remaining, self._sets, self._recent[worker], self._after[worker], self._position)
+
+    def take(self, worker: int) -> int:
+        ref_id = self.peek(worker)
+        self.remaining.remove(ref_id)
+        self._after[worker] = self._position[ref_id]
+        self._recent[worker] = [*self._recent[worker][-1:], ref_id]  # its last two tasks
+        return ref_id
+
+
+def choose_task(remaining: Sequence[int], sets: dict[int, list[int]], recent: Sequence[int], after: int,
+                position: dict[int, int]) -> int:
+    """The reference of ``remaining`` that shares most views with the view sets of the ``recent``
+    references (a worker's last tasks); ties go to the first one after position ``after`` of the run's
+    order (``position``), wrapping around."""
+    cached = {view_id for ref_id in recent for view_id in sets[ref_id]}
+
+    def preference(ref_id: int) -> tuple[int, int]:
+        return -len(cached.intersection(sets[ref_id])), (position[ref_id] - after - 1) % len(position)
+
+    return min(remaining, key=preference)
