@@ -13,14 +13,19 @@ runs' environment, so that each run uses its defaults. Prints ``key value`` line
     fp32_workers (the default count), fp32_one_worker_peak_mib, fp32_peak_mib_per_worker, and the same for bf16
 
 (peak memory is each process's resident high-water mark, which for a worker includes the pages it
-shares with the parent). ``--one-thread`` adds a one-worker run with OMP_NUM_THREADS=1 (one core) and
-``workers_speedup_over_one_thread_*``. A quick check: ``--views 2 --size 160x120 --num-depths 16``.
+shares with the parent). ``--one-thread`` adds a one-worker run with OMP_NUM_THREADS=1 (one core),
+``workers_speedup_over_one_thread_*`` and ``workers_speedup_ceiling_*`` = ``2 * one_worker / one_thread``:
+the speed-up over the one-worker process that two workers would reach if each ran as fast as one
+thread alone (the one-worker process runs its convolutions on torch's default threads, so it is
+faster than one thread). ``--repeats N`` runs the settings in turn N times and reports medians (this
+machine's timings move 10-30% between runs). A quick check: ``--views 2 --size 160x120 --num-depths 16``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import re
 import subprocess
 import sys
@@ -67,6 +72,7 @@ def main() -> None:
     parser.add_argument("--scene", type=Path, default=SCENE, help="the scene (default: DTU scan 24 in ../shared)")
     parser.add_argument("--one-thread", action="store_true",
                         help="also time --workers 1 with OMP_NUM_THREADS=1 (one core: *_one_thread_seconds_per_view)")
+    parser.add_argument("--repeats", type=int, default=1, help="runs of each setting, in turn; medians are reported")
     args = parser.parse_args()
     if not args.scene.is_dir():
         sys.exit(f"bench_scene: {args.scene}: scene folder not found")
@@ -76,9 +82,17 @@ def main() -> None:
     print(f"num_views {args.num_views}")
     print(f"num_depths {args.num_depths}")
     print(f"cpus {len(os.sched_getaffinity(0))}")
+    print(f"repeats {args.repeats}")
     for dtype in args.dtypes.split(","):
-        one_seconds, _, one_peak = run_depth(args, dtype, "1")
-        many_seconds, workers, many_peak = run_depth(args, dtype, None)
+        runs: dict[str, list[float]] = {"one": [], "many": [], "single": []}
+        for _ in range(args.repeats):  # in turn, so that a slow spell of the machine hits every setting
+            seconds, _, one_peak = run_depth(args, dtype, "1")
+            runs["one"].append(seconds)
+            seconds, workers, many_peak = run_depth(args, dtype, None)
+            runs["many"].append(seconds)
+            if args.one_thread:
+                runs["single"].append(run_depth(args, dtype, "1", threads=1)[0])
+        one_seconds, many_seconds = statistics.median(runs["one"]), statistics.median(runs["many"])
         print(f"{dtype}_one_worker_seconds_per_view {one_seconds / args.views:.2f}")
         print(f"{dtype}_workers_seconds_per_view {many_seconds / args.views:.2f}")
         print(f"{dtype}_workers {workers}")
@@ -86,11 +100,14 @@ def main() -> None:
         print(f"{dtype}_one_worker_peak_mib {one_peak}")
         print(f"{dtype}_peak_mib_per_worker {many_peak}")
         if args.one_thread:
-            single_seconds, _, _ = run_depth(args, dtype, "1", threads=1)
+            single_seconds = statistics.median(runs["single"])
             print(f"{dtype}_one_thread_seconds_per_view {single_seconds / args.views:.2f}")
             print(f"workers_speedup_over_one_thread_{dtype} {single_seconds / many_seconds:.2f}")
+            print(f"workers_speedup_ceiling_{dtype} {workers * one_seconds / single_seconds:.2f}")
+        if args.repeats > 1:
+            print(f"{dtype}_seconds_per_run " + " ".join(f"{key}={','.join(f'{t:.1f}' for t in times)}"
+                                                       for key, times in runs.items() if times))
         sys.stdout.flush()
-
 
 if __name__ == "__main__":
     main()
