@@ -14,19 +14,19 @@ runs' environment, so that each run uses its defaults. Prints ``key value`` line
 
 (peak memory is each process's resident high-water mark, which for a worker includes the pages it
 shares with the parent). ``--one-thread`` adds a one-worker run with OMP_NUM_THREADS=1 (one core),
-``workers_speedup_over_one_thread_*`` and ``workers_speedup_ceiling_*`` = ``2 * one_worker / one_thread``:
-the speed-up over the one-worker process that two workers would reach if each ran as fast as one
-thread alone (the one-worker process runs its convolutions on torch's default threads, so it is
+``workers_speedup_over_one_thread_*`` and ``workers_speedup_ceiling_*`` = ``workers * one_worker /
+one_thread``: the speed-up over the one-worker process that the workers would reach if each ran as
+fast as one thread alone (the one-worker process runs its convolutions on torch's default threads, so it is
 faster than one thread). ``--repeats N`` runs the settings in turn N times and reports medians (this
-machine's timings move 10-30% between runs). A quick check: ``--views 2 --size 160x120 --num-depths 16``.
+machine's timings move 10-30% between runs); the peak memory is the last run's. A quick check: ``--views 2 --size 160x120 --num-depths 16``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -74,6 +74,8 @@ def main() -> None:
                         help="also time --workers 1 with OMP_NUM_THREADS=1 (one core: *_one_thread_seconds_per_view)")
     parser.add_argument("--repeats", type=int, default=1, help="runs of each setting, in turn; medians are reported")
     args = parser.parse_args()
+    if args.repeats < 1:
+        sys.exit("bench_scene: --repeats must be at least 1")
     if not args.scene.is_dir():
         sys.exit(f"bench_scene: {args.scene}: scene folder not found")
 
@@ -108,6 +110,7 @@ def main() -> None:
             print(f"{dtype}_seconds_per_run " + " ".join(f"{key}={','.join(f'{t:.1f}' for t in times)}"
                                                        for key, times in runs.items() if times))
         sys.stdout.flush()
+
 
 if __name__ == "__main__":
     main()

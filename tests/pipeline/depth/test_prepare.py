@@ -37,7 +37,8 @@ def test_standardize_gives_zero_mean_unit_population_std() -> None:
     assert np.all(np.isfinite(standardize_image(np.full((4, 4, 3), 7, np.uint8))))
 
 
-@pytest.mark.parametrize("shape,dtype", [((37, 53, 3), np.uint8), ((1200, 1600, 3), np.uint8), ((61, 45, 3), np.uint16)])
+@pytest.mark.parametrize("shape,dtype", [((37, 53, 3), np.uint8), ((1200, 1600, 3), np.uint8), ((61, 45, 3), np.uint16),
+                                         ((1, 2**24 + 3, 3), np.uint8)])  # a count float32 cannot hold
 def test_channel_statistics_equal_numpy_float32_bit_for_bit(shape, dtype) -> None:
     """The authors' statistics are NumPy's float32 mean and var over axes (0, 1), rounding included."""
     image = np.random.default_rng(3).integers(0, np.iinfo(dtype).max + 1, size=shape, dtype=dtype)

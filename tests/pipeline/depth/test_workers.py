@@ -191,7 +191,7 @@ def _start_and_wait_for_a_finished_view(command: list[str], out: Path) -> tuple[
 @pytest.mark.weights
 def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48", "--workers", "2"]
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192", "--workers", "2"]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     os.kill(workers[0], signal.SIGKILL)  # as the out-of-memory killer would
     _, err = process.communicate(timeout=60)
@@ -206,7 +206,7 @@ def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Pat
 @pytest.mark.weights
 def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "48",
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192",
                "--workers", "2"]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)

@@ -73,21 +73,25 @@ def plan_geometry(width: int, height: int, options: PrepareOptions) -> InputGeom
 def channel_statistics(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel mean and population std of an ``(H, W, C)`` image as float32 ``(1, 1, C)`` arrays.
 
-    Bit for bit NumPy's float32 ``mean`` and ``var`` over axes ``(0, 1)`` (the authors' code): sums
-    in float32, one pixel after another. Here each channel is summed as one contiguous run, which is
-    about three times faster than NumPy's reduction over the two outer axes. A constant channel gets
-    std 1 (it stays zero instead of dividing by zero).
+    For a C-contiguous image (the authors' layout) these are NumPy's float32 ``mean`` and ``var`` over
+    axes ``(0, 1)`` bit for bit: sums in float32, one pixel after another, each divided by the pixel
+    count in float64 and rounded to float32. Here each channel is summed as one contiguous run, about
+    2.6 times faster than NumPy's reduction over the two outer axes (35 against 90 ms at 1600x1200);
+    other layouts get the same sequential sums. A channel whose float32 deviations all come out zero
+    gets std 1 instead of a division by zero.
     """
-    count = np.float32(image.shape[0] * image.shape[1])
+    count = image.shape[0] * image.shape[1]
     channels = image.shape[2]
     mean = np.empty((1, 1, channels), np.float32)
     std = np.empty((1, 1, channels), np.float32)
     for channel in range(channels):
         values = image[..., channel].astype(np.float32).ravel()
-        mean[..., channel] = np.add.accumulate(values)[-1] / count
+        # A running float32 sum, as NumPy's reduction over outer axes; np.sum of a contiguous run would
+        # sum pairwise and round differently.
+        mean[..., channel] = np.float64(np.add.accumulate(values)[-1]) / count
         np.subtract(values, mean[0, 0, channel], out=values)
         np.multiply(values, values, out=values)
-        std[..., channel] = np.sqrt(np.add.accumulate(values)[-1] / count)
+        std[..., channel] = np.sqrt(np.float32(np.float64(np.add.accumulate(values)[-1]) / count))
     std[std == 0] = 1.0
     return mean, std
 

@@ -233,7 +233,8 @@ class WorkerRun:
 
 
 class WorkerPool:
-    """Forked single-threaded workers fed from one task queue; a context manager that always stops them."""
+    """Forked single-threaded workers, each fed one task at a time through its own queue; a context
+    manager that always stops them. ``current`` maps each worker to the view it holds."""
 
     def __init__(self, count: int, predictor, cache_bytes: int, compute_view) -> None:
         context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
@@ -323,7 +324,7 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
     with torch_threads(1), WorkerPool(workers, predictor, cache_bytes, compute_view) as pool:
         # The loader's thread starts only now, after the fork; it keeps the views of the tasks in flight
         # and of each worker's likely next task.
-        with ViewLoader(scene, prepare_options, keep=2 * workers * len(sets[todo[0]]) + 2) as loader:
+        with ViewLoader(scene, prepare_options, keep=2 * workers * max(map(len, sets.values()))) as loader:
             for worker in range(min(workers, len(todo))):
                 loader.prefetch(sets[schedule.peek(worker)])
             bar = progress_counter(len(todo), "depth maps", show_progress)
@@ -337,6 +338,7 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
                         ref_id = schedule.take(worker)
                         views = [loader.get(view_id) for view_id in sets[ref_id]]
                         pool.tasks[worker].put(ViewTask.from_views(views, hypotheses[ref_id]))
+                        pool.current[worker] = ref_id  # named if the worker dies before it starts
                         if schedule.remaining:
                             loader.prefetch(sets[schedule.peek(worker)])
                     idle = []
@@ -353,6 +355,7 @@ def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypot
     return WorkerRun(finished, peaks)
 
 
+# Which worker computes which view ------------------------------------------------------------------------
 class Schedule:
     """Which reference each worker computes next: evenly spaced starts, then the most shared views.
 
