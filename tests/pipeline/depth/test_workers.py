@@ -118,6 +118,8 @@ def test_choose_task_prefers_shared_views_then_the_next_position() -> None:
     sets = {0: [0, 1, 2], 1: [1, 0, 2], 2: [2, 1, 3], 3: [3, 4, 2], 4: [4, 3, 5], 5: [5, 4, 6]}
     position = {ref_id: ref_id for ref_id in sets}
     assert choose_task([1, 2, 3, 4, 5], sets, recent=[0], after=0, position=position) == 1  # three shared views
+    assert choose_task([1, 4, 5], sets, recent=[0], after=3, position=position) == 1  # shared views before order
+    assert choose_task([1, 2, 3], sets, recent=[5], after=0, position=position) == 3  # only 3 shares a view (4)
     assert choose_task([2, 3, 5], sets, recent=[0, 1], after=1, position=position) == 2
     assert choose_task([2, 3, 4, 5], sets, recent=[], after=2, position=position) == 3  # no history: the next one
     assert choose_task([0, 1], sets, recent=[], after=4, position=position) == 0  # wrapping around
