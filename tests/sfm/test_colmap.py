@@ -109,8 +109,12 @@ def test_masks_keep_features_out_and_are_undistorted_into_the_scene(photos: Path
     written = sorted((tmp_path / "scene" / "masks").iterdir())
     assert len(written) == summary.registered
     kept = np.asarray(read_image(written[0]))[..., 0] > 0
-    rows = kept.mean(axis=1)  # undistortion moves the band's edge by a pixel or so
-    assert rows[: SIZE[1] // 4 - 3].max() == 0 and rows[SIZE[1] // 4 + 3 :].min() > 0.9
+    # Undistortion with the camera that SfM estimates moves the band's edge by a few pixels (seen: 1 to 6),
+    # more near the corners: the edge stays near a quarter of the height, masked above, kept below.
+    rows, height = kept.mean(axis=1), kept.shape[0]
+    edge = int(np.argmax(rows > 0.5))
+    assert abs(edge - height / 4) <= 0.05 * height, edge
+    assert rows[: round(0.15 * height)].max() == 0 and rows[round(0.35 * height) :].min() > 0.9
 
 
 @pytest.mark.slow
