@@ -60,7 +60,8 @@ def register(subparsers) -> None:
                         help="settings to start from (default: the --config file's, else auto)")
     parser.add_argument("--config", type=Path, default=None,
                         help="settings of an earlier run (its settings.json) or a TOML file; flags override it")
-    add_option_flags(parser, ReconstructOptions, base=ReconstructOptions(), skip=RUN_FIELDS_NOT_FLAGS)
+    add_option_flags(parser, ReconstructOptions, base=ReconstructOptions(), skip=RUN_FIELDS_NOT_FLAGS,
+                     flags={"roi": Flag(metavar="auto|none|FILE")})
     parser.add_argument("--tanks-size", choices=tuple(TANKS_SIZES), default="1024",
                         help="width of the tanks preset's input (the authors use 1024 or 960 per scene)")
     depth_variants = {name: [preset_depth_options(name, size) for size in (TANKS_SIZES if name == "tanks" else [""])]

@@ -40,6 +40,7 @@ from aarmvs.pipeline.fusion.filtering import (
 )
 from aarmvs.pipeline.fusion.normals import depth_normals
 from aarmvs.pipeline.fusion.options import DEFAULT_MAX_TILT_DEGREES, FilterOptions, FusionOptions
+from aarmvs.pipeline.fusion.roi import RegionOfInterest
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,8 @@ class ViewStats:
     """Smallest and largest reprojection threshold per level over the valid pixels (px)."""
     depth_factor: tuple[float, float] = (0.0, 0.0)
     """Smallest and largest relative depth threshold per level over the valid pixels."""
+    outside_roi: int = 0
+    """Pixels that passed both tests but whose point lies outside the region of interest (dropped)."""
 
     def as_dict(self) -> dict:
         """JSON-ready."""
@@ -173,8 +176,9 @@ def fuse_scene(
     images: Mapping[int, np.ndarray] | None,
     pairs: Mapping[int, Sequence],
     options: FilterOptions | None = None,
-    progress: bool = True,
+    progress: bool = False,
     resolutions: Mapping[int, DepthResolution] | None = None,
+    roi: RegionOfInterest | None = None,
 ) -> FusionResult:
     """Filters every depth map against its sources and fuses the survivors into one cloud.
 
@@ -186,7 +190,7 @@ def fuse_scene(
     Raises :class:`AarmvsError` for bad options and when no point survives.
     """
     options = (options if options is not None else FusionOptions()).validate()
-    return fuse_views(depths, confidences, cameras, images, pairs, options, progress, resolutions)
+    return fuse_views(depths, confidences, cameras, images, pairs, options, progress, resolutions, roi)
 
 
 def fuse_views(
@@ -196,8 +200,9 @@ def fuse_views(
     images: Mapping[int, np.ndarray] | None,
     pairs: Mapping[int, Sequence],
     options: FilterOptions,
-    progress: bool = True,
+    progress: bool = False,
     resolutions: Mapping[int, DepthResolution] | None = None,
+    roi: RegionOfInterest | None = None,
 ) -> FusionResult:
     """:func:`fuse_scene` with options already validated (as :func:`aarmvs.pipeline.run.reconstruct.reconstruct` does)."""
     normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
@@ -216,7 +221,7 @@ def fuse_views(
         stack = stack_sources([prepared[s] for s in sources], [cameras[s] for s in sources])
         resolution = None if resolutions is None else resolutions.get(ref_id)
         view_masks, view_stats, piece = _fuse_view(
-            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt, resolution
+            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt, resolution, roi
         )
         masks[ref_id], stats[ref_id] = view_masks, view_stats
         if piece.points.shape[0]:
@@ -276,6 +281,7 @@ def _fuse_view(
     options: FilterOptions,
     normal_tilt: float,
     resolution: DepthResolution | None = None,
+    roi: RegionOfInterest | None = None,
 ) -> tuple[ViewMasks, ViewStats, _ViewPoints]:
     """Filters one reference view and returns its masks, counts and kept points."""
     depth = depths[ref_id].float()
@@ -291,6 +297,11 @@ def _fuse_view(
 
     camera_points = _camera_points(consistency.fused_depth, camera)
     normals = depth_normals(camera_points, final, (camera.K[0, 0], camera.K[1, 1]), normal_tilt)
+    outside_roi = 0
+    if roi is not None:  # after the normals: the box keeps points, it does not change their surface
+        passed = int(final.sum())
+        final = final & roi.contains_tensor(_to_world(camera_points.reshape(3, -1), camera)).view(final.shape)
+        outside_roi = passed - int(final.sum())
     kept_points = _to_world(camera_points[:, final], camera)
     kept_normals = _to_world(normals[:, final], camera, translate=False)
 
@@ -307,6 +318,7 @@ def _fuse_view(
         final=int(final_np.sum()),
         pixel_factor=_value_range(thresholds.pixel, valid),
         depth_factor=_value_range(thresholds.depth, valid),
+        outside_roi=outside_roi,
     )
     # Points leave the device view by view, so device memory holds one view's worth.
     return view_masks, view_stats, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)

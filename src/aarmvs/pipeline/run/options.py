@@ -14,6 +14,7 @@ from pathlib import Path
 from aarmvs.errors import AarmvsError
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.options import FusionOptions
+from aarmvs.pipeline.fusion.roi import check_roi_choice
 from aarmvs.sfm.options import SfmOptions
 
 
@@ -59,6 +60,10 @@ class ReconstructOptions:
     the depth maps before fusion and, for photos, to SfM features; unset: the scene's masks/ folder."""
     sfm: SfmOptions = field(default_factory=SfmOptions)
     """Structure from motion, for a folder of photos."""
+    roi: str = "auto"
+    """Region of interest: fusion keeps the points inside this box. auto: the scene's roi.json, else the box
+    of its SfM points seen by 3 or more photos (a calibrated scene without either: none); none; or a roi.json
+    (as OUT/roi.json) or a PLY of points (aarmvs.pipeline.fusion.roi)"""
     overwrite: bool = False
     show_progress: bool = True
     verbose: bool = False
@@ -70,6 +75,7 @@ class ReconstructOptions:
         self.fusion.validate()
         self.evaluation.validate()
         self.sfm.validate()
+        check_roi_choice(self.roi)
         if self.masks is not None and not Path(self.masks).is_dir():
             raise AarmvsError(f"{self.masks}: mask folder does not exist")
         return self
@@ -84,4 +90,4 @@ class ReconstructOptions:
                 "masks": str(self.masks) if self.masks else None, "sfm": self.sfm.to_dict(),
                 "depth_run": {"ref_views": self.depth.ref_views, "device": self.depth.device,
                               "feature_cache_mb": self.depth.feature_cache_mb, "workers": self.depth.workers},
-                "fusion": fusion, "evaluation": evaluation}
+                "fusion": fusion, "roi": str(self.roi), "evaluation": evaluation}

@@ -49,6 +49,7 @@ from aarmvs.pipeline.depth.predict import (
 from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
+from aarmvs.pipeline.fusion.roi import ROI_FILE, RegionOfInterest, resolve_roi
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
@@ -78,6 +79,8 @@ class ReconstructSummary:
     warnings: list[str] = field(default_factory=list)
     thresholds: dict | None = None
     """The geometric test's factors per level over all views: ``pixel`` and ``depth`` ``[min, max]``."""
+    outside_roi: int = 0
+    """Points that passed the tests but lay outside the region of interest (dropped)."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -89,7 +92,8 @@ class ReconstructSummary:
         """The lines printed at the end of a run."""
         lines = [
             f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
-            f"points: {self.points}",
+            f"points: {self.points}" + (f" ({self.outside_roi} outside the region of interest dropped)"
+                                        if self.outside_roi else ""),
             *([describe_thresholds(self.thresholds)] if self.thresholds else []),
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
             f"point cloud: {self.ply}",
@@ -260,9 +264,9 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
 
 
 def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
-                 mask_dir: Path | None = None):
-    """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first); writes
-    ``fused.ply`` and ``masks/%08d.png``."""
+                 mask_dir: Path | None = None, roi: RegionOfInterest | None = None):
+    """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first, points outside
+    ``roi`` after); writes ``fused.ply``, ``masks/%08d.png`` and the box used (``roi.json``)."""
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
     depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
@@ -273,10 +277,14 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
             confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
     result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
-                        resolutions=resolutions)
+                        resolutions=resolutions, roi=roi)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
     result.write_ply(cloud_path)
+    if roi is not None:
+        atomic_write_text(outputs.root / ROI_FILE, json.dumps(roi.to_dict(), indent=2) + "\n")
+    else:
+        (outputs.root / ROI_FILE).unlink(missing_ok=True)  # fused.ply no longer follows it
     return result
 
 
@@ -401,12 +409,15 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         check_views(scene, ids, options.depth)
+        roi = resolve_roi(options.roi, scene.root)  # a bad box fails before the network runs
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
     if options.preset.startswith("auto:"):
         log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
             show)
+    if roi is not None:
+        log(roi.describe(), show)
     warning = coverage_warning(scene, ids, options.depth.sweep())
     if warning and context.is_main:
         log(warning)
@@ -417,7 +428,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         return None
     with timer.stage("fusion"):
         log("filtering and fusion", show)
-        fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos))
+        fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos), roi)
     warnings = poor_fusion_warnings(outputs, ids, int(len(fused.points)), options.depth)
     for line in warnings:
         log(line)
@@ -429,7 +440,8 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
-                                 warnings, fusion_thresholds(fused.stats))
+                                 warnings, fusion_thresholds(fused.stats),
+                                 sum(view.outside_roi for view in fused.stats.values()))
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
     atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
