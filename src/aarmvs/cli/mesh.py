@@ -24,6 +24,13 @@ def register(subparsers) -> None:
                         help="share of lowest-density vertices removed (0 keeps all)")
     parser.add_argument("--max-spacing", type=float, default=defaults.max_spacing,
                         help="remove faces farther than this many median point spacings from the points (0: off)")
+    parser.add_argument("--min-island", type=float, default=defaults.min_island,
+                        help="remove connected pieces with fewer faces than this share of the largest piece's "
+                        "(0 keeps every piece)")
+    parser.add_argument("--keep-islands", dest="min_island", action="store_const", const=0.0,
+                        help="keep every connected piece (--min-island 0)")
+    parser.add_argument("--smooth", type=int, default=defaults.smooth,
+                        help="rounds of Taubin smoothing, which flattens the noise of flat areas (0: none)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
@@ -34,11 +41,13 @@ def run(args: argparse.Namespace) -> int:
     from aarmvs.mesh.options import MeshOptions
     from aarmvs.mesh.poisson import mesh_reconstruction
 
-    options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing).validate()
+    options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing, min_island=args.min_island,
+                          smooth=args.smooth).validate()
     start = time.perf_counter()
     stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "
           f"{time.perf_counter() - start:.1f} s (trimmed {stats.removed_by_density:,} low-density and "
-          f"{stats.removed_by_distance:,} far vertices)")
+          f"{stats.removed_by_distance:,} far vertices; removed {stats.removed_pieces} of {stats.pieces} connected "
+          f"pieces as small islands)")
     print("  MeshLab, CloudCompare, Blender and Open3D open it")
     return 0

@@ -23,6 +23,9 @@ class MeshOptions:
             (0 disables it).
         scale: Poisson's bounding-box scale (1.1: the solve's cube is 10% larger than the points).
         point_weight: the screening weight (Kazhdan and Hoppe's alpha; 4 is their default).
+        min_island: remove connected pieces with fewer faces than this share of the largest piece's
+            (0 keeps every piece).
+        smooth: rounds of Taubin smoothing after trimming (0: none); flattens the noise of flat areas.
     """
 
     depth: int = 9
@@ -30,6 +33,8 @@ class MeshOptions:
     max_spacing: float = 6.0
     scale: float = 1.1
     point_weight: float = 4.0
+    min_island: float = 0.02
+    smooth: int = 0
 
     def validate(self) -> "MeshOptions":
         if not 4 <= self.depth <= 14:
@@ -42,4 +47,8 @@ class MeshOptions:
             raise AarmvsError(f"Poisson scale must be at least 1, got {self.scale}")
         if not (math.isfinite(self.point_weight) and self.point_weight >= 0):
             raise AarmvsError(f"point weight must be non-negative, got {self.point_weight}")
+        if not (math.isfinite(self.min_island) and 0.0 <= self.min_island <= 1.0):
+            raise AarmvsError(f"--min-island must be in [0, 1], got {self.min_island}")
+        if not (isinstance(self.smooth, int) and 0 <= self.smooth <= 1000):
+            raise AarmvsError(f"--smooth must be a number of rounds from 0 to 1000, got {self.smooth}")
         return self

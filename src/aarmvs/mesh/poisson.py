@@ -3,7 +3,8 @@
 The fused cloud's normals face the camera each point came from, so the Poisson indicator needs no
 re-orientation. Vertex colours are interpolated from the points by Open3D. Poisson's surface is
 watertight, so it also spans holes and the space around the scene: trimming removes vertices of low
-sample density (``trim``) and faces far from every point (``max_spacing``).
+sample density (``trim``) and faces far from every point (``max_spacing``). Small pieces are then removed
+and the surface optionally smoothed (:mod:`aarmvs.mesh.cleanup`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.mesh.cleanup import remove_small_islands, smooth_mesh
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import read_ply
@@ -30,6 +32,10 @@ class MeshStats:
     faces: int
     removed_by_density: int
     removed_by_distance: int
+    pieces: int = 1
+    """Connected pieces after trimming."""
+    removed_pieces: int = 0
+    """Of them, those removed as small islands."""
 
 
 def import_open3d():
@@ -73,10 +79,13 @@ def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray | N
         far &= ~low_density
     mesh.remove_vertices_by_mask(low_density | far)
     mesh.remove_unreferenced_vertices()
+    pieces, removed_pieces = remove_small_islands(mesh, options.min_island)
+    mesh = smooth_mesh(mesh, options.smooth)
     mesh.compute_vertex_normals()
     if mesh.has_vertex_colors():  # interpolation can overshoot [0, 1] slightly
         mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
-    stats = MeshStats(len(mesh.vertices), len(mesh.triangles), int(low_density.sum()), int(far.sum()))
+    stats = MeshStats(len(mesh.vertices), len(mesh.triangles), int(low_density.sum()), int(far.sum()),
+                      pieces, removed_pieces)
     return mesh, stats
 
 
