@@ -32,6 +32,22 @@ def add_command(subparsers, name: str, help_text: str, description: str | None =
     )
 
 
+def group_first(parser: argparse.ArgumentParser, title: str, flags: tuple[str, ...], rest: str) -> None:
+    """Moves the options named by ``flags`` (in that order) into a group ``title`` shown first in ``--help``,
+    and the group of the options left in the parser's own list to ``rest``."""
+    basic = parser.add_argument_group(title)
+    by_flag = {name: action for action in parser._actions for name in action.option_strings}
+    for flag in flags:
+        action = by_flag[flag]
+        for group in parser._action_groups:
+            if action in group._group_actions and group is not basic:
+                group._group_actions.remove(action)
+        basic._group_actions.append(action)
+    parser._action_groups.remove(basic)
+    parser._action_groups.insert(1, basic)  # after the positional arguments
+    parser._optionals.title = rest
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """Parses ``WxH`` into ``(width, height)``."""
     try:

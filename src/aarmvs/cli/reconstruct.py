@@ -6,7 +6,7 @@ import argparse
 from dataclasses import fields
 from pathlib import Path
 
-from aarmvs.cli._common import add_command
+from aarmvs.cli._common import add_command, group_first
 from aarmvs.cli._options import Flag, add_option_flags, given_options, show_value
 from aarmvs.cli.depth import DEPTH_FLAGS, add_depth_arguments
 from aarmvs.pipeline.depth.options import DepthOptions
@@ -16,6 +16,9 @@ from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.pipeline.run.presets import AUTO, PRESET_NAMES, PRESETS, TANKS_SIZES, preset_depth_options, preset_fusion_options
 from aarmvs.cli.sfm import add_sfm_arguments, sfm_options_from_args
 
+#: The flags ``--help`` lists first: what most runs set.
+BASIC_FLAGS = ("--output", "--preset", "--roi", "--masks", "--max-size", "--ref-views", "--device", "--overwrite",
+               "--quiet", "--config")
 FUSION_FLAGS = {"confidence_threshold": Flag(("--confidence",))}
 # ReconstructOptions fields set by other flags (--preset, --overwrite, --quiet) or not flags at all.
 RUN_FIELDS_NOT_FLAGS = ("preset", "given", "overwrite", "show_progress")
@@ -52,7 +55,7 @@ def register(subparsers) -> None:
         description="Reconstructs SCENE (MVSNet or BlendedMVS layout, or a folder holding only photos, which first "
         "goes through structure from motion with pycolmap) into OUT/fused.ply. Re-running resumes finished views. "
         "Under `torchrun --nproc-per-node K` the views are shared among K processes.",
-        epilog=presets.__doc__,  # the preset table
+        epilog=presets.preset_table(),
     )
     parser.add_argument("scene", help="scene folder, or a folder of photos")
     parser.add_argument("-o", "--output", required=True, help="output folder")
@@ -73,6 +76,7 @@ def register(subparsers) -> None:
     add_option_flags(fusion, FusionOptions, notes=preset_notes(fusion_variants, FUSION_FLAGS), flags=FUSION_FLAGS)
     evaluation = parser.add_argument_group("evaluation")
     add_option_flags(evaluation, EvaluationOptions, base=EvaluationOptions(), flags=EVALUATION_FLAGS)
+    group_first(parser, "basic options", BASIC_FLAGS, "other options")
     parser.set_defaults(func=run)
 
 

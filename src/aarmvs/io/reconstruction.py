@@ -19,6 +19,7 @@ from aarmvs.io.images import read_image
 from aarmvs.io.ply import read_ply
 from aarmvs.io.scene import read_scene
 from aarmvs.io.pfm import read_pfm
+from aarmvs.io.photo_names import photo_names
 
 FUSED_CLOUD = "fused.ply"
 GROUND_TRUTH_CLOUD = Path("gt") / "points.ply"
@@ -36,10 +37,20 @@ class ReconstructionView:
     image_path: Path
     depth_path: Path
     confidence_path: Path
+    depth_range: tuple[float, float] | None = None
+    """The sweep's first and last depth (the report's colour range), when the cam file has its far end."""
+    photo: str | None = None
+    """The user's photo the view came from (photos through SfM), else None."""
 
     @property
     def name(self) -> str:
+        """The view's file number (``00000003``), as its files are named."""
         return f"{self.id:08d}"
+
+    @property
+    def label(self) -> str:
+        """What people read: the photo's name where known (``000010.png``), else the file number."""
+        return self.photo or self.name
 
     def image(self) -> np.ndarray:
         return read_image(self.image_path)
@@ -87,9 +98,12 @@ def read_reconstruction(root: str | Path) -> Reconstruction:
     if not root.is_dir():
         raise file_error(root, "folder does not exist")
     scene = read_scene(root)
+    photos = photo_names(root)
     views = {
         view_id: ReconstructionView(view_id, view.camera, view.image_path, root / "depth" / f"{view_id:08d}.pfm",
-                                    root / "confidence" / f"{view_id:08d}.pfm")
+                                    root / "confidence" / f"{view_id:08d}.pfm",
+                                    None if view.depth_max is None else (view.depth_min, view.depth_max),
+                                    photos.get(view_id))
         for view_id, view in scene.views.items()
     }
     return Reconstruction(root, views, scene.pairs)

@@ -18,7 +18,10 @@ class ViewOptions:
         max_points: points shown at first (a uniform random subset; the panel's slider shows more or fewer).
         point_size: initial point size as a share of the scene's extent.
         texture_size: longest side of the frustum textures and map previews, in pixels.
-        frustum_share: frustum depth as a share of the scene's extent.
+        frustum_share: frustum depth as a share of the scene's extent (at most half the spacing of
+            neighbouring cameras, so that frustums do not overlap).
+        first_points: points in the first frame; the rest follow a moment later, so that a large cloud
+            shows at once in a slow (software WebGL) browser.
     """
 
     host: str = "127.0.0.1"
@@ -27,6 +30,7 @@ class ViewOptions:
     point_size: float = 0.002
     texture_size: int = 256
     frustum_share: float = 0.03
+    first_points: int = 200_000
 
     def validate(self) -> "ViewOptions":
         if not 0 < self.port < 65536:
@@ -39,4 +43,6 @@ class ViewOptions:
             raise AarmvsError(f"--texture-size must be at least 16, got {self.texture_size}")
         if not (math.isfinite(self.frustum_share) and self.frustum_share > 0):
             raise AarmvsError(f"frustum share must be positive, got {self.frustum_share}")
+        if self.first_points < 1:
+            raise AarmvsError(f"first points must be at least 1, got {self.first_points}")
         return self

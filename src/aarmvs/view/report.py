@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.photo_names import photo_names, view_label
 
 INDEX = "index.html"
 PREVIEW_FOLDERS = (("image", "images"), ("depth", "depth_png"), ("confidence", "confidence_png"),
@@ -96,13 +97,15 @@ def _views_section(folder: Path) -> str:
     if not names:
         return ""
     header = "".join(f"<th>{label}</th>" for label, _ in PREVIEW_FOLDERS)
+    photos = photo_names(folder)
     rows = []
     for name in names:
+        shown = view_label(int(name), photos) if name.isdigit() and photos else name  # the photo, where known
         cells = []
         for label, subfolder in PREVIEW_FOLDERS:
             path = folder / subfolder / f"{name}.png"
-            cells.append(f"<td>{_image(path, folder, f'{label} {name}') if path.is_file() else ''}</td>")
-        rows.append(f"<tr><th>{html.escape(name)}</th>{''.join(cells)}</tr>")
+            cells.append(f"<td>{_image(path, folder, f'{label} {shown}') if path.is_file() else ''}</td>")
+        rows.append(f"<tr><th>{html.escape(shown)}</th>{''.join(cells)}</tr>")
     return f'<h2>Views</h2><table class="views"><tr><th>view</th>{header}</tr>{"".join(rows)}</table>'
 
 

@@ -7,6 +7,12 @@ scene's ``gt/points.ply``) with point-size and shown-points controls, every came
 textured with its image, the depth and confidence maps of the selected camera (pick it in the list
 or click its frustum), and the evaluation's error-coloured clouds when present. A line at the top
 of the panel states how many cameras and points are loaded.
+
+For contrast, the background is the grey (dark, middle or light) farthest from most of the points'
+brightness; frustums are sized from the scene and the cameras' spacing; the depth maps use the
+report's colour range (the sweep's, from the view's cam file). A large cloud arrives in two parts:
+the first ``first_points`` (a uniform subset: the cloud is shuffled) to every new page at once, the
+rest a moment later, so that a software-rendered browser draws a first frame within seconds.
 """
 
 from __future__ import annotations
@@ -27,6 +33,14 @@ from aarmvs.io.ply import read_ply
 from aarmvs.io.previews import confidence_preview, depth_preview, value_range
 
 IMAGE_COLOURS = "image colours"
+#: Background candidates (RGB): dark, middle and light grey.
+BACKGROUNDS = ((24, 26, 30), (112, 116, 122), (236, 237, 240))
+#: Frustum lines that stand apart from each background (the selected one is orange).
+FRUSTUM_COLOURS = {BACKGROUNDS[0]: (200, 200, 205), BACKGROUNDS[1]: (20, 20, 20), BACKGROUNDS[2]: (20, 20, 20)}
+#: Brightness (0-255) two colours must differ by to stand apart.
+CONTRAST = 48.0
+#: Seconds between a page's first frame and the rest of the cloud.
+REFINE_DELAY = 1.0
 
 
 @dataclass(frozen=True)
@@ -57,6 +71,32 @@ def scene_extent(points: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, f
     return (low + high) / 2.0, size
 
 
+def brightness(colors: np.ndarray) -> np.ndarray:
+    """Rec. 601 luma of ``(N, 3)`` uint8 colours."""
+    return np.asarray(colors, np.float64) @ np.array([0.299, 0.587, 0.114])
+
+
+def contrasting_background(colors: np.ndarray, sample: int = 100_000) -> tuple[int, int, int]:
+    """The candidate background that the largest share of ``colors`` differs from by :data:`CONTRAST`."""
+    if len(colors) == 0:
+        return BACKGROUNDS[0]
+    luma = brightness(np.asarray(colors)[:sample])
+    shares = [np.mean(np.abs(luma - brightness(np.array([grey]))[0]) >= CONTRAST) for grey in BACKGROUNDS]
+    return BACKGROUNDS[int(np.argmax(shares))]
+
+
+def frustum_scale(size: float, centres: np.ndarray, share: float) -> float:
+    """``share`` x the scene's size, at most half the median distance between neighbouring cameras."""
+    scale = share * size
+    if len(centres) > 1:
+        from scipy.spatial import cKDTree
+
+        spacing = float(np.median(cKDTree(centres).query(centres, k=2)[0][:, 1]))
+        if spacing > 0:
+            scale = min(scale, 0.5 * spacing)
+    return scale
+
+
 def downsized(image: np.ndarray, longest: int) -> np.ndarray:
     """``image`` with its longest side at most ``longest`` pixels (8-bit)."""
     from PIL import Image
@@ -83,7 +123,8 @@ def map_previews(view: ReconstructionView, longest: int) -> dict[str, np.ndarray
     previews = {"image": downsized(view.image(), longest)}
     depth, confidence = view.depth(), view.confidence()
     if depth is not None:
-        previews["depth"] = depth_preview(downsized_map(depth, longest), *value_range(depth), "viridis")
+        low_high = view.depth_range or value_range(depth)  # the report's range where the view has a sweep
+        previews["depth"] = depth_preview(downsized_map(depth, longest), *low_high, "viridis")
     if confidence is not None:
         previews["confidence"] = confidence_preview(downsized_map(confidence, longest))
     return previews
@@ -117,9 +158,14 @@ class ReconstructionViewer:
         centres = np.stack([view.camera.center for view in self.views])
         main = self.clouds.get(IMAGE_COLOURS)
         self.centre, self.size = scene_extent(main.points if main is not None else np.zeros((0, 3)), centres)
+        self.frustum_size = frustum_scale(self.size, centres, options.frustum_share)
+        self.background = contrasting_background(main.colors if main is not None else np.zeros((0, 3)))
         self.server = viser.ViserServer(host=options.host, port=options.port, label="aarmvs", verbose=False)
         self._lock = threading.Lock()
+        self._rest: dict[int, bool] = {}  # pages holding a rest of the cloud, by client id
         self._build()
+        self.server.on_client_connect(self._refine_later)
+        self.server.on_client_disconnect(lambda client: self._rest.pop(client.client_id, None))
 
     @property
     def url(self) -> str:
@@ -134,6 +180,8 @@ class ReconstructionViewer:
     # Building -----------------------------------------------------------------------------------
     def _build(self) -> None:
         gui = self.server.gui
+        gui.configure_theme(dark_mode=self.background == BACKGROUNDS[0], control_width="large")
+        self.server.scene.set_background_image(np.full((4, 4, 3), self.background, np.uint8), format="png")
         shown = min(self.total_points, self.options.max_points)
         self.summary = gui.add_markdown(summary_line(len(self.views), self.total_points, shown))
         self._set_up_and_camera()
@@ -142,21 +190,21 @@ class ReconstructionViewer:
                                               initial_value=next(iter(self.clouds), IMAGE_COLOURS))
             self.point_size = gui.add_slider("point size", min=0.0002, max=0.02, step=0.0002,
                                              initial_value=self.options.point_size)
-            self.shown = gui.add_slider("shown points", min=min(1000, max(shown, 1)), max=max(self.total_points, 1),
-                                        step=1000 if self.total_points > 10_000 else 1, initial_value=max(shown, 1))
+            self.shown = gui.add_number("shown points", initial_value=max(shown, 1), min=1,
+                                        max=max(self.total_points, 1), step=1)
         for handle in (self.colouring, self.point_size, self.shown):
             handle.on_update(lambda _: self._show_cloud())
         with gui.add_folder("cameras"):
             self.show_frustums = gui.add_checkbox("show cameras", initial_value=True)
-            self.selected = gui.add_dropdown("selected", tuple(view.name for view in self.views),
-                                             initial_value=self.views[0].name)
+            self.selected = gui.add_dropdown("selected", tuple(view.label for view in self.views),
+                                             initial_value=self.views[0].label)
             self.images = {kind: gui.add_image(np.zeros((8, 8, 3), np.uint8), label=kind)
                            for kind in ("image", "depth", "confidence")}
         self.selected.on_update(lambda _: self._show_view(self.selected.value))
         self.show_frustums.on_update(lambda _: self._toggle_frustums())
         self.frustums = [self._add_frustum(view) for view in self.views]
         self._show_cloud()
-        self._show_view(self.views[0].name)
+        self._show_view(self.views[0].label)
 
     def _set_up_and_camera(self) -> None:
         """Up is the cameras' mean up (-y in OpenCV axes); the first look is from the mean camera centre."""
@@ -174,38 +222,68 @@ class ReconstructionViewer:
         camera = view.camera
         fov = 2.0 * math.atan2(camera.height / 2.0, camera.K[1, 1])
         frustum = self.server.scene.add_camera_frustum(
-            f"/cameras/{view.name}", fov=fov, aspect=camera.width / camera.height,
-            scale=self.options.frustum_share * self.size, thickness=0.002 * self.size,
+            f"/cameras/{view.id:08d}", fov=fov, aspect=camera.width / camera.height,
+            scale=self.frustum_size, thickness=0.06 * self.frustum_size,
             image=downsized(view.image(), self.options.texture_size), format="jpeg", wxyz=wxyz, position=position,
         )  # fmt: skip
-        frustum.on_click(lambda _: self._select(view.name))
+        frustum.on_click(lambda _: self._select(view.label))
         return frustum
 
     # Updating -----------------------------------------------------------------------------------
     def _select(self, name: str) -> None:
         self.selected.value = name  # fires the dropdown's update, which shows the maps
 
+    def _shown_cloud(self) -> tuple[LoadedCloud | None, int]:
+        """The chosen colouring's cloud and how many of its points are shown."""
+        cloud = self.clouds.get(self.colouring.value)
+        return cloud, 0 if cloud is None else min(max(int(self.shown.value), 1), len(cloud))
+
+    def _add_points(self, scene, name: str, cloud: LoadedCloud, start: int, stop: int) -> None:
+        scene.add_point_cloud(
+            name, cloud.points[start:stop], cloud.colors[start:stop],
+            point_size=float(self.point_size.value) * self.size, point_shape="rounded", precision="float32",
+        )  # fmt: skip
+
     def _show_cloud(self) -> None:
+        """The first part of the cloud for every page; the rest for each page already open."""
         with self._lock:
-            cloud = self.clouds.get(self.colouring.value)
+            cloud, count = self._shown_cloud()
             if cloud is None:
                 return
-            count = min(int(self.shown.value), len(cloud))
-            self.server.scene.add_point_cloud(
-                "/cloud", cloud.points[:count], cloud.colors[:count],
-                point_size=float(self.point_size.value) * self.size, point_shape="rounded", precision="float32",
-            )  # fmt: skip
+            first = min(count, self.options.first_points)
+            self._add_points(self.server.scene, "/cloud", cloud, 0, first)
+            for client in self.server.get_clients().values():
+                self._add_rest(client, cloud, first, count)
             self.summary.content = summary_line(len(self.views), self.total_points, count)
 
+    def _add_rest(self, client, cloud: LoadedCloud, first: int, count: int) -> None:
+        """Points ``first:count`` on one page (none left: the page's earlier rest removed)."""
+        earlier = self._rest.pop(client.client_id, None)
+        if count > first:
+            self._add_points(client.scene, "/cloud_rest", cloud, first, count)  # replaces the earlier rest
+            self._rest[client.client_id] = True
+        elif earlier is not None:
+            client.scene.remove_by_name("/cloud_rest")
+
+    def _refine_later(self, client) -> None:
+        """A new page gets the rest of the cloud after its first frame."""
+        def refine() -> None:
+            with self._lock:
+                cloud, count = self._shown_cloud()
+                if cloud is not None:
+                    self._add_rest(client, cloud, min(count, self.options.first_points), count)
+
+        threading.Timer(REFINE_DELAY, refine).start()
+
     def _show_view(self, name: str) -> None:
-        view = next(v for v in self.views if v.name == name)
+        view = next(v for v in self.views if v.label == name)
         previews = map_previews(view, self.options.texture_size)
         for kind, handle in self.images.items():
             handle.visible = kind in previews
             if kind in previews:
                 handle.image = previews[kind]
         for frustum, other in zip(self.frustums, self.views):
-            frustum.color = (230, 80, 30) if other.name == name else (20, 20, 20)
+            frustum.color = (230, 80, 30) if other.label == name else FRUSTUM_COLOURS[self.background]
 
     def _toggle_frustums(self) -> None:
         for frustum in self.frustums:

@@ -15,10 +15,10 @@ from aarmvs.pipeline.fusion.roi import (
     RegionOfInterest,
     auto_roi,
     box_of_points,
-    check_roi_choice,
     read_roi,
     resolve_roi,
 )
+from aarmvs.pipeline.run.options import check_roi_choice
 from tests.analytic_scenes import arc_cameras, as_tensor, plane_depth
 
 pytestmark = pytest.mark.usefixtures("single_thread")

@@ -36,7 +36,6 @@ MARGIN = 0.1
 CORE_PERCENTILE = 90.0
 #: Fewest points a box is made from.
 MIN_POINTS = 20
-ROI_CHOICES = ("auto", "none")
 
 
 @dataclass(frozen=True)
@@ -175,12 +174,4 @@ def resolve_roi(choice: str | Path | None, scene_root: str | Path) -> RegionOfIn
     if str(choice) == "auto":
         return auto_roi(scene_root)
     return read_roi(choice)
-
-
-def check_roi_choice(choice: str | Path | None) -> None:
-    """Fails on a ``--roi`` that is neither a choice nor an existing file (before any work)."""
-    if choice is None or str(choice) in ROI_CHOICES:
-        return
-    if not Path(choice).is_file():
-        raise file_error(Path(choice), "--roi: no such file (give auto, none, a roi.json or a PLY of points)")
 

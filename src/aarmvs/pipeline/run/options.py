@@ -11,11 +11,22 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from aarmvs.errors import AarmvsError
+from aarmvs.errors import AarmvsError, file_error
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.options import FusionOptions
-from aarmvs.pipeline.fusion.roi import check_roi_choice
 from aarmvs.sfm.options import SfmOptions
+
+
+#: ``--roi`` values that are not files.
+ROI_CHOICES = ("auto", "none")
+
+
+def check_roi_choice(choice: str | Path | None) -> None:
+    """Fails on a ``--roi`` that is neither a choice nor an existing file (before any work)."""
+    if choice is None or str(choice) in ROI_CHOICES:
+        return
+    if not Path(choice).is_file():
+        raise file_error(Path(choice), "--roi: no such file (give auto, none, a roi.json or a PLY of points)")
 
 
 @dataclass

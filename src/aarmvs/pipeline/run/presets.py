@@ -1,13 +1,17 @@
 """Named settings for ``aarmvs reconstruct --preset``; every value can be overridden by a flag.
 
-| preset | input | N | D | hypotheses over the scene's depth range | weights | confidence |
-| --- | --- | --- | --- | --- | --- | --- |
-| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 320x240, N=5, D=64 and ``fast``'s filter | | | | | |
-| ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear (425-936 mm on DTU) | DTU | 0.3 |
-| ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
-| ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
-| ``general`` (ours) | fit in 800x600, crop to /8 | 5 | 192 | cam min..max, inverse when max >= 3 min | DTU | 0.3 |
-| ``fast`` (ours) | fit in 320x256, crop to /8 | 5 | 64 | linear | DTU | 0.3 |
+The presets are named by what they trade; the authors' benchmark settings keep their dataset names
+(``accurate`` is ``dtu``, ``balanced`` is ``general``; both names work). ``--help`` prints the table
+below as :func:`preset_table` builds it from the settings themselves.
+
+| preset | trades | input | N | D | hypotheses | weights | confidence |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+| ``auto`` (default) | the scene and device decide | ``dtu`` for DTU-like cams, ``general`` for the others; on a CPU at most :data:`CPU_LIMITS` | | | | | |
+| ``fast`` | speed first: coarse input and sweep | fit in 320x256, crop to /8 | 5 | 64 | linear | DTU | 0.3 |
+| ``balanced`` = ``general`` | completeness and speed | fit in 800x600, crop to /8 | 5 | 192 | inverse when max >= 3 min | DTU | 0.3 |
+| ``accurate`` = ``dtu`` | accuracy first (the authors' DTU settings) | fit in 800x600, crop to /8 | 7 | 512 | linear | DTU | 0.3 |
+| ``tanks`` | the authors' Tanks and Temples settings | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse | BlendedMVS | 0.2 |
+| ``blendedmvs`` | the BlendedMVS settings | fit in 768x576, crop to /8 | 7 | 128 | inverse | BlendedMVS | 0.2 |
 
 A preset fixes the depth RANGE a sweep covers, not an interval: ``--num-depths`` changes the spacing
 and the hypotheses still span the range (:mod:`aarmvs.pipeline.depth.sweep`; ``dtu`` sweeps
@@ -18,9 +22,9 @@ the scene's.
 ``auto`` calls a scene DTU-like when every cam file ends in DTU's two-number line (``depth_min
 depth_interval``, no far end); imports, photos (through SfM), Tanks and BlendedMVS cams carry a far
 end and get ``general``. On a CPU, ``auto`` lowers the input size, N and D that the user did not
-give to :data:`CPU_LIMITS` (10 DTU photos: 56 s for all the depth maps on two shared cores),
-and filters with ``fast``'s geometric test (1/250 and 0.5 px per level, made for such a coarse
-sweep; flags still override both). The run prints its plan with a time estimate before the depth stage.
+give to :data:`CPU_LIMITS`; the filter stays the chosen preset's (its geometric test follows the
+coarser sweep by itself, :mod:`aarmvs.pipeline.fusion.filtering`). The run prints its plan with a
+time estimate before the depth stage.
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
@@ -55,9 +59,24 @@ PRESETS: dict[str, dict] = {
     "general": dict(weights="dtu", max_size=(800, 600), fit="crop", num_views=5, num_depths=192, inverse_depth=None),
     "fast": dict(weights="dtu", max_size=(320, 256), fit="crop", num_views=5, num_depths=64, inverse_depth=False),
 }
-PRESET_NAMES = (AUTO, *PRESETS)
+#: Names by what a preset trades, for the dataset presets they stand for.
+PRESET_ALIASES = {"balanced": "general", "accurate": "dtu"}
+#: What each preset trades (the first column of :func:`preset_table`).
+PRESET_TRADES = {
+    "fast": "speed first: a coarse input and sweep",
+    "general": "completeness and speed (alias balanced)",
+    "dtu": "accuracy first: the authors' DTU settings (alias accurate)",
+    "tanks": "the authors' Tanks and Temples settings",
+    "blendedmvs": "the BlendedMVS settings",
+}
+PRESET_NAMES = (AUTO, "fast", "balanced", "accurate", *(name for name in PRESETS if name != "fast"))
 #: What ``auto`` lowers on a CPU (each only when the user did not set it).
 CPU_LIMITS = dict(max_size=(320, 240), num_views=5, num_depths=64)
+
+
+def canonical_preset(name: str) -> str:
+    """The preset a name stands for (``accurate`` -> ``dtu``, ``balanced`` -> ``general``)."""
+    return PRESET_ALIASES.get(name, name)
 
 
 PRESET_FUSION: dict[str, dict] = {
@@ -71,7 +90,7 @@ PRESET_FUSION: dict[str, dict] = {
 
 def preset_fusion_options(name: str) -> FusionOptions:
     """The fusion (filtering) options of a preset (``auto``: those of ``general`` until the scene is known)."""
-    name = "general" if name == AUTO else name
+    name = "general" if name == AUTO else canonical_preset(name)
     if name not in PRESET_FUSION:
         raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     return FusionOptions(**PRESET_FUSION[name])
@@ -79,7 +98,7 @@ def preset_fusion_options(name: str) -> FusionOptions:
 
 def preset_depth_options(name: str, tanks_size: str = "1024") -> DepthOptions:
     """The depth options of a preset (``auto``: those of ``general`` until the scene is known)."""
-    name = "general" if name == AUTO else name
+    name = "general" if name == AUTO else canonical_preset(name)
     if name not in PRESETS:
         raise AarmvsError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     values = dict(PRESETS[name])
@@ -132,3 +151,25 @@ def with_overrides(options, overrides: dict):
     if unknown:
         raise AarmvsError(f"unknown {type(options).__name__} setting(s): {', '.join(sorted(unknown))}")
     return replace(options, **{key: value for key, value in overrides.items() if value is not None})
+
+
+def preset_table() -> str:
+    """The presets as ``--help`` shows them, from their settings: what each trades and what it sets."""
+    def sweep(values: dict) -> str:
+        inverse = {True: "inverse", False: "linear", None: "inverse when far >= 3x near"}[values["inverse_depth"]]
+        return f"N={values['num_views']}, D={values['num_depths']} ({inverse})"
+
+    limits = CPU_LIMITS
+    lines = ["presets (--preset; every value can be overridden by its flag):",
+             f"  auto        the scene decides: dtu for DTU-like cams (no far end), general for the others; on a "
+             f"CPU the input, N and D not given are capped at {limits['max_size'][0]}x{limits['max_size'][1]}, "
+             f"N={limits['num_views']}, D={limits['num_depths']}"]
+    for name in ("fast", "general", "dtu", "tanks", "blendedmvs"):
+        values = PRESETS[name]
+        size = " or ".join(f"{w}x{h}" for w, h in TANKS_SIZES.values()) if name == "tanks" else \
+            f"{values['max_size'][0]}x{values['max_size'][1]}"
+        lines.append(f"  {name:<11} {PRESET_TRADES[name]}: input within {size}, {sweep(values)}, "
+                     f"{values['weights']} weights, confidence >= {PRESET_FUSION[name]['confidence_threshold']:g}")
+    import textwrap
+
+    return "\n".join(textwrap.fill(line, 100, subsequent_indent=" " * 14) for line in lines)

@@ -34,6 +34,7 @@ from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
+from aarmvs.io.photo_names import photo_names
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
@@ -81,6 +82,8 @@ class ReconstructSummary:
     """The geometric test's factors per level over all views: ``pixel`` and ``depth`` ``[min, max]``."""
     outside_roi: int = 0
     """Points that passed the tests but lay outside the region of interest (dropped)."""
+    photos: dict[int, str] = field(default_factory=dict)
+    """The user's photo of each view (photos through SfM; files keep the view numbers)."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -99,6 +102,7 @@ class ReconstructSummary:
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
             f"settings: {self.output / 'settings.json'}",
+            *([describe_photos(self.photos)] if self.photos else []),
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
@@ -113,6 +117,13 @@ def describe_thresholds(thresholds: dict) -> str:
 
     return (f"geometric check per level: {span(thresholds['pixel'], lambda v: f'{v:.3g} px')}, "
             f"depth {span(thresholds['depth'], lambda v: f'1/{1 / v:.0f}')}")
+
+
+def describe_photos(photos: dict[int, str]) -> str:
+    """One line: which photo each view number (the files' names) stands for."""
+    pairs = [f"{view:08d} = {photos[view]}" for view in sorted(photos)]
+    shown = pairs if len(pairs) <= 4 else pairs[:3] + ["...", pairs[-1]]
+    return f"views by photo: {', '.join(shown)} (all in summary.json)"
 
 
 def fusion_thresholds(stats: dict) -> dict:
@@ -441,7 +452,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
                                  warnings, fusion_thresholds(fused.stats),
-                                 sum(view.outside_roi for view in fused.stats.values()))
+                                 sum(view.outside_roi for view in fused.stats.values()), photo_names(output))
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
     atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
