@@ -136,3 +136,43 @@ def test_selecting_a_camera_shows_its_maps_and_the_error_clouds_are_offered(fast
         assert not scene_viewer.images["depth"].visible and scene_viewer.images["image"].visible
     finally:
         scene_viewer.stop()
+
+
+@pytest.mark.slow
+def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruction, tmp_path: Path) -> None:
+    pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
+    playwright = pytest.importorskip("playwright.sync_api", reason="pip install 'aarmvs[view]'")
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(INSTALL_CHROMIUM)
+    from aarmvs.io.ply import read_ply, write_ply
+
+    folder = tmp_path / "large"
+    shutil.copytree(fast_reconstruction.output, folder, ignore=shutil.ignore_patterns("fused.ply", "evaluation"))
+    cloud = read_ply(fast_reconstruction.output / "fused.ply")
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, len(cloud), 1_500_000)
+    spacing = float(np.ptp(cloud.points, axis=0).max()) * 1e-3
+    points = cloud.points[picks] + rng.normal(0, spacing, (len(picks), 3)).astype(np.float32)
+    write_ply(folder / "fused.ply", points, colors=cloud.colors[picks])
+    process, url = _start_viewer(folder, _free_port())
+    try:
+        with playwright.sync_playwright() as driver:
+            browser = driver.chromium.launch(executable_path=CHROMIUM,
+                                             args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+            page = browser.new_page(viewport={"width": 960, "height": 640})
+            page.goto(url)
+            page.wait_for_function("document.body.innerText.includes('points: 1,500,000')", timeout=60_000)
+            start = time.perf_counter()
+            first = None
+            while first is None and time.perf_counter() - start < 30:
+                colours, covered = _distinct_colours(page.locator("canvas").first.screenshot())
+                if colours > 500 and covered > 0.05:
+                    first = time.perf_counter() - start
+            text = page.inner_text("body")
+            browser.close()
+        assert first is not None and first <= 5.0, first  # the subset draws at once in software WebGL
+        assert "shown: 1,500,000" in text
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=20)
+
