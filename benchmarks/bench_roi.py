@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from aarmvs.pipeline.fusion.roi import MARGIN, PERCENTILE
+
 
 def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """``(s, R, t)`` with ``target ~ s R source + t`` in the least-squares sense (Umeyama 1991)."""
@@ -34,7 +36,7 @@ def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarra
     return scale, rotation, mu_t - scale * rotation @ mu_s
 
 
-def sfm_box_in_dtu_frame(sfm: Path, dtu_cams: Path):
+def sfm_box_in_dtu_frame(sfm: Path, dtu_cams: Path, percentile: float, margin: float):
     """The ROI of the SfM scene's sparse points, in DTU's frame, and the camera fit's RMS error (mm)."""
     from aarmvs.geometry.camera import Camera
     from aarmvs.io.cams import read_cam
@@ -52,7 +54,8 @@ def sfm_box_in_dtu_frame(sfm: Path, dtu_cams: Path):
     scale, rotation, shift = similarity(sfm_centres, dtu_centres)
     fit = np.sqrt(np.mean(np.sum((scale * sfm_centres @ rotation.T + shift - dtu_centres) ** 2, axis=1)))
     points = scale * sparse_points(sfm) @ rotation.T + shift
-    box = box_of_points(points, f"{len(points)} sparse points seen by >= {MIN_TRACK} of {len(sfm_centres)} photos")
+    box = box_of_points(points, f"{len(points)} sparse points seen by >= {MIN_TRACK} of {len(sfm_centres)} photos",
+                        percentile, margin)
     return box, float(fit)
 
 
@@ -82,6 +85,8 @@ def main() -> None:
     parser.add_argument("--sfm", type=Path, required=True, help="an SfM scene of some of dtu_scan24's photos")
     parser.add_argument("--idr", type=Path, default=Path("../shared/data/dtu_scan24"), help="its mask/ folder")
     parser.add_argument("--dtu", type=Path, default=Path("../shared/data/dtu_scan24_mvsnet"), help="its cams/")
+    parser.add_argument("--percentile", type=float, default=PERCENTILE, help="the box's percentile on each axis")
+    parser.add_argument("--margin", type=float, default=MARGIN, help="the box's widening on every side")
     args = parser.parse_args()
 
     import torch
@@ -99,7 +104,7 @@ def main() -> None:
     ids = [view for view in sorted(pairs) if outputs.is_finished(view)]
     depths, confidences, cameras, images, resolutions = load_depth_outputs(
         outputs, ids, torch.device("cpu"), settings["depth"].get("refine", "none"))
-    box, fit = sfm_box_in_dtu_frame(args.sfm, args.dtu / "cams")
+    box, fit = sfm_box_in_dtu_frame(args.sfm, args.dtu / "cams", args.percentile, args.margin)
     print(f"{len(ids)} views of {args.run}; SfM cameras fitted to DTU's within {fit:.2f} mm RMS; {box.describe()}")
     clouds = {}
     for name, roi in (("no region", None), ("SfM box", box)):

@@ -6,10 +6,12 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.importers.colmap import find_model_folder, load_colmap
-from aarmvs.io.importers.idr import find_camera_file, load_idr
+from aarmvs.io.importers.idr import find_camera_file, load_idr, object_sphere
 from aarmvs.io.importers.middlebury import find_par_file, load_middlebury
 from aarmvs.io.importers.options import ImportOptions
 from aarmvs.io.images import write_image
@@ -77,6 +79,12 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
             "masks": {str(view_id): str(path) for view_id, path in masks.items()},
         }
         atomic_write_text(staging / "import.json", json.dumps(record, indent=2) + "\n")
+        sphere = object_sphere(src) if fmt == "idr" else None
+        if sphere is not None:  # the region `reconstruct --roi auto` keeps (read by aarmvs.pipeline.fusion.roi)
+            centre, radius = sphere
+            box = {"center": centre.tolist(), "axes": np.eye(3).tolist(), "half_size": [radius] * 3,
+                   "source": "the IDR scale_mat's bounding sphere"}
+            atomic_write_text(staging / "roi.json", json.dumps(box, indent=2) + "\n")
     return read_scene(out)
 
 

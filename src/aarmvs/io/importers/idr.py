@@ -61,6 +61,19 @@ def load_idr(src: str | Path, options: ImportOptions | None = None) -> Scene:
     return assemble_scene(src, image_paths, cameras, ranges, options, volume)
 
 
+def object_sphere(src: str | Path) -> tuple[np.ndarray, float] | None:
+    """The object's bounding sphere (centre, radius) from the first ``scale_mat``, or None without one."""
+    camera_file = find_camera_file(Path(src))
+    if camera_file is None:
+        return None
+    try:
+        with np.load(camera_file, allow_pickle=False) as data:
+            scale = np.asarray(data["scale_mat_0"], dtype=np.float64) if "scale_mat_0" in data.files else None
+    except (OSError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
+        raise file_error(camera_file, f"cannot read camera file ({error})") from None
+    return None if scale is None else _sphere(camera_file, scale)
+
+
 def _image_paths(folder: Path, options: ImportOptions) -> list[Path]:
     candidates = [Path(options.images)] if options.images else [folder / name for name in IMAGE_FOLDERS]
     image_dir = next((c for c in candidates if c.is_dir()), None)
