@@ -84,6 +84,21 @@ def test_idr_object_masks_import_with_the_scene(tmp_path):
         written = np.asarray(read_image(out / "masks" / f"{k:08d}.png"))
         assert set(np.unique(written)) <= {0, 255}
         assert np.array_equal(read_mask(out / "masks" / f"{k:08d}.png", (1600, 1200)), read_mask(src / "mask" / f"{k:03d}.png"))
+    # The object's bounding sphere is the scene's region of interest: every mask's object pixel ray meets it.
+    from aarmvs.pipeline.fusion.roi import auto_roi
+
+    roi = auto_roi(out)
+    assert roi is not None and "scale_mat" in roi.source and np.allclose(roi.axes, np.eye(3))
+    reference = read_scene(_need(DATA / "dtu_scan24_mvsnet"))
+    for k in range(3):
+        camera, keep = reference.views[k].camera, read_mask(src / "mask" / f"{k:03d}.png")
+        rows, columns = np.nonzero(keep[::40, ::40])
+        pixels = np.stack([columns * 40, rows * 40, np.ones_like(rows)], axis=1).astype(np.float64)
+        rays = (camera.R.T @ np.linalg.inv(camera.K) @ pixels.T).T  # world directions, camera z = 1
+        depths = np.linspace(425.0, 935.0, 200)  # DTU's object range
+        along = camera.center + depths[None, :, None] * rays[:, None, :]  # camera depth d on each ray
+        hits = roi.contains(along.reshape(-1, 3)).reshape(len(rays), -1).any(axis=1)
+        assert hits.mean() > 0.99, hits.mean()
     (small / "mask" / "001.png").unlink()
     with pytest.raises(AarmvsError, match="none for 000001.png|no mask for 000001.png"):
         import_scene(small, tmp_path / "out2")

@@ -29,7 +29,8 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from aarmvs.io.export.colmap import ColmapExportOptions, export_colmap
+    from aarmvs.io.export.colmap import PHOTOS_FILE, ColmapExportOptions, export_colmap
+    from aarmvs.io.photo_names import mapping_line
 
     start = time.perf_counter()
     result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered),
@@ -38,5 +39,7 @@ def run(args: argparse.Namespace) -> int:
           f"in {time.perf_counter() - start:.1f} s")
     if result.unseen_points:
         print(f"  {result.unseen_points:,} points agree with no exported depth map (empty visibility in fused.ply.vis)")
+    if result.photos:
+        print("  " + mapping_line(result.photos, str(result.workspace / PHOTOS_FILE), ".png"))
     print(f"  e.g. colmap delaunay_mesher --input_path {result.workspace} --output_path mesh.ply")
     return 0

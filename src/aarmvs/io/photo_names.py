@@ -40,3 +40,10 @@ def _read_names(path: Path) -> dict[int, str]:
 def view_label(view_id: int, names: dict[int, str]) -> str:
     """``000010.png (view 3)`` where the photo is known, else ``view 3``."""
     return f"{names[view_id]} (view {view_id})" if view_id in names else f"view {view_id}"
+
+
+def mapping_line(names: dict[int, str], where: str, suffix: str = "") -> str:
+    """One line: which photo each view's file (``00000003`` + ``suffix``) stands for, the middle elided."""
+    pairs = [f"{view:08d}{suffix} = {names[view]}" for view in sorted(names)]
+    shown = pairs if len(pairs) <= 4 else pairs[:3] + ["...", pairs[-1]]
+    return f"files by photo: {', '.join(shown)} (all in {where})"

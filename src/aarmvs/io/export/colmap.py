@@ -10,6 +10,7 @@ so that COLMAP's ``poisson_mesher`` / ``delaunay_mesher`` and OpenMVS's ``Interf
     stereo/normal_maps/NAME.geometric.bin    unit normals in the camera frame, facing the camera
     stereo/patch-match.cfg  stereo/fusion.cfg   each image's source images (from pair.txt)
     fused.ply  fused.ply.vis             the fused cloud and, per point, the images that see it
+    photos.txt                           for photos through SfM: NAME and the user's photo, per line
 
 Depth maps are the network's, with the pixels that filtering rejected set to 0 (``filtered``), as
 COLMAP's geometric maps are after its consistency check. A point is seen by an image when it projects
@@ -26,7 +27,7 @@ from __future__ import annotations
 import math
 import shutil
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -63,12 +64,18 @@ class ColmapExportOptions:
         return self
 
 
+#: ``IMAGE_NAME PHOTO_NAME`` per line, for photos through SfM.
+PHOTOS_FILE = "photos.txt"
+
+
 @dataclass(frozen=True)
 class ColmapExport:
     workspace: Path
     images: int
     points: int
     unseen_points: int
+    photos: dict[int, str] = field(default_factory=dict)
+    """The user's photo of each view (``photos.txt`` in the workspace), where known."""
 
 
 def write_colmap_array(path: Path, array: np.ndarray) -> None:
@@ -234,5 +241,9 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
         atomic_write_text(staging / "stereo" / "fusion.cfg", fusion)
         shutil.copyfile(folder / "fused.ply", staging / "fused.ply")
         write_vis(staging / "fused.ply.vis", seen, len(cloud))
+        photos = {view.id: view.photo for view in views if view.photo}
+        if photos:  # COLMAP's image names stay the view files'; this says which photo each one is
+            atomic_write_text(staging / PHOTOS_FILE, "".join(f"{image_name(reconstruction.views[v])} {name}\n"
+                                                            for v, name in sorted(photos.items())))
     unseen = len(cloud) - len(np.unique(np.concatenate(seen))) if seen else len(cloud)
-    return ColmapExport(workspace, len(views), len(cloud), int(unseen))
+    return ColmapExport(workspace, len(views), len(cloud), int(unseen), photos)

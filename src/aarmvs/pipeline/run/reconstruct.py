@@ -34,7 +34,7 @@ from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
-from aarmvs.io.photo_names import photo_names
+from aarmvs.io.photo_names import mapping_line, photo_names
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
@@ -102,7 +102,7 @@ class ReconstructSummary:
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
             f"settings: {self.output / 'settings.json'}",
-            *([describe_photos(self.photos)] if self.photos else []),
+            *([mapping_line(self.photos, "summary.json")] if self.photos else []),
         ]
         if self.evaluation:
             lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
@@ -117,13 +117,6 @@ def describe_thresholds(thresholds: dict) -> str:
 
     return (f"geometric check per level: {span(thresholds['pixel'], lambda v: f'{v:.3g} px')}, "
             f"depth {span(thresholds['depth'], lambda v: f'1/{1 / v:.0f}')}")
-
-
-def describe_photos(photos: dict[int, str]) -> str:
-    """One line: which photo each view number (the files' names) stands for."""
-    pairs = [f"{view:08d} = {photos[view]}" for view in sorted(photos)]
-    shown = pairs if len(pairs) <= 4 else pairs[:3] + ["...", pairs[-1]]
-    return f"views by photo: {', '.join(shown)} (all in summary.json)"
 
 
 def fusion_thresholds(stats: dict) -> dict:
