@@ -31,6 +31,8 @@ def register(subparsers) -> None:
                         help="keep every connected piece (--min-island 0)")
     parser.add_argument("--smooth", type=int, default=defaults.smooth,
                         help="rounds of Taubin smoothing, which flattens the noise of flat areas (0: none)")
+    parser.add_argument("--texture", action="store_true",
+                        help="texture the faces from the views' images (needs an .obj output: OBJ + MTL + PNGs)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
@@ -42,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from aarmvs.mesh.poisson import mesh_reconstruction
 
     options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing, min_island=args.min_island,
-                          smooth=args.smooth).validate()
+                          smooth=args.smooth, texture=args.texture).validate()
     start = time.perf_counter()
     stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "

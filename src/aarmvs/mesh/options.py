@@ -26,6 +26,8 @@ class MeshOptions:
         min_island: remove connected pieces with fewer faces than this share of the largest piece's
             (0 keeps every piece).
         smooth: rounds of Taubin smoothing after trimming (0: none); flattens the noise of flat areas.
+        texture: texture the faces from the views' images (an OBJ with its MTL and PNGs) instead of
+            vertex colours only (aarmvs.mesh.texture).
     """
 
     depth: int = 9
@@ -35,6 +37,7 @@ class MeshOptions:
     point_weight: float = 4.0
     min_island: float = 0.02
     smooth: int = 0
+    texture: bool = False
 
     def validate(self) -> "MeshOptions":
         if not 4 <= self.depth <= 14:

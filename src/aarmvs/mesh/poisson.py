@@ -17,6 +17,7 @@ import numpy as np
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.cleanup import remove_small_islands, smooth_mesh
+from aarmvs.mesh.texture import texture_mesh
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import read_ply
@@ -112,6 +113,9 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud_path = folder / "fused.ply" if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
+    if options.texture and (not folder.is_dir() or output.suffix.lower() != ".obj"):
+        raise file_error(output, "a textured mesh is an .obj made from an output folder of `aarmvs reconstruct`")
+    views = _texture_views(folder) if options.texture else None
     cloud = read_ply(cloud_path)
     if cloud.normals is None:
         raise file_error(cloud_path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")
@@ -119,5 +123,16 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     mesh, stats = poisson_mesh(cloud.points, cloud.normals, cloud.colors, options)
     if stats.faces == 0:
         raise AarmvsError(f"{cloud_path}: trimming left no faces; lower --trim or raise --max-spacing")
+    if views is not None:
+        used = texture_mesh(mesh, views)
+        log(f"textured from {used} of {len(views)} views", show_progress)
     write_mesh(output, mesh)
     return stats
+
+
+def _texture_views(folder: Path) -> list:
+    """The views of a reconstruction folder, read before any work (their images become the texture)."""
+    from aarmvs.io.reconstruction import read_reconstruction
+
+    reconstruction = read_reconstruction(folder)
+    return [reconstruction.views[v] for v in sorted(reconstruction.views)]
