@@ -176,3 +176,18 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
         process.send_signal(signal.SIGINT)
         process.communicate(timeout=20)
 
+
+
+def test_the_background_stands_apart_from_the_points_and_frustums_from_each_other() -> None:
+    pytest.importorskip("scipy")
+    from aarmvs.view.server import BACKGROUNDS, contrasting_background, frustum_scale
+
+    white_table = np.full((1000, 3), 245, np.uint8)
+    dark = np.full((1000, 3), 15, np.uint8)
+    assert contrasting_background(white_table) == BACKGROUNDS[0]
+    assert contrasting_background(dark) == BACKGROUNDS[2]
+    assert contrasting_background(np.concatenate([white_table, dark])) == BACKGROUNDS[1]  # a table and black
+    arc = np.stack([np.cos(np.linspace(0, 1, 10)), np.sin(np.linspace(0, 1, 10)), np.zeros(10)], axis=1) * 600.0
+    spacing = float(np.linalg.norm(arc[1] - arc[0]))
+    assert frustum_scale(10_000.0, arc, 0.03) == pytest.approx(0.5 * spacing)  # 300 would overlap neighbours
+    assert frustum_scale(100.0, arc, 0.03) == pytest.approx(3.0)

@@ -77,12 +77,16 @@ def brightness(colors: np.ndarray) -> np.ndarray:
 
 
 def contrasting_background(colors: np.ndarray, sample: int = 100_000) -> tuple[int, int, int]:
-    """The candidate background that the largest share of ``colors`` differs from by :data:`CONTRAST`."""
+    """The candidate background that the largest share of ``colors`` differs from by :data:`CONTRAST`
+    (of equal shares, the one farther from them on average)."""
     if len(colors) == 0:
         return BACKGROUNDS[0]
     luma = brightness(np.asarray(colors)[:sample])
-    shares = [np.mean(np.abs(luma - brightness(np.array([grey]))[0]) >= CONTRAST) for grey in BACKGROUNDS]
-    return BACKGROUNDS[int(np.argmax(shares))]
+    scores = []
+    for grey in BACKGROUNDS:
+        difference = np.abs(luma - brightness(np.array([grey]))[0])
+        scores.append(np.mean(difference >= CONTRAST) + 1e-3 * np.mean(difference) / 255.0)  # ties: the farther
+    return BACKGROUNDS[int(np.argmax(scores))]
 
 
 def frustum_scale(size: float, centres: np.ndarray, share: float) -> float:
