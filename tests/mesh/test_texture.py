@@ -47,7 +47,7 @@ def test_the_texture_matches_the_images_that_see_each_face(fast_reconstruction, 
     out = fast_reconstruction.output
     assert main(["mesh", str(out), "-o", str(tmp_path / "mesh.obj"), "--depth", "8", "--texture", "--quiet"]) == 0
     assert (tmp_path / "mesh.mtl").is_file() and list(tmp_path.glob("*.png"))
-    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "mesh.obj"))
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "mesh.obj"), enable_post_processing=True)  # loads the textures
     assert mesh.has_triangle_uvs() and mesh.has_textures()
     faces = np.asarray(mesh.triangles)
     centres = np.asarray(mesh.vertices)[faces].mean(axis=1)

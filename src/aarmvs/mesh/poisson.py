@@ -96,9 +96,27 @@ def write_mesh(path: str | Path, mesh) -> Path:
     path = Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise file_error(path, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
+    if mesh.has_textures():
+        return _write_textured_obj(o3d, path, mesh)
     with atomic_path(path) as temporary:
         if not o3d.io.write_triangle_mesh(str(temporary), mesh, write_ascii=False, write_vertex_colors=True):
             raise file_error(path, "Open3D could not write the mesh")
+    return path
+
+
+def _write_textured_obj(o3d, path: Path, mesh) -> Path:
+    """The OBJ, its MTL and PNGs written under their final names in a staging folder beside ``path``,
+    then renamed into place, the OBJ last (so that it never names files that are not there yet)."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".mesh-", dir=path.parent) as staging:
+        staged = Path(staging) / path.name
+        if not o3d.io.write_triangle_mesh(str(staged), mesh, write_ascii=False, write_vertex_colors=True):
+            raise file_error(path, "Open3D could not write the mesh")
+        for written in sorted(Path(staging).iterdir(), key=lambda item: item.name == path.name):
+            os.replace(written, path.parent / written.name)
     return path
 
 
