@@ -1,6 +1,8 @@
 """The released DTU weights reproduce the authors' own outputs on DTU scan 24 (../shared/reference)."""
 
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -9,6 +11,10 @@ from aarmvs.model.weights import load_network
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
+
+#: Two float32 computations of one network differ by up to twice the rounding of each: both are within
+#: 1e-4 of the float64 one (tested below), so within 2e-4 of each other on any CPU.
+FLOAT32_TWO_WAYS = 2e-4
 
 
 pytestmark = pytest.mark.usefixtures("single_thread")
@@ -28,16 +34,18 @@ def load_reference(name: str):
     return np.load(path)
 
 
+def reference_inputs(reference, view: str, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, ...]:
+    """The stored network inputs of ``view``: images, projections, depth hypotheses (batch of one)."""
+    return tuple(torch.from_numpy(reference[f"{key}_{view}"])[None].to(dtype) for key in ("imgs", "proj", "depth_values"))
+
+
 def check_against_reference(
     network, reference, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None,
     outputs=None,
 ) -> None:
     """Our network on ``reference``'s inputs against the outputs in ``outputs`` (default: ``reference``'s own)."""
     outputs = reference if outputs is None else outputs
-    images = torch.from_numpy(reference[f"imgs_{view}"])[None]
-    projections = torch.from_numpy(reference[f"proj_{view}"])[None]
-    depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
-    out = network(images, projections, depth_values)
+    out = network(*reference_inputs(reference, view))
     expected_index = np.abs(reference[f"depth_values_{view}"][:, None, None] - outputs[f"depth_{view}"][None]).argmin(0)
     agreement = float((out["index"][0].numpy() == expected_index).mean())
     confidence_errors = np.abs(out["confidence"][0].numpy() - outputs[f"confidence_{view}"])
@@ -54,7 +62,7 @@ def check_against_reference(
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
 def test_tiny_reference(network, view):
-    check_against_reference(network, load_reference("scan24_tiny"), view)
+    check_against_reference(network, load_reference("scan24_tiny"), view, confidence_tolerance=FLOAT32_TWO_WAYS)
 
 
 @pytest.mark.weights
@@ -62,7 +70,27 @@ def test_tiny_reference(network, view):
 def test_tiny_reference_from_the_stored_arrays(network, view):
     # The authors' code fed exactly the stored arrays: float32 rounding is the only difference left.
     outputs = load_reference("scan24_from_arrays")
-    check_against_reference(network, load_reference("scan24_tiny"), view, outputs=outputs)
+    check_against_reference(network, load_reference("scan24_tiny"), view, outputs=outputs,
+                            confidence_tolerance=FLOAT32_TWO_WAYS)
+
+
+@pytest.mark.weights
+@pytest.mark.parametrize("view", ["00000000", "00000024"])
+def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, view):
+    # Our network in float64 is the exact computation both float32 results round: the authors' outputs
+    # and ours each lie within 1e-4 of it, whatever the CPU's vector width (AVX2 / AVX-512 / AMX
+    # accumulate convolutions in different orders). Measured on view 24, AMD EPYC (Zen 1, AVX2): ours
+    # 6.6e-5, the authors' 8.7e-5 from float64, 1.2e-4 from each other.
+    reference = load_reference("scan24_tiny")
+    with torch.no_grad():
+        exact = copy.deepcopy(network).double()(*reference_inputs(reference, view, torch.float64))
+        ours = network(*reference_inputs(reference, view))
+    exact_confidence = exact["confidence"][0].numpy()
+    for name, confidence in [("ours", ours["confidence"][0].numpy()),
+                             ("the authors' (stored arrays)", load_reference("scan24_from_arrays")[f"confidence_{view}"]),
+                             ("the authors' (their loader)", reference[f"confidence_{view}"])]:
+        error = float(np.abs(confidence - exact_confidence).max())
+        assert error <= 1e-4, f"{name} float32 confidence is {error:.2e} from float64"
 
 
 @pytest.mark.weights
@@ -90,10 +118,7 @@ def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
     # The bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.9% and is
     # benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
     # pixels, confidence within 0.010 on them; a bf16 score convolution gave 96.8% and 0.034.
-    reference = load_reference("scan24_tiny")
-    images = torch.from_numpy(reference[f"imgs_{view}"])[None]
-    projections = torch.from_numpy(reference[f"proj_{view}"])[None]
-    depth_values = torch.from_numpy(reference[f"depth_values_{view}"])[None]
+    images, projections, depth_values = reference_inputs(load_reference("scan24_tiny"), view)
     with torch.no_grad():
         features = network.extract_features(images)
         full = network.infer_from_features(features, projections, depth_values)
