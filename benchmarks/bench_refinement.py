@@ -199,7 +199,7 @@ def pixel_classes(scene_root: Path, depth_dir: Path, refine: str) -> dict:
 def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, fusion_changes: dict, report: Path) -> dict:
     """Fusion with the dtu preset's options changed by ``fusion_changes``, then the F-scores."""
     from aarmvs.evaluation.options import PointCloudOptions
-    from aarmvs.evaluation.report import evaluate_point_cloud
+    from aarmvs.evaluation.evaluate import evaluate_point_cloud
     from aarmvs.io.scene import read_scene
     from aarmvs.pipeline.depth.predict import DepthOutputs
     from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides

@@ -7,7 +7,7 @@ collective is a no-op. Rank 0 alone writes shared outputs (settings, fusion, che
 
 The pipeline shards the reference views (``views[rank::world_size]``) and meets at
 :meth:`DistributedContext.agree` before rank 0 fuses; the training's sampler helpers live in
-:mod:`aarmvs.training.distributed`.
+:mod:`aarmvs.training.sampler`.
 """
 
 from __future__ import annotations

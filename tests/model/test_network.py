@@ -6,7 +6,7 @@ import torch
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.weights import parameter_counts
 

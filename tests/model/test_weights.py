@@ -9,7 +9,7 @@ import torch
 from aarmvs.cli import main as cli_main
 from aarmvs.errors import AarmvsError
 from aarmvs.model import weights as W
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from tests.support import SHARED
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from aarmvs.errors import AarmvsError
-from aarmvs.training.config import TrainConfig
+from aarmvs.training.options import TrainConfig
 from aarmvs.training.datasets import (
     DTU_TEST_SCANS,
     DTU_TRAIN_SCANS,

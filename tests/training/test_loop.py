@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from aarmvs.training.config import TrainConfig
+from aarmvs.training.options import TrainConfig
 from aarmvs.model.streaming import depth_at_index
 from aarmvs.training.state import read_state
 from aarmvs.training.trainer import Trainer

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from aarmvs.training.memory import checkpointed_recurrence, chunked_log_probabilities
 

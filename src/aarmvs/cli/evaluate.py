@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     from aarmvs.errors import file_error
     from aarmvs.io.lock import output_lock
-    from aarmvs.evaluation.report import (
+    from aarmvs.evaluation.evaluate import (
         evaluate_depth,
         evaluate_point_cloud,
         evaluate_reconstruction,
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                                              pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
-    from aarmvs.view.report import write_index
+    from aarmvs.view.html_report import write_index
 
     page = write_index(pred if pred.is_dir() else Path(args.output), evaluation_dir=args.output)
     print(f"HTML report: {page}")

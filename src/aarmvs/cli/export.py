@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from aarmvs.io.export.colmap import ColmapExportOptions, export_colmap
+    from aarmvs.export.colmap import ColmapExportOptions, export_colmap
 
     start = time.perf_counter()
     result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered),

@@ -77,7 +77,7 @@ def register(subparsers) -> None:
 
 def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
     """The effective ReconstructOptions: the preset, then every flag that was given."""
-    from aarmvs.pipeline.run.config import read_config
+    from aarmvs.pipeline.run.config_file import read_config
 
     config = read_config(args.config) if args.config is not None else {"preset": None, "depth": {}, "fusion": {}}
     preset = args.preset or config["preset"] or AUTO

@@ -1,6 +1,6 @@
 """``aarmvs train [CONFIG] [--option value ...]``: train or fine-tune the network.
 
-Every field of aarmvs.training.config.TrainConfig is a flag (``num_depth`` -> ``--num-depth``);
+Every field of aarmvs.training.options.TrainConfig is a flag (``num_depth`` -> ``--num-depth``);
 a JSON/TOML config file sets options first and flags override it. ``--resume latest --out-dir RUN``
 without a config file continues RUN with the options it was started with (RUN/config.json).
 Multi-GPU / multi-node: ``torchrun --nproc-per-node N $(which aarmvs) train ...``.
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from aarmvs.cli._common import add_command
 from aarmvs.cli._options import add_option_flags, given_options
-from aarmvs.training.config import TrainConfig, load_config
+from aarmvs.training.options import TrainConfig, load_config
 
 def register(subparsers) -> None:
     """Adds ``aarmvs train``."""

@@ -49,7 +49,7 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from aarmvs.model.config import NetworkConfig
+    from aarmvs.model.network_config import NetworkConfig
 
     return NetworkConfig(args.layout, not args.no_intra_view_aa, not args.no_inter_view_aa).validate()
 

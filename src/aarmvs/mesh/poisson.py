@@ -18,7 +18,7 @@ from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import read_ply
-from aarmvs.pipeline.progress import log
+from aarmvs.progress import log
 
 OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
                   "system package libusb-1.0-0: apt-get install -y libusb-1.0-0)")

@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.deform_conv import ModulatedDeformConv2d, PlainConv2d
 from aarmvs.model.layers import conv_gn_relu, group_norm
 

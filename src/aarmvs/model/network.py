@@ -17,7 +17,7 @@ import torch.nn as nn
 
 from aarmvs.errors import AarmvsError
 from aarmvs.model.aggregation import ViewReweighting
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.engines import ViewFeatures, choose_engine, engine_dtype, sweep_winners
 from aarmvs.model.engines.reference import ReferenceSweep
 from aarmvs.model.features import FeatureNet

@@ -29,7 +29,7 @@ from typing import get_args
 
 import torch
 
-from aarmvs.model.config import Refinement
+from aarmvs.model.network_config import Refinement
 
 REFINEMENTS: tuple[str, ...] = get_args(Refinement)
 

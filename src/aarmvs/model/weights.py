@@ -25,7 +25,7 @@ import torch
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from aarmvs.shared import shared_candidates
 

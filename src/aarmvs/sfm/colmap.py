@@ -42,7 +42,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.images import IMAGE_SUFFIXES, image_size, write_image
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
-from aarmvs.pipeline.progress import log, progress_counter
+from aarmvs.progress import log, progress_counter
 from aarmvs.sfm.options import SfmOptions
 from aarmvs.io.importers.colmap import load_colmap
 from aarmvs.io.importers.common import ImportOptions

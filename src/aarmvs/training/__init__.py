@@ -1,3 +1,3 @@
-"""Training: options (``config``), data (``datasets``), the loop (``trainer``), torchrun sampler helpers
-(``distributed``), learning-rate schedules (``schedule``) and depth-chunk gradient checkpointing
+"""Training: options (``options``), data (``datasets``), the loop (``trainer``), torchrun sampler helpers
+(``sampler``), learning-rate schedules (``schedule``) and depth-chunk gradient checkpointing
 (``memory``). See ``docs/training.md``."""

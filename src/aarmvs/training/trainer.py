@@ -15,7 +15,7 @@ Outputs in ``out_dir``::
     tensorboard/                     when tensorboard is installed
 
 Exact resume: the data order of an epoch is a pure function of ``(seed, epoch)``
-(:func:`aarmvs.training.distributed.epoch_order`), and the checkpoint stores the model, the
+(:func:`aarmvs.training.sampler.epoch_order`), and the checkpoint stores the model, the
 optimiser, the loss scaler, the epoch, the step within it, the global step and the torch/numpy/python
 RNG states; a resumed run therefore takes the same steps as an uninterrupted one.
 """
@@ -44,13 +44,13 @@ from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.tables import write_csv
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.streaming import depth_at_index
 from aarmvs.model.weights import load_network, load_state_strictly, read_safetensors, save_network
-from aarmvs.training import distributed as dist_utils
-from aarmvs.training.config import TrainConfig, save_config
+from aarmvs.training import sampler as dist_utils
+from aarmvs.training.options import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule

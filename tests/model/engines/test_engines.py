@@ -9,7 +9,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.geometry.warp import plane_sweep_geometry, warp_with_geometry
 from aarmvs.model.aggregation import ViewReweighting
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.engines import fused as fused_engine
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
 from aarmvs.model.engines.gather import bilinear_taps, gather_warp, padded_feature_table

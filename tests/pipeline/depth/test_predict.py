@@ -98,7 +98,7 @@ def _views(rng: np.random.Generator, count: int, size=(40, 32)) -> list[Prepared
 
 @pytest.mark.slow
 def test_cached_features_give_the_plain_forward() -> None:
-    from aarmvs.model.config import NetworkConfig
+    from aarmvs.model.network_config import NetworkConfig
     from aarmvs.model.network import AARMVSNet
 
     torch.manual_seed(0)

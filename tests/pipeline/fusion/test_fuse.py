@@ -12,7 +12,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.pipeline.fusion.filtering import DepthResolution, FilterOptions
 from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene, source_ids
 from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS
-from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.geometry.normals import depth_normals
 from tests.analytic_scenes import (
     PLANE_NORMAL,
     arc_cameras,

@@ -13,7 +13,7 @@ from typing import Literal, get_args
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
 from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings
-from aarmvs.model.config import Refinement
+from aarmvs.model.network_config import Refinement
 
 FitMode = Literal["crop", "pad"]
 DType = Literal["auto", "fp32", "bf16"]

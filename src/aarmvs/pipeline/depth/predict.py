@@ -46,7 +46,7 @@ from aarmvs.pipeline.depth.precision import network_dtype
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
-from aarmvs.pipeline.progress import log, progress_bar
+from aarmvs.progress import log, progress_bar
 
 SETTINGS_FILE = "settings.json"
 

@@ -46,7 +46,7 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.model.engines import warm_up
 from aarmvs.pipeline.depth.options import parse_workers
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
-from aarmvs.pipeline.progress import progress_counter
+from aarmvs.progress import progress_counter
 from aarmvs.distributed import resolve_device
 
 #: Seconds the parent waits for a message before checking that every worker is still alive.

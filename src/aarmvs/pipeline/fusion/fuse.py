@@ -4,7 +4,7 @@ For every reference view (in the order of ``depths``): the photometric mask (con
 geometric mask against its first ``max_sources`` pair.txt sources that have depth maps (see
 :mod:`aarmvs.pipeline.fusion.filtering`), the fused (averaged) depth of the kept pixels, their world points,
 colours from the reference image at the depth-map resolution, and normals from the fused depth map
-(:mod:`aarmvs.pipeline.fusion.normals`, oriented towards the reference camera). Each depth map is prepared once
+(:mod:`aarmvs.geometry.normals`, oriented towards the reference camera). Each depth map is prepared once
 per scene; everything stays on the depth maps' device; one reference's sources go through one batched
 call. The caller writes the PLY (:meth:`FusionResult.write_ply`) and the per-view mask PNGs.
 
@@ -38,7 +38,7 @@ from aarmvs.pipeline.fusion.filtering import (
     stack_sources,
     valid_depth_mask,
 )
-from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.geometry.normals import depth_normals
 from aarmvs.pipeline.fusion.options import DEFAULT_MAX_TILT_DEGREES, FilterOptions, FusionOptions
 
 

@@ -27,7 +27,7 @@ import torch
 
 from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError
-from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
+from aarmvs.evaluation.evaluate import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
@@ -49,10 +49,10 @@ from aarmvs.pipeline.depth.predict import (
 from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
-from aarmvs.pipeline.progress import StageTimer, log, log_file, note
+from aarmvs.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
-from aarmvs.view.report import closing_lines, write_index
+from aarmvs.view.html_report import closing_lines, write_index
 from aarmvs.io.masks import mask_image, read_mask, require_mask
 from aarmvs.pipeline.depth.prepare import preview_image
 from aarmvs.pipeline.depth.predict import view_set

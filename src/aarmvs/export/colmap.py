@@ -35,10 +35,10 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
-from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.geometry.normals import depth_normals
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
-from aarmvs.pipeline.progress import progress_bar
+from aarmvs.progress import progress_bar
 
 
 @dataclass

@@ -11,8 +11,8 @@ import pytest
 
 from aarmvs.distributed import DistributedContext
 from aarmvs.errors import AarmvsError
-from aarmvs.training import distributed as dist_utils
-from aarmvs.training.config import TrainConfig, load_config
+from aarmvs.training import sampler as dist_utils
+from aarmvs.training.options import TrainConfig, load_config
 from aarmvs.training.schedule import LearningRateSchedule
 
 

@@ -12,7 +12,7 @@ from PIL import Image
 from scipy.io import savemat
 
 from aarmvs.cli import main
-from aarmvs.evaluation.report import evaluate_reconstruction, find_ground_truth
+from aarmvs.evaluation.evaluate import evaluate_reconstruction, find_ground_truth
 from aarmvs.io.pfm import read_pfm, write_pfm
 from aarmvs.io.ply import read_ply, write_ply
 

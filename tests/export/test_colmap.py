@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from aarmvs.cli import main
-from aarmvs.io.export.colmap import read_colmap_array, write_colmap_array
+from aarmvs.export.colmap import read_colmap_array, write_colmap_array
 from aarmvs.io.images import read_image
 from aarmvs.io.pfm import read_pfm
 from aarmvs.io.ply import read_ply
@@ -103,7 +103,7 @@ def test_fused_cloud_visibility_and_colmaps_own_fusion(fast_reconstruction, work
 
 
 def test_visibility_records_list_each_points_images_in_order(tmp_path: Path) -> None:
-    from aarmvs.io.export.colmap import write_vis
+    from aarmvs.export.colmap import write_vis
 
     seen = [np.array([0, 2, 3]), np.array([], np.int64), np.array([3, 0])]
     write_vis(tmp_path / "v.vis", seen, 5)

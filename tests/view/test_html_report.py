@@ -11,7 +11,7 @@ import pytest
 
 from aarmvs.cli import main
 from aarmvs.pipeline.run.reconstruct import ReconstructSummary
-from aarmvs.view.report import closing_lines, write_index
+from aarmvs.view.html_report import closing_lines, write_index
 from tests.view.test_viewer import CHROMIUM
 
 

@@ -19,7 +19,7 @@ WORKER = textwrap.dedent('''
     from pathlib import Path
     import torch
     torch.set_num_threads(1)
-    from aarmvs.training.config import TrainConfig
+    from aarmvs.training.options import TrainConfig
     from aarmvs.training.trainer import Trainer
     from aarmvs.distributed import close_distributed
 
