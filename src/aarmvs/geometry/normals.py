@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from aarmvs.pipeline.fusion.options import DEFAULT_MAX_TILT_DEGREES
+from aarmvs.geometry.conventions import DEFAULT_MAX_TILT_DEGREES
 
 
 def _pad_along(tensor: torch.Tensor, dim: int, before: int, after: int) -> torch.Tensor:

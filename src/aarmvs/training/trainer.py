@@ -38,7 +38,8 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from aarmvs.distributed import DistributedContext, close_distributed, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text

@@ -115,7 +115,7 @@ def test_bad_config_and_device(capsys, tmp_path: Path) -> None:
 def test_device_cuda_n() -> None:
     import torch
 
-    from aarmvs.distributed import resolve_device
+    from aarmvs.device import resolve_device
     from aarmvs.errors import AarmvsError
     from aarmvs.pipeline.depth.predict import DepthOptions
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, setup_distributed
 from aarmvs.errors import AarmvsError
 from tests.support import SHARED
 

@@ -19,7 +19,7 @@ FitMode = Literal["crop", "pad"]
 DType = Literal["auto", "fp32", "bf16"]
 Kernels = Literal["auto", "numba", "eager"]
 Workers = int | Literal["auto"]
-# Device names, turned into torch devices by aarmvs.distributed.resolve_device.
+# Device names, turned into torch devices by aarmvs.device.resolve_device.
 DEVICE_NAME = re.compile(r"auto|cpu|cuda(:\d+)?")
 
 
@@ -153,7 +153,7 @@ class DepthOptions:
 
     def network_dtype(self) -> str:
         """``fp32`` or ``bf16``: :attr:`dtype` with ``auto`` resolved for :attr:`device` on this machine."""
-        from aarmvs.distributed import resolve_device
+        from aarmvs.device import resolve_device
         from aarmvs.pipeline.depth.precision import network_dtype
 
         return network_dtype(self.dtype, resolve_device(self.device))

@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from aarmvs.distributed import resolve_device
+from aarmvs.device import resolve_device
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_folder, atomic_write_text, visible_files
 from aarmvs.io.cams import write_cam

@@ -47,7 +47,7 @@ from aarmvs.model.engines import warm_up
 from aarmvs.pipeline.depth.options import parse_workers
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.progress import progress_counter
-from aarmvs.distributed import resolve_device
+from aarmvs.device import resolve_device
 
 #: Seconds the parent waits for a message before checking that every worker is still alive.
 POLL_SECONDS = 0.2

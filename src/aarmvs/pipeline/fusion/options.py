@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 from aarmvs.errors import AarmvsError
+from aarmvs.geometry.conventions import DEFAULT_MAX_TILT_DEGREES
 
-DEFAULT_MAX_TILT_DEGREES = 85.0
 AverageLevel = Literal["strictest", "loosest"]
 LevelOne = Literal["unopposed", "always"]
 #: The authors' consistency levels (AA-RMVSNet's released fusion, after D2HC-RMVSNet): two sources or more.

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, setup_distributed
 from aarmvs.errors import AarmvsError
 from aarmvs.evaluation.evaluate import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
 from aarmvs.geometry.camera import Camera
