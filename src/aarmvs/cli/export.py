@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import add_option_flags, given_options
+from aarmvs.export.options import ColmapExportOptions
 
 FORMATS = ("colmap",)
 
@@ -20,8 +22,9 @@ def register(subparsers) -> None:
     parser.add_argument("--format", choices=FORMATS, default="colmap", help="what to write")
     parser.add_argument("-o", "--output", required=True, metavar="WORKSPACE",
                         help="folder to write (replaced as a whole when the export succeeds)")
-    parser.add_argument("--unfiltered", action="store_true",
-                        help="export every depth-map pixel, not only those filtering kept")
+    add_option_flags(parser, ColmapExportOptions, base=ColmapExportOptions())
+    parser.add_argument("--unfiltered", dest="filtered", action="store_false", default=argparse.SUPPRESS,
+                        help="the same as --no-filtered")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
@@ -29,10 +32,10 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from aarmvs.export.colmap import ColmapExportOptions, export_colmap
+    from aarmvs.export.colmap import export_colmap
 
     start = time.perf_counter()
-    result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered),
+    result = export_colmap(args.folder, args.output, ColmapExportOptions(**given_options(args, ColmapExportOptions)),
                            show_progress=not args.quiet)
     print(f"wrote {result.workspace}: COLMAP dense workspace of {result.images} images and {result.points:,} points "
           f"in {time.perf_counter() - start:.1f} s")

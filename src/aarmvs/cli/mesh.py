@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import add_option_flags, given_options
+from aarmvs.mesh.options import MeshOptions
 
 
 def register(subparsers) -> None:
-    from aarmvs.mesh.options import MeshOptions
-
-    defaults = MeshOptions()
     parser = add_command(
         subparsers, "mesh", "a surface mesh (screened Poisson, trimmed, coloured) of a fused cloud",
         description="Meshes OUT/fused.ply (or a PLY with normals) by screened Poisson reconstruction (Open3D), "
@@ -19,11 +18,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument("folder", metavar="OUT", help="output folder of `aarmvs reconstruct` (or a PLY with normals)")
     parser.add_argument("-o", "--output", required=True, metavar="MESH", help="mesh file to write (.ply or .obj)")
-    parser.add_argument("--depth", type=int, default=defaults.depth, help="Poisson octree depth")
-    parser.add_argument("--trim", type=float, default=defaults.trim,
-                        help="share of lowest-density vertices removed (0 keeps all)")
-    parser.add_argument("--max-spacing", type=float, default=defaults.max_spacing,
-                        help="remove faces farther than this many median point spacings from the points (0: off)")
+    add_option_flags(parser, MeshOptions, base=MeshOptions())
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
@@ -31,10 +26,9 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from aarmvs.mesh.options import MeshOptions
     from aarmvs.mesh.poisson import mesh_reconstruction
 
-    options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing).validate()
+    options = MeshOptions(**given_options(args, MeshOptions)).validate()
     start = time.perf_counter()
     stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "

@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import Flag, add_option_flags, given_options
+from aarmvs.view.options import ViewOptions
 
 
 def register(subparsers) -> None:
-    from aarmvs.view.options import ViewOptions
-
-    defaults = ViewOptions()
     parser = add_command(
         subparsers, "view", "a browser viewer of a reconstruction (or a scene): cloud, cameras, depth maps",
         description="Serves a web page showing OUT's fused cloud (or a scene's gt/points.ply), every camera as a "
@@ -18,19 +17,14 @@ def register(subparsers) -> None:
         "error-coloured clouds. Prints the URL; Ctrl-C stops it.",
     )
     parser.add_argument("folder", metavar="OUT", help="output folder of `aarmvs reconstruct`, or a scene folder")
-    parser.add_argument("--host", default=defaults.host, help="address to bind (0.0.0.0 shares it on the network)")
-    parser.add_argument("--port", type=int, default=defaults.port, help="port (the next free one if taken)")
-    parser.add_argument("--max-points", type=int, default=defaults.max_points, help="points shown at first")
-    parser.add_argument("--point-size", type=float, default=defaults.point_size,
-                        help="initial point size as a share of the scene's extent")
+    add_option_flags(parser, ViewOptions, base=ViewOptions(), flags={"host": Flag(metavar="ADDRESS")})
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from aarmvs.view.options import ViewOptions
     from aarmvs.view.server import open_viewer, serve_until_interrupted
 
-    options = ViewOptions(host=args.host, port=args.port, max_points=args.max_points, point_size=args.point_size)
+    options = ViewOptions(**given_options(args, ViewOptions))
     viewer = open_viewer(args.folder, options)
     print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points)",
           flush=True)

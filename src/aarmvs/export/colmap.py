@@ -23,7 +23,6 @@ stores an ``(H, W, 3)`` array pixel-interleaved, which COLMAP's own fusion then 
 
 from __future__ import annotations
 
-import math
 import shutil
 import struct
 from dataclasses import dataclass
@@ -38,29 +37,8 @@ from aarmvs.io.images import read_image
 from aarmvs.geometry.normals import depth_normals
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
+from aarmvs.export.options import ColmapExportOptions
 from aarmvs.progress import progress_bar
-
-
-@dataclass
-class ColmapExportOptions:
-    """Settings of the COLMAP export.
-
-    Attributes:
-        filtered: zero the depth-map pixels that filtering rejected (``OUT/masks``); False exports them all.
-        visibility_tolerance: relative depth difference within which an image sees a point.
-        sparse_points: fused points (a uniform random subset) stored as the sparse model's points3D.
-    """
-
-    filtered: bool = True
-    visibility_tolerance: float = 0.01
-    sparse_points: int = 20_000
-
-    def validate(self) -> "ColmapExportOptions":
-        if not (math.isfinite(self.visibility_tolerance) and 0 < self.visibility_tolerance < 1):
-            raise AarmvsError(f"visibility tolerance must be in (0, 1), got {self.visibility_tolerance}")
-        if self.sparse_points < 0:
-            raise AarmvsError(f"sparse points must be non-negative, got {self.sparse_points}")
-        return self
 
 
 @dataclass(frozen=True)

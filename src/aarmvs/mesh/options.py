@@ -12,26 +12,23 @@ MESH_SUFFIXES = (".ply", ".obj")
 
 @dataclass
 class MeshOptions:
-    """Screened Poisson reconstruction of a fused cloud with normals, then trimming.
-
-    Attributes:
-        depth: octree depth of the Poisson solve (2^depth cells along the longest side); 9 resolves
-            about 1/512 of the scene, more costs memory and time roughly fourfold per step.
-        trim: share of vertices with the lowest Poisson density removed (0 keeps them all); Poisson
-            closes the surface far from the samples, where the density is low.
-        max_spacing: also remove faces farther than this many median point spacings from every point
-            (0 disables it).
-        scale: Poisson's bounding-box scale (1.1: the solve's cube is 10% larger than the points).
-        point_weight: the screening weight (Kazhdan and Hoppe's alpha; 4 is their default).
-    """
+    """Screened Poisson reconstruction of a fused cloud with normals, then trimming."""
 
     depth: int = 9
+    """Octree depth of the Poisson solve (2^depth cells along the longest side); 9 resolves about 1/512 of
+    the scene, more costs memory and time roughly fourfold per step."""
     trim: float = 0.05
+    """Share of vertices with the lowest Poisson density removed (0 keeps them all); Poisson closes the
+    surface far from the samples, where the density is low."""
     max_spacing: float = 6.0
+    """Also remove faces farther than this many median point spacings from every point (0 disables it)."""
     scale: float = 1.1
+    """Poisson's bounding-box scale (1.1: the solve's cube is 10% larger than the points)."""
     point_weight: float = 4.0
+    """The screening weight (Kazhdan and Hoppe's alpha; 4 is their default)."""
 
     def validate(self) -> "MeshOptions":
+        """These options, checked; raises :class:`AarmvsError` naming the first bad option."""
         if not 4 <= self.depth <= 14:
             raise AarmvsError(f"--depth must be between 4 and 14, got {self.depth}")
         if not (math.isfinite(self.trim) and 0.0 <= self.trim < 1.0):
@@ -39,7 +36,7 @@ class MeshOptions:
         if not (math.isfinite(self.max_spacing) and self.max_spacing >= 0):
             raise AarmvsError(f"--max-spacing must be non-negative, got {self.max_spacing}")
         if not (math.isfinite(self.scale) and self.scale >= 1.0):
-            raise AarmvsError(f"Poisson scale must be at least 1, got {self.scale}")
+            raise AarmvsError(f"--scale must be at least 1, got {self.scale}")
         if not (math.isfinite(self.point_weight) and self.point_weight >= 0):
-            raise AarmvsError(f"point weight must be non-negative, got {self.point_weight}")
+            raise AarmvsError(f"--point-weight must be non-negative, got {self.point_weight}")
         return self

@@ -10,25 +10,23 @@ from aarmvs.errors import AarmvsError
 
 @dataclass
 class ViewOptions:
-    """Settings of ``aarmvs view``.
-
-    Attributes:
-        host: address to bind; 127.0.0.1 keeps the viewer on this machine (0.0.0.0 shares it).
-        port: port to listen on (the next free one is taken when it is in use).
-        max_points: points shown at first (a uniform random subset; the panel's slider shows more or fewer).
-        point_size: initial point size as a share of the scene's extent.
-        texture_size: longest side of the frustum textures and map previews, in pixels.
-        frustum_share: frustum depth as a share of the scene's extent.
-    """
+    """Settings of ``aarmvs view``."""
 
     host: str = "127.0.0.1"
+    """Address to bind; 127.0.0.1 keeps the viewer on this machine (0.0.0.0 shares it on the network)."""
     port: int = 8080
+    """Port to listen on (the next free one is taken when it is in use)."""
     max_points: int = 2_000_000
+    """Points shown at first (a uniform random subset; the panel's slider shows more or fewer)."""
     point_size: float = 0.002
+    """Initial point size as a share of the scene's extent."""
     texture_size: int = 256
+    """Longest side of the frustum textures and map previews, in pixels."""
     frustum_share: float = 0.03
+    """Frustum depth as a share of the scene's extent."""
 
     def validate(self) -> "ViewOptions":
+        """These options, checked; raises :class:`AarmvsError` naming the first bad option."""
         if not 0 < self.port < 65536:
             raise AarmvsError(f"--port must be between 1 and 65535, got {self.port}")
         if self.max_points < 1:
@@ -38,5 +36,5 @@ class ViewOptions:
         if self.texture_size < 16:
             raise AarmvsError(f"--texture-size must be at least 16, got {self.texture_size}")
         if not (math.isfinite(self.frustum_share) and self.frustum_share > 0):
-            raise AarmvsError(f"frustum share must be positive, got {self.frustum_share}")
+            raise AarmvsError(f"--frustum-share must be positive, got {self.frustum_share}")
         return self
