@@ -128,14 +128,14 @@ def test_too_few_source_views_is_a_user_error(dtu_2view: Path) -> None:
 
 
 def test_build_datasets_from_a_config(dtu_2view: Path) -> None:
-    config = TrainConfig(root=str(dtu_2view), views=2, val_lightings=[0], width=80, height=64, num_depth=8)
+    config = TrainConfig(root=str(dtu_2view), num_views=2, val_lightings=[0], max_size=(80, 64), num_depths=8)
     train, val = build_datasets(config)
     assert len(train) == 2 and len(val) == 2
     item = train[1]
     assert item["images"].shape == (2, 3, 64, 80) and item["depth"].shape == (64, 80)
     assert item["depth_values"].shape == (8,)
     with pytest.raises(AarmvsError, match="lightings"):
-        build_datasets(TrainConfig(root=str(dtu_2view), views=2, val_lightings=[3]))
+        build_datasets(TrainConfig(root=str(dtu_2view), num_views=2, val_lightings=[3]))
 
 
 def test_nearest_resample_keeps_values_and_halves_exactly() -> None:
@@ -155,7 +155,7 @@ def test_synthetic_scene_samples_match_the_generated_ground_truth(synthetic_scen
     from aarmvs.io.pfm import read_pfm
 
     config = TrainConfig(layout="synthetic", root=str(synthetic_scene.parent), synthetic_scenes=1,
-                         synthetic_views=3, synthetic_size=[32, 24], views=3, width=32, height=24, num_depth=8, seed=0)
+                         synthetic_views=3, synthetic_size=[32, 24], num_views=3, max_size=(32, 24), num_depths=8, seed=0)
     train, val = build_datasets(config)
     assert len(train) == 3 and len(val) == 3
     assert train.samples[0].depth_path.parent.parent.parent == synthetic_scene  # reused, not regenerated
@@ -177,8 +177,7 @@ def test_blendedmvs_layout_uses_rendered_depths_and_inverse_depth(synthetic_scen
         shutil.copy(path, scene / "blended_images" / path.name)
     for path in (synthetic_scene / "gt" / "depth").iterdir():
         shutil.copy(path, scene / "rendered_depth_maps" / path.name)
-    config = TrainConfig(layout="blended", root=str(tmp_path / "blended"), views=3, width=32, height=24,
-                         num_depth=8)
+    config = TrainConfig(layout="blended", root=str(tmp_path / "blended"), num_views=3, max_size=(32, 24), num_depths=8)
     train, _ = build_datasets(config)
     assert [s.name for s in train.samples] == ["scene_a/view00", "scene_a/view01", "scene_a/view02"]
     values = train[0]["depth_values"].double().numpy()

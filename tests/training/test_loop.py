@@ -41,7 +41,7 @@ def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
 @pytest.mark.slow
 def test_training_on_synthetic_samples_lowers_loss_and_depth_error(tmp_path: Path) -> None:
     config = TrainConfig(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
-                         synthetic_size=[64, 48], views=3, width=64, height=48, num_depth=16, batch_size=1,
+                         synthetic_size=[64, 48], num_views=3, max_size=(64, 48), num_depths=16, batch_size=1,
                          epochs=10, lr=1e-3, lr_gamma=1.0, num_workers=0, validation=False, progress=False,
                          out_dir=str(tmp_path / "run"), log_every=3, seed=3)
     trainer = Trainer(config)
@@ -58,7 +58,7 @@ def test_training_on_synthetic_samples_lowers_loss_and_depth_error(tmp_path: Pat
 
 def _tiny_synthetic(tmp_path: Path, run: str, **changes) -> TrainConfig:
     values = dict(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
-                  synthetic_size=[32, 24], views=3, width=32, height=24, num_depth=8, batch_size=1, epochs=2,
+                  synthetic_size=[32, 24], num_views=3, max_size=(32, 24), num_depths=8, batch_size=1, epochs=2,
                   lr=1e-3, num_workers=0, validation=False, progress=False, out_dir=str(tmp_path / run),
                   log_every=1, seed=7)
     values.update(changes)
@@ -103,8 +103,8 @@ def test_fine_tuning_the_dtu_weights_on_the_real_2view_sample_reports_validation
         find_released("dtu")
     except Exception as error:  # noqa: BLE001 - any lookup failure means the weights are absent here
         pytest.skip(f"released DTU weights not available: {error}")
-    config = TrainConfig(root=str(DTU_2VIEW), views=2, val_lightings=[0], init="dtu", width=80, height=64,
-                         num_depth=32, batch_size=1, epochs=1, steps_per_epoch=1, lr=1e-4, num_workers=0,
+    config = TrainConfig(root=str(DTU_2VIEW), num_views=2, val_lightings=[0], init="dtu", max_size=(80, 64),
+                         num_depths=32, batch_size=1, epochs=1, steps_per_epoch=1, lr=1e-4, num_workers=0,
                          progress=False, out_dir=str(tmp_path / "ft"), validate_first=True)
     result = Trainer(config).run()
     start, row = result.history
@@ -130,8 +130,8 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
     aarmvs = Path(sys.executable).with_name("aarmvs")
     run = tmp_path / "run"
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
-             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32",
-             "--height", "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "50", "--num-workers", "0",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
+             "--num-depths", "8", "--batch-size", "1", "--epochs", "50", "--num-workers", "0",
              "--no-validation", "--no-progress", "--log-every", "1", "--out-dir", str(run)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen([str(aarmvs), "train", *flags], env=env, stderr=subprocess.PIPE, text=True)
@@ -164,8 +164,8 @@ def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
     from tests.support import run_aarmvs
 
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
-             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
-             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
+             "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
              "--no-progress", "--log-every", "1", "--deterministic"]
     runs = []
     for name in ("first", "second"):
@@ -183,8 +183,8 @@ def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
     from tests.support import one_error_line, run_aarmvs
 
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
-             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
-             "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
+             "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
              "--no-progress", "--out-dir", str(tmp_path / "run")]
     assert run_aarmvs("train", *flags).returncode == 0
     files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())

@@ -19,13 +19,14 @@ from aarmvs.training.schedule import LearningRateSchedule
 def test_defaults_are_the_papers_setting() -> None:
     config = TrainConfig(root="data")
     config.validate()
-    assert (config.views, config.num_depth, config.width, config.height) == (7, 192, 160, 128)
+    assert (config.num_views, config.num_depths, config.max_size) == (7, 192, (160, 128))
     assert (config.lr, config.schedule, config.lr_gamma) == (1e-3, "exponential", 0.9)
     assert config.lightings is None and config.reversed_copies is False
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"layout": "kitti"}, "layout"), ({"views": 1}, "views"), ({"precision": "fp8"}, "precision"),
+    ({"layout": "kitti"}, "layout"), ({"num_views": 1}, "num_views"), ({"dtype": "fp8"}, "dtype"),
+    ({"max_size": (0, 64)}, "max_size"),
     ({"lightings": [7]}, "lightings"), ({"depth_min": 900.0, "depth_max": 400.0}, "depth_max"),
     ({"root": None}, "root"), ({"max_steps": 0}, "max_steps"), ({"lr": 0.0}, "lr"),
 ])
@@ -37,9 +38,10 @@ def test_validate_names_the_bad_option(change: dict, message: str) -> None:
 
 def test_toml_sections_then_flags(tmp_path: Path) -> None:
     path = tmp_path / "run.toml"
-    path.write_text('[data]\nroot = "dtu"\nviews = 5\n[optim]\nlr = 5e-4\nschedule = "cosine"\n')
-    config = load_config(path, {"views": 3})
-    assert (config.root, config.views, config.lr, config.schedule) == ("dtu", 3, 5e-4, "cosine")
+    path.write_text('[data]\nroot = "dtu"\nnum_views = 5\nmax_size = [80, 64]\n[optim]\nlr = 5e-4\nschedule = "cosine"\n')
+    config = load_config(path, {"num_views": 3})
+    assert (config.root, config.num_views, config.max_size, config.lr, config.schedule) == (
+        "dtu", 3, (80, 64), 5e-4, "cosine")
     json_path = tmp_path / "run.json"
     json_path.write_text(json.dumps({"root": "x", "bogus": 1}))
     with pytest.raises(AarmvsError, match=r"run\.json.*bogus"):
@@ -63,11 +65,32 @@ def test_cli_flags_map_onto_the_config() -> None:
     from aarmvs.cli.train import config_overrides
 
     args = build_parser().parse_args(["train", "--root", "d", "--lightings", "all", "--val-lightings", "0", "3",
-                                      "--no-validation", "--init", "none", "--num-depth", "48"])
+                                      "--no-validation", "--init", "none", "--num-depths", "48",
+                                      "--max-size", "80x64", "--dtype", "bf16", "--num-views", "3"])
     overrides = config_overrides(args)
     assert overrides == {"root": "d", "lightings": None, "val_lightings": [0, 3], "validation": False,
-                         "init": None, "num_depth": 48}
-    assert load_config(None, overrides).validate().num_depth == 48
+                         "init": None, "num_depths": 48, "max_size": (80, 64), "dtype": "bf16", "num_views": 3}
+    config = load_config(None, overrides).validate()
+    assert (config.num_depths, config.max_size, config.dtype, config.num_views) == (48, (80, 64), "bf16", 3)
+
+
+def test_deprecated_names_still_work_with_one_note(tmp_path: Path, capsys) -> None:
+    """The earlier releases' flags and config keys (--num-depth, --views, --precision, --width --height)."""
+    from aarmvs.cli import build_parser
+    from aarmvs.cli.train import config_overrides
+
+    args = build_parser().parse_args(["train", "--root", "d", "--num-depth", "48", "--views", "3",
+                                      "--precision", "bf16", "--width", "80", "--height", "64"])
+    config = load_config(None, config_overrides(args)).validate()
+    assert (config.num_depths, config.num_views, config.dtype, config.max_size) == (48, 3, "bf16", (80, 64))
+    note = capsys.readouterr().err.strip().splitlines()
+    assert len(note) == 1 and "deprecated" in note[0] and "--num-depth" in note[0] and "--num-depths" in note[0], note
+    # An earlier run's config.json (as --resume reads it): its old keys, and a new name wins over an old one.
+    stored = tmp_path / "config.json"
+    stored.write_text(json.dumps({"root": "d", "views": 5, "num_depth": 96, "width": 96, "precision": "fp32"}))
+    config = load_config(stored, {"num_views": 4})
+    assert (config.num_views, config.num_depths, config.max_size, config.dtype) == (4, 96, (96, 128), "fp32")
+    assert "deprecated" in capsys.readouterr().err
 
 
 def test_schedules() -> None:

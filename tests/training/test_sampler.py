@@ -25,7 +25,7 @@ WORKER = textwrap.dedent('''
 
     out = Path(sys.argv[1])
     config = TrainConfig(layout="synthetic", root=str(out / "scenes"), synthetic_scenes=1, synthetic_views=3,
-                         synthetic_size=[32, 24], views=3, width=32, height=24, num_depth=8, batch_size=1,
+                         synthetic_size=[32, 24], num_views=3, max_size=(32, 24), num_depths=8, batch_size=1,
                          epochs=1, num_workers=0, validation=False, progress=False, out_dir=str(out / "run"),
                          seed=11, max_steps=1)
     trainer = Trainer(config)

@@ -18,7 +18,7 @@ from aarmvs.training.trainer import rng_state, set_rng_state
 from tests.support import one_error_line, run_aarmvs
 
 TINY_TRAIN = ["--layout", "synthetic", "--synthetic-scenes", "1", "--synthetic-views", "3", "--synthetic-size", "32",
-              "24", "--views", "3", "--width", "32", "--height", "24", "--num-depth", "8", "--batch-size", "1",
+              "24", "--num-views", "3", "--max-size", "32x24", "--num-depths", "8", "--batch-size", "1",
               "--epochs", "1", "--num-workers", "0", "--no-validation", "--no-progress"]
 
 

@@ -247,7 +247,7 @@ def dtu_samples(root: str | Path, scans: Sequence[str] | None, views: int, light
             if len(view_ids) < views:
                 where = pair_path if pair_path.is_file() else root
                 raise AarmvsError(f"{where}: view {ref} has {len(sources)} source views, {views - 1} needed "
-                                  f"(lower --views)")
+                                  f"(lower --num-views)")
             depth_path = depth_dir / f"depth_map_{ref:04d}.pfm"
             for light in wanted:
                 keys = [(view + 1, light) for view in view_ids]
@@ -408,7 +408,7 @@ def synthetic_scene_folders(cache_dir: str | Path, scenes: int, views: int, size
 def sample_options(config) -> SampleOptions:
     """The :class:`SampleOptions` of a ``TrainConfig`` (``auto`` hypotheses: inverse on BlendedMVS)."""
     inverse = config.hypotheses == "inverse" or (config.hypotheses == "auto" and config.layout == "blended")
-    return SampleOptions(width=config.width, height=config.height, num_depth=config.num_depth,
+    return SampleOptions(width=config.max_size[0], height=config.max_size[1], num_depth=config.num_depths,
                          inverse_depth=inverse, reversed_copies=config.reversed_copies,
                          resize_convention=config.resize_convention)
 
@@ -420,7 +420,7 @@ def layout_samples(config, split: str) -> list[Sample]:
     if config.layout == "dtu":
         default = dtu_scan_names(DTU_TRAIN_SCANS if split == "train" else DTU_VAL_SCANS)
         lightings = config.lightings if split == "train" else config.val_lightings
-        return dtu_samples(root, parse_name_list(names_spec, default), config.views, lightings,
+        return dtu_samples(root, parse_name_list(names_spec, default), config.num_views, lightings,
                            config.depth_min, config.depth_max)
     if config.layout == "synthetic":
         cache = Path(root) if root else Path(config.out_dir) / "synthetic_data"
@@ -432,10 +432,10 @@ def layout_samples(config, split: str) -> list[Sample]:
                            else (SCENE_DEPTH_DIR, SCENE_MASK_DIR))
     samples = []
     for folder in folders:
-        samples += scene_samples(folder, config.views, depth_dir, mask_dir, config.depth_min, config.depth_max,
-                                 config.num_depth)
+        samples += scene_samples(folder, config.num_views, depth_dir, mask_dir, config.depth_min, config.depth_max,
+                                 config.num_depths)
     if not samples:
-        raise AarmvsError(f"{root}: no samples with ground-truth depth in {depth_dir}/ and {config.views} views")
+        raise AarmvsError(f"{root}: no samples with ground-truth depth in {depth_dir}/ and {config.num_views} views")
     return samples
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -45,14 +46,12 @@ class TrainConfig:
     val_list: str | None = None
     """Scans/scenes to validate on; None = the standard DTU validation split (18 scans), or the
     training scenes for the other layouts."""
-    views: int = 7
+    num_views: int = 7
     """N: the reference view plus N-1 source views."""
-    num_depth: int = 192
+    num_depths: int = 192
     """D: depth hypotheses."""
-    width: int = 160
-    """Network input width (the paper trains at 160x128, the ground-truth resolution)."""
-    height: int = 128
-    """Network input height."""
+    max_size: tuple[int, int] = (160, 128)
+    """Network input size, width x height (the paper trains at 160x128, the ground-truth resolution)."""
     depth_min: float | None = None
     """First hypothesis; None = from the cam files."""
     depth_max: float | None = None
@@ -107,7 +106,7 @@ class TrainConfig:
     """Samples per step and process (the authors used 12 over several GPUs)."""
     grad_clip: float = 0.0
     """Clip the gradient norm to this value (0 = off)."""
-    precision: Precision = "fp32"
+    dtype: Precision = "fp32"
     """fp32, bf16 (CPU or CUDA autocast) or fp16 (CUDA autocast with loss scaling)."""
     seed: int = 1
     """Seed of initialisation and data order."""
@@ -149,19 +148,21 @@ class TrainConfig:
         _choice("layout", self.layout, LAYOUTS)
         _choice("hypotheses", self.hypotheses, HYPOTHESES)
         _choice("schedule", self.schedule, SCHEDULES)
-        _choice("precision", self.precision, PRECISIONS)
+        _choice("dtype", self.dtype, PRECISIONS)
         _choice("resize_convention", self.resize_convention, CONVENTIONS)
         _choice("network_layout", self.network_layout, NETWORK_LAYOUTS)
         if self.layout != "synthetic" and not self.root:
             raise AarmvsError(f"train: --root is required for layout {self.layout!r}")
-        for name in ("views", "num_depth", "width", "height", "epochs", "batch_size", "log_every",
+        if len(self.max_size) != 2 or min(self.max_size) < 1:
+            raise AarmvsError(f"train: max_size must be (width, height) >= 1, got {self.max_size}")
+        for name in ("num_views", "num_depths", "epochs", "batch_size", "log_every",
                      "synthetic_scenes", "synthetic_views"):
             if getattr(self, name) < 1:
                 raise AarmvsError(f"train: {name} must be >= 1, got {getattr(self, name)}")
-        if self.views < 2:
-            raise AarmvsError(f"train: views must be >= 2 (a reference and a source), got {self.views}")
-        if self.num_depth < 2:
-            raise AarmvsError(f"train: num_depth must be >= 2, got {self.num_depth}")
+        if self.num_views < 2:
+            raise AarmvsError(f"train: num_views must be >= 2 (a reference and a source), got {self.num_views}")
+        if self.num_depths < 2:
+            raise AarmvsError(f"train: num_depths must be >= 2, got {self.num_depths}")
         if self.lr <= 0 or not 0 < self.lr_gamma <= 1 or self.lr_min < 0:
             raise AarmvsError("train: need lr > 0, 0 < lr_gamma <= 1 and lr_min >= 0")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.checkpoint_chunk < 0 or self.num_workers < 0:
@@ -188,12 +189,40 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     def updated(self, values: dict[str, Any]) -> "TrainConfig":
-        """A copy with ``values`` set; unknown keys raise AarmvsError."""
+        """A copy with ``values`` set (deprecated names renamed, see :func:`renamed_options`); unknown keys
+        raise AarmvsError."""
+        values = renamed_options(values, (self.max_size[0], self.max_size[1]))
+        if "max_size" in values:
+            values["max_size"] = tuple(values["max_size"])
         known = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise AarmvsError(f"train: unknown option(s) {', '.join(unknown)}")
         return dataclasses.replace(self, **values)
+
+
+#: Option names of earlier releases -> today's (those of ``aarmvs depth``); read with a note, for one release.
+DEPRECATED_NAMES = {"views": "num_views", "num_depth": "num_depths", "precision": "dtype"}
+#: Earlier releases' two size options, now ``max_size`` (width, height).
+DEPRECATED_SIZE_NAMES = ("width", "height")
+
+
+def renamed_options(values: dict[str, Any], size: tuple[int, int]) -> dict[str, Any]:
+    """``values`` with the deprecated names of :data:`DEPRECATED_NAMES` and ``width``/``height`` (which
+    change ``size``, the current width and height) under today's names; one line on stderr names them."""
+    old = [name for name in (*DEPRECATED_NAMES, *DEPRECATED_SIZE_NAMES) if name in values]
+    if not old:
+        return values
+    renamed = {DEPRECATED_NAMES.get(key, key): value for key, value in values.items()
+               if key not in DEPRECATED_SIZE_NAMES and DEPRECATED_NAMES.get(key) not in values}
+    if any(name in values for name in DEPRECATED_SIZE_NAMES) and "max_size" not in values:
+        width, height = renamed.get("max_size", size)
+        renamed["max_size"] = (int(values.get("width", width)), int(values.get("height", height)))
+    new = list(dict.fromkeys(DEPRECATED_NAMES.get(name, "max_size") for name in old))
+    print(f"note: train: {', '.join(old)} (--{', --'.join(name.replace('_', '-') for name in old)}) are deprecated "
+          f"names of {', '.join(new)} (--{', --'.join(name.replace('_', '-') for name in new)}) and go in the next "
+          "release", file=sys.stderr)
+    return renamed
 
 
 def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:

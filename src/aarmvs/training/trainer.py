@@ -233,7 +233,7 @@ class Trainer:
         self.out_dir = Path(config.out_dir)
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.device = resolve_device(config.device, env_local_rank)
-        autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
+        autocast_context(config.dtype, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
         if config.deterministic:
             make_deterministic()
@@ -241,7 +241,7 @@ class Trainer:
         self.train_set, self.val_set = build_datasets(config)
         self.network = network.to(self.device) if network is not None else build_network(config, self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        self.scaler = torch.amp.GradScaler("cuda", enabled=config.precision == "fp16")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=config.dtype == "fp16")
         self.schedule = LearningRateSchedule.from_config(config)
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.best: dict[str, Any] = {"mae": math.inf, "epoch": None}
@@ -411,7 +411,7 @@ class Trainer:
         any rank was asked to stop (Ctrl-C)."""
         config = self.config
         moved = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-        with autocast_context(config.precision, self.device):
+        with autocast_context(config.dtype, self.device):
             loss, depth = self.forward(moved["images"], moved["projections"], moved["depth_values"],
                                        moved["depth"], moved["mask"])
         self.optimizer.zero_grad(set_to_none=True)
@@ -491,7 +491,7 @@ class Trainer:
         for batch in tqdm(loader, desc="validation", unit="batch", leave=False, file=sys.stderr,
                           disable=not (self.config.progress and self.info.is_main)):
             moved = {k: v.to(self.device) for k, v in batch.items()}
-            with autocast_context(self.config.precision, self.device):
+            with autocast_context(self.config.dtype, self.device):
                 output = self.network(moved["images"], moved["projections"], moved["depth_values"])
             sums.add(output["depth"], moved["depth"], moved["mask"])
         self.network.train()
