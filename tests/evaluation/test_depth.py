@@ -71,13 +71,16 @@ def test_validate_returns_a_normalised_copy_and_changes_nothing():
 
 
 def test_nearest_resampling_on_pixel_centres():
+    """``size`` is (width, height), as everywhere: a 2x3 (H, W) map to 6x4 and back."""
     small = np.arange(6, dtype=np.float32).reshape(2, 3)
-    up = resample_nearest(small, (4, 6))
+    up = resample_nearest(small, (6, 4))
     np.testing.assert_array_equal(up, np.kron(small, np.ones((2, 2))))
-    down = resample_nearest(up, (2, 3))
+    down = resample_nearest(up, (3, 2))
     np.testing.assert_array_equal(down, small)
     big = np.arange(16, dtype=np.float32).reshape(4, 4)
     np.testing.assert_array_equal(resample_nearest(big, (2, 2)), big[1::2, 1::2])
+    np.testing.assert_array_equal(resample_nearest(big, (8, 8))[::2, ::2], big)
+    assert resample_nearest(small, (4, 2)).shape == (2, 4)
 
 
 def write_views(tmp_path, scale: int = 1):

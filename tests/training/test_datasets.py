@@ -21,7 +21,6 @@ from aarmvs.training.datasets import (
     TrainingSet,
     build_datasets,
     dtu_samples,
-    nearest_resample,
 )
 from tests.support import SHARED
 
@@ -136,12 +135,6 @@ def test_build_datasets_from_a_config(dtu_2view: Path) -> None:
     assert item["depth_values"].shape == (8,)
     with pytest.raises(AarmvsError, match="lightings"):
         build_datasets(TrainConfig(root=str(dtu_2view), num_views=2, val_lightings=[3]))
-
-
-def test_nearest_resample_keeps_values_and_halves_exactly() -> None:
-    array = np.arange(16, dtype=np.float32).reshape(4, 4)
-    assert np.array_equal(nearest_resample(array, (2, 2)), array[[1, 3]][:, [1, 3]])  # the centres 1.5 -> 1, 3.5 -> 3
-    assert np.array_equal(nearest_resample(array, (8, 8))[::2, ::2], array)
 
 
 @pytest.fixture(scope="module")

@@ -72,8 +72,11 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
 
 
 def resample_nearest(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resamples an (H, W) map to ``size = (height, width)`` with nearest neighbour on pixel centres."""
-    height, width = size
+    """Resamples an (H, W) map to ``size = (width, height)`` with nearest neighbour on pixel centres (the
+    map itself when it has that size already)."""
+    width, height = size
+    if depth.shape[:2] == (height, width):
+        return depth
     rows = np.minimum(((np.arange(height) + 0.5) * depth.shape[0] / height).astype(np.int64), depth.shape[0] - 1)
     cols = np.minimum(((np.arange(width) + 0.5) * depth.shape[1] / width).astype(np.int64), depth.shape[1] - 1)
     return depth[rows[:, None], cols[None, :]]
@@ -168,10 +171,6 @@ class LoadedView:
     mask: np.ndarray | None
     pred_size: tuple[int, int]  # (width, height) of the prediction file
 
-    @property
-    def resampled(self) -> bool:
-        return self.pred_size != (self.gt.shape[1], self.gt.shape[0])
-
 
 @dataclass
 class DepthViewResult:
@@ -258,7 +257,7 @@ def load_view(view: DepthView, options: DepthMetricOptions | None = None) -> Loa
     gt = _single_channel(read_pfm(view.gt_path), view.gt_path)
     pred_size = (pred.shape[1], pred.shape[0])
     if pred.shape != gt.shape:
-        pred = resample_nearest(pred, gt.shape)
+        pred = resample_nearest(pred, (gt.shape[1], gt.shape[0]))
     mask = None
     if view.mask_path is not None:
         image = read_image(view.mask_path)

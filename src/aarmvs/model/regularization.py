@@ -35,11 +35,6 @@ class ConvLSTMCell(nn.Module):
         self.hidden_channels = hidden_channels
         self.conv = nn.Conv2d(input_channels + hidden_channels, 4 * hidden_channels, kernel_size=3, padding=1, bias=True)
 
-    def zero_state(self, x: torch.Tensor) -> CellState:
-        shape = (x.shape[0], self.hidden_channels, x.shape[2], x.shape[3])
-        zeros = torch.zeros(shape, dtype=x.dtype, device=x.device)
-        return zeros, zeros
-
     def forward(self, x: torch.Tensor, state: CellState | None) -> CellState:
         """One step; ``state=None`` means zero ``h`` and ``c`` (the first hypothesis)."""
         hidden = self.hidden_channels

@@ -158,21 +158,13 @@ def load_network_image(path: Path, size: tuple[int, int]) -> torch.Tensor:
     return torch.from_numpy(standardize_image(pixels.permute(1, 2, 0).numpy())).permute(2, 0, 1).contiguous()
 
 
-def nearest_resample(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resampling of ``(h, w)`` to ``size = (W, H)`` on pixel centres (the
-    evaluation's ``resample_nearest``, which takes ``(H, W)``)."""
-    if (array.shape[1], array.shape[0]) == tuple(size):
-        return array
-    return resample_nearest(array, (size[1], size[0]))
-
-
 def load_depth(path: Path, size: tuple[int, int]) -> np.ndarray:
     """Ground-truth depth ``(H, W)`` float32 at ``size``; non-finite values become 0 (invalid)."""
     depth = np.asarray(read_pfm(path), dtype=np.float32)
     if depth.ndim != 2:
         raise file_error(path, f"a depth map must have one channel, got shape {depth.shape}")
     depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-    return np.ascontiguousarray(nearest_resample(depth, size))
+    return np.ascontiguousarray(resample_nearest(depth, size))
 
 
 def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -184,7 +176,7 @@ def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
             mask = np.asarray(image.convert("L")) > 0
     except OSError as error:
         raise file_error(path, f"cannot read mask image ({error})") from None
-    return np.ascontiguousarray(nearest_resample(mask, size))
+    return np.ascontiguousarray(resample_nearest(mask, size))
 
 
 # Name lists ---------------------------------------------------------------------------------------

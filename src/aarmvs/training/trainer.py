@@ -460,7 +460,7 @@ class Trainer:
         """Validates (when there is a validation set), appends ``row`` to the history, writes the CSV,
         the plot and TensorBoard; True when this is the best validation so far."""
         if self.val_set is not None:
-            row.update({f"val_{k}": v for k, v in self.validate().items()})
+            row.update({f"val_{k}": v for k, v in self.run_validation().items()})
             self._say("epoch {}: validation mean abs error {:.3f}, ".format(row["epoch"], row["val_mae"]) + ", ".join(
                 f"within {t:g}: {100 * row[f'val_within_{t:g}']:.1f}%" for t in self.config.val_thresholds))
         self.history.append(row)
@@ -478,7 +478,7 @@ class Trainer:
         return is_best
 
     @torch.no_grad()
-    def validate(self) -> dict[str, float]:
+    def run_validation(self) -> dict[str, float]:
         """Mean absolute depth error and the shares within the thresholds over the validation set
         (this rank's shard, summed over ranks), with the inference forward."""
         self.network.eval()

@@ -2,7 +2,7 @@
 
 :class:`FastReweighting` is :class:`~aarmvs.model.aggregation.ViewReweighting` and
 :class:`FusedRecurrence` is :class:`~aarmvs.model.regularization.RecurrentRegularization`, computed with
-the same operations in another memory layout (``tests/model/engines/test_fused.py`` holds them equal).
+the same operations in another memory layout (``tests/model/engines/test_engines.py`` holds them equal).
 Both are built from the modules' named parts and check the structure they fold when built: a network
 they cannot follow raises :class:`~aarmvs.errors.AarmvsError` instead of computing something else.
 """

@@ -5,7 +5,7 @@ call; for the plane sweep it is faster to keep the source features pixel-major (
 one contiguous row per pixel) with a one-pixel zero border and let ``embedding_bag`` read the four
 bilinear corner rows of every reference pixel and sum them with their weights in one pass. The
 geometry (rays, translation, pixel convention) is :mod:`aarmvs.geometry.warp`'s; this module only lays
-it out as table rows and weights, tested equal to ``grid_sample`` (``tests/model/engines/test_gather.py``).
+it out as table rows and weights, tested equal to ``grid_sample`` (``tests/model/engines/test_engines.py``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Compiled CPU loops (numba) for the fused engine's element-wise work between two convolutions.
 
 Each kernel is one pass over memory that replaces a run of eager tensor operations (see
-:mod:`.kernels`, which holds the eager forms and picks the backend). They read and write the engine's
+:mod:`.compiled`, which holds the eager forms and picks the backend). They read and write the engine's
 pixel-major buffers in place through NumPy views of the tensors; bfloat16 buffers are passed as their
 ``uint16`` bit patterns and converted in the loops (round to nearest even, as torch converts).
 

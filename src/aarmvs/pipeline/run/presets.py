@@ -2,7 +2,7 @@
 
 | preset | input | N | D | hypotheses over the scene's depth range | weights | confidence |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 320x240, N=5, D=64 and ``fast``'s filter | | | | | |
+| ``auto`` (default) | ``dtu`` for DTU-like scenes, ``general`` for the others; on a CPU at most 320x240, N=5, D=64 | | | | | |
 | ``dtu`` | fit in 800x600, centre-crop to /8 | 7 | 512 | linear (425-936 mm on DTU) | DTU | 0.3 |
 | ``tanks`` | fit in 1024x544 or 960x544 (``--tanks-size``), pad | 7 | 512 | inverse, cam min..max | BlendedMVS | 0.2 |
 | ``blendedmvs`` | fit in 768x576, crop to /8 | 7 | 128 | inverse, cam min..max | BlendedMVS | 0.2 |
@@ -18,9 +18,9 @@ the scene's.
 ``auto`` calls a scene DTU-like when every cam file ends in DTU's two-number line (``depth_min
 depth_interval``, no far end); imports, photos (through SfM), Tanks and BlendedMVS cams carry a far
 end and get ``general``. On a CPU, ``auto`` lowers the input size, N and D that the user did not
-give to :data:`CPU_LIMITS` (10 DTU photos: 56 s for all the depth maps on two shared cores),
-and filters with ``fast``'s geometric test (1/250 and 0.5 px per level, made for such a coarse
-sweep; flags still override both). The run prints its plan with a time estimate before the depth stage.
+give to :data:`CPU_LIMITS` (10 DTU photos: 56 s for all the depth maps on two shared cores) and
+keeps the preset's fusion settings: the geometric test's factors follow that coarser sweep's depth
+resolution by themselves, as in every preset (flags still override both). The run prints its plan with a time estimate before the depth stage.
 
 The DTU confidence threshold is the paper's 0.3 (the authors' DTU fusion script uses 0.35: pass
 ``--confidence 0.35`` to reproduce it); Tanks and BlendedMVS use their Tanks script's 0.2;
