@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from common import Stopwatch, machine_line
+
 
 def make_clouds(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     side = int(round(np.sqrt(count)))
@@ -27,24 +29,11 @@ def make_clouds(count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return pred, gt
 
 
-class Stopwatch:
-    """Wall-clock and process CPU seconds (all threads) of a block; the CPU time is less load-dependent."""
-
-    def __enter__(self) -> "Stopwatch":
-        self.wall, self.cpu = time.perf_counter(), time.process_time()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
-
-    def __str__(self) -> str:
-        return f"{self.wall:.2f} s wall, {self.cpu:.2f} s CPU"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--points", type=int, default=1_000_000, help="points per cloud")
     args = parser.parse_args()
+    print(machine_line())
 
     from aarmvs.evaluation.dtu import ObservationMask, evaluate_dtu
     from aarmvs.evaluation.pointcloud import accuracy_completeness, fscore_from_distances

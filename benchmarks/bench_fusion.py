@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from aarmvs.geometry.camera import Camera
+from common import machine_line, parse_size
 from aarmvs.io.pfm import read_pfm, write_pfm
 from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene
 
@@ -86,13 +87,14 @@ def write_scene(folder: Path, cameras: list[Camera]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--views", type=int, default=49, help="number of views")
-    parser.add_argument("--size", default="800x600", help="depth-map size WxH")
+    parser.add_argument("--size", type=parse_size, default="800x600", help="depth-map size WxH")
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    width, height = (int(x) for x in args.size.lower().split("x"))
+    width, height = args.size
+    print(machine_line(torch.get_num_threads()))
     cameras = rig(args.views, width, height)
     pairs = nearest_pairs(cameras)
     images = {v: np.full((height, width, 3), 128, np.uint8) for v in range(args.views)}

@@ -23,14 +23,10 @@ import time
 
 import torch
 
+from common import parse_size
 from bench_inference import synthetic_inputs  # the sibling script (run from benchmarks/ or the repo)
 
 PAPER_MEMORY_GB = 4.25
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    width, height = (int(part) for part in text.lower().split("x"))
-    return width, height
 
 
 def synchronize(device: torch.device) -> None:

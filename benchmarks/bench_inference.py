@@ -34,7 +34,6 @@ import argparse
 from pathlib import Path
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -43,24 +42,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+import common
 from aarmvs.shared import shared_folder
+from common import machine_line, parse_size
 
 REFERENCE = shared_folder("reference") / "scan24_small.npz"
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    width, height = (int(part) for part in text.lower().split("x"))
-    return width, height
-
-
 def best_time(function, repeats: int) -> float:
     """Best time of ``repeats`` calls (seconds), see :func:`clock`."""
-    times = []
-    for _ in range(repeats):
-        start = clock()
-        function()
-        times.append(clock() - start)
-    return min(times)
+    return common.best_time(function, repeats, clock)
 
 
 def clock() -> float:
@@ -309,7 +300,7 @@ def memory_child(args: argparse.Namespace) -> dict:
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
         network(images, projections, depth_values)
     seconds = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = common.peak_rss_bytes()
     return {"depths": args.child, "peak_bytes": peak, "seconds": seconds}
 
 
@@ -361,6 +352,7 @@ def main() -> None:
     if args.child:
         print(json.dumps(memory_child(args)))
         return
+    print(machine_line(torch.get_num_threads()))
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, cpus {os.cpu_count()}, "
           f"load {os.getloadavg()[0]:.1f}, capability {torch.backends.cpu.get_cpu_capability()}")
     if not args.skip_efficiency:

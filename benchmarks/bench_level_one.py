@@ -29,7 +29,6 @@ import numpy as np
 import torch
 
 from aarmvs.cli import main as aarmvs_main
-from aarmvs.cli._common import parse_id_list, parse_size
 from aarmvs.io.images import read_image
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.predict import DepthOutputs
@@ -37,6 +36,7 @@ from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS, FusionOptions
 from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 from aarmvs.shared import shared_folder
+from common import parse_ids, parse_size
 
 VARIANTS = {
     "levels 2-10 (the authors)": dict(levels=AUTHORS_LEVELS),
@@ -120,13 +120,13 @@ def proxy(scene, result, masks: dict | None) -> tuple[np.ndarray, np.ndarray | N
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scene", choices=sorted(DEFAULT_VIEWS), default="dtu", help="which real scene")
-    parser.add_argument("--views", type=parse_id_list, default=None, help="reference views (default per scene)")
+    parser.add_argument("--views", type=parse_ids, default=None, help="reference views (default per scene)")
     parser.add_argument("--size", type=parse_size, default="320x240", help="network input limit WxH")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     parser.add_argument("-o", "--output", type=Path, default=None, help="output folder (bench_output/level_one_SCENE)")
     args = parser.parse_args()
     output = args.output or Path(f"bench_output/level_one_{args.scene}")
-    view_ids = sorted(args.views or parse_id_list(DEFAULT_VIEWS[args.scene]))
+    view_ids = sorted(args.views or parse_ids(DEFAULT_VIEWS[args.scene]))
     scene_root = prepare_scene(args.scene, output)
     code = aarmvs_main(["reconstruct", str(scene_root), "-o", str(output), "--preset", "dtu", "--quiet",
                         "--max-size", f"{args.size[0]}x{args.size[1]}", "--ref-views", ",".join(map(str, view_ids)),

@@ -16,16 +16,11 @@ import subprocess
 import sys
 import time
 
-
-def parse_size(text: str) -> tuple[int, int]:
-    width, height = (int(part) for part in text.lower().split("x"))
-    return width, height
+from common import parse_size, peak_rss_bytes
 
 
 def measure(args: argparse.Namespace) -> dict:
     """One run in this process: build the network and inputs, then time one streaming forward."""
-    import resource
-
     import torch
 
     from aarmvs.model.network import AARMVSNet
@@ -55,7 +50,7 @@ def measure(args: argparse.Namespace) -> dict:
         torch.cuda.reset_peak_memory_stats()
         baseline = torch.cuda.memory_allocated()
     else:
-        baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        baseline = peak_rss_bytes()
     start = time.perf_counter()
     with autocast:
         model(images, projections, depth_values)
@@ -65,7 +60,7 @@ def measure(args: argparse.Namespace) -> dict:
     if device.type == "cuda":
         peak = torch.cuda.max_memory_allocated()
     else:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        peak = peak_rss_bytes()
     return {"depths": args.child, "peak_bytes": peak, "increase_bytes": peak - baseline, "seconds": seconds}
 
 

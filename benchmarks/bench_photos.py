@@ -25,11 +25,11 @@ import numpy as np
 
 def main() -> None:
     from aarmvs.cli import main as aarmvs
-    from aarmvs.cli._common import parse_id_list
+    from common import parse_ids
     from aarmvs.shared import shared_folder
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--photos", type=parse_id_list, default="10-19", help="DTU scan 24 photo numbers")
+    parser.add_argument("--photos", type=parse_ids, default="10-19", help="DTU scan 24 photo numbers")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/photos"), help="output folder")
     parser.add_argument("flags", nargs=argparse.REMAINDER, help="extra aarmvs reconstruct flags (after --)")
     args = parser.parse_args()

@@ -9,21 +9,12 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from aarmvs.io.images import read_image, write_image
-
-
-def best_of(repeat: int, action) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        action()
-        times.append(time.perf_counter() - start)
-    return min(times)
+from common import best_time, machine_line
 
 
 def main() -> None:
@@ -31,13 +22,14 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
+    print(machine_line())
     v, u = np.mgrid[0 : args.size, 0 : args.size]
     noise = np.random.default_rng(0).integers(0, 50, (args.size, args.size, 3))
     image = (np.stack([u * 60 % 65535, v * 50 % 65535, (u + v) * 20 % 65535], axis=-1) + noise).astype(np.uint16)
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "image.png"
-        write = best_of(args.repeat, lambda: write_image(path, image))
-        read = best_of(args.repeat, lambda: read_image(path))
+        write = best_time(lambda: write_image(path, image), args.repeat)
+        read = best_time(lambda: read_image(path), args.repeat)
         assert np.array_equal(read_image(path), image)
         print(f"{args.size}x{args.size} 16-bit RGB: write {write:.3f} s, read {read:.3f} s, "
               f"{path.stat().st_size / 1e6:.2f} MB")

@@ -14,18 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from aarmvs.cli._common import parse_id_list, parse_size
-from aarmvs.cli.demo import demo_options, dtu_mask_coverage, resolve_weights
+from aarmvs.model.weights import resolve_weights
+from aarmvs.pipeline.run.demo import demo_options, dtu_mask_coverage
 from aarmvs.pipeline.run.presets import with_overrides
 from aarmvs.pipeline.run.reconstruct import reconstruct
 from aarmvs.shared import shared_folder
+from common import machine_line, parse_ids, parse_size
 
 
 def main() -> None:
@@ -33,7 +33,7 @@ def main() -> None:
     parser.add_argument("--size", type=parse_size, default="400x300", help="network input limit WxH")
     parser.add_argument("--num-depths", type=int, default=96, help="hypotheses D")
     parser.add_argument("--interval-scale", type=float, default=2.0, help="interval scale (DTU: 425 + k*2.5*S)")
-    parser.add_argument("--views", type=parse_id_list, default="0-48", help="reference views")
+    parser.add_argument("--views", type=parse_ids, default="0-48", help="reference views")
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/scan24"), help="output folder")
     args = parser.parse_args()
@@ -53,7 +53,7 @@ def main() -> None:
         "mean_mask_coverage": float(np.mean(list(coverage.values()))),
         "min_mask_coverage": float(np.min(list(coverage.values()))),
         "per_view_coverage": {str(k): round(v, 4) for k, v in coverage.items()},
-        "machine": f"{platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}",
+        "machine": machine_line(torch.get_num_threads()),
     }
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "bench.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -33,8 +33,10 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT.parent / "shared" / "data" / "dtu_scan24_mvsnet"
+from aarmvs.shared import shared_folder
+from common import machine_line
+
+SCENE = shared_folder("data", "dtu_scan24_mvsnet")
 WORKERS_LINE = re.compile(r"workers: (\d+), peak memory per worker (\d+) MiB")
 
 
@@ -84,6 +86,7 @@ def main() -> None:
     print(f"num_views {args.num_views}")
     print(f"num_depths {args.num_depths}")
     print(f"cpus {len(os.sched_getaffinity(0))}")
+    print(f"machine {machine_line()}")
     print(f"repeats {args.repeats}")
     for dtype in args.dtypes.split(","):
         runs: dict[str, list[float]] = {"one": [], "many": [], "single": []}

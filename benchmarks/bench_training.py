@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from common import current_rss_bytes, parse_size, peak_rss_bytes
 
 SMALL = "64x48:3:16"
 PAPER = "160x128:7:192"
@@ -27,7 +28,7 @@ PAPER = "160x128:7:192"
 
 def _parse_case(text: str) -> tuple[int, int, int, int]:
     size, views, depths = text.split(":")
-    width, height = (int(v) for v in size.lower().split("x"))
+    width, height = parse_size(size)
     return width, height, int(views), int(depths)
 
 
@@ -45,15 +46,6 @@ def _inputs(width: int, height: int, views: int, depths: int, batch: int, device
     depth = torch.full((batch, height, width), 600.0)
     mask = torch.ones(batch, height, width, dtype=torch.bool)
     return [t.to(device) for t in (images, projections, depth_values, depth, mask)]
-
-
-def _max_rss_bytes() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # kilobytes on Linux
-
-
-def _current_rss_bytes() -> int:
-    with open("/proc/self/statm") as statm:
-        return int(statm.read().split()[1]) * resource.getpagesize()
 
 
 def run_one(case: str, chunk: int, device_name: str, batch: int, repeat: int, threads: int) -> dict:
@@ -78,7 +70,7 @@ def run_one(case: str, chunk: int, device_name: str, batch: int, repeat: int, th
         loss.backward()
         optimizer.step()
 
-    baseline = _current_rss_bytes()
+    baseline = current_rss_bytes()
     step()  # warm-up: allocator pools, Adam state
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -93,7 +85,7 @@ def run_one(case: str, chunk: int, device_name: str, batch: int, repeat: int, th
     if device.type == "cuda":
         peak, kind = torch.cuda.max_memory_allocated(device), "cuda max allocated"
     else:
-        peak, kind = _max_rss_bytes() - baseline, "cpu peak RSS increase"
+        peak, kind = peak_rss_bytes() - baseline, "cpu peak RSS increase"
     return {"case": case, "chunk": chunk, "batch": batch, "device": device_name, "threads": threads,
             "seconds_per_step": min(seconds), "peak_bytes": peak, "memory": kind}
 

@@ -19,14 +19,6 @@ from aarmvs.cli._common import add_command
 from aarmvs.shared import shared_folder
 
 
-
-SYNTHETIC = dict(views=7, size=(640, 512), seed=0)
-SYNTHETIC_INPUT = (160, 128)
-DTU_INPUT = (160, 120)
-# Views whose pair lists point mostly at one another, so eight of them make a consistent small set.
-DTU_VIEWS = [0, 1, 2, 9, 10, 11, 12, 13]
-
-
 def register(subparsers) -> None:
     parser = add_command(subparsers, "demo", "reconstruct a generated scene (and DTU scan 24 when present) end to end",
                          description=__doc__)
@@ -39,32 +31,9 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def resolve_weights(spec: str) -> str:
-    """A local path of the weights: a given path, the released file found locally, or downloaded."""
-    from aarmvs.errors import AarmvsError
-    from aarmvs.model.weights import RELEASED, download_weights, find_released
-
-    if spec not in RELEASED:
-        return spec
-    try:
-        return str(find_released(spec))
-    except AarmvsError:
-        print(f"released weights '{spec}' not found locally; downloading them")
-        return str(download_weights(spec))
-
-
-def demo_options(weights: str, max_size: tuple[int, int], device: str, quiet: bool, ref_views=None):
-    """The fast preset at a small input size."""
-    from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
-    from aarmvs.pipeline.run.reconstruct import ReconstructOptions
-
-    depth = with_overrides(preset_depth_options("fast"), dict(weights=weights, max_size=max_size, device=device,
-                                                              ref_views=ref_views))
-    return ReconstructOptions(preset="fast", depth=depth, fusion=preset_fusion_options("fast"), show_progress=not quiet)
-
-
 def synthetic_demo(output: Path, weights: str, args: argparse.Namespace):
     """Generates (once) and reconstructs the synthetic scene; returns its summary."""
+    from aarmvs.pipeline.run.demo import SYNTHETIC, SYNTHETIC_INPUT, demo_options
     from aarmvs.pipeline.run.reconstruct import reconstruct
     from aarmvs.synthetic.scene import generate_scene
 
@@ -78,6 +47,7 @@ def synthetic_demo(output: Path, weights: str, args: argparse.Namespace):
 
 def dtu_demo(output: Path, weights: str, args: argparse.Namespace):
     """Reconstructs eight views of DTU scan 24; returns the summary and the mask coverage per view."""
+    from aarmvs.pipeline.run.demo import DTU_INPUT, DTU_VIEWS, demo_options, dtu_mask_coverage
     from aarmvs.pipeline.run.reconstruct import reconstruct
 
     options = demo_options(weights, DTU_INPUT, args.device, args.quiet, ref_views=DTU_VIEWS)
@@ -86,29 +56,10 @@ def dtu_demo(output: Path, weights: str, args: argparse.Namespace):
     return summary, coverage
 
 
-def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> dict[int, float] | None:
-    """The share of each view's object mask (IDR ``mask/%03d.png``) covered by the fused points."""
-    from aarmvs.geometry.camera import Camera
-    from aarmvs.io.cams import read_cam
-    from aarmvs.io.images import read_image
-    from aarmvs.io.ply import read_ply
-    from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
-    from aarmvs.pipeline.run.reconstruct import mask_coverage
-
-    if not mask_dir.is_dir():
-        return None
-    cameras, masks = {}, {}
-    for view_id in view_ids:
-        mask = read_image(mask_dir / f"{view_id:03d}.png")
-        geometry = plan_geometry(mask.shape[1], mask.shape[0], depth_options.prepare_options())
-        masks[view_id] = preview_image(mask, geometry)[..., 0] > 127
-        cam = read_cam(output / "cams" / f"{view_id:08d}_cam.txt")
-        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)
-    return mask_coverage(read_ply(output / "fused.ply").points, cameras, masks)
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
+
+    from aarmvs.model.weights import resolve_weights
 
     output = Path(args.output)
     weights = resolve_weights(args.weights)

@@ -279,3 +279,14 @@ def parameter_counts(model: AARMVSNet) -> dict[str, int]:
     counts = {name: sum(p.numel() for p in child.parameters()) for name, child in model.named_children()}
     counts["total"] = sum(counts.values())
     return counts
+
+
+def resolve_weights(spec: str) -> str:
+    """A local path of the weights: a given path, the released file found locally, or downloaded."""
+    if spec not in RELEASED:
+        return spec
+    try:
+        return str(find_released(spec))
+    except AarmvsError:
+        print(f"released weights '{spec}' not found locally; downloading them")
+        return str(download_weights(spec))

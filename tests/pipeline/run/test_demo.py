@@ -52,7 +52,7 @@ def test_dtu_scan24_mask_coverage(demo_run: Path) -> None:
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet and dtu_scan24/mask")
     import numpy as np
 
-    from aarmvs.cli.demo import DTU_VIEWS, demo_options, dtu_mask_coverage
+    from aarmvs.pipeline.run.demo import DTU_VIEWS, demo_options, dtu_mask_coverage
 
     summary = json.loads((demo_run / "dtu_scan24" / "summary.json").read_text())
     assert summary["views"] == len(DTU_VIEWS) and summary["points"] > 10000
