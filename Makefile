@@ -33,11 +33,15 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/aarmvs demo
 
+# One test process per core (pytest-xdist); the tests of one xdist_group share a process (tests/conftest.py).
+PYTEST_WORKERS ?= auto
+PARALLEL := -n $(PYTEST_WORKERS) --dist loadgroup
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PARALLEL)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" $(PARALLEL)
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -1,9 +1,33 @@
-"""Fixtures shared by the test modules."""
+"""Fixtures shared by the test modules, and how the suite splits over processes (pytest-xdist).
+
+``make test`` runs ``pytest -n auto --dist loadgroup``: tests go to one worker process per core, except
+that the tests of one ``xdist_group`` share a worker. The tests that use the session's
+``fast_reconstruction`` are put in one group here, so that it is built once, not once per worker. Each
+worker's torch gets its share of the cores, so that workers do not oversubscribe the CPU.
+"""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
+
+#: The group of the tests that share the session's generated reconstruction (built once).
+RECONSTRUCTION_GROUP = "fast_reconstruction"
+
+
+def pytest_configure(config) -> None:
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        torch.set_num_threads(max(1, cores // workers))
+
+
+def pytest_collection_modifyitems(items) -> None:
+    for item in items:
+        if "fast_reconstruction" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group(RECONSTRUCTION_GROUP))
 
 
 @pytest.fixture(scope="module")
