@@ -107,6 +107,7 @@ def add_option_flags(parser, cls: type, *, base: Any = None, set_defaults: bool 
         kwargs = _value_kwargs(hints[field.name], flag)
         action = parser.add_argument(*names, dest=_dest(prefix, field.name), default=default, help=help_text, **kwargs)
         action.shows_default = True
+        action.option_field = f"{cls.__name__}.{field.name}"  # read by docs/architecture.md's flag table
 
 
 def given_options(args: argparse.Namespace, cls: type, prefix: str = "") -> dict[str, Any]:

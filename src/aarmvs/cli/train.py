@@ -29,9 +29,10 @@ def register(subparsers) -> None:
     deprecated = parser.add_argument_group("deprecated names (read with a note; they go in the next release)")
     for name, parse in DEPRECATED_FLAGS.items():
         today = DEPRECATED_NAMES.get(name, "max_size")
-        deprecated.add_argument("--" + name.replace("_", "-"), dest=f"deprecated.{name}", type=parse,
+        alias = deprecated.add_argument("--" + name.replace("_", "-"), dest=f"deprecated.{name}", type=parse,
                                 default=argparse.SUPPRESS, metavar="INT" if parse is int else "TEXT",
                                 help=f"deprecated: use --{today.replace('_', '-')}" + (f" ({name})" if name in DEPRECATED_SIZE_NAMES else ""))
+        alias.option_field = f"TrainConfig.{today}"
     parser.set_defaults(func=run)
 
 
