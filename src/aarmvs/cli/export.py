@@ -23,8 +23,9 @@ def register(subparsers) -> None:
     parser.add_argument("-o", "--output", required=True, metavar="WORKSPACE",
                         help="folder to write (replaced as a whole when the export succeeds)")
     add_option_flags(parser, ColmapExportOptions, base=ColmapExportOptions())
-    parser.add_argument("--unfiltered", dest="filtered", action="store_false", default=argparse.SUPPRESS,
-                        help="the same as --no-filtered")
+    alias = parser.add_argument("--unfiltered", dest="filtered", action="store_false", default=argparse.SUPPRESS,
+                                help="the same as --no-filtered")
+    alias.option_field = "ColmapExportOptions.filtered"
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
