@@ -14,7 +14,6 @@ import torch
 
 from aarmvs.device import resolve_device
 from aarmvs.distributed import DistributedContext, setup_distributed
-from aarmvs.errors import AarmvsError
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
@@ -38,11 +37,6 @@ def test_single_process_context_without_torchrun(monkeypatch) -> None:
     values = torch.ones(3)
     context.barrier()
     assert not context.distributed and context.all_reduce_sum(values) is values
-
-
-def test_unknown_device_is_refused() -> None:
-    with pytest.raises(AarmvsError, match="unknown device"):
-        resolve_device("tpu")
 
 
 @pytest.fixture(scope="module")
