@@ -2,8 +2,10 @@
 
 ``make test`` runs ``pytest -n auto --dist loadgroup``: tests go to one worker process per core, except
 that the tests of one ``xdist_group`` share a worker. The tests that use the session's
-``fast_reconstruction`` are put in one group here, so that it is built once, not once per worker. Each
-worker's torch gets its share of the cores, so that workers do not oversubscribe the CPU.
+``fast_reconstruction`` are put in one group here, so that it is built once, not once per worker. A
+module-scoped fixture is built at most once per worker that runs tests of its module (twice on two cores),
+which costs less than running its module's tests on one core would. Each worker's torch gets its share
+of the cores, so that workers do not oversubscribe the CPU.
 """
 
 from __future__ import annotations
