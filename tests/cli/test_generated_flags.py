@@ -16,13 +16,13 @@ from aarmvs.view.options import ViewOptions
 CASES = [
     (["view", "OUT"], ViewOptions, ["--host", "0.0.0.0", "--port", "9000", "--max-points", "5", "--point-size", "0.01",
                                     "--texture-size", "64", "--frustum-share", "0.1"],
-     ViewOptions("0.0.0.0", 9000, 5, 0.01, 64, 0.1)),
+     ViewOptions(host="0.0.0.0", port=9000, max_points=5, point_size=0.01, texture_size=64, frustum_share=0.1)),
     (["mesh", "OUT", "-o", "m.ply"], MeshOptions, ["--depth", "7", "--trim", "0.1", "--max-spacing", "3",
                                                    "--scale", "1.2", "--point-weight", "2"],
-     MeshOptions(7, 0.1, 3.0, 1.2, 2.0)),
+     MeshOptions(depth=7, trim=0.1, max_spacing=3.0, scale=1.2, point_weight=2.0)),
     (["export", "OUT", "-o", "W"], ColmapExportOptions, ["--no-filtered", "--visibility-tolerance", "0.05",
                                                          "--sparse-points", "10"],
-     ColmapExportOptions(False, 0.05, 10)),
+     ColmapExportOptions(filtered=False, visibility_tolerance=0.05, sparse_points=10)),
 ]
 
 
