@@ -3,7 +3,8 @@
 No run leaves a half-written file under the final name, even when it is killed midway. A run killed
 between writing and renaming leaves a hidden temporary (``.NAME.<random>.tmp.SUFFIX``, a folder
 ``.NAME.tmp-<random>`` or ``.NAME.old-<random>``): readers skip these names (:func:`is_temporary`) and the
-next run into the folder removes them, under the output lock (:func:`remove_stale_temporaries`).
+next run into the folder removes them, under the output lock. Only temporaries recorded in the output
+folder's journal are removed, never files matched by name (:mod:`aarmvs.io.manifest`).
 """
 
 from __future__ import annotations
@@ -17,13 +18,11 @@ from pathlib import Path
 from typing import Iterator
 
 from aarmvs.errors import file_error
+from aarmvs.io.manifest import JOURNAL_NAME, record_temporary
 
 #: The names of this module's temporaries (``tempfile`` adds 8 random characters of ``[a-z0-9_]``):
 #: ``.NAME.<random>.tmp[.SUFFIX]`` for files, ``.NAME.tmp-<random>`` and ``.NAME.old-<random>`` for folders.
 _TEMPORARY_NAME = re.compile(r"^\..+\.([a-z0-9_]{8}\.tmp(\.[^.]+)?|(tmp|old)-[a-z0-9_]{8})$")
-#: The folder levels :func:`remove_stale_temporaries` searches: the output folder and three below it
-#: (outputs nest at most as ``previous/<key>/depth/``), so a run into a large folder does not walk it all.
-_TEMPORARY_LEVELS = 4
 
 
 @contextlib.contextmanager
@@ -41,6 +40,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.close(handle)
     temporary_path = Path(temporary)
     try:
+        record_temporary(temporary_path)
         yield temporary_path
         if temporary_path.exists():
             os.chmod(temporary_path, 0o666 & ~_current_umask())
@@ -60,15 +60,19 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
 
     An existing ``path`` is removed only after the swap, so a failed run leaves the old folder intact.
     """
-    path = Path(path)
+    path = Path(os.path.abspath(path))  # "." has no name to stage beside
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
     staging.chmod(0o777 & ~_current_umask())  # mkdtemp makes it private; outputs are ordinary folders
     try:
+        record_temporary(staging)
         yield staging
+        with contextlib.suppress(FileNotFoundError):
+            (staging / JOURNAL_NAME).unlink()  # its temporaries are all renamed or removed by now
         old = None
         if path.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+            record_temporary(old)
             os.replace(path, old / path.name)
         os.replace(staging, path)
         if old is not None:
@@ -99,26 +103,3 @@ def is_temporary(path: str | Path) -> bool:
 def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
     """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs."""
     return sorted(path for path in Path(folder).glob(pattern) if path.is_file() and not is_temporary(path))
-
-
-def remove_stale_temporaries(folder: str | Path) -> list[Path]:
-    """Removes the temporaries that interrupted runs left in ``folder`` (and up to three levels below
-    it); returns them.
-
-    Call it only while holding the folder's output lock (:func:`aarmvs.io.lock.output_lock`), so
-    that no live run's temporary is removed.
-    """
-    removed = []
-    top = len(Path(folder).parts)
-    for root, folders, files in os.walk(folder):
-        for name in [*files, *folders]:
-            if _TEMPORARY_NAME.match(name):
-                path = Path(root) / name
-                if path.is_dir() and not path.is_symlink():
-                    shutil.rmtree(path)
-                else:
-                    path.unlink()
-                removed.append(path)
-        deepest = len(Path(root).parts) - top >= _TEMPORARY_LEVELS - 1
-        folders[:] = [] if deepest else [name for name in folders if not _TEMPORARY_NAME.match(name)]
-    return removed

@@ -7,7 +7,8 @@ same folder stops at once with one line naming the owner. A lock file left by a 
 same host it is taken over, with a note; one from another host is not (a network filesystem may not
 carry the kernel lock between hosts), and the message says which file to remove if that run is gone.
 Holding the lock, the run then removes the temporary files that earlier, killed runs of aarmvs left
-in the folder (see :func:`aarmvs.io.atomic.remove_stale_temporaries`).
+in the folder and recorded in its journal (see :func:`aarmvs.io.manifest.remove_recorded_temporaries`).
+The lock file is opened with ``O_NOFOLLOW``: a symlink planted at its name is refused, never written through.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 from typing import Iterator
 
 from aarmvs.errors import file_error
-from aarmvs.io.atomic import remove_stale_temporaries
+from aarmvs.io.manifest import open_no_follow, remove_recorded_temporaries
 
 LOCK_NAME = ".aarmvs.lock"
 
@@ -59,7 +60,7 @@ def _open_locked(path: Path):
     """The lock file opened and ``flock``-ed by this process, or raises naming its owner."""
     while True:
         try:
-            handle = open(path, "a+")
+            handle = os.fdopen(open_no_follow(path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666), "a+")
         except OSError as error:
             raise file_error(path, f"cannot create the lock file ({error.strerror})") from None
         try:
@@ -110,7 +111,7 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
     handle = _open_locked(path)
     try:
         _take_over(handle, path, command)
-        remove_stale_temporaries(folder)
+        remove_recorded_temporaries(folder)
         yield folder
     except BaseException:
         _release(handle, path)
@@ -122,6 +123,7 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
 
 def _release(handle, path: Path) -> None:
     if not handle.closed:
+        remove_recorded_temporaries(path.parent)  # this run's writers are done: what is left of them goes
         with contextlib.suppress(FileNotFoundError):
             path.unlink()  # while still holding the flock, so no waiting run sees a half-released lock
         handle.close()

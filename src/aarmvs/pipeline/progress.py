@@ -6,6 +6,7 @@ every rank but the first in a distributed run or when the caller asked for quiet
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from contextlib import contextmanager
@@ -60,27 +61,65 @@ class StageTimer:
         return ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items())
 
 
-_LOG_FILES: list[TextIO] = []
+@dataclass
+class _LogFile:
+    """A log file, or the lines meant for it while it is not yet opened (see :func:`log_file`)."""
+
+    path: Path
+    lines: list[str] = field(default_factory=list)
+    handle: TextIO | None = None
+
+    def open(self) -> None:
+        if self.handle is None:
+            from aarmvs.io.manifest import open_no_follow
+
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.handle = os.fdopen(open_no_follow(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT), "a",
+                                    encoding="utf-8")
+            self.write("".join(self.lines))
+            self.lines.clear()
+
+    def write(self, text: str) -> None:
+        if self.handle is None:
+            self.lines.append(text)
+        else:
+            self.handle.write(text)
+            self.handle.flush()
+
+
+_LOG_FILES: list[_LogFile] = []
 
 
 @contextmanager
-def log_file(path: Path) -> Iterator[None]:
-    """While open, every :func:`log` and :func:`note` line is also appended to ``path`` (even when quiet)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a", encoding="utf-8") as handle:
-        handle.write(f"--- {datetime.now().isoformat(timespec='seconds')}\n")
-        _LOG_FILES.append(handle)
-        try:
-            yield
-        finally:
-            _LOG_FILES.remove(handle)
+def log_file(path: Path, deferred: bool = False) -> Iterator[None]:
+    """While open, every :func:`log` and :func:`note` line is also appended to ``path`` (even when quiet).
+
+    ``deferred``: the lines are kept until :func:`open_log_files` (the run's first write to its output), so
+    that a run failing its checks leaves no log behind. The file is never written through a symlink.
+    """
+    entry = _LogFile(Path(path))
+    entry.write(f"--- {datetime.now().isoformat(timespec='seconds')}\n")
+    if not deferred:
+        entry.open()
+    _LOG_FILES.append(entry)
+    try:
+        yield
+    finally:
+        _LOG_FILES.remove(entry)
+        if entry.handle is not None:
+            entry.handle.close()
+
+
+def open_log_files() -> None:
+    """Opens the deferred log files (writing the lines kept so far)."""
+    for entry in _LOG_FILES:
+        entry.open()
 
 
 def note(message: str) -> None:
     """Writes ``message`` to the open log files only."""
-    for handle in _LOG_FILES:
-        handle.write(message + "\n")
-        handle.flush()
+    for entry in _LOG_FILES:
+        entry.write(message + "\n")
 
 
 def log(message: str, enabled: bool = True) -> None:

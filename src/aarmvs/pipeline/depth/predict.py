@@ -40,7 +40,10 @@ from aarmvs.io.pairs import write_pairs
 from aarmvs.io.previews import confidence_preview, depth_preview
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.scene import read_scene
-from aarmvs.model.weights import load_network
+from aarmvs.io.manifest import check_output_folder
+from aarmvs.model.weights import RELEASED, load_network
+from aarmvs.pipeline.claim import claim_output
+from aarmvs.pipeline.depth.fingerprint import FINGERPRINT_DIR, check_resume, fingerprint_path, write_fingerprint
 from aarmvs.pipeline.depth.options import DepthOptions, DType
 from aarmvs.pipeline.depth.precision import network_dtype
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
@@ -85,8 +88,10 @@ class DepthOutputs:
         return self.root / SETTINGS_FILE
 
     def is_finished(self, view_id: int) -> bool:
-        """Both PFMs exist (they are written last, so the other files exist too)."""
-        return self.depth(view_id).is_file() and self.confidence(view_id).is_file()
+        """Both PFMs and the view's fingerprint exist (written last, so the other files exist too); whether
+        they may be resumed is :func:`aarmvs.pipeline.depth.fingerprint.check_resume`'s to say."""
+        return self.depth(view_id).is_file() and self.confidence(view_id).is_file() and \
+            fingerprint_path(self.root, view_id).is_file()
 
 
 def load_settings(path: Path) -> dict | None:
@@ -254,6 +259,8 @@ class DepthRun:
     workers: int = 1
     seconds: float = 0.0
     peak_bytes: list[int] = field(default_factory=list)
+    recomputed: dict[str, int] = field(default_factory=dict)
+    """Finished views computed again, per reason (settings, weights, images, cameras changed; invalid maps)."""
 
     @property
     def computed(self) -> int:
@@ -285,18 +292,22 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
     """
     outputs = DepthOutputs(Path(out_dir))
     ids = list(view_ids) if view_ids is not None else reference_views(scene, options)
-    todo = [view_id for view_id in ids if not (resume and outputs.is_finished(view_id))]
-    run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in ids if v not in todo])
+    sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in ids}
+    hypotheses = {ref_id: sweep_hypotheses(scene.views[ref_id], options.sweep()) for ref_id in ids}
+    check = check_resume(outputs, scene, ids, sets, hypotheses, options, resume)
+    todo = [view_id for view_id in ids if view_id in check.stale]
+    run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in ids if v not in todo],
+                   recomputed=check.recomputed())
+    if check.describe():
+        log(check.describe(), show_progress)
     if not todo:
         return run
-    sets = {ref_id: view_set(scene, ref_id, options.num_views) for ref_id in todo}
-    hypotheses = {ref_id: sweep_hypotheses(scene.views[ref_id], options.sweep()) for ref_id in todo}
     for ids_of_set in sets.values():
         check_view_set_sizes(scene, ids_of_set)
     if predictor is None:
         predictor = build_predictor(options)
     run.workers = min(resolved_workers(options, predictor.device), len(todo))
-    compute = ViewComputer(outputs, options.colormap)
+    compute = ViewComputer(outputs, options.colormap, {v: check.records[v] for v in todo})
     started = time.perf_counter()
     if run.workers > 1:
         done = run_in_workers(scene, todo, sets, hypotheses, predictor, compute, run.workers, options.feature_cache_mb,
@@ -324,10 +335,13 @@ class ViewComputer:
 
     outputs: DepthOutputs
     colormap: str
+    fingerprints: dict[int, dict] = field(default_factory=dict)
+    """Per view, what makes it (:mod:`aarmvs.pipeline.depth.fingerprint`), recorded after its maps."""
 
     def __call__(self, predictor: DepthPredictor, views: Sequence[PreparedView], depth_values: np.ndarray) -> None:
         depth, confidence = predictor.predict(views, depth_values)
         write_view_outputs(self.outputs, views[0], depth, confidence, depth_values, self.colormap)
+        write_fingerprint(self.outputs.root, views[0].view_id, self.fingerprints[views[0].view_id])
 
 
 def build_predictor(options: DepthOptions, device: torch.device | None = None) -> DepthPredictor:
@@ -352,13 +366,6 @@ def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
         check_image_file(scene.views[view_id].image_path)
 
 
-def check_output_is_not_the_scene(scene_root: str | Path, out_dir: str | Path) -> None:
-    """The outputs include ``images/`` and ``cams/`` at the network's resolution: never over the scene's own."""
-    if Path(out_dir).exists() and Path(out_dir).resolve() == Path(scene_root).resolve():
-        raise AarmvsError(f"{out_dir}: the output folder must differ from the scene folder (its images/ and cams/ "
-                          "would be replaced)")
-
-
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
     """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings.
@@ -367,13 +374,14 @@ def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions
     touched, and the folder is locked for the run (:func:`aarmvs.io.lock.output_lock`).
     """
     options = options.validate()
-    check_output_is_not_the_scene(scene_root, out_dir)
+    check_output_folder(out_dir, "depth", inputs=[scene_root, None if options.weights in RELEASED else options.weights])
     scene = read_scene(scene_root)
     outputs = DepthOutputs(Path(out_dir))
     ids = reference_views(scene, options)
     check_views(scene, ids, options)
     predictor = build_predictor(options)
     with output_lock(out_dir, "depth"):
+        claim_output(outputs.root, "depth")
         refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
         run = predict_depths(scene, out_dir, options, predictor=predictor, view_ids=ids, resume=not overwrite,
                              show_progress=show_progress)
@@ -384,7 +392,7 @@ def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions
 # Results of other settings ------------------------------------------------------------------------------
 PREVIOUS_DIR = "previous"
 #: What one set of settings produces in an output folder (reconstruct adds the fused cloud and the rest).
-RESULT_ENTRIES = ("depth", "confidence", "depth_png", "confidence_png", "cams", "images", "masks", "fused.ply",
+RESULT_ENTRIES = (FINGERPRINT_DIR, "depth", "confidence", "depth_png", "confidence_png", "cams", "images", "masks", "fused.ply",
                   "summary.json", "evaluation", SETTINGS_FILE)
 
 
@@ -439,12 +447,22 @@ def set_aside_results(outputs: DepthOutputs, new_settings: dict, show_progress: 
 
 
 def discard_earlier_results(outputs: DepthOutputs, ids: Sequence[int], show_progress: bool = True) -> None:
-    """Once every view is finished with the new settings, the results of earlier ones are dropped."""
+    """Drops the results of earlier settings kept in ``previous/<key>/`` once each of their views is finished
+    with the new settings; a set holding views outside ``ids`` (a run on a subset) is kept."""
     previous = outputs.root / PREVIOUS_DIR
-    if previous.is_dir() and all(outputs.is_finished(view_id) for view_id in ids):
-        log(f"{outputs.root}: all {len(ids)} views done; removing the results of earlier settings in {previous}",
+    if not previous.is_dir() or not all(outputs.is_finished(view_id) for view_id in ids):
+        return
+    for kept in sorted(path for path in previous.iterdir() if path.is_dir() and not path.is_symlink()):
+        views = {int(path.stem) for path in visible_files(kept / "depth", "*.pfm") if path.stem.isdigit()}
+        others = sorted(views - set(ids))
+        if others:
+            log(f"{kept}: kept, it holds the results of views {others} that this run did not compute", show_progress)
+            continue
+        log(f"{outputs.root}: all {len(ids)} views done; removing the results of earlier settings in {kept}",
             show_progress)
-        shutil.rmtree(previous)
+        shutil.rmtree(kept)
+    if not any(previous.iterdir()):
+        previous.rmdir()
 
 
 def refresh_output(outputs: DepthOutputs, scene, options: DepthOptions, settings: dict,

@@ -31,6 +31,7 @@ from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
@@ -39,17 +40,19 @@ from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
     DepthOutputs,
     build_predictor,
-    check_output_is_not_the_scene,
     check_views,
     discard_earlier_results,
     predict_depths,
     reference_views,
     refresh_output,
 )
+from aarmvs.pipeline.depth.fingerprint import ResumeCheck, check_resume
 from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
+from aarmvs.pipeline.claim import claim_output
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.report import closing_lines, write_index
@@ -78,6 +81,8 @@ class ReconstructSummary:
     warnings: list[str] = field(default_factory=list)
     thresholds: dict | None = None
     """The geometric test's factors per level over all views: ``pixel`` and ``depth`` ``[min, max]``."""
+    recomputed: dict[str, int] = field(default_factory=dict)
+    """Finished views computed again, per reason (:mod:`aarmvs.pipeline.depth.fingerprint`)."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -88,7 +93,8 @@ class ReconstructSummary:
     def describe(self) -> str:
         """The lines printed at the end of a run."""
         lines = [
-            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
+            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)" + "".join(
+                f"; recomputed because {reason}: {count}" for reason, count in self.recomputed.items()),
             f"points: {self.points}",
             *([describe_thresholds(self.thresholds)] if self.thresholds else []),
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
@@ -191,6 +197,7 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
+        claim_output(outputs.root, "reconstruction")
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
 
@@ -230,12 +237,18 @@ def together(context: DistributedContext, work, other_failed: str):
     return result
 
 
+def resume_check(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> ResumeCheck:
+    """Which finished views of ``outputs`` match what would make them now (the others are computed)."""
+    sets = {v: view_set(scene, v, options.depth.num_views) for v in ids}
+    hypotheses = {v: sweep_hypotheses(scene.views[v], options.depth.sweep()) for v in ids}
+    return check_resume(outputs, scene, ids, sets, hypotheses, options.depth, resume=not options.overwrite)
+
+
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
-                    context: DistributedContext, predictor):
+                    context: DistributedContext, predictor, pending_all: list[int]):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
 
     def work():
-        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
         device = resolve_device(options.depth.device, context.local_rank)
         announce_plan(scene, ids, pending_all, predictor, device, options, context)
         return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
@@ -356,7 +369,7 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
     options = options.validate()
     output = Path(output)
-    check_output_is_not_the_scene(scene_root, output)
+    check_output_folder(output, "reconstruction", inputs=reconstruct_inputs(scene_root, options))
     context = setup_distributed(options.depth.device)
     try:
         return _reconstruct(Path(scene_root), output, options, context)
@@ -370,11 +383,19 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     with main_rank_output_lock(output, "reconstruct", context):
         if not context.is_main:
             return _run_stages(scene_root, output, options, context)
-        with log_file(output / "log.txt"):
+        with log_file(output / "log.txt", deferred=True):  # opened by the first write (a failed check leaves none)
             note("settings: " + json.dumps(options.to_dict(), default=str))
             summary = _run_stages(scene_root, output, options, context)
             note(summary.describe())
         return summary
+
+
+def reconstruct_inputs(scene_root: str | Path, options: ReconstructOptions) -> list:
+    """The paths a reconstruction reads (the output may be none of them, nor a folder above one)."""
+    from aarmvs.model.weights import RELEASED
+
+    weights = None if options.depth.weights in RELEASED else options.depth.weights
+    return [scene_root, options.evaluation.gt, options.masks, weights]
 
 
 def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
@@ -403,7 +424,8 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         check_views(scene, ids, options.depth)
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
-        finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+        check = resume_check(scene, outputs, ids, options)
+        finished_before = len(ids) - len(check.stale)
     if options.preset.startswith("auto:"):
         log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
             show)
@@ -412,7 +434,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context, predictor)
+        run_depth_stage(scene, outputs, ids, options, context, predictor, list(check.stale))
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -429,7 +451,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
-                                 warnings, fusion_thresholds(fused.stats))
+                                 warnings, fusion_thresholds(fused.stats), check.recomputed())
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
     atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
