@@ -195,6 +195,11 @@ def load_state_strictly(model: torch.nn.Module, state: dict[str, torch.Tensor], 
     if shapes:
         more = f" and {len(shapes) - 3} more" if len(shapes) > 3 else ""
         raise file_error(source, f"weights do not fit {layout}: shapes differ: {', '.join(shapes[:3])}{more}")
+    not_finite = [key for key, value in state.items() if value.is_floating_point() and not torch.isfinite(value).all()]
+    if not_finite:
+        more = f" and {len(not_finite) - 3} more" if len(not_finite) > 3 else ""
+        raise file_error(source, f"weights hold NaN or infinite values in {', '.join(not_finite[:3])}{more} "
+                         "(a diverged training run?); use an earlier checkpoint")
     model.load_state_dict(state, strict=True)
 
 

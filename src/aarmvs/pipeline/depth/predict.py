@@ -46,6 +46,7 @@ from aarmvs.pipeline.claim import claim_output
 from aarmvs.pipeline.depth.fingerprint import FINGERPRINT_DIR, check_resume, fingerprint_path, write_fingerprint
 from aarmvs.pipeline.depth.options import DepthOptions, DType
 from aarmvs.pipeline.depth.precision import network_dtype
+from aarmvs.pipeline.depth.preflight import check_depth_inputs
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
@@ -355,15 +356,17 @@ def build_predictor(options: DepthOptions, device: torch.device | None = None) -
 
 def check_views(scene, ids: Sequence[int], options: DepthOptions) -> None:
     """Everything about the views that could fail mid-run, checked before any output changes: each
-    reference's view set, the sizes within it, its depth hypotheses, and that every image is whole."""
-    used = set()
+    reference's view set, the sizes within it, its depth hypotheses, that every image is whole, and the
+    checks of :mod:`aarmvs.pipeline.depth.preflight`."""
+    used, references = set(), {}
     for ref_id in ids:
         views = view_set(scene, ref_id, options.num_views)
         check_view_set_sizes(scene, views)
-        sweep_hypotheses(scene.views[ref_id], options.sweep())
+        references[ref_id] = sweep_hypotheses(scene.views[ref_id], options.sweep())
         used.update(views)
     for view_id in sorted(used):
         check_image_file(scene.views[view_id].image_path)
+    check_depth_inputs(scene, references, used, options)
 
 
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,

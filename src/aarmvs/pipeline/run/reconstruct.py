@@ -53,11 +53,10 @@ from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.claim import claim_output
-from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
+from aarmvs.pipeline.run.options import ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.report import closing_lines, write_index
-from aarmvs.io.masks import mask_image, read_mask, require_mask
-from aarmvs.pipeline.depth.prepare import preview_image
+from aarmvs.pipeline.run.inputs import check_run_inputs, fusion_mask_folder, ground_truth_folder, load_view_mask
 from aarmvs.pipeline.depth.predict import view_set
 from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
 from aarmvs.pipeline.run.presets import AUTO, resolve_auto
@@ -175,24 +174,6 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
     return read_scene(scene_root)
 
 
-def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
-    """Where the masks applied before fusion are: ``--masks`` (for a scene; photos' masks were undistorted
-    into the SfM scene), else the scene's ``masks/``, else None."""
-    if options.masks is not None and not photos:
-        return Path(options.masks)
-    candidate = Path(scene.root) / "masks"
-    return candidate if candidate.is_dir() else None
-
-
-def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
-    """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
-    resized and cropped like its image: bool ``(H, W)``."""
-    keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
-    keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
-    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
-    return preview_image(keep, geometry)[..., 0] > 127
-
-
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
@@ -294,14 +275,6 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
 
 
 # Evaluation ---------------------------------------------------------------------------------------------
-def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | None:
-    """The ground truth to use: ``--gt``, else the scene's own ``gt/`` folder, else None."""
-    if options.gt is not None:
-        return Path(options.gt)
-    candidate = Path(scene_root) / "gt"
-    return candidate if candidate.is_dir() else None
-
-
 def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
     """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
     values = []
@@ -422,6 +395,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         check_views(scene, ids, options.depth)
+        check_run_inputs(scene, scene_root, ids, options, photos)
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
         check = resume_check(scene, outputs, ids, options)
