@@ -110,8 +110,15 @@ def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from aarmvs.io.manifest import check_output_folder, write_manifest
+    from aarmvs.model.weights import load_network
+
     output = Path(args.output)
+    check_output_folder(output, "demo", inputs=[args.data])
     weights = resolve_weights(args.weights)
+    load_network(weights)  # bad weights stop the demo now, not after the scene is generated
+    output.mkdir(parents=True, exist_ok=True)
+    write_manifest(output, "demo")
     summary = synthetic_demo(output, weights, args)
     print("== synthetic scene ==")
     print(summary.describe())

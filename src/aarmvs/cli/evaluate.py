@@ -74,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
 
     from aarmvs.errors import file_error
     from aarmvs.io.lock import output_lock
+    from aarmvs.io.manifest import check_output_folder
+    from aarmvs.pipeline.claim import claim_output
     from aarmvs.evaluation.report import (
         evaluate_depth,
         evaluate_point_cloud,
@@ -86,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
     pred, gt = Path(args.pred), Path(args.gt)
     if not pred.exists():
         raise file_error(pred, "prediction not found")
+    inputs = [pred, gt, args.gt_mask, args.pred_cloud]
+    check_output_folder(args.output, "evaluation", inputs=inputs)
     with output_lock(args.output, "evaluate"):  # one run at a time per report folder
+        claim_output(Path(args.output), "evaluation")
         if pred.is_file():
             if pred.suffix.lower() != ".ply":
                 raise file_error(pred, "a prediction file must be a .ply point cloud (or give a folder of depth maps)")
@@ -105,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"report written to {Path(args.output) / 'report.json'}")
     from aarmvs.view.report import write_index
 
-    page = write_index(pred if pred.is_dir() else Path(args.output), evaluation_dir=args.output)
+    page = write_index(Path(args.output), evaluation_dir=args.output)  # only -o is written, never PRED
     print(f"HTML report: {page}")
     return 0
 

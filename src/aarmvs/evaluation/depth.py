@@ -21,6 +21,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -226,11 +227,13 @@ def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return index
 
 
-def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None = None) -> list[DepthView]:
+def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None = None,
+                      views: Sequence[int] | None = None) -> list[DepthView]:
     """Pairs the PFMs of ``pred_dir`` with those of ``gt_dir`` (and masks) by the number in their names.
 
-    Every ground-truth view must have a prediction file (a missing one is an error: a view that
-    predicts nothing should still write an all-zero map); predictions without ground truth are ignored.
+    Every ground-truth view (of ``views`` when given: a run on some reference views) must have a prediction
+    file (a missing one is an error: a view that predicts nothing should still write an all-zero map);
+    predictions without ground truth are ignored.
     """
     pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
     for folder in (pred_dir, gt_dir) + ((Path(mask_dir),) if mask_dir else ()):
@@ -240,6 +243,10 @@ def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | 
     masks = _index(Path(mask_dir), IMAGE_SUFFIXES) if mask_dir else {}
     if not gts:
         raise file_error(gt_dir, "no ground-truth .pfm depth maps in this folder")
+    if views is not None:
+        gts = {key: path for key, path in gts.items() if key.isdigit() and int(key) in set(views)}
+        if not gts:
+            raise file_error(gt_dir, f"no ground-truth depth map of the views {list(views)}")
     missing = [gts[key].name for key in gts if key not in preds]
     if missing:
         raise file_error(pred_dir, f"no predicted depth map for ground-truth view(s) {', '.join(missing[:5])}")
@@ -286,12 +293,14 @@ def evaluate_depth_maps(
     gt_dir: str | Path,
     mask_dir: str | Path | None = None,
     options: DepthMetricOptions | None = None,
+    views: Sequence[int] | None = None,
 ) -> DepthEvaluation:
-    """Metrics of every predicted depth map in ``pred_dir`` that has ground truth in ``gt_dir``."""
+    """Metrics of every predicted depth map in ``pred_dir`` (of ``views`` when given) that has ground truth
+    in ``gt_dir``."""
     options = (options or DepthMetricOptions()).validate()
     results: list[DepthViewResult] = []
     parts: list[_Errors] = []
-    for view in match_depth_views(pred_dir, gt_dir, mask_dir):
+    for view in match_depth_views(pred_dir, gt_dir, mask_dir, views):
         loaded = load_view(view, options)
         errors, _ = _depth_errors(loaded.pred, loaded.gt, loaded.mask)
         parts.append(errors)

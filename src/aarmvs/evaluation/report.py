@@ -22,7 +22,7 @@ import math
 import time
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -252,11 +252,11 @@ def evaluate_depth(
 
 def _depth_report(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None,
                   options: DepthMetricOptions | None, report_dir: str | Path | None, report_options: ReportOptions,
-                  scene_root: str | Path | None) -> dict:
+                  scene_root: str | Path | None, views: Sequence[int] | None = None) -> dict:
     """:func:`evaluate_depth` on validated report options (the metric options are checked by
     :func:`evaluate_depth_maps`)."""
     started = time.perf_counter()
-    evaluation = evaluate_depth_maps(pred_dir, gt_dir, mask_dir, options)
+    evaluation = evaluate_depth_maps(pred_dir, gt_dir, mask_dir, options, views)
     section = _depth_section(evaluation, pred_dir, gt_dir, mask_dir)
     section["seconds"] = round(time.perf_counter() - started, 3)
     report = _report_header({"depth": evaluation.options.to_dict()}) | {"depth": section}
@@ -376,12 +376,14 @@ def evaluate_reconstruction(
     report_options: ReportOptions | None = None,
     pred_cloud: str | Path | None = None,
     depth_subdir: str = "depth",
+    depth_views: Sequence[int] | None = None,
 ) -> dict:
     """Evaluates a reconstruction output folder against ground truth (see :func:`find_ground_truth`).
 
     Depth maps ``output_dir/<depth_subdir>/*.pfm`` are evaluated when the GT has depth maps; the fused
     cloud (``pred_cloud``, or the only ``*.ply`` in ``output_dir``) when the GT has a cloud. At least
-    one of the two must be possible. Returns the combined report; writes it with ``report_dir``.
+    one of the two must be possible (``depth_views``: only these views' depth maps). Returns the combined
+    report; writes it with ``report_dir``.
     """
     output_dir = Path(output_dir)
     if not output_dir.is_dir():
@@ -394,7 +396,7 @@ def evaluate_reconstruction(
     depth_dir = output_dir / depth_subdir
     if truth["depth"] is not None and depth_dir.is_dir():
         part = _depth_report(depth_dir, truth["depth"], truth["mask"], depth_options, report_dir, report_options,
-                             truth["scene"] or output_dir)
+                             truth["scene"] or output_dir, depth_views)
         report["settings"]["depth"] = part["settings"]["depth"]
         report["depth"] = part["depth"]
         report.setdefault("files", []).extend(part.get("files", []))

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Iterator
 
 from aarmvs.errors import file_error
-from aarmvs.io.manifest import open_no_follow, remove_recorded_temporaries
+from aarmvs.io.manifest import (BOOKKEEPING, foreign_entries, open_no_follow, read_manifest,
+                                remove_recorded_temporaries)
 
 LOCK_NAME = ".aarmvs.lock"
 
@@ -108,17 +109,34 @@ def output_lock(folder: str | Path, command: str) -> Iterator[Path]:
     except OSError as error:
         raise file_error(folder, f"cannot create the output folder ({error.strerror})") from None
     path = lock_path(folder)
-    handle = _open_locked(path)
+    marked = read_manifest(folder) is not None
+    try:
+        handle = _open_locked(path)
+    except BaseException:
+        _forget(folder, created, marked)
+        raise
     try:
         _take_over(handle, path, command)
         remove_recorded_temporaries(folder)
         yield folder
     except BaseException:
         _release(handle, path)
-        if created and not any(folder.iterdir()):
-            folder.rmdir()  # a run that failed before writing anything leaves no trace
+        _forget(folder, created, marked)
         raise
     _release(handle, path)
+
+
+def _forget(folder: Path, created: bool, marked: bool) -> None:
+    """After a run that failed before writing any output: removes the manifest it wrote, and the folder
+    if it made it, so that the folder is as before (a run that wrote something keeps its manifest)."""
+    if foreign_entries(folder):
+        return
+    if not marked:
+        for name in BOOKKEEPING:
+            with contextlib.suppress(FileNotFoundError):
+                (folder / name).unlink()
+    if created and not any(folder.iterdir()):
+        folder.rmdir()
 
 
 def _release(handle, path: Path) -> None:

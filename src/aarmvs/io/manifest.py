@@ -107,6 +107,19 @@ def check_not_an_input(output: str | Path, inputs: Iterable[str | Path]) -> None
                              "that does not contain the input")
 
 
+def check_output_file(path: str | Path, inputs: Iterable[str | Path] = ()) -> None:
+    """Refuses (one line) an output file path that is a folder, lies under a file, or is one of ``inputs``."""
+    path = Path(path)
+    if path.is_dir():
+        raise file_error(path, "is a folder; give the path of the file to write")
+    check_not_an_input(path, inputs)
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise file_error(parent, "is a file, where a folder is needed")
+            break
+
+
 def foreign_entries(folder: Path) -> list[str]:
     """The entries of ``folder`` that are not the tool's bookkeeping (sorted names)."""
     return sorted(name for name in os.listdir(folder) if name not in BOOKKEEPING)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.manifest import check_output_file
 from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
@@ -103,6 +104,7 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud_path = folder / "fused.ply" if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
+    check_output_file(output, inputs=[cloud_path])
     cloud = read_ply(cloud_path)
     if cloud.normals is None:
         raise file_error(cloud_path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")

@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.manifest import check_output_file
 from aarmvs.io.atomic import atomic_path
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
@@ -241,7 +242,16 @@ def load_network(spec: str | Path, device: str | torch.device = "cpu", config: N
 
 
 def convert_checkpoint(checkpoint: str | Path, output: str | Path, config: NetworkConfig | None = None) -> Path:
-    """Converts a legacy checkpoint to safetensors + JSON (checked by loading it into the network first)."""
+    """Converts a legacy checkpoint to safetensors + JSON (checked by loading it into the network first).
+
+    The output's format follows its suffix: only ``.safetensors`` is written; neither it nor its JSON
+    sidecar may be the checkpoint itself."""
+    output = Path(output)
+    if output.suffix != ".safetensors":
+        raise file_error(output, f"the converted weights are safetensors: name the output *.safetensors, not "
+                         f"*{output.suffix or ' (no suffix)'}")
+    check_output_file(output, inputs=[checkpoint])
+    check_output_file(output.with_suffix(".json"), inputs=[checkpoint])
     model = build_loaded(read_checkpoint(checkpoint), config or NetworkConfig(), checkpoint)
     return save_network(model, output, extra={"source": Path(checkpoint).name, "source_sha256": sha256_file(checkpoint)})
 

@@ -31,6 +31,7 @@ import numpy as np
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.cams import write_cam
 from aarmvs.io.images import write_image
 from aarmvs.io.pairs import Pairs, write_pairs
@@ -64,17 +65,11 @@ def generate_scene(
     """
     options = (options or SynthOptions(views=views, size=tuple(size), seed=seed)).validate()
     out_dir = Path(out_dir)
-    _check_target(out_dir, overwrite)
+    check_output_folder(out_dir, "scene", overwrite=overwrite, replaced_whole=True)
     with atomic_folder(out_dir) as staging:
+        write_manifest(staging, "scene")
         _write_scene(staging, options)
     return out_dir
-
-
-def _check_target(out_dir: Path, overwrite: bool) -> None:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise AarmvsError(f"{out_dir}: exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise AarmvsError(f"{out_dir}: folder exists and is not empty (use --overwrite to replace it)")
 
 
 def _write_scene(root: Path, options: SynthOptions) -> None:

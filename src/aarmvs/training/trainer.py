@@ -424,11 +424,22 @@ class Trainer:
         errors.add(depth, moved["depth"], moved["mask"])
         # One collective per step carries the logged values and the Ctrl-C flag: every rank stops together.
         summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
-                                float(self._interrupt_requested)], dtype=torch.float64,
+                                float(self._interrupt_requested), float(self._diverged(loss))], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = self.info.all_reduce_sum(summary).cpu().tolist()
+        if summary[4] > 0:  # every rank stops at the same step; no checkpoint of this state is written
+            raise AarmvsError(f"{self.out_dir}: training diverged at global step {self.global_step + 1} (loss "
+                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite); lower --lr "
+                              f"(now {self.optimizer.param_groups[0]['lr']:g}) or resume from the last good "
+                              f"checkpoint, {self.last_checkpoint}")
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
+
+    def _diverged(self, loss: torch.Tensor) -> bool:
+        """The loss is not finite (without a loss scaler, which skips such steps itself) or a weight is not."""
+        if not bool(torch.isfinite(loss.detach())) and not self.scaler.is_enabled():
+            return True
+        return not all(bool(torch.isfinite(p).all()) for p in self.network.parameters())
 
     def _log_train(self, loss: float, train_mae: float, lr: float, seconds: float) -> None:
         row = {"global_step": self.global_step, "epoch": self.epoch, "lr": lr, "loss": loss,

@@ -33,6 +33,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
 from aarmvs.pipeline.fusion.normals import depth_normals
@@ -213,11 +214,13 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
     """Writes the COLMAP dense workspace of the reconstruction in ``folder`` to ``workspace`` (as a whole)."""
     options = (options or ColmapExportOptions()).validate()
     folder, workspace = Path(folder), Path(workspace)
+    check_output_folder(workspace, "colmap workspace", inputs=[folder])  # a workspace of its own is replaced whole
     reconstruction = read_reconstruction(folder)
     cloud = reconstruction.fused_cloud()
     views = [reconstruction.views[v] for v in sorted(reconstruction.views)]
     depths = {view.id: exported_depth(view, folder, options.filtered) for view in views}
     with atomic_folder(workspace) as staging:
+        write_manifest(staging, "colmap workspace")
         for view in progress_bar(views, desc="export", enabled=show_progress):
             name = image_name(view)
             (staging / "images").mkdir(exist_ok=True)

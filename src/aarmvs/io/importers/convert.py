@@ -8,6 +8,7 @@ from pathlib import Path
 
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.importers.colmap import find_model_folder, load_colmap
 from aarmvs.io.importers.idr import find_camera_file, load_idr
 from aarmvs.io.importers.middlebury import find_par_file, load_middlebury
@@ -56,17 +57,14 @@ def import_scene(src: str | Path, out: str | Path, options: ImportOptions | None
     """Imports ``src`` into an MVSNet-layout folder ``out``; returns the written scene, read back."""
     options = (options or ImportOptions()).validate()
     src, out = Path(src), Path(out)
-    if out.exists() and src.exists() and out.resolve() == (src if src.is_dir() else src.parent).resolve():
-        raise file_error(out, "the output folder must differ from the source folder")
-    if out.exists() and not out.is_dir():
-        raise file_error(out, "the output path is a file, not a folder")
-    if out.is_dir() and any(out.iterdir()) and not options.overwrite:
-        raise file_error(out, "the output folder is not empty; pass --overwrite to replace it")
+    check_output_folder(out, "scene", inputs=[src, src.parent if src.is_file() else None], overwrite=options.overwrite,
+                        replaced_whole=True)
     fmt = detect_format(src) if options.format == "auto" else options.format
     scene = _load(src, options, fmt)
     # Written into a staging folder that replaces ``out`` only when complete: a failed import leaves
     # nothing behind, and --overwrite removes the old scene (its gt/ too) only once the new one is there.
     with atomic_folder(out) as staging:
+        write_manifest(staging, "scene")
         write_scene(staging, scene)
         masks = import_masks(scene, staging)
         record = {

@@ -310,10 +310,11 @@ def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: Re
     if threshold is None:
         predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
         threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
+    claim_output(outputs.root / "evaluation", "evaluation")  # so that `aarmvs evaluate -o OUT/evaluation` may rewrite it
     report = evaluate_reconstruction(
         outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
         pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
-        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots),
+        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
     )
     if not aligned:
         report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
