@@ -1,5 +1,6 @@
 """The output-folder lock: a live owner stops a second run at once (naming it), a killed owner's lock is
-taken over, a lock from another host is left to the user; stale temporaries go when the lock is taken."""
+taken over, a lock from another host is left to the user; the recorded temporaries of a killed run go when
+the lock is taken, files that merely look like temporaries stay."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import pytest
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_path, is_temporary, visible_files
 from aarmvs.io.lock import LOCK_NAME, output_lock
+from aarmvs.io.manifest import record_temporary, write_manifest
 from tests.support import ROOT
 
 HOLDER = """
@@ -58,16 +60,23 @@ def test_a_killed_owners_lock_is_taken_over_and_its_temporaries_removed(tmp_path
     finished = out / "depth" / "00000001.pfm"
     finished.parent.mkdir(parents=True)
     finished.write_bytes(b"finished work")
-    # What a kill between writing and renaming leaves behind, as atomic_path and atomic_folder name them.
+    write_manifest(out, "reconstruction")
+    # What a kill between writing and renaming leaves behind, named and recorded as atomic_path and
+    # atomic_folder do it.
     stray_file = out / "depth" / ".00000002.k3j_x9ab.tmp.pfm"
     stray_folder = out / "checkpoints" / ".epoch_002.tmp-a8b2c4d6"
     stray_file.write_bytes(b"half")
-    not_ours = [out / ".notes.tmp", out / ".cache.old-x"]  # hidden names that aarmvs never writes
-    for path in not_ours:
-        path.write_text("mine")
     stray_folder.mkdir(parents=True)
     (stray_folder / "model.safetensors").write_bytes(b"half")
-    assert is_temporary(stray_file) and is_temporary(stray_folder)
+    for stray in (stray_file, stray_folder):
+        record_temporary(stray)
+    # The user's own files, some with names like those of temporaries: never recorded, never removed.
+    not_ours = [out / ".notes.tmp", out / ".cache.old-x", out / ".notes.20241231.tmp.txt",
+                out / "project" / ".photos.old-2024_jan" / "IMG_0001.jpg"]
+    for path in not_ours:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("mine")
+    assert is_temporary(stray_file) and is_temporary(stray_folder) and is_temporary(not_ours[2])
     holder.send_signal(signal.SIGKILL)
     holder.wait(timeout=30)
     assert (out / LOCK_NAME).exists()  # a kill leaves the file: the kernel lock is what tells it is stale

@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from aarmvs.io.lock import output_lock
     from aarmvs.io.manifest import check_output_folder
     from aarmvs.pipeline.claim import claim_output
+    from aarmvs.view.report import write_index
     from aarmvs.evaluation.report import (
         evaluate_depth,
         evaluate_point_cloud,
@@ -106,11 +107,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             report = evaluate_reconstruction(pred, gt, args.output, depth_options, cloud_options, report_options,
                                              pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
+        page = write_index(Path(args.output), evaluation_dir=args.output)  # only -o is written, never PRED
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
-    from aarmvs.view.report import write_index
-
-    page = write_index(Path(args.output), evaluation_dir=args.output)  # only -o is written, never PRED
     print(f"HTML report: {page}")
     return 0
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Iterator
 
 from aarmvs.errors import file_error
-from aarmvs.io.manifest import (BOOKKEEPING, foreign_entries, open_no_follow, read_manifest,
+from aarmvs.io.manifest import (JOURNAL_NAME, MANIFEST_NAME, foreign_entries, open_no_follow, read_manifest,
                                 remove_recorded_temporaries)
 
 LOCK_NAME = ".aarmvs.lock"
@@ -132,7 +132,7 @@ def _forget(folder: Path, created: bool, marked: bool) -> None:
     if foreign_entries(folder):
         return
     if not marked:
-        for name in BOOKKEEPING:
+        for name in (MANIFEST_NAME, JOURNAL_NAME):  # another run's lock file stays where it is
             with contextlib.suppress(FileNotFoundError):
                 (folder / name).unlink()
     if created and not any(folder.iterdir()):

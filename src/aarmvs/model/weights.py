@@ -247,10 +247,10 @@ def convert_checkpoint(checkpoint: str | Path, output: str | Path, config: Netwo
     The output's format follows its suffix: only ``.safetensors`` is written; neither it nor its JSON
     sidecar may be the checkpoint itself."""
     output = Path(output)
+    check_output_file(output, inputs=[checkpoint])
     if output.suffix != ".safetensors":
         raise file_error(output, f"the converted weights are safetensors: name the output *.safetensors, not "
                          f"*{output.suffix or ' (no suffix)'}")
-    check_output_file(output, inputs=[checkpoint])
     check_output_file(output.with_suffix(".json"), inputs=[checkpoint])
     model = build_loaded(read_checkpoint(checkpoint), config or NetworkConfig(), checkpoint)
     return save_network(model, output, extra={"source": Path(checkpoint).name, "source_sha256": sha256_file(checkpoint)})
