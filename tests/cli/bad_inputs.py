@@ -114,15 +114,6 @@ def _image(ws: Workspace, change: str):
     return ws.run_args("depth", None, "--overwrite"), str(image)
 
 
-def _output_pfm(ws: Workspace, change: str):
-    pfm = ws.finished / "depth" / "00000001.pfm"
-    if change == "truncated":
-        _truncate(pfm)
-    else:
-        pfm.write_bytes(b"Pf\n64 48\n-1.0\nshort")
-    return ws.run_args("reconstruct"), str(pfm)
-
-
 def _gt_pfm(ws: Workspace):
     pfm = ws.scene / "gt" / "depth" / "00000001.pfm"
     _truncate(pfm, 0.3)
@@ -209,7 +200,7 @@ def _middlebury(ws: Workspace, problem: str):
 def _import_into_a_scene(ws: Workspace):
     _, _ = _middlebury(ws, "none")
     return ["import", str(ws.root / "middlebury"), "-o", str(ws.scene), "--depth-min", "1", "--depth-max", "3"], \
-        f"{ws.scene}: the output folder is not empty"
+        f"{ws.scene}: holds a finished scene output; pass --overwrite"
 
 
 def _idr(ws: Workspace, problem: str):
@@ -239,6 +230,145 @@ def _colmap_nan_focal(ws: Workspace):
         f"{src}: malformed COLMAP text model"  # pycolmap's reader checks the camera parameters
 
 
+# Checked before the first write ---------------------------------------------------------------------------
+def _rerun(*extra: str):
+    """``reconstruct`` into the finished output with one more flag: must fail before touching it."""
+    def damage(ws: Workspace):
+        flag = next((item for item in extra if item.startswith("--")), "")
+        return ws.run_args("reconstruct", None, *extra), flag
+    return damage
+
+
+def _intrinsic(ws: Workspace, column: int, value: str):
+    def change(text: str) -> str:
+        lines = text.splitlines()
+        row = lines.index("intrinsic") + 1
+        fields = lines[row].split()
+        fields[column] = value
+        lines[row] = " ".join(fields)
+        return "\n".join(lines) + "\n"
+    cam = ws.scene / "cams" / "00000001_cam.txt"
+    _rewrite(cam, change)
+    return ws.run_args("reconstruct"), str(cam)
+
+
+def _depth_overflow(ws: Workspace):
+    cam = ws.scene / "cams" / "00000001_cam.txt"
+    _rewrite(cam, lambda t: t.rsplit("\n", 2)[0] + "\n425 1e38\n")
+    return ws.run_args("reconstruct"), str(cam)
+
+
+def _sixteen_bit(ws: Workspace):
+    import numpy as np
+    from PIL import Image
+
+    image = ws.scene / "images" / "00000001.png"
+    grey = np.asarray(Image.open(image).convert("L")).astype(np.uint16) * 257
+    Image.fromarray(grey).save(image)
+    return ws.run_args("reconstruct"), str(image)
+
+
+def _small_masks(ws: Workspace):
+    import numpy as np
+
+    from aarmvs.io.images import write_image
+
+    masks = ws.root / "masks"
+    for view_id in range(3):
+        write_image(masks / f"{view_id:08d}.png", np.full((10, 10), 255, np.uint8))
+    return ws.run_args("reconstruct", None, "--masks", str(masks)), str(masks / "00000000.png")
+
+
+def _truncated_gt_flag(ws: Workspace):
+    gt = ws.root / "gt"
+    shutil.copytree(ws.scene / "gt", gt)
+    _truncate(gt / "points.ply", 0.5)
+    return ws.run_args("reconstruct", None, "--gt", str(gt)), str(gt / "points.ply")
+
+
+def _nan_weights(ws: Workspace):
+    import torch
+
+    state = torch.load(WEIGHTS, map_location="cpu", weights_only=True)
+    for value in state["model"].values():
+        if value.is_floating_point():
+            value.fill_(float("nan"))
+    path = ws.root / "diverged.ckpt"
+    torch.save(state, path)
+    args = ws.run_args("reconstruct")
+    args[args.index("--weights") + 1] = str(path)
+    return args, f"{path}: weights hold NaN or infinite values"
+
+
+def _foreign_output(ws: Workspace):
+    target = ws.root / "fresh"
+    target.mkdir()
+    (target / "thesis.pdf").write_text("years of work\n")
+    return ws.run_args("reconstruct", target), f"{target}: holds no aarmvs output (thesis.pdf)"
+
+
+def _planted_link(ws: Workspace, name: str):
+    victim = ws.root / "a-file"
+    victim.write_text("keep\n")
+    link = ws.finished / name
+    if link.exists():
+        link.unlink()
+    link.symlink_to(victim)
+    return ws.run_args("reconstruct"), f"{link}: is a symbolic link"
+
+
+def _export_to(ws: Workspace, where: str):
+    target = {"itself": ws.finished, "parent": ws.root, "pair": ws.scene / "pair.txt"}[where]
+    return ["export", str(ws.finished), "-o", str(target), "--quiet"], f"{target}: "
+
+
+def _import_into_parent(ws: Workspace):
+    source = ws.root / "fresh" / "photos"
+    source.mkdir(parents=True)
+    for view_id in range(3):
+        shutil.copy(ws.scene / "images" / f"{view_id:08d}.png", source / f"IMG_{view_id:04d}.png")
+    (ws.root / "fresh" / "notes.txt").write_text("mine\n")
+    return ["import", str(source), "-o", str(ws.root / "fresh"), "--overwrite"], \
+        f"{ws.root / 'fresh'}: holds an input of this command"
+
+
+def _synth_here(ws: Workspace):
+    return ["synth", str(ws.finished), "--overwrite", "--views", "3", "--size", "64x48"], \
+        f"{ws.finished}: holds aarmvs reconstruction output, not scene output"
+
+
+CHECKED_FIRST = [
+    Case("max-size-too-small", "before writing", "--max-size 8x8 (below the network's 8 px after cropping)",
+         _rerun("--max-size", "8x8")),
+    Case("colormap-unknown", "before writing", "--colormap nope", _rerun("--colormap", "nope")),
+    Case("levels-unreachable", "before writing", "--levels 11 on 3 views", _rerun("--levels", "11")),
+    Case("cam-tiny-focal", "before writing", "a focal length of 1e-300 px", lambda ws: _intrinsic(ws, 0, "1e-300")),
+    Case("cam-huge-skew", "before writing", "a skew of 1e12", lambda ws: _intrinsic(ws, 1, "1e12")),
+    Case("cam-depth-overflow", "before writing", "a depth range beyond float32", _depth_overflow),
+    Case("image-16-bit", "before writing", "a 16-bit PNG", _sixteen_bit),
+    Case("masks-wrong-size", "before writing", "--masks of another size than the images", _small_masks),
+    Case("gt-flag-truncated", "before writing", "--gt points cut short (reconstruct)", _truncated_gt_flag),
+    Case("weights-nan", "before writing", "weights whose tensors are NaN (a diverged run)", _nan_weights),
+    Case("output-foreign", "output folders", "-o holds the user's files", _foreign_output),
+    Case("lock-symlink", "output folders", "OUT/.aarmvs.lock is a symlink", lambda ws: _planted_link(ws, ".aarmvs.lock")),
+    Case("log-symlink", "output folders", "OUT/log.txt is a symlink", lambda ws: _planted_link(ws, "log.txt")),
+    Case("export-onto-itself", "output folders", "export OUT -o OUT", lambda ws: _export_to(ws, "itself")),
+    Case("export-into-parent", "output folders", "export -o a folder holding OUT", lambda ws: _export_to(ws, "parent")),
+    Case("export-onto-a-file", "output folders", "export -o scene/pair.txt", lambda ws: _export_to(ws, "pair")),
+    Case("mesh-onto-the-cloud", "output folders", "mesh OUT -o OUT/fused.ply",
+         lambda ws: (["mesh", str(ws.finished), "-o", str(ws.finished / "fused.ply")],
+                     f"{ws.finished / 'fused.ply'}: is an input")),
+    Case("weights-convert-onto-itself", "output folders", "weights convert X.ckpt X.ckpt",
+         lambda ws: (shutil.copy(WEIGHTS, ws.root / "a-file") and
+                     ["weights", "convert", str(ws.root / "a-file"), str(ws.root / "a-file")],
+                     f"{ws.root / 'a-file'}: is an input")),
+    Case("weights-convert-suffix", "output folders", "weights convert X.ckpt Y.ckpt (safetensors bytes)",
+         lambda ws: (["weights", "convert", str(WEIGHTS), str(ws.root / "fresh" / "y.ckpt")], "*.safetensors")),
+    Case("import-into-parent", "output folders", "import SRC -o PARENT_OF_SRC --overwrite", _import_into_parent),
+    Case("synth-over-a-reconstruction", "output folders", "synth OUT --overwrite", _synth_here),
+]
+
+
 CASES = [
     Case("cam-missing", "cams", "a view's cam file is missing", _cam_missing),
     Case("cam-garbage", "cams", "a cam file holds no camera", lambda ws: _cam(ws, lambda t: "hello\n")),
@@ -255,9 +385,6 @@ CASES = [
     Case("image-missing", "images", "a view's image is missing", lambda ws: _image(ws, "missing")),
     Case("image-truncated", "images", "a PNG cut in half", lambda ws: _image(ws, "truncated")),
     Case("image-text", "images", "a text file named .png", lambda ws: _image(ws, "text")),
-    Case("pfm-truncated-output", "PFM", "a finished depth map cut in half (resumed, then fused)",
-         lambda ws: _output_pfm(ws, "truncated")),
-    Case("pfm-garbage-output", "PFM", "a finished depth map with a short body", lambda ws: _output_pfm(ws, "garbage")),
     Case("pfm-truncated-gt", "PFM", "a ground-truth depth map cut short (evaluate)", _gt_pfm),
     Case("ply-truncated-gt", "PLY", "ground-truth points cut short (evaluate)", lambda ws: _ply(ws, "gt")),
     Case("ply-header-only", "PLY", "a fused cloud whose header promises 10 points (evaluate)",
@@ -280,29 +407,28 @@ CASES = [
     Case("output-under-file", "output paths", "-o is inside a file", _output_under_file),
     Case("report-is-file", "output paths", "evaluate -o names a file", _evaluate_output_is_file),
     Case("output-is-the-scene", "output paths", "-o is the scene folder itself",
-         lambda ws: (ws.run_args("depth", ws.scene), f"{ws.scene}: the output folder must differ from the scene")),
+         lambda ws: (ws.run_args("depth", ws.scene), f"{ws.scene}: is an input of this command")),
     Case("import-middlebury-nan", "import", "a Middlebury focal length is nan", lambda ws: _middlebury(ws, "nan")),
     Case("import-truncated-png", "import", "an imported PNG cut in half", lambda ws: _middlebury(ws, "truncated-image")),
     Case("import-idr-broken-zip", "import", "cameras_sphere.npz is a broken zip", lambda ws: _idr(ws, "zip")),
     Case("import-idr-npy", "import", "cameras_sphere.npz is a plain .npy", lambda ws: _idr(ws, "npy")),
     Case("import-colmap-nan", "import", "a COLMAP camera's focal length is nan", _colmap_nan_focal),
     Case("import-over-a-scene", "import", "-o is a non-empty folder (no --overwrite)", _import_into_a_scene),
+    *CHECKED_FIRST,
 ]
 
 
 # Running -------------------------------------------------------------------------------------------------
-#: ``reconstruct``'s run log: every run, a failed one too, appends its lines (it is not a result).
-RUN_LOG = "log.txt"
 
 
 def snapshot(folder: Path) -> dict[str, str] | None:
-    """``relative path -> sha256`` of every file under ``folder`` but the run log (None when it does not exist)."""
+    """``relative path -> sha256`` of every file under ``folder``, the run log too (None when it does not exist)."""
     if not folder.exists():
         return None
     if folder.is_file():
         return {"": hashlib.sha256(folder.read_bytes()).hexdigest()}
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != RUN_LOG}
+            for p in sorted(folder.rglob("*")) if p.is_file() or p.is_symlink()}
 
 
 def make_workspace(base_scene: Path, base_finished: Path, root: Path) -> Workspace:
