@@ -124,10 +124,8 @@ def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_
 
 def test_a_failed_fusion_keeps_the_last_cloud_and_its_summary(base_scene: Path, output: Path) -> None:
     cloud, summary = (output / "fused.ply").read_bytes(), (output / "summary.json").read_bytes()
-    broken = output / "depth" / "00000001.pfm"
-    broken.write_bytes(broken.read_bytes()[:100])  # a finished view whose file was damaged later
-    line = one_error_line(run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "0.2"))
-    assert "00000001.pfm" in line
+    line = one_error_line(run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "1"))
+    assert "no points survived filtering" in line  # found by the fusion itself, after the depth stage
     assert (output / "fused.ply").read_bytes() == cloud and (output / "summary.json").read_bytes() == summary
 
 
@@ -135,10 +133,15 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
     depth = output / "depth"
 
     def plant() -> list[Path]:
-        """What a SIGKILL between writing and renaming leaves: hidden temporaries beside the real files."""
+        """What a SIGKILL between writing and renaming leaves: hidden temporaries beside the real files,
+        recorded in the folder's journal as atomic_path records them."""
+        from aarmvs.io.manifest import record_temporary
+
         strays = [depth / ".00000002.x8k2_q7m.tmp.pfm", output / ".fused.ab12cd34.tmp.ply"]
         shutil.copy(depth / "00000002.pfm", strays[0])
         shutil.copy(output / "fused.ply", strays[1])
+        for stray in strays:
+            record_temporary(stray)
         return strays
 
     strays = plant()
