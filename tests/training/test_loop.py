@@ -193,3 +193,22 @@ def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
     assert f"{tmp_path / 'run'}: already holds a training run (checkpoints/latest: epoch_001)" in line
     assert {p: p.read_bytes() for p in files} == before
     assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files
+
+
+@pytest.mark.slow
+def test_a_diverging_run_stops_with_one_line_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    from tests.support import run_aarmvs
+
+    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
+             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32", "--height",
+             "24", "--num-depth", "8", "--batch-size", "1", "--num-workers", "0", "--no-validation", "--no-progress",
+             "--out-dir", str(tmp_path / "run")]
+    assert run_aarmvs("train", *flags, "--epochs", "1").returncode == 0
+    checkpoints = tmp_path / "run" / "checkpoints"
+    before = {p: p.read_bytes() for p in checkpoints.rglob("*") if p.is_file()}
+    result = run_aarmvs("train", *flags, "--epochs", "2", "--resume", "latest", "--lr", "1e30")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-3000:]
+    line = result.stderr.strip().splitlines()[-1]
+    assert "training diverged at global step" in line and f"the last good checkpoint is {checkpoints / 'epoch_001'}" \
+        in line
+    assert {p: p.read_bytes() for p in checkpoints.rglob("*") if p.is_file()} == before  # no NaN checkpoint

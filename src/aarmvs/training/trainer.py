@@ -43,6 +43,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.tables import write_csv
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
@@ -302,7 +303,12 @@ class Trainer:
         """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
         problem = None
         pointer = self.out_dir / "checkpoints" / "latest"
-        if self.info.is_main and not self.config.resume and pointer.is_file():
+        if self.info.is_main:
+            try:
+                check_output_folder(self.out_dir, "training")
+            except AarmvsError as error:
+                problem = error
+        if problem is None and self.info.is_main and not self.config.resume and pointer.is_file():
             problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
                                  f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
                                  "another --out-dir")
@@ -312,6 +318,7 @@ class Trainer:
     def _run_locked(self) -> TrainResult:
         self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
+            write_manifest(self.out_dir, "training")
             save_config(self.config, self.out_dir / "config.json")
         try:
             with self._stop_after_step_on_ctrl_c():
@@ -428,10 +435,11 @@ class Trainer:
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = self.info.all_reduce_sum(summary).cpu().tolist()
         if summary[4] > 0:  # every rank stops at the same step; no checkpoint of this state is written
+            last = f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint else \
+                "no checkpoint was written"
             raise AarmvsError(f"{self.out_dir}: training diverged at global step {self.global_step + 1} (loss "
-                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite); lower --lr "
-                              f"(now {self.optimizer.param_groups[0]['lr']:g}) or resume from the last good "
-                              f"checkpoint, {self.last_checkpoint}")
+                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite) and stopped; "
+                              f"{last}; lower --lr (now {self.optimizer.param_groups[0]['lr']:g})")
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
 
