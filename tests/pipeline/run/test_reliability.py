@@ -1,5 +1,6 @@
 """Reruns that go wrong, through the real CLI: a second run into a folder in use, a failed rerun, a rerun
-killed after the settings changed, a failed fusion, and the temporaries a killed run leaves behind."""
+killed after the settings changed, a failed fusion, the temporaries a killed run leaves behind, and the
+user's own files in an output folder (kept, whatever their names)."""
 
 from __future__ import annotations
 
@@ -152,3 +153,19 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
     again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "precision" in again.stdout and not any(stray.exists() for stray in strays)
+
+
+def test_the_users_files_in_an_output_survive_reruns_and_evaluations(base_scene: Path, output: Path) -> None:
+    # Names like those of temporaries, but never recorded in the folder's journal: never removed.
+    mine = [output / "project" / ".photos.old-2024_jan" / "IMG_0001.jpg", output / ".notes.20241231.tmp.txt",
+            output / "depth" / ".00000002.notes1x.tmp.pfm"]
+    for path in mine:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("the user's\n")
+    again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
+    assert again.returncode == 0 and "3 resumed" in again.stdout, again.stderr[-3000:]
+    evaluated = run_aarmvs("evaluate", str(output), "--gt", str(base_scene), "-o", str(output / "evaluation"),
+                           "--no-plots")
+    assert evaluated.returncode == 0, evaluated.stderr[-3000:]
+    assert all(path.read_text() == "the user's\n" for path in mine)
+    assert not (output / ".aarmvs-temporaries").exists() and not (output / "evaluation" / ".aarmvs-temporaries").exists()

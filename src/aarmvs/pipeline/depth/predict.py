@@ -6,14 +6,15 @@ memory-bounded cache, and the network sweeps the hypotheses. Written under the o
 file atomically, with the cameras and images at the network's input resolution::
 
     depth/%08d.pfm  confidence/%08d.pfm  depth_png/%08d.png  confidence_png/%08d.png
-    cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json
+    cams/%08d_cam.txt  images/%08d.png  fingerprints/%08d.json  pair.txt  settings.json
 
 so that the output folder is itself an MVSNet-layout scene with depth maps (for fusion and
-evaluation). A view whose two PFMs exist is skipped when the depth settings are unchanged. On the CPU
+evaluation). A finished view is kept only when its fingerprint (settings, weights, images and cameras of
+its view set) matches and its maps are valid (:mod:`aarmvs.pipeline.depth.fingerprint`). On the CPU
 the views are shared among one single-threaded worker process per physical core
 (:mod:`aarmvs.pipeline.depth.workers`; ``workers=1`` computes them in-line). When the depth settings
 changed, the results of the old settings move to ``previous/<key>/`` (not deleted) and stay there until
-every view is finished with the new ones; a rerun with the old settings brings them back.
+each of their views is finished with the new ones; a rerun with the old settings brings them back.
 """
 
 from __future__ import annotations
@@ -288,8 +289,7 @@ def predict_depths(scene, out_dir: str | Path, options: DepthOptions, predictor:
     """Computes and writes the depth maps of ``view_ids`` (default: the options' reference views).
 
     ``options`` are validated by the caller (:func:`run_depth`, or ``reconstruct`` for all its stages).
-    ``resume`` keeps views whose PFMs exist; the caller decides it (settings unchanged and no
-    ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
+    ``resume`` keeps finished views whose fingerprint matches (false: ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
     """
     outputs = DepthOutputs(Path(out_dir))
     ids = list(view_ids) if view_ids is not None else reference_views(scene, options)
