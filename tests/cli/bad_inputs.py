@@ -366,6 +366,10 @@ CHECKED_FIRST = [
          lambda ws: (["weights", "convert", str(WEIGHTS), str(ws.root / "fresh" / "y.ckpt")], "*.safetensors")),
     Case("import-into-parent", "output folders", "import SRC -o PARENT_OF_SRC --overwrite", _import_into_parent),
     Case("synth-over-a-reconstruction", "output folders", "synth OUT --overwrite", _synth_here),
+    Case("demo-bad-weights", "before writing", "demo --weights not a checkpoint (before the scene is generated)",
+         lambda ws: (ws.root.joinpath("a-file").write_bytes(b"\x80\x04 not a checkpoint") and
+                     ["demo", "-o", str(ws.root / "fresh"), "--weights", str(ws.root / "a-file"), "--no-dtu"],
+                     str(ws.root / "a-file"))),
 ]
 
 

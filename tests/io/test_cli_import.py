@@ -92,7 +92,7 @@ def test_output_must_differ_from_source(tmp_path, capsys):
         pytest.skip("shared Middlebury templeSR data not available")
     copy = _linked_copy(src, tmp_path / "temple")
     assert main(["import", str(copy / "templeSR_par.txt"), "-o", str(copy)]) == 2
-    assert "the output folder must differ from the source folder" in capsys.readouterr().err
+    assert f"{copy}: is an input of this command" in capsys.readouterr().err
     assert not (copy / "cams").exists()
 
 
@@ -105,7 +105,7 @@ def test_import_over_a_scene_needs_overwrite_and_replaces_it_whole(tmp_path, cap
     out = generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=1)  # a scene with its own gt/
     before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
     assert main(["import", str(src), "-o", str(out)]) == 2
-    assert "the output folder is not empty; pass --overwrite" in capsys.readouterr().err
+    assert "holds a finished scene output; pass --overwrite" in capsys.readouterr().err
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
     assert main(["import", str(src), "-o", str(out), "--overwrite"]) == 0
     assert not (out / "gt").exists() and len(read_scene(out).views) == 16  # nothing of the old scene is left

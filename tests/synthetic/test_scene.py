@@ -149,15 +149,21 @@ def test_same_seed_same_bytes_other_seed_other_images(tmp_path):
     assert (first / "images" / "00000000.png").read_bytes() != (other / "images" / "00000000.png").read_bytes()
 
 
-def test_refuses_a_non_empty_folder_unless_overwrite(tmp_path):
+def test_replaces_only_its_own_scene_and_only_with_overwrite(tmp_path):
     target = tmp_path / "scene"
     target.mkdir()
     (target / "keep.txt").write_text("x")
-    with pytest.raises(AarmvsError, match="not empty"):
-        generate_scene(target, options=TINY)
+    for overwrite in (False, True):  # the user's folder: never replaced
+        with pytest.raises(AarmvsError, match=r"holds no aarmvs output \(keep.txt\)"):
+            generate_scene(target, options=TINY, overwrite=overwrite)
     assert (target / "keep.txt").exists()
+    (target / "keep.txt").unlink()
+    generate_scene(target, options=TINY)
+    with pytest.raises(AarmvsError, match="holds a finished scene output; pass --overwrite"):
+        generate_scene(target, options=TINY)
+    (target / "pair.txt").write_text("changed")
     generate_scene(target, options=TINY, overwrite=True)
-    assert not (target / "keep.txt").exists() and (target / "pair.txt").exists()
+    assert (target / "pair.txt").read_text() != "changed"
     with pytest.raises(AarmvsError, match="views"):
         generate_scene(tmp_path / "bad", options=SynthOptions(views=1))
     assert not (tmp_path / "bad").exists()
@@ -167,7 +173,7 @@ def test_cli_writes_a_scene_and_reports_errors(tmp_path, capsys):
     assert cli_main(["synth", str(tmp_path / "s"), "--views", "3", "--size", "96x80", "--seed", "2"]) == 0
     assert "wrote" in capsys.readouterr().out and (tmp_path / "s" / "gt" / "points.ply").exists()
     assert cli_main(["synth", str(tmp_path / "s"), "--views", "3", "--size", "96x80"]) == 2
-    assert "not empty" in capsys.readouterr().err
+    assert "holds a finished scene output; pass --overwrite" in capsys.readouterr().err
     assert cli_main(["synth", str(tmp_path / "t"), "--size", "8x8"]) == 2
     assert "16x16" in capsys.readouterr().err
 
@@ -203,3 +209,14 @@ def test_default_scene_renders_in_reasonable_time(tmp_path):
     elapsed = time.perf_counter() - start
     assert elapsed < 90.0, f"7 views at 640x512 took {elapsed:.1f} s"
     assert len(read_pairs(tmp_path / "full" / "pair.txt")) == 7
+
+
+def test_synth_dot_overwrite_replaces_the_current_scene_and_leaves_nothing_beside_it(tmp_path, monkeypatch, capsys):
+    scene = tmp_path / "scene"
+    assert cli_main(["synth", str(scene), "--views", "3", "--size", "32x24"]) == 0
+    first = (scene / "images" / "00000000.png").read_bytes()
+    monkeypatch.chdir(scene)
+    assert cli_main(["synth", ".", "--views", "3", "--size", "32x24", "--seed", "4", "--overwrite"]) == 0, \
+        capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene"]  # no ``.scene.old-*`` or ``..old-*`` left
+    assert (scene / "pair.txt").is_file() and (scene / "images" / "00000000.png").read_bytes() != first

@@ -69,7 +69,7 @@ def test_every_picture_of_the_page_loads_in_chromium(fast_reconstruction) -> Non
 
 
 @pytest.mark.slow
-def test_evaluate_writes_the_page_beside_its_report(fast_reconstruction, tmp_path: Path, capsys) -> None:
+def test_evaluate_writes_its_page_into_its_report_folder_only(fast_reconstruction, tmp_path: Path, capsys) -> None:
     import shutil
 
     out = tmp_path / "out"
@@ -78,10 +78,11 @@ def test_evaluate_writes_the_page_beside_its_report(fast_reconstruction, tmp_pat
     report = tmp_path / "report"
     assert main(["evaluate", str(out), "--gt", str(fast_reconstruction.scene / "gt"), "-o", str(report), "--no-ply",
                  "--view-plots", "1", "--threshold", "6"]) == 0
-    assert f"HTML report: {out / 'index.html'}" in capsys.readouterr().out
-    parsed = _parse(out / "index.html")
+    assert f"HTML report: {report / 'index.html'}" in capsys.readouterr().out
+    assert not (out / "index.html").exists()  # evaluate writes only under -o
+    parsed = _parse(report / "index.html")
     plots = [src for src in parsed.images if "plots/" in src]
-    assert plots and all(src.startswith("../report/plots/") and (out / src).is_file() for src in plots)
+    assert plots and all(src.startswith("plots/") and (report / src).is_file() for src in plots)
 
 
 def test_closing_lines_say_what_to_open_and_with_what(tmp_path: Path) -> None:

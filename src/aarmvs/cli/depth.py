@@ -56,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)
     print(f"depth maps: {result.computed} computed ({result.seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")
+    for reason, count in result.recomputed.items():
+        print(f"  recomputed because {reason}: {count}")
     if result.computed:
         print(f"workers: {result.workers}, peak memory per worker {max(result.peak_bytes, default=0) / 2**20:.0f} MiB")
     return 0

@@ -113,11 +113,16 @@ def check_output_file(path: str | Path, inputs: Iterable[str | Path] = ()) -> No
     if path.is_dir():
         raise file_error(path, "is a folder; give the path of the file to write")
     check_not_an_input(path, inputs)
+    _check_parents(path)
+
+
+def _check_parents(path: Path) -> None:
+    """Refuses a path under a file (its nearest existing parent must be a folder)."""
     for parent in path.absolute().parents:
         if parent.exists():
             if not parent.is_dir():
                 raise file_error(parent, "is a file, where a folder is needed")
-            break
+            return
 
 
 def foreign_entries(folder: Path) -> list[str]:
@@ -139,11 +144,7 @@ def check_output_folder(folder: str | Path, kind: str, inputs: Iterable[str | Pa
     if folder.exists() and not folder.is_dir():
         raise file_error(folder, "the output path is a file, not a folder")
     check_not_an_input(folder, inputs)
-    for parent in folder.absolute().parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise file_error(parent, "is a file, where a folder is needed")
-            break
+    _check_parents(folder)
     if not folder.is_dir():
         return
     entries = foreign_entries(folder)

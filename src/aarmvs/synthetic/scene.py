@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 
-from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.manifest import check_output_folder, write_manifest
@@ -61,7 +60,8 @@ def generate_scene(
     """Renders and writes a synthetic scene (see the module docstring); returns ``out_dir``.
 
     ``options`` overrides ``views``, ``size`` and ``seed`` when given. Raises :class:`AarmvsError`
-    when ``out_dir`` exists and is not an empty folder, unless ``overwrite``.
+    unless ``out_dir`` is new, empty, or a scene aarmvs wrote and ``overwrite`` is given
+    (:func:`aarmvs.io.manifest.check_output_folder`).
     """
     options = (options or SynthOptions(views=views, size=tuple(size), seed=seed)).validate()
     out_dir = Path(out_dir)

@@ -41,7 +41,7 @@ from aarmvs.io.pairs import write_pairs
 from aarmvs.io.previews import confidence_preview, depth_preview
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.scene import read_scene
-from aarmvs.io.manifest import check_output_folder
+from aarmvs.io.manifest import check_output_folder, refuse_symlink
 from aarmvs.model.weights import RELEASED, load_network
 from aarmvs.pipeline.claim import claim_output
 from aarmvs.pipeline.depth.fingerprint import FINGERPRINT_DIR, check_resume, fingerprint_path, write_fingerprint
@@ -433,6 +433,7 @@ def set_aside_results(outputs: DepthOutputs, new_settings: dict, show_progress: 
     """Settings changed: moves the finished results of the old ones to ``previous/<key>/`` instead of
     deleting them, and brings back results of the new settings kept there by an earlier run."""
     root = outputs.root
+    refuse_symlink(root / PREVIOUS_DIR)  # results are moved there: never into a linked folder elsewhere
     if has_depth_maps(outputs):
         key = settings_key(load_settings(outputs.settings))
         log(f"{root}: settings changed; the results of the earlier settings are kept in "
