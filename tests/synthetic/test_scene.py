@@ -143,7 +143,7 @@ def test_same_seed_same_bytes_other_seed_other_images(tmp_path):
     second = generate_scene(tmp_path / "b", options=TINY)
     other = generate_scene(tmp_path / "c", options=SynthOptions(views=3, size=(96, 80), seed=1))
     files = sorted(p.relative_to(first) for p in first.rglob("*") if p.is_file())
-    assert len(files) == 3 * 4 + 3
+    assert len(files) == 3 * 4 + 3 + 1  # per view 4 files, 3 scene files, the manifest
     for name in files:
         assert (first / name).read_bytes() == (second / name).read_bytes(), name
     assert (first / "images" / "00000000.png").read_bytes() != (other / "images" / "00000000.png").read_bytes()
