@@ -21,6 +21,7 @@ ARCHITECTURE = ROOT / "docs" / "architecture.md"
 #: and from its own part only: parts of one layer do not import each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "__init__"),
+    ("files",),
     ("shared", "progress", "device"),
     ("distributed",),
     ("geometry",),

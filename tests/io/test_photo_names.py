@@ -34,9 +34,9 @@ def test_names_come_from_the_sfm_scene_of_a_reconstruction_or_of_a_scene(tmp_pat
 
 @pytest.mark.slow
 def test_the_report_viewer_and_export_name_the_photos(fast_reconstruction, tmp_path: Path) -> None:
-    from aarmvs.io.export.colmap import PHOTOS_FILE, export_colmap
+    from aarmvs.export.colmap import PHOTOS_FILE, export_colmap
     from aarmvs.io.reconstruction import read_reconstruction
-    from aarmvs.view.report import render_index
+    from aarmvs.view.html_report import render_index
 
     folder = tmp_path / "photos"
     shutil.copytree(fast_reconstruction.output, folder)

@@ -44,6 +44,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.tables import write_csv
 from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
@@ -303,7 +304,12 @@ class Trainer:
         """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
         problem = None
         pointer = self.out_dir / "checkpoints" / "latest"
-        if self.info.is_main and not self.config.resume and pointer.is_file():
+        if self.info.is_main:
+            try:
+                check_output_folder(self.out_dir, "training")
+            except AarmvsError as error:
+                problem = error
+        if problem is None and self.info.is_main and not self.config.resume and pointer.is_file():
             problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
                                  f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
                                  "another --out-dir")
@@ -313,6 +319,7 @@ class Trainer:
     def _run_locked(self) -> TrainResult:
         self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
+            write_manifest(self.out_dir, "training")
             save_config(self.config, self.out_dir / "config.json")
         try:
             with self._stop_after_step_on_ctrl_c():
@@ -425,11 +432,23 @@ class Trainer:
         errors.add(depth, moved["depth"], moved["mask"])
         # One collective per step carries the logged values and the Ctrl-C flag: every rank stops together.
         summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
-                                float(self._interrupt_requested)], dtype=torch.float64,
+                                float(self._interrupt_requested), float(self._diverged(loss))], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = self.info.all_reduce_sum(summary).cpu().tolist()
+        if summary[4] > 0:  # every rank stops at the same step; no checkpoint of this state is written
+            last = f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint else \
+                "no checkpoint was written"
+            raise AarmvsError(f"{self.out_dir}: training diverged at global step {self.global_step + 1} (loss "
+                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite) and stopped; "
+                              f"{last}; lower --lr (now {self.optimizer.param_groups[0]['lr']:g})")
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
+
+    def _diverged(self, loss: torch.Tensor) -> bool:
+        """The loss is not finite (without a loss scaler, which skips such steps itself) or a weight is not."""
+        if not bool(torch.isfinite(loss.detach())) and not self.scaler.is_enabled():
+            return True
+        return not all(bool(torch.isfinite(p).all()) for p in self.network.parameters())
 
     def _log_train(self, loss: float, train_mae: float, lr: float, seconds: float) -> None:
         row = {"global_step": self.global_step, "epoch": self.epoch, "lr": lr, "loss": loss,
