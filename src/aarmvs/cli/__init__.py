@@ -31,8 +31,15 @@ TRACEBACK_ENV = "AARMVS_TRACEBACK"
 VERBOSE_HELP = f"on an error, print the traceback too (for bug reports; or set {TRACEBACK_ENV}=1)"
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """A parser whose errors are one line (the message and where the options are listed), not the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="aarmvs",
         description="AA-RMVSNet multi-view stereo: depth maps, fusion, evaluation, training.",
     )

@@ -49,19 +49,24 @@ def show_size(size: tuple[int, int]) -> str:
 
 
 def parse_id_list(text: str) -> list[int]:
-    """Parses ``0,24`` or ``0-5,10`` into a list of view ids."""
+    """Parses ``0,24`` or ``0-5,10`` into a list of view ids; empty lists and reversed ranges are refused."""
     ids: list[int] = []
     try:
         for part in text.split(","):
-            if "-" in part:
-                first, last = (int(x) for x in part.split("-"))
+            if "-" in part.strip()[1:]:
+                first, last = (int(x) for x in part.strip().split("-"))
+                if last < first:
+                    raise argparse.ArgumentTypeError(f"the range {part.strip()} is reversed (write {last}-{first})")
                 ids.extend(range(first, last + 1))
             elif part.strip():
                 ids.append(int(part))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ids like 0,24 or 0-5, got {text!r}") from None
+    if not ids:
+        raise argparse.ArgumentTypeError(f"names no view ids, got {text!r}")
+    if min(ids) < 0:
+        raise argparse.ArgumentTypeError(f"view ids are not negative, got {text!r}")
     return ids
-
 
 
 def parse_workers(text: str) -> int | str:

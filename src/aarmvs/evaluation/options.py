@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.limits import MAX_CURVE_SAMPLES
 
 #: Thresholds (scene units, metres) of the scenes whose ground truth is public (training set).
 SCENE_TAU: dict[str, float] = {
@@ -119,6 +120,9 @@ class TanksOptions:
             raise AarmvsError(
                 f"Tanks option curve_steps_per_tau must be a positive integer, got {self.curve_steps_per_tau!r}"
             )
+        if self.curve_stretch * self.curve_steps_per_tau > MAX_CURVE_SAMPLES:
+            raise AarmvsError(f"Tanks curves of curve_stretch {self.curve_stretch:g} x curve_steps_per_tau "
+                              f"{self.curve_steps_per_tau} samples exceed the {MAX_CURVE_SAMPLES} accepted")
         if self.backend not in TANKS_BACKENDS:
             raise AarmvsError(f"Tanks option backend must be one of {', '.join(TANKS_BACKENDS)}, got {self.backend!r}")
         return self

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import csv
 import io
-import json
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.decode import read_document
 
 
 def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
@@ -27,16 +26,9 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
 
 
 def read_table_file(path: str | Path) -> dict[str, Any]:
-    """The table in a ``.toml`` file, or the object in a JSON file (any other suffix)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise file_error(path, f"cannot read config ({error.strerror})") from None
-    try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as error:
-        raise file_error(path, f"not valid {path.suffix.lstrip('.') or 'JSON'}: {error}") from None
+    """The table in a ``.toml`` file, or the object in a JSON file (any other suffix), bounded in size and
+    nesting (:func:`aarmvs.io.decode.read_document`)."""
+    data = read_document(path, "config")
     if not isinstance(data, dict):
         raise file_error(path, "the config must be a table/object of options")
     return data

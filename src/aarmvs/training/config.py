@@ -16,7 +16,9 @@ from typing import Any, Literal, get_args
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.geometry.conventions import ResizeConvention
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.decode import decode_fields
 from aarmvs.io.tables import read_table_file
+from aarmvs.limits import MAX_IMAGE_SIDE, MAX_NUM_DEPTHS, MAX_NUM_VIEWS
 
 Layout = Literal["dtu", "blended", "scene", "synthetic"]
 Hypotheses = Literal["auto", "linear", "inverse"]
@@ -162,6 +164,10 @@ class TrainConfig:
             raise AarmvsError(f"train: views must be >= 2 (a reference and a source), got {self.views}")
         if self.num_depth < 2:
             raise AarmvsError(f"train: num_depth must be >= 2, got {self.num_depth}")
+        for name, largest in (("views", MAX_NUM_VIEWS), ("num_depth", MAX_NUM_DEPTHS), ("width", MAX_IMAGE_SIDE),
+                              ("height", MAX_IMAGE_SIDE), ("synthetic_views", MAX_NUM_VIEWS)):
+            if getattr(self, name) > largest:
+                raise AarmvsError(f"train: {name} must be at most {largest}, got {getattr(self, name)}")
         if self.lr <= 0 or not 0 < self.lr_gamma <= 1 or self.lr_min < 0:
             raise AarmvsError("train: need lr > 0, 0 < lr_gamma <= 1 and lr_min >= 0")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.checkpoint_chunk < 0 or self.num_workers < 0:
@@ -202,7 +208,7 @@ def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
-    """The option values in a JSON or TOML file, sections flattened."""
+    """The option values in a JSON or TOML file, sections flattened, each of its field's type."""
     data = read_table_file(path)
     flat: dict[str, Any] = {}
     for key, value in data.items():
@@ -210,7 +216,7 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
             flat.update(value)
         else:
             flat[key] = value
-    return flat
+    return decode_fields(flat, TrainConfig, path)
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> TrainConfig:

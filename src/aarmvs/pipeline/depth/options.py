@@ -12,6 +12,7 @@ from typing import Literal, get_args
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
+from aarmvs.limits import MAX_IMAGE_SIDE, MAX_NUM_DEPTHS, MAX_NUM_VIEWS
 from aarmvs.pipeline.depth.sweep import DTU_SPAN_INTERVALS, SweepSettings
 from aarmvs.model.config import Refinement
 
@@ -42,6 +43,8 @@ class PrepareOptions:
     def validate(self) -> PrepareOptions:
         """These options, checked; raises :class:`AarmvsError` for impossible settings."""
         width, height = self.max_size
+        if max(width, height) > MAX_IMAGE_SIDE:
+            raise AarmvsError(f"max size {width}x{height} exceeds the largest side accepted, {MAX_IMAGE_SIDE}")
         if self.multiple <= 0:
             raise AarmvsError(f"size multiple must be positive, got {self.multiple}")
         if width < self.multiple or height < self.multiple:
@@ -126,8 +129,14 @@ class DepthOptions:
         """These options, checked; raises :class:`AarmvsError` for impossible settings."""
         if self.num_views < 2:
             raise AarmvsError(f"--num-views must be at least 2 (a reference and a source), got {self.num_views}")
+        if self.num_views > MAX_NUM_VIEWS:
+            raise AarmvsError(f"--num-views must be at most {MAX_NUM_VIEWS}, got {self.num_views}")
         if self.num_depths < 2:
             raise AarmvsError(f"--num-depths must be at least 2, got {self.num_depths}")
+        if self.num_depths > MAX_NUM_DEPTHS:
+            raise AarmvsError(f"--num-depths must be at most {MAX_NUM_DEPTHS}, got {self.num_depths}")
+        if self.ref_views is not None and (not self.ref_views or min(self.ref_views) < 0):
+            raise AarmvsError(f"--ref-views must name view ids >= 0, got {self.ref_views}")
         self.sweep().validate()
         if self.dtype not in get_args(DType):
             raise AarmvsError(f"--dtype must be one of {', '.join(get_args(DType))}, got {self.dtype!r}")

@@ -16,17 +16,13 @@ repeats that run; flags given with ``--config`` override its values.
 
 from __future__ import annotations
 
-from dataclasses import fields
 from pathlib import Path
 
 from aarmvs.errors import file_error
+from aarmvs.io.decode import decode_fields
 from aarmvs.io.tables import read_table_file
 from aarmvs.pipeline.depth.predict import DepthOptions
 from aarmvs.pipeline.fusion.fuse import FusionOptions
-
-#: Fields stored as lists in JSON or TOML that the options hold as tuples.
-TUPLE_FIELDS = ("max_size", "levels")
-
 
 def read_config(path: str | Path) -> dict:
     """``{"preset": str | None, "depth": {...}, "fusion": {...}}`` from a settings.json or TOML file."""
@@ -40,12 +36,8 @@ def read_config(path: str | Path) -> dict:
 
 
 def _table(path: Path, values: dict, name: str, options_type) -> dict:
+    """The ``name`` table's settings, each of its field's type (lists become tuples where the field is one)."""
     table = values.get(name, {})
     if not isinstance(table, dict):
         raise file_error(path, f"{name} must be a table of settings")
-    known = {field.name for field in fields(options_type)}
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise file_error(path, f"unknown {name} setting(s): {', '.join(unknown)}")
-    return {key: tuple(value) if key in TUPLE_FIELDS and isinstance(value, list) else value
-            for key, value in table.items()}
+    return decode_fields(table, options_type, path, name)
