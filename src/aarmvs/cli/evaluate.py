@@ -86,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
     pred, gt = Path(args.pred), Path(args.gt)
     if not pred.exists():
         raise file_error(pred, "prediction not found")
+    if pred.is_dir():
+        from aarmvs.view.report import check_page_inputs
+
+        check_page_inputs(pred)  # the page written at the end shows them: a malformed one stops the run first
     with output_lock(args.output, "evaluate"):  # one run at a time per report folder
         if pred.is_file():
             if pred.suffix.lower() != ".ply":

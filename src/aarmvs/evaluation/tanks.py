@@ -14,14 +14,16 @@ implementations here give the same points (tested equal).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from typing_extensions import TypedDict  # pydantic needs this one before Python 3.12
+
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.options import TanksOptions
+from aarmvs.io.decode import decode, not_an_object, read_document
 from aarmvs.evaluation.pointcloud import (
     PrecisionRecall,
     as_points,
@@ -32,6 +34,15 @@ from aarmvs.evaluation.pointcloud import (
 )
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+
+
+class CropRecord(TypedDict):
+    """The fields of the benchmark's crop file that are read (Open3D ``SelectionPolygonVolume`` JSON)."""
+
+    axis_min: float
+    axis_max: float
+    orthogonal_axis: str
+    bounding_polygon: list[tuple[float, float, float]]
 
 
 @dataclass(frozen=True)
@@ -50,24 +61,18 @@ class CropVolume:
     def from_json(path: str | Path) -> "CropVolume":
         """Reads the benchmark's crop file (Open3D ``SelectionPolygonVolume`` JSON)."""
         path = Path(path)
-        try:
-            content = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise file_error(path, "file not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise file_error(path, f"not a readable JSON crop file ({error})") from None
-        missing = [k for k in ("axis_min", "axis_max", "orthogonal_axis", "bounding_polygon") if k not in content]
-        if missing:
-            raise file_error(path, f"crop file lacks {', '.join(missing)}")
-        axis_name = str(content["orthogonal_axis"]).lower()
+        if not path.is_file():
+            raise file_error(path, "file not found")
+        content = read_document(path, "crop file")
+        if not isinstance(content, dict):
+            raise not_an_object(path, "the crop file", content)
+        content = decode(content, CropRecord, path)
+        axis_name = content["orthogonal_axis"].lower()
         if axis_name not in _AXES:
             raise file_error(path, f"orthogonal_axis must be X, Y or Z, got {content['orthogonal_axis']!r}")
         axis = _AXES[axis_name]
-        try:
-            vertices = np.asarray(content["bounding_polygon"], dtype=np.float64)
-            axis_min, axis_max = float(content["axis_min"]), float(content["axis_max"])
-        except (TypeError, ValueError) as error:
-            raise file_error(path, f"crop file has non-numeric values ({error})") from None
+        vertices = np.asarray(content["bounding_polygon"], dtype=np.float64).reshape(-1, 3)
+        axis_min, axis_max = content["axis_min"], content["axis_max"]
         if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 3:
             raise file_error(path, f"bounding_polygon must be 3 or more [x, y, z] points, got shape {vertices.shape}")
         if not axis_min <= axis_max:

@@ -49,9 +49,11 @@ _EXPECTED = {
 }  # fmt: skip
 
 
-def read_document(path: str | Path, what: str = "JSON", max_bytes: int = MAX_DOCUMENT_BYTES) -> Any:
+def read_document(path: str | Path, what: str = "JSON", max_bytes: int = MAX_DOCUMENT_BYTES,
+                  finite: bool = True) -> Any:
     """The parsed content of a JSON file (a TOML file where the name ends in ``.toml``), bounded in size
-    and nesting; raises :class:`AarmvsError` naming ``path`` otherwise. ``what`` names the file's role."""
+    and nesting; raises :class:`AarmvsError` naming ``path`` otherwise. ``what`` names the file's role;
+    ``finite=False`` accepts NaN and infinities (reports of empty clouds hold them)."""
     path = Path(path)
     try:
         with open(path, "rb") as handle:
@@ -60,10 +62,11 @@ def read_document(path: str | Path, what: str = "JSON", max_bytes: int = MAX_DOC
         raise file_error(path, f"cannot read {what} ({error.strerror or error})") from None
     if len(data) > max_bytes:
         raise file_error(path, f"{what} is larger than {max_bytes // 2**20} MiB; not one of the tool's files")
-    return parse_document(data, path, what, toml=path.suffix.lower() == ".toml")
+    return parse_document(data, path, what, toml=path.suffix.lower() == ".toml", finite=finite)
 
 
-def parse_document(data: bytes | str, path: str | Path, what: str = "JSON", toml: bool = False) -> Any:
+def parse_document(data: bytes | str, path: str | Path, what: str = "JSON", toml: bool = False,
+                   finite: bool = True) -> Any:
     """:func:`read_document` for content already read (``data``), e.g. a safetensors metadata entry."""
     try:
         text = data.decode("utf-8") if isinstance(data, bytes) else data
@@ -71,12 +74,13 @@ def parse_document(data: bytes | str, path: str | Path, what: str = "JSON", toml
         raise file_error(path, f"{what} is not UTF-8 text (byte {error.start})") from None
     kind = "TOML" if toml else "JSON"
     try:
-        value = tomllib.loads(text) if toml else json.loads(text, parse_constant=_reject_constant)
+        constant = _reject_constant if finite else None
+        value = tomllib.loads(text) if toml else json.loads(text, parse_constant=constant)
     except RecursionError:
         raise file_error(path, f"{what} is nested deeper than {MAX_NESTING} levels") from None
     except (tomllib.TOMLDecodeError, ValueError) as error:
         raise file_error(path, f"{what} is not valid {kind}: {error}") from None
-    check_shape(value, path, what)
+    check_shape(value, path, what, finite)
     return value
 
 
@@ -84,9 +88,9 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not a JSON number")
 
 
-def check_shape(value: Any, path: str | Path, what: str = "JSON") -> None:
-    """Refuses nesting deeper than :data:`MAX_NESTING`, integers beyond :data:`MAX_INTEGER` and
-    non-finite floats anywhere in ``value`` (walked without recursion)."""
+def check_shape(value: Any, path: str | Path, what: str = "JSON", finite: bool = True) -> None:
+    """Refuses nesting deeper than :data:`MAX_NESTING`, integers beyond :data:`MAX_INTEGER` and (with
+    ``finite``) non-finite floats anywhere in ``value`` (walked without recursion)."""
     stack: list[tuple[Any, int, str]] = [(value, 0, "")]
     while stack:
         item, depth, where = stack.pop()
@@ -97,7 +101,7 @@ def check_shape(value: Any, path: str | Path, what: str = "JSON") -> None:
             stack.extend((child, depth + 1, _join(where, key)) for key, child in children)
         elif isinstance(item, int) and not isinstance(item, bool) and abs(item) > MAX_INTEGER:
             raise file_error(path, f"field {where}: {_shown(item)} is out of range (at most {MAX_INTEGER})")
-        elif isinstance(item, float) and not math.isfinite(item):
+        elif finite and isinstance(item, float) and not math.isfinite(item):
             raise file_error(path, f"field {where}: expected a finite number, got {item}")
 
 
@@ -107,7 +111,11 @@ def decode(value: Any, target: type[T] | Any, path: str | Path, prefix: str = ""
     from pydantic import ValidationError
 
     try:
-        return _adapter(target).validate_json(json.dumps(value), strict=True)
+        text = json.dumps(value)
+    except (TypeError, ValueError) as error:  # a TOML date, say
+        raise file_error(path, f"holds a value JSON has no type for ({error})") from None
+    try:
+        return _adapter(target).validate_json(text, strict=True)
     except ValidationError as error:
         raise file_error(path, describe(error.errors(include_url=False), value, prefix)) from None
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Literal
 
 from aarmvs.errors import AarmvsError
@@ -42,16 +42,12 @@ class NetworkConfig:
         return json.dumps(asdict(self), sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str) -> "NetworkConfig":
-        """Parses :meth:`to_json` output; unknown keys raise :class:`AarmvsError`."""
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise AarmvsError(f"network config is not valid JSON: {error}") from None
+    def from_json(cls, text: str, source: str = "network config") -> "NetworkConfig":
+        """Parses :meth:`to_json` output; unknown keys and wrong types raise :class:`AarmvsError` naming
+        ``source`` (the file the text came from)."""
+        from aarmvs.io.decode import decode_fields, not_an_object, parse_document
+
+        data = parse_document(text, source, "network config")
         if not isinstance(data, dict):
-            raise AarmvsError("network config must be a JSON object")
-        known = {field.name for field in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise AarmvsError(f"network config has unknown keys: {', '.join(unknown)}")
-        return cls(**data).validate()
+            raise not_an_object(source, "the network config", data)
+        return cls(**decode_fields(data, cls, source, "config")).validate()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import urllib.error
 import urllib.request
 import warnings
@@ -25,6 +26,7 @@ import torch
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.io.decode import not_an_object, read_document
 from aarmvs.model.config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from aarmvs.shared import shared_candidates
@@ -98,19 +100,31 @@ def strip_module_prefix(state: dict[str, torch.Tensor]) -> dict[str, torch.Tenso
     return {key.removeprefix("module."): value for key, value in state.items()}
 
 
-#: Lines of torch's weights-only failure message that are advice, not the reason (the advice to turn
-#: the weights-only mode off is exactly what must never be done with an untrusted file).
-_TORCH_ADVICE = ("Weights only load failed", "Please file an issue", "Check the documentation", "In PyTorch 2.6")
+#: A pickle (protocol 2 and later) and a zip archive (torch's own format) begin with these bytes.
+_CHECKPOINT_MAGIC = (b"\x80", b"PK\x03\x04")
 
 
-def unpickling_reason(error: Exception) -> str:
-    """The one informative line of a ``torch.load`` failure, without torch's advice."""
-    lines = [line.strip().removeprefix("WeightsUnpickler error:").strip() for line in str(error).splitlines()]
-    reasons = [line for line in lines if line and not line.startswith(_TORCH_ADVICE)]
-    reason = reasons[0] if reasons else type(error).__name__
-    if "GLOBAL" in reason:
-        reason = f"{reason.rstrip('.')}; only tensors and plain values are loaded, so it was not run"
-    return reason
+def unpickling_reason(error: Exception, path: Path | None = None) -> str:
+    """Our own phrase for a ``torch.load`` failure; torch's text is never passed on, as its advice (turn
+    the weights-only mode off) is exactly what must never be done with an untrusted file."""
+    text = str(error)
+    if path is not None:
+        try:
+            with open(path, "rb") as handle:
+                head = handle.read(4)
+        except OSError:
+            head = b""
+        if not head.startswith(_CHECKPOINT_MAGIC):
+            return "neither a zip archive nor a pickle"
+    named = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+    if named:
+        return (f"it calls the Python object {named.group(1)}, which a checkpoint of tensors never needs; "
+                "only tensors and plain values are loaded, so nothing was run")
+    if "zip archive" in text or "central directory" in text:
+        return "a damaged zip archive (truncated or modified)"
+    if isinstance(error, (EOFError,)) or "ran out of input" in text.lower():
+        return "the file ends early (truncated)"
+    return f"a malformed pickle ({type(error).__name__})"
 
 
 def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
@@ -123,7 +137,7 @@ def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
             warnings.simplefilter("ignore")
             content = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - any unpickling failure is a bad file for the user
-        raise file_error(path, f"not a readable PyTorch checkpoint ({unpickling_reason(error)})") from None
+        raise file_error(path, f"not a readable PyTorch checkpoint ({unpickling_reason(error, path)})") from None
     state = content.get("model", content.get("state_dict", content)) if isinstance(content, dict) else None
     if not isinstance(state, dict) or not all(isinstance(value, torch.Tensor) for value in state.values()):
         raise file_error(path, "checkpoint holds no state dict of tensors (expected a 'model' entry)")
@@ -146,13 +160,15 @@ def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], Network
         raise file_error(path, f"not a readable safetensors file ({error})") from None
     text = metadata.get(CONFIG_METADATA_KEY)
     sidecar = path.with_suffix(".json")
-    if text is None and sidecar.is_file():
-        text = json.dumps(json.loads(sidecar.read_text()).get("config", {}))
-    try:
-        config = NetworkConfig.from_json(text) if text else NetworkConfig()
-    except AarmvsError as error:
-        raise file_error(path, str(error)) from None
-    return strip_module_prefix(state), config
+    if text is not None:
+        return strip_module_prefix(state), NetworkConfig.from_json(text, f"{path} (metadata {CONFIG_METADATA_KEY})")
+    if sidecar.is_file():
+        document = read_document(sidecar, "weights sidecar")
+        if not isinstance(document, dict):
+            raise not_an_object(sidecar, "the weights sidecar", document)
+        config = document.get("config", {})
+        return strip_module_prefix(state), NetworkConfig.from_json(json.dumps(config), str(sidecar))
+    return strip_module_prefix(state), NetworkConfig()
 
 
 def save_network(model: AARMVSNet, path: str | Path, extra: dict | None = None) -> Path:

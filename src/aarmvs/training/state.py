@@ -17,18 +17,23 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
+from pydantic import Field
+from typing_extensions import NotRequired, TypedDict  # pydantic needs these before Python 3.12
 
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.io.decode import decode, not_an_object, read_document
 
 STATE_JSON = "state.json"
 STATE_TENSORS = "state.safetensors"
 PICKLED_STATE = "state.pt"
 MARKERS = ("$tensor", "$tuple", "$items")
+#: The numpy arrays a state holds (numpy's RNG key is uint32); any other dtype name is refused.
+ARRAY_DTYPES = ("uint32", "int32", "int64", "uint64", "float32", "float64")
 
 
 class _Encoder:
@@ -76,15 +81,19 @@ def _decode(value: Any, tensors: dict[str, torch.Tensor], path: Path) -> Any:
     marker = markers[0]
     if marker == "$tensor":
         key = value["$tensor"]
-        if key not in tensors:
+        if not isinstance(key, str) or key not in tensors:
             raise file_error(path, f"names tensor {key!r}, which {STATE_TENSORS} does not hold")
         if "dtype" in value:
-            return tensors[key].numpy().astype(np.dtype(str(value["dtype"])))
+            if value["dtype"] not in ARRAY_DTYPES:
+                raise file_error(path, f"unknown array dtype {value['dtype']!r} (expected one of {', '.join(ARRAY_DTYPES)})")
+            return tensors[key].numpy().astype(np.dtype(value["dtype"]))
         return tensors[key]
     if marker == "$tuple":
+        if not isinstance(value["$tuple"], list):
+            raise file_error(path, f"a '$tuple' entry must be a list, got {type(value['$tuple']).__name__}")
         return tuple(_decode(item, tensors, path) for item in value["$tuple"])
     pairs = value["$items"]
-    if not all(isinstance(pair, list) and len(pair) == 2 for pair in pairs):
+    if not isinstance(pairs, list) or not all(isinstance(pair, list) and len(pair) == 2 for pair in pairs):
         raise file_error(path, "a '$items' entry must be a list of [key, value] pairs")
     return {_decode(key, tensors, path): _decode(item, tensors, path) for key, item in pairs}
 
@@ -106,8 +115,9 @@ def has_state(folder: Path) -> bool:
     return (folder / STATE_JSON).is_file() and (folder / STATE_TENSORS).is_file()
 
 
-def read_state(folder: Path) -> dict[str, Any]:
-    """The state written by :func:`write_state`; a pickled or malformed state is refused with one line."""
+def read_state(folder: Path, record: Any = None) -> dict[str, Any]:
+    """The state written by :func:`write_state`; a pickled or malformed state is refused with one line.
+    ``record`` (a TypedDict of the JSON as stored, markers included) checks every field's type first."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -119,10 +129,11 @@ def read_state(folder: Path) -> dict[str, Any]:
                              "still starts from the checkpoint's model.safetensors)")
         raise file_error(folder, f"not a training checkpoint (no {STATE_JSON} and {STATE_TENSORS})")
     json_path, tensor_path = folder / STATE_JSON, folder / STATE_TENSORS
-    try:
-        data = json.loads(json_path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise file_error(json_path, f"not readable JSON ({error})") from None
+    data = read_document(json_path, "training state", finite=False)
+    if not isinstance(data, dict):
+        raise not_an_object(json_path, "the training state", data)
+    if record is not None:
+        decode(data, record, json_path)
     try:
         tensors = load_file(str(tensor_path), device="cpu")
     except (SafetensorError, OSError, ValueError) as error:
@@ -138,3 +149,40 @@ def require(state: dict[str, Any], keys: tuple[str, ...], path: Path) -> None:
     missing = [key for key in keys if key not in state]
     if missing:
         raise file_error(path, f"training state lacks {', '.join(missing)}")
+
+
+# The stored form of the trainer's state, checked field by field before anything is decoded ---------------
+Count = Annotated[int, Field(ge=0)]
+TensorEntry = TypedDict("TensorEntry", {"$tensor": str, "dtype": NotRequired[Literal[ARRAY_DTYPES]]})
+TupleEntry = TypedDict("TupleEntry", {"$tuple": list[Any]})
+LogRow = dict[str, float | int | None]
+
+
+class RngRecord(TypedDict):
+    """Every generator's state: torch's a tensor, numpy's and Python's tuples, CUDA's a list of tensors."""
+
+    torch: TensorEntry
+    numpy: TupleEntry
+    python: TupleEntry
+    cuda: NotRequired[list[TensorEntry]]
+
+
+class BestRecord(TypedDict):
+    mae: float
+    epoch: int | None
+
+
+class TrainingStateRecord(TypedDict):
+    """``state.json`` of a training checkpoint as the trainer writes it."""
+
+    format: int
+    epoch: Count
+    step_in_epoch: Count
+    global_step: Count
+    optimizer: dict[str, Any]
+    scaler: dict[str, Any]
+    rng: RngRecord
+    best: BestRecord
+    history: list[LogRow]
+    train_log: list[LogRow]
+    config: NotRequired[dict[str, Any]]

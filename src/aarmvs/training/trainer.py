@@ -54,7 +54,7 @@ from aarmvs.training.config import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
-from aarmvs.training.state import STATE_JSON, read_state, require, write_state
+from aarmvs.training.state import STATE_JSON, TrainingStateRecord, read_state, require, write_state
 
 STATE_FORMAT = 2
 MODEL_FILE = "model.safetensors"
@@ -201,7 +201,7 @@ def write_checkpoint(folder: Path, network: nn.Module, state: dict[str, Any]) ->
 
 def load_checkpoint_state(folder: Path, network: nn.Module) -> dict[str, Any]:
     """The training state of checkpoint ``folder``, with its network weights loaded into ``network``."""
-    state = read_state(folder)
+    state = read_state(folder, TrainingStateRecord)
     require(state, STATE_KEYS, folder / STATE_JSON)
     if state["format"] != STATE_FORMAT:
         raise file_error(folder / STATE_JSON, f"unknown checkpoint format {state['format']!r} (expected {STATE_FORMAT})")
@@ -281,7 +281,10 @@ class Trainer:
         self.epoch, self.step_in_epoch = state["epoch"], state["step_in_epoch"]
         self.global_step = state["global_step"]
         self.best, self.history, self.train_log = state["best"], state["history"], state["train_log"]
-        set_rng_state(state["rng"])
+        try:
+            set_rng_state(state["rng"])
+        except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as error:
+            raise file_error(folder / STATE_JSON, f"random-number state is malformed ({error})") from None
         self.last_checkpoint = folder
         self._say(f"resumed from {folder} at epoch {self.epoch}, step {self.step_in_epoch} "
                   f"(global step {self.global_step})")

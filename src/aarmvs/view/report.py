@@ -12,8 +12,12 @@ import html
 import json
 import os
 from pathlib import Path
+from typing import Any
+
+from typing_extensions import TypedDict  # pydantic needs this one before Python 3.12
 
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.decode import decode, not_an_object, read_document
 
 INDEX = "index.html"
 PREVIEW_FOLDERS = (("image", "images"), ("depth", "depth_png"), ("confidence", "confidence_png"),
@@ -25,6 +29,56 @@ code, pre { background: #f4f4f4; padding: 0.1em 0.3em; } pre { padding: 0.6em; o
 table { border-collapse: collapse; } td, th { padding: 0.25em 0.7em; vertical-align: top; border-bottom: 1px solid #eee; text-align: left; }
 .views img { width: 220px; image-rendering: pixelated; } .figures img { max-width: 100%; margin: 0.4em 0; }
 """
+
+
+class RunSummary(TypedDict, total=False):
+    """The part of ``summary.json`` the page shows (other keys are kept but not read)."""
+
+    views: int
+    computed: int
+    resumed: int
+    points: int
+    seconds: dict[str, float]
+
+
+class CloudMetrics(TypedDict, total=False):
+    precision: float
+    recall: float
+    fscore: float
+    threshold: float
+
+
+class CloudSection(TypedDict, total=False):
+    metrics: CloudMetrics
+
+
+class DepthSection(TypedDict, total=False):
+    scene: dict[str, Any]
+
+
+class EvaluationRecord(TypedDict, total=False):
+    """The part of ``evaluation/report.json`` the page shows."""
+
+    point_cloud: CloudSection
+    depth: DepthSection
+
+
+def read_record(path: Path, record: type) -> dict | None:
+    """The JSON object at ``path`` checked as ``record`` (a TypedDict), or None when there is no file;
+    a malformed file raises :class:`~aarmvs.errors.AarmvsError` naming it and the bad field."""
+    if not path.is_file():
+        return None
+    value = read_document(path, path.name, finite=False)
+    if not isinstance(value, dict):
+        raise not_an_object(path, path.name, value)
+    decode(value, record, path)
+    return value
+
+
+def check_page_inputs(folder: Path) -> None:
+    """Reads the run's files the page shows, so that a malformed one stops a command before it writes."""
+    read_record(folder / "summary.json", RunSummary)
+    read_record(folder / "settings.json", dict[str, Any])
 
 
 def viewer_command(folder: Path) -> str:
@@ -40,13 +94,6 @@ def closing_lines(folder: Path) -> list[str]:
                   f"mesh it: aarmvs mesh {folder} -o mesh.ply; hand it to COLMAP or OpenMVS: "
                   f"aarmvs export {folder} --format colmap -o WORKSPACE"]
     return lines
-
-
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
 
 
 def _link(target: Path, folder: Path, text: str | None = None) -> str:
@@ -74,7 +121,7 @@ def _summary_section(summary: dict | None) -> str:
 
 
 def _evaluation_section(folder: Path, evaluation_dir: Path) -> str:
-    report = _read_json(evaluation_dir / "report.json")
+    report = read_record(evaluation_dir / "report.json", EvaluationRecord)
     if report is None:
         return ""
     rows = []
@@ -125,10 +172,10 @@ def render_index(folder: Path, evaluation_dir: Path | None = None) -> str:
         f"<p>Interactive 3-D view of the cloud and cameras: run <code>{html.escape(viewer_command(folder))}</code> "
         "and open the address it prints (by default <a href='http://127.0.0.1:8080'>http://127.0.0.1:8080</a>).</p>",
         f"<ul>{opens}</ul><p>{links}</p>",
-        _summary_section(_read_json(folder / "summary.json")),
+        _summary_section(read_record(folder / "summary.json", RunSummary)),
         _views_section(folder),
         _evaluation_section(folder, evaluation_dir),
-        _settings_section(_read_json(folder / "settings.json")),
+        _settings_section(read_record(folder / "settings.json", dict[str, Any])),
         "</body></html>\n",
     ]
     return "\n".join(part for part in parts if part)
