@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aarmvs.errors import AarmvsError
-from aarmvs.io.ply import PointCloud, read_ply, write_ply
+from aarmvs.io.ply import PointCloud, check_usable_cloud, read_ply, write_ply
 
 
 def _cloud(n=1000, seed=0):
@@ -88,7 +88,16 @@ def test_million_points_in_about_a_second(tmp_path):
         (b"not a ply\n", "not a PLY file"),
         (b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\n", "no 'end_header'"),
         (b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-         b"property float z\nend_header\n" + b"\0" * 12, "truncated PLY data: 1 of 2 vertices"),
+         b"property float z\nend_header\n" + b"\0" * 12, "promises 2 vertex records (24 bytes or more)"),
+        (b"ply\nformat binary_little_endian 1.0\nelement vertex 9999999999\nproperty float x\nproperty float y\n"
+         b"property float z\nend_header\n" + b"\0" * 12, "promises 9,999,999,999 vertex records"),
+        (b"ply\nformat ascii 1.0\nelement vertex 9999999999\nproperty float x\nproperty float y\n"
+         b"property float z\nend_header\n0 0 0\n", "promises 9,999,999,999 vertex records"),
+        (b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float x\n"
+         b"property float z\nend_header\n" + b"\0" * 12, "declares property 'x' twice"),
+        (b"ply\nformat binary_little_endian 1.0\nelement vertex -1\nproperty float x\nend_header\n",
+         "the count must be a whole number"),
+        (b"ply\nformat ascii 1.0\nelement vertex 0\nelement vertex 0\nend_header\n", "declares element 'vertex' twice"),
         (b"ply\nformat weird 1.0\nelement vertex 0\nend_header\n", "unknown PLY format"),
         (b"ply\nformat ascii 1.0\nelement face 0\nend_header\n", "no 'vertex' element"),
     ],
@@ -103,3 +112,30 @@ def test_malformed(tmp_path, data, message):
 def test_point_cloud_checks_shapes():
     with pytest.raises(ValueError):
         PointCloud(np.zeros((4, 3)), colors=np.zeros((3, 3)))
+
+
+def test_every_element_count_is_checked_against_the_file_size_before_reading(tmp_path):
+    """A face element after the vertices that claims 10^9 faces is refused, not allocated (plyfile path)."""
+    header = (b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+              b"property float z\nelement face 1000000000\nproperty list uchar int vertex_indices\nend_header\n")
+    (tmp_path / "faces.ply").write_bytes(header + b"\0" * 12 + b"\3" + b"\0" * 12)
+    with pytest.raises(AarmvsError, match="promises 1,000,000,000 face records"):
+        read_ply(tmp_path / "faces.ply")
+
+
+@pytest.mark.parametrize(("points", "message"), [
+    (np.zeros((0, 3)), "has 0 points; at least 1 needed"),
+    (np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]), "1 of 2 points have NaN or infinite coordinates"),
+    (np.array([[np.inf, 0.0, 0.0]]), "1 of 1 points have NaN or infinite coordinates"),
+])  # fmt: skip
+def test_unusable_clouds_are_named(tmp_path, points, message):
+    write_ply(tmp_path / "cloud.ply", points)
+    with pytest.raises(AarmvsError, match=message) as caught:
+        check_usable_cloud(read_ply(tmp_path / "cloud.ply"), tmp_path / "cloud.ply")
+    assert str(tmp_path / "cloud.ply") in str(caught.value)
+
+
+def test_a_usable_cloud_passes_unchanged(tmp_path):
+    write_ply(tmp_path / "cloud.ply", np.eye(3), normals=np.eye(3))
+    cloud = read_ply(tmp_path / "cloud.ply")
+    assert check_usable_cloud(cloud, tmp_path / "cloud.ply", min_points=3) is cloud

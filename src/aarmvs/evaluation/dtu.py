@@ -17,6 +17,9 @@ docs/evaluation.md lists every place where this and the MATLAB code can differ.
 
 from __future__ import annotations
 
+import math
+import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,18 +62,28 @@ def matlab_round(values: np.ndarray) -> np.ndarray:
     return np.sign(values) * np.floor(np.abs(values) + 0.5)
 
 
+#: The most bytes the variables of a .mat file may decode to (DTU's largest ObsMask is about 40 MB).
+MAX_MAT_BYTES = 2**31
+
+
 def _load_mat(path: str | Path) -> dict:
-    """Reads a MATLAB .mat file with scipy; errors name the file."""
-    from scipy.io import loadmat
+    """Reads a MATLAB .mat file with scipy; errors name the file. The variables' declared shapes are read
+    first (headers only), so that a file claiming more than :data:`MAX_MAT_BYTES` is refused unread."""
+    from scipy.io import loadmat, whosmat
+    from scipy.io.matlab import MatReadError
 
     path = Path(path)
     if not path.is_file():
         raise file_error(path, "file not found")
     try:
+        declared = sum(8 * math.prod(shape) for _, shape, _ in whosmat(str(path)))
+        if declared > MAX_MAT_BYTES:
+            raise file_error(path, f"its variables declare {declared:,} bytes, more than the {MAX_MAT_BYTES:,} "
+                             "accepted (a crafted or foreign file)")
         return loadmat(str(path))
     except NotImplementedError:
         raise file_error(path, "MATLAB v7.3 (HDF5) .mat files are not supported; re-save with -v7") from None
-    except (ValueError, OSError, TypeError) as error:
+    except (ValueError, OSError, TypeError, IndexError, MatReadError, EOFError, struct.error, zlib.error) as error:
         raise file_error(path, f"not a readable MATLAB .mat file ({error})") from None
 
 

@@ -34,6 +34,8 @@ from aarmvs.evaluation.pointcloud import (
 )
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+#: An alignment file holds 16 numbers; anything larger is not one.
+MAX_ALIGNMENT_BYTES = 64 * 1024
 
 
 class CropRecord(TypedDict):
@@ -107,6 +109,8 @@ def point_in_polygon(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 def load_alignment(path: str | Path) -> np.ndarray:
     """Reads a 4x4 transform (16 whitespace-separated numbers, row-major) from a text file."""
     path = Path(path)
+    if path.is_file() and path.stat().st_size > MAX_ALIGNMENT_BYTES:
+        raise file_error(path, f"larger than {MAX_ALIGNMENT_BYTES // 1024} KiB: not a text file of 16 numbers")
     try:
         matrix = np.loadtxt(path, dtype=np.float64)
     except FileNotFoundError:
@@ -118,6 +122,8 @@ def load_alignment(path: str | Path) -> np.ndarray:
     matrix = matrix.reshape(4, 4)
     if not np.all(np.isfinite(matrix)):
         raise file_error(path, "the alignment matrix has non-finite entries")
+    if not abs(np.linalg.det(matrix[:3, :3])) > 0 or not np.any(matrix[3]):
+        raise file_error(path, "the alignment matrix is singular (it maps the cloud onto a plane, line or point)")
     return matrix
 
 

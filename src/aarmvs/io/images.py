@@ -10,6 +10,7 @@ purpose: calibrations refer to the stored pixel grid.
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -17,6 +18,10 @@ import numpy as np
 
 from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.limits import MAX_IMAGE_PIXELS
+
+#: Set to a number of pixels to read larger images (``--max-image-pixels`` sets it, for worker processes too).
+MAX_PIXELS_ENV = "AARMVS_MAX_IMAGE_PIXELS"
 
 JPEG_QUALITY = 95
 #: zlib level of 16-bit colour PNGs (3: about 4x faster to write than 6, files about 2% larger).
@@ -27,15 +32,34 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _SIXTEEN_BIT_GREY_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
 
 
+def max_image_pixels() -> int:
+    """The most pixels an image file may have: :data:`MAX_PIXELS_ENV` if set, else
+    :data:`aarmvs.limits.MAX_IMAGE_PIXELS`."""
+    text = os.environ.get(MAX_PIXELS_ENV, "").strip()
+    return int(text) if text.isdigit() and int(text) > 0 else MAX_IMAGE_PIXELS
+
+
+def check_pixels(path: Path, width: int, height: int) -> None:
+    """Refuses an image whose header declares more than :func:`max_image_pixels` pixels (a decompression
+    bomb: a small file that decodes to gigabytes), before it is decoded."""
+    limit = max_image_pixels()
+    if width * height > limit:
+        raise file_error(path, f"the image is {width}x{height} = {width * height:,} pixels, more than the "
+                         f"{limit:,} accepted (raise it with --max-image-pixels or {MAX_PIXELS_ENV})")
+
+
 def read_image(path: str | Path) -> np.ndarray:
-    """Reads an image as ``(H, W, 3)`` RGB: uint8, or uint16 for 16-bit PNGs."""
+    """Reads an image as ``(H, W, 3)`` RGB: uint8, or uint16 for 16-bit PNGs; an image larger than
+    :func:`max_image_pixels` is refused before it is decoded."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
     if _is_sixteen_bit_colour_png(path):
         return _read_png16_colour(path)
+    Image.MAX_IMAGE_PIXELS = None  # check_pixels is the guard (Pillow's would warn, then raise, at its own limit)
     try:
         with Image.open(path) as image:
+            check_pixels(path, *image.size)
             image.load()
             return _to_rgb_array(image, path)
     except (OSError, UnidentifiedImageError, ValueError, SyntaxError, Image.DecompressionBombError) as error:
@@ -47,8 +71,10 @@ def image_size(path: str | Path) -> tuple[int, int]:
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
+    Image.MAX_IMAGE_PIXELS = None
     try:
         with Image.open(path) as image:
+            check_pixels(path, *image.size)
             return image.size
     except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as error:
         raise file_error(path, f"cannot read image ({error})") from None
@@ -112,8 +138,11 @@ def _is_sixteen_bit_colour_png(path: Path) -> bool:
         raise file_error(path, f"cannot read image ({error})") from None
     if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
         return False
-    bit_depth, colour_type = struct.unpack(">BB", head[24:26])
-    return bit_depth == 16 and colour_type in (2, 6)
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
+    if bit_depth == 16 and colour_type in (2, 6):
+        check_pixels(path, width, height)
+        return True
+    return False
 
 
 # 16-bit colour PNGs, which Pillow cannot hold ---------------------------------------------------------
@@ -147,7 +176,9 @@ def check_image_file(path: str | Path) -> None:
     suffix = path.suffix.lower()
     try:
         if suffix == ".png" and not _is_sixteen_bit_colour_png(path):
+            Image.MAX_IMAGE_PIXELS = None
             with Image.open(path) as image:
+                check_pixels(path, *image.size)
                 image.verify()
             return
         if suffix in (".jpg", ".jpeg"):

@@ -23,30 +23,37 @@ def read_pfm(path: str | Path) -> np.ndarray:
     """Reads a PFM file: float32 ``(H, W)`` for ``Pf`` or ``(H, W, 3)`` for ``PF``, rows top-down."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as handle:
+            match = _HEADER.match(handle.read(256))
+            if match is None:
+                raise file_error(path, "not a PFM file (expected a 'Pf' or 'PF' header, size and scale)")
+            kind, width, height, scale, expected = _parse_header(path, match)
+            available = path.stat().st_size - match.end()
+            if available < expected:
+                shape = f"{width}x{height}x{3 if kind == b'PF' else 1}"
+                raise file_error(path, f"truncated PFM data: {available} bytes, expected {expected} for {shape}")
+            handle.seek(match.end())
+            payload = handle.read(expected)  # only what the header declares, never more than the file holds
     except OSError as error:
         raise file_error(path, f"cannot read PFM file ({error})") from None
-    match = _HEADER.match(data[:256])
-    if match is None:
-        raise file_error(path, "not a PFM file (expected a 'Pf' or 'PF' header, size and scale)")
-    kind, width, height, scale_text = match.groups()
     channels = 3 if kind == b"PF" else 1
+    dtype = np.dtype("<f4") if scale < 0 else np.dtype(">f4")
+    values = np.frombuffer(payload, dtype=dtype, count=width * height * channels)
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return np.ascontiguousarray(np.flipud(values.reshape(shape)).astype(np.float32))
+
+
+def _parse_header(path: Path, match: re.Match) -> tuple[bytes, int, int, float, int]:
+    """``(kind, width, height, scale, payload bytes)`` of a matched header, checked."""
+    kind, width, height, scale_text = match.groups()
     width, height = int(width), int(height)
     try:
         scale = float(scale_text)
     except ValueError:
         raise file_error(path, f"PFM scale {scale_text.decode()!r} is not a number") from None
-    if scale == 0 or width == 0 or height == 0:
+    if scale == 0 or not np.isfinite(scale) or width == 0 or height == 0:
         raise file_error(path, f"PFM header has zero size or scale ({width}x{height}, scale {scale:g})")
-    expected = width * height * channels * 4
-    payload = data[match.end() :]
-    if len(payload) < expected:
-        shape = f"{width}x{height}x{channels}"
-        raise file_error(path, f"truncated PFM data: {len(payload)} bytes, expected {expected} for {shape}")
-    dtype = np.dtype("<f4") if scale < 0 else np.dtype(">f4")
-    values = np.frombuffer(payload, dtype=dtype, count=width * height * channels)
-    shape = (height, width, 3) if channels == 3 else (height, width)
-    return np.ascontiguousarray(np.flipud(values.reshape(shape)).astype(np.float32))
+    return kind, width, height, scale, width * height * (3 if kind == b"PF" else 1) * 4
 
 
 def write_pfm(path: str | Path, array: np.ndarray) -> None:

@@ -96,6 +96,7 @@ def read_ply(path: str | Path) -> PointCloud:
     except OSError as error:
         raise file_error(path, f"cannot read PLY file ({error})") from None
     fmt, elements = _parse_header(header_lines, path)
+    _check_counts(path, fmt, elements, header_size)
     vertex = _fast_vertex_records(path, fmt, elements, header_size)
     if vertex is None:
         vertex = _plyfile_vertex_records(path)
@@ -127,15 +128,19 @@ def _parse_header(lines: list[str], path: Path) -> tuple[str, list[tuple[str, in
         if tokens[0] == "format" and len(tokens) >= 2:
             fmt = tokens[1]
         elif tokens[0] == "element" and len(tokens) == 3:
-            try:
-                elements.append((tokens[1], int(tokens[2]), []))
-            except ValueError:
-                raise file_error(path, f"bad PLY header line {line!r}") from None
-        elif tokens[0] == "property" and elements:
-            if tokens[1] == "list":
-                elements[-1][2].append((tokens[-1], None))
+            if not tokens[2].isdigit():
+                raise file_error(path, f"bad PLY header line {line!r} (the count must be a whole number >= 0)")
+            if any(name == tokens[1] for name, _, _ in elements):
+                raise file_error(path, f"PLY header declares element {tokens[1]!r} twice")
+            elements.append((tokens[1], int(tokens[2]), []))
+        elif tokens[0] == "property" and elements and len(tokens) >= 3:
+            name = tokens[-1]
+            if any(prop == name for prop, _ in elements[-1][2]):
+                raise file_error(path, f"PLY element {elements[-1][0]!r} declares property {name!r} twice")
+            if tokens[1] == "list" and len(tokens) == 5 and tokens[2] in _PLY_TYPES and tokens[3] in _PLY_TYPES:
+                elements[-1][2].append((name, None))
             elif len(tokens) == 3 and tokens[1] in _PLY_TYPES:
-                elements[-1][2].append((tokens[2], _PLY_TYPES[tokens[1]]))
+                elements[-1][2].append((name, _PLY_TYPES[tokens[1]]))
             else:
                 raise file_error(path, f"bad PLY header line {line!r}")
         else:
@@ -145,6 +150,23 @@ def _parse_header(lines: list[str], path: Path) -> tuple[str, list[tuple[str, in
     if not any(name == "vertex" for name, _, _ in elements):
         raise file_error(path, "PLY file has no 'vertex' element")
     return fmt, elements
+
+
+def _check_counts(path: Path, fmt: str, elements, header_size: int) -> None:
+    """Refuses headers whose element counts need more bytes than the file has, before anything is
+    allocated: each binary record takes its fixed properties' bytes (a list at least its length field),
+    each ascii value at least two characters (a digit and a separator)."""
+    available = max(path.stat().st_size - header_size, 0)
+    needed = 0
+    for name, count, properties in elements:
+        if fmt in _BYTE_ORDERS:
+            per_record = sum(np.dtype(kind).itemsize if kind else 1 for _, kind in properties)
+        else:
+            per_record = 2 * len(properties)
+        needed += count * per_record
+        if needed > available:
+            raise file_error(path, f"the PLY header promises {count:,} {name} records ({needed:,} bytes or more) "
+                             f"but the file holds {available:,} bytes after it (truncated or a crafted header)")
 
 
 def _fast_vertex_records(path: Path, fmt: str, elements, header_size: int) -> np.ndarray | None:
@@ -170,6 +192,19 @@ def _plyfile_vertex_records(path: Path) -> np.ndarray:
         return data["vertex"].data
     except (plyfile.PlyParseError, plyfile.PlyHeaderParseError, ValueError, KeyError, EOFError) as error:
         raise file_error(path, f"malformed PLY data ({error})") from None
+
+
+def check_usable_cloud(cloud: PointCloud, path: str | Path, min_points: int = 1) -> PointCloud:
+    """``cloud``, refused with one line naming ``path`` when it has fewer than ``min_points`` points or
+    any coordinate (or normal) is NaN or infinite."""
+    if len(cloud) < min_points:
+        raise file_error(path, f"the point cloud has {len(cloud)} points; at least {min_points} needed")
+    for label, values in (("coordinates", cloud.points), ("normals", cloud.normals)):
+        if values is not None:
+            bad = int(np.count_nonzero(~np.isfinite(values).all(axis=1)))
+            if bad:
+                raise file_error(path, f"{bad:,} of {len(cloud):,} points have NaN or infinite {label}")
+    return cloud
 
 
 def _cloud_from_records(records: np.ndarray, path: Path) -> PointCloud:

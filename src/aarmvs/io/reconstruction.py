@@ -16,7 +16,7 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.pairs import Pairs
 from aarmvs.io.images import read_image
-from aarmvs.io.ply import read_ply
+from aarmvs.io.ply import check_usable_cloud, read_ply
 from aarmvs.io.scene import read_scene
 from aarmvs.io.pfm import read_pfm
 
@@ -78,7 +78,7 @@ class Reconstruction:
         path = self.root / FUSED_CLOUD
         if not path.is_file():
             raise file_error(path, "no fused point cloud (run `aarmvs reconstruct` into this folder first)")
-        return read_ply(path)
+        return check_usable_cloud(read_ply(path), path)
 
 
 def read_reconstruction(root: str | Path) -> Reconstruction:

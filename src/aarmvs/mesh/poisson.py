@@ -17,7 +17,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
-from aarmvs.io.ply import read_ply
+from aarmvs.io.ply import PointCloud, check_usable_cloud, read_ply
 from aarmvs.pipeline.progress import log
 
 OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
@@ -92,6 +92,27 @@ def write_mesh(path: str | Path, mesh) -> Path:
     return path
 
 
+#: Fewer distinct points than this, or points all at one place, crash Open3D's Poisson solver.
+MIN_DISTINCT_POINTS = 3
+
+
+def check_meshable(cloud: PointCloud, path: Path) -> PointCloud:
+    """``cloud``, refused with one line when Poisson reconstruction cannot take it: no normals, NaN or
+    infinite values, zero-length normals, fewer than :data:`MIN_DISTINCT_POINTS` distinct points or all
+    points at one place (the last two end Open3D's process with a segmentation fault)."""
+    if cloud.normals is None:
+        raise file_error(path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")
+    check_usable_cloud(cloud, path, MIN_DISTINCT_POINTS)
+    zero = int(np.count_nonzero(np.linalg.norm(cloud.normals, axis=1) == 0))
+    if zero:
+        raise file_error(path, f"{zero:,} of {len(cloud):,} points have zero-length normals")
+    distinct = len(np.unique(cloud.points, axis=0))
+    if distinct < MIN_DISTINCT_POINTS or not np.ptp(cloud.points, axis=0).max() > 0:
+        raise file_error(path, f"the cloud's {len(cloud):,} points lie at {distinct} distinct place(s); Poisson "
+                         f"reconstruction needs at least {MIN_DISTINCT_POINTS} spread over a volume or a surface")
+    return cloud
+
+
 def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions,
                         show_progress: bool = True) -> MeshStats:
     """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
@@ -103,9 +124,7 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud_path = folder / "fused.ply" if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
-    cloud = read_ply(cloud_path)
-    if cloud.normals is None:
-        raise file_error(cloud_path, "the cloud has no normals (nx ny nz), which Poisson reconstruction needs")
+    cloud = check_meshable(read_ply(cloud_path), cloud_path)
     log(f"screened Poisson on {len(cloud):,} points (octree depth {options.depth})", show_progress)
     mesh, stats = poisson_mesh(cloud.points, cloud.normals, cloud.colors, options)
     if stats.faces == 0:

@@ -179,10 +179,13 @@ def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
     """A mask image (any non-zero pixel is valid) as ``(H, W)`` bool at ``size``."""
     from PIL import Image
 
+    from aarmvs.io.images import check_pixels
+
     try:
         with Image.open(path) as image:
+            check_pixels(path, *image.size)
             mask = np.asarray(image.convert("L")) > 0
-    except OSError as error:
+    except (OSError, Image.DecompressionBombError) as error:
         raise file_error(path, f"cannot read mask image ({error})") from None
     return np.ascontiguousarray(nearest_resample(mask, size))
 

@@ -23,7 +23,7 @@ import numpy as np
 from aarmvs.errors import AarmvsError
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.view.options import ViewOptions
-from aarmvs.io.ply import read_ply
+from aarmvs.io.ply import check_usable_cloud, read_ply
 from aarmvs.io.previews import confidence_preview, depth_preview, value_range
 
 IMAGE_COLOURS = "image colours"
@@ -38,7 +38,7 @@ class LoadedCloud:
 
     @classmethod
     def read(cls, path: Path, seed: int = 0) -> "LoadedCloud":
-        cloud = read_ply(path)
+        cloud = check_usable_cloud(read_ply(path), path)
         order = np.random.default_rng(seed).permutation(len(cloud))
         colors = cloud.colors if cloud.colors is not None else np.full((len(cloud), 3), 200, np.uint8)
         return cls(np.asarray(cloud.points, np.float32)[order], np.asarray(colors, np.uint8)[order])
