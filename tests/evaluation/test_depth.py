@@ -131,3 +131,16 @@ def test_missing_predictions_and_masks_are_errors(tmp_path):
         match_depth_views(pred_dir, gt_dir, mask_dir)
     with pytest.raises(AarmvsError, match="folder not found"):
         match_depth_views(tmp_path / "nowhere", gt_dir)
+
+
+def test_own_names_win_and_hidden_or_foreign_files_are_ignored(tmp_path):
+    """A hidden stray (another tool's temporary) or a foreign name with a view's number does not stop a run;
+    two foreign names for one view, with none of the tool's own, still do."""
+    pred_dir, gt_dir, _ = write_views(tmp_path)
+    write_pfm(pred_dir / ".00000001.ab12cd.tmp.pfm", np.zeros((10, 10), np.float32))
+    write_pfm(pred_dir / "00000001_old.pfm", np.zeros((10, 10), np.float32))
+    views = match_depth_views(pred_dir, gt_dir)
+    assert [view.pred_path.name for view in views] == ["00000000.pfm", "00000001.pfm", "00000002.pfm"]
+    (pred_dir / "00000001.pfm").rename(pred_dir / "view1.pfm")
+    with pytest.raises(AarmvsError, match="two files match view 1"):
+        match_depth_views(pred_dir, gt_dir)

@@ -24,11 +24,17 @@ from pathlib import Path
 
 from aarmvs import __version__
 from aarmvs.errors import AarmvsError
+from aarmvs.limits import MAX_IMAGE_PIXELS
+
+#: Read by aarmvs.io.images (kept here too, so that ``--help`` loads no numpy).
+MAX_PIXELS_ENV = "AARMVS_MAX_IMAGE_PIXELS"
 
 
 #: Set to 1 to print the traceback of user-facing errors too (as ``--verbose`` does), for bug reports.
 TRACEBACK_ENV = "AARMVS_TRACEBACK"
 VERBOSE_HELP = f"on an error, print the traceback too (for bug reports; or set {TRACEBACK_ENV}=1)"
+MAX_PIXELS_HELP = (f"read image files of up to N pixels (default {MAX_IMAGE_PIXELS:,}; larger ones are refused "
+                   f"before decoding, as decompression bombs; or set {MAX_PIXELS_ENV})")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -53,10 +59,23 @@ def build_parser() -> argparse.ArgumentParser:
         register = getattr(module, "register", None)
         if register is not None:
             register(subparsers)
+    parser.add_argument("--max-image-pixels", type=_positive_int, default=None, metavar="N", help=MAX_PIXELS_HELP)
     for command in _subcommand_parsers(parser):
         if "--verbose" not in command._option_string_actions:  # a command's own --verbose also adds the traceback
             command.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
+        command.add_argument("--max-image-pixels", type=_positive_int, default=argparse.SUPPRESS, metavar="N",
+                             help=MAX_PIXELS_HELP)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of pixels, got {text!r}")
+    return value
 
 
 def _subcommand_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
@@ -87,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 1
     verbose = args.verbose or os.environ.get(TRACEBACK_ENV, "") not in ("", "0")
+    earlier = os.environ.get(MAX_PIXELS_ENV)
+    if args.max_image_pixels is not None:  # the environment carries it to worker processes too
+        os.environ[MAX_PIXELS_ENV] = str(args.max_image_pixels)
     try:
         return int(args.func(args) or 0)
     except (AarmvsError, OSError) as error:
@@ -98,6 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"aarmvs {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if earlier is None:
+            os.environ.pop(MAX_PIXELS_ENV, None)
+        else:
+            os.environ[MAX_PIXELS_ENV] = earlier
 
 
 if __name__ == "__main__":

@@ -215,11 +215,20 @@ def _view_key(path: Path) -> str:
     return str(int(digits.group())) if digits else path.stem
 
 
+#: The names the tool writes per view (``00000001.pfm``); they win over other names with the same number.
+_OWN_NAME = re.compile(r"\d{8}")
+
+
 def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
+    """``view key -> file``: a view's own name (``00000001.pfm``) where there is one, else the one file whose
+    name holds the view's number; hidden files and temporaries are ignored."""
     files = [p for p in visible_files(folder) if p.suffix.lower() in suffixes]
-    index: dict[str, Path] = {}
+    own = {_view_key(p): p for p in files if _OWN_NAME.fullmatch(p.stem)}
+    index: dict[str, Path] = dict(own)
     for path in files:
         key = _view_key(path)
+        if key in own:
+            continue
         if key in index:
             raise file_error(path, f"two files match view {key} ({index[key].name} and {path.name})")
         index[key] = path

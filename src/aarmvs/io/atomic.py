@@ -97,8 +97,10 @@ def is_temporary(path: str | Path) -> bool:
 
 
 def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
-    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs."""
-    return sorted(path for path in Path(folder).glob(pattern) if path.is_file() and not is_temporary(path))
+    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs and
+    without hidden files (names starting with a dot: an editor's or another tool's, never a result)."""
+    return sorted(path for path in Path(folder).glob(pattern)
+                  if path.is_file() and not path.name.startswith(".") and not is_temporary(path))
 
 
 def remove_stale_temporaries(folder: str | Path) -> list[Path]:

@@ -20,7 +20,8 @@ from aarmvs.errors import file_error
 from aarmvs.io.atomic import atomic_path
 from aarmvs.limits import MAX_IMAGE_PIXELS
 
-#: Set to a number of pixels to read larger images (``--max-image-pixels`` sets it, for worker processes too).
+#: Set to a number of pixels to read larger images (``--max-image-pixels`` sets it, for worker processes too;
+#: the CLI names it as ``aarmvs.cli.MAX_PIXELS_ENV``).
 MAX_PIXELS_ENV = "AARMVS_MAX_IMAGE_PIXELS"
 
 JPEG_QUALITY = 95

@@ -279,7 +279,7 @@ def _dtu_images(folder: Path) -> dict[tuple[int, int], Path]:
     """``(1-based view, lighting) -> path`` of the rectified images in ``folder``."""
     found = {}
     for path in folder.iterdir():
-        match = _DTU_IMAGE.search(path.name)
+        match = None if path.name.startswith(".") else _DTU_IMAGE.search(path.name)
         if match:
             found[(int(match.group(1)), int(match.group(2)))] = path
     return found
