@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from aarmvs.cli._common import add_command
 
@@ -32,8 +33,10 @@ def run(args: argparse.Namespace) -> int:
 
     options = ViewOptions(host=args.host, port=args.port, max_points=args.max_points, point_size=args.point_size)
     viewer = open_viewer(args.folder, options)
-    print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points)",
-          flush=True)
+    if viewer.warning:
+        print(f"aarmvs view: warning: {viewer.warning}", file=sys.stderr, flush=True)
+    print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points; "
+          f"listening on {viewer.binding.described(viewer.server.get_port())})", flush=True)
     print("open it in a browser; Ctrl-C stops the viewer", flush=True)
     serve_until_interrupted(viewer)
     print("viewer stopped", flush=True)

@@ -22,6 +22,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
+from aarmvs.view.address import Binding, check_host
 from aarmvs.view.options import ViewOptions
 from aarmvs.io.ply import check_usable_cloud, read_ply
 from aarmvs.io.previews import confidence_preview, depth_preview, value_range
@@ -103,10 +104,11 @@ def summary_line(cameras: int, points: int, shown: int) -> str:
 class ReconstructionViewer:
     """The viser scene and panel of one reconstruction."""
 
-    def __init__(self, reconstruction: Reconstruction, options: ViewOptions) -> None:
+    def __init__(self, reconstruction: Reconstruction, options: ViewOptions, binding: Binding | None = None) -> None:
         import viser
 
         self.reconstruction, self.options = reconstruction, options
+        self.binding = binding or check_host(options.host)
         path = reconstruction.cloud_path
         self.clouds: dict[str, LoadedCloud] = {}
         if path is not None:
@@ -123,8 +125,13 @@ class ReconstructionViewer:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.options.host in ("0.0.0.0", "") else self.options.host
-        return f"http://{host}:{self.server.get_port()}"
+        """A URL that opens the viewer on this machine."""
+        return self.binding.url(self.server.get_port())
+
+    @property
+    def warning(self) -> str | None:
+        """Said when other machines can reach the viewer (:meth:`Binding.warning`)."""
+        return self.binding.warning(self.server.get_port())
 
     @property
     def total_points(self) -> int:
@@ -218,10 +225,11 @@ class ReconstructionViewer:
 def open_viewer(root: str | Path, options: ViewOptions) -> ReconstructionViewer:
     """Reads ``root`` and starts serving its viewer (returns at once; the server runs in threads)."""
     options.validate()
+    binding = check_host(options.host)  # before any reading: a bad host fails at once
     reconstruction = read_reconstruction(root)
     if not reconstruction.views:
         raise AarmvsError(f"{root}: no views to show")
-    return ReconstructionViewer(reconstruction, options)
+    return ReconstructionViewer(reconstruction, options, binding)
 
 
 def serve_until_interrupted(viewer: ReconstructionViewer) -> None:
