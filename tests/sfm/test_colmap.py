@@ -173,3 +173,19 @@ def test_verbose_shows_colmaps_own_log() -> None:
         assert pycolmap.logging.minloglevel == 1  # warnings and errors only
     finally:
         pycolmap.logging.minloglevel = 1
+
+
+@pytest.mark.slow
+def test_a_file_that_is_no_vocabulary_tree_ends_in_one_line_and_leaves_nothing(photos, tmp_path: Path) -> None:
+    """COLMAP aborts its process (SIGABRT, a C++ stack) on a foreign vocabulary tree: the matching runs in a
+    child process, whose death becomes one line naming the file; no staging folder is left."""
+    from tests.support import one_error_line, run_aarmvs
+
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"not a vocabulary tree\n")
+    out = tmp_path / "work" / "scene"
+    out.parent.mkdir()
+    result = run_aarmvs("sfm", str(photos), "-o", str(out), "--matcher", "vocabtree", "--vocab-tree", str(junk), "--quiet")
+    line = one_error_line(result)
+    assert str(junk) in line and "vocabulary-tree matching crashed (SIGABRT" in line, line
+    assert list(out.parent.iterdir()) == [] and sorted(p.name for p in photos.iterdir()) == NAMES

@@ -43,6 +43,7 @@ from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.images import IMAGE_SUFFIXES, image_size, write_image
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
 from aarmvs.pipeline.progress import log, progress_counter
+from aarmvs.sfm.child import run_in_child
 from aarmvs.sfm.options import SfmOptions
 from aarmvs.io.importers.colmap import load_colmap
 from aarmvs.io.importers.common import ImportOptions
@@ -193,10 +194,10 @@ def match_features(pycolmap, database: Path, names: list[str], options: SfmOptio
     each big enough for COLMAP's matching threads to share)."""
     device = _device(pycolmap, options)
     if options.matcher == "vocabtree":
-        pairing = pycolmap.VocabTreePairingOptions()
-        pairing.vocab_tree_path = str(options.vocab_tree)
         log("SfM matching (vocabulary tree)", show)
-        pycolmap.match_vocabtree(database, pairing_options=pairing, device=device)
+        # COLMAP aborts the process (SIGABRT) on a file that is not a vocabulary tree: run it in a child
+        run_in_child(match_with_vocabulary_tree, (str(database), str(options.vocab_tree), device == pycolmap.Device.cuda),
+                     Path(options.vocab_tree), "COLMAP's vocabulary-tree matching")
         return
     pairs = matching_pairs(names, options)
     size = max(MATCH_CHUNK, -(-len(pairs) // 20))
@@ -209,6 +210,16 @@ def match_features(pycolmap, database: Path, names: list[str], options: SfmOptio
             pairing.match_list_path = pair_list
             pycolmap.match_image_pairs(database, pairing_options=pairing, device=device)
             bar.update(len(chunk))
+
+
+def match_with_vocabulary_tree(database: str, vocab_tree: str, cuda: bool) -> None:
+    """pycolmap's vocabulary-tree matching of ``database`` (run in a child process by :func:`match_features`)."""
+    import pycolmap
+
+    pairing = pycolmap.VocabTreePairingOptions()
+    pairing.vocab_tree_path = vocab_tree
+    pycolmap.match_vocabtree(database, pairing_options=pairing,
+                             device=pycolmap.Device.cuda if cuda else pycolmap.Device.cpu)
 
 
 def map_photos(pycolmap, database: Path, photo_dir: Path, sparse_root: Path, photos: int, show: bool):
