@@ -88,13 +88,14 @@ def _subcommand_parsers(parser: argparse.ArgumentParser) -> list[argparse.Argume
     return found
 
 
-def os_error_message(error: OSError) -> str:
-    """``<path>: <cause>`` of an operating-system error (a full disk, a read-only or missing folder)."""
+def os_error_message(error: OSError, output: str | Path | None = None) -> str:
+    """``<path>: <cause>`` of an operating-system error (a full disk, a read-only or missing folder); an
+    error that names no file is about the command's ``output``, when it has one."""
     cause = error.strerror or str(error) or type(error).__name__
     if isinstance(error, (FileExistsError, NotADirectoryError)) and error.filename and Path(error.filename).is_file():
         cause = "is a file, where a folder is needed"
     if error.filename is None:
-        return cause
+        return f"{output}: {cause} (while writing there)" if output is not None else cause
     target = f"{error.filename} -> {error.filename2}" if error.filename2 else str(error.filename)
     return f"{target}: {cause}"
 
@@ -114,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     except (AarmvsError, OSError) as error:
         if verbose:
             traceback.print_exc()
-        message = os_error_message(error) if isinstance(error, OSError) else str(error)
+        output = getattr(args, "output", None) or getattr(args, "out_dir", None)
+        message = os_error_message(error, output) if isinstance(error, OSError) else str(error)
         print(f"aarmvs {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from aarmvs.errors import file_error
+from aarmvs.errors import AarmvsError, file_error
 
 #: The names of this module's temporaries (``tempfile`` adds 8 random characters of ``[a-z0-9_]``):
 #: ``.NAME.<random>.tmp[.SUFFIX]`` for files, ``.NAME.tmp-<random>`` and ``.NAME.old-<random>`` for folders.
@@ -61,21 +61,39 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
     An existing ``path`` is removed only after the swap, so a failed run leaves the old folder intact.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    except OSError as error:
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     staging.chmod(0o777 & ~_current_umask())  # mkdtemp makes it private; outputs are ordinary folders
     try:
-        yield staging
-        old = None
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-            os.replace(path, old / path.name)
-        os.replace(staging, path)
-        if old is not None:
-            shutil.rmtree(old)
+        try:
+            yield staging
+            old = None
+            if path.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+                os.replace(path, old / path.name)
+            os.replace(staging, path)
+            if old is not None:
+                shutil.rmtree(old)
+        except OSError as error:
+            if error.filename is not None and not str(error.filename).startswith(str(staging)):
+                raise  # about another file: its own message names it
+            where = _final_name(error.filename, staging, path) if error.filename else path
+            raise file_error(where, f"cannot write ({error.strerror or error})") from None
+        except AarmvsError as error:  # a file inside the staging folder: named where it was to end up
+            if str(staging) not in str(error):
+                raise
+            raise AarmvsError(str(error).replace(str(staging), str(path))) from None
     finally:
         if staging.exists():
             shutil.rmtree(staging)
+
+
+def _final_name(name: str, staging: Path, path: Path) -> Path:
+    """Where ``name`` (a path inside ``staging``) ends up once the staging folder becomes ``path``."""
+    return path / Path(name).relative_to(staging)
 
 
 def _current_umask() -> int:

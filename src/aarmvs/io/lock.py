@@ -88,10 +88,14 @@ def _take_over(handle, path: Path, command: str) -> None:
             raise file_error(path, f"left by {_describe(owner)}, which this host cannot check; if that run is "
                              "gone, remove this file")
         print(f"aarmvs {command}: {path.parent}: taking over the stale lock of {_describe(owner)}", file=sys.stderr)
-    handle.seek(0)
-    handle.truncate()
-    handle.write(json.dumps(_owner_record(command)) + "\n")
-    handle.flush()
+    try:
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps(_owner_record(command)) + "\n")
+        handle.flush()
+    except OSError as error:
+        handle.close()
+        raise file_error(path, f"cannot write the lock file ({error.strerror or error})") from None
 
 
 @contextlib.contextmanager
@@ -124,7 +128,8 @@ def _release(handle, path: Path) -> None:
     if not handle.closed:
         with contextlib.suppress(FileNotFoundError):
             path.unlink()  # while still holding the flock, so no waiting run sees a half-released lock
-        handle.close()
+        with contextlib.suppress(OSError):  # the file is gone: a failed flush of its buffer loses nothing
+            handle.close()
 
 
 @contextlib.contextmanager

@@ -89,6 +89,11 @@ def write_mesh(path: str | Path, mesh) -> Path:
     with atomic_path(path) as temporary:
         if not o3d.io.write_triangle_mesh(str(temporary), mesh, write_ascii=False, write_vertex_colors=True):
             raise file_error(path, "Open3D could not write the mesh")
+        if path.suffix.lower() == ".ply":  # Open3D reports success on a full disk: the sizes must add up
+            try:
+                read_ply(temporary)
+            except AarmvsError:
+                raise file_error(path, "cannot write (the file came out short: is the disk full?)") from None
     return path
 
 

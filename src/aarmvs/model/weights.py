@@ -171,15 +171,27 @@ def read_safetensors(path: str | Path) -> tuple[dict[str, torch.Tensor], Network
     return strip_module_prefix(state), NetworkConfig()
 
 
-def save_network(model: AARMVSNet, path: str | Path, extra: dict | None = None) -> Path:
-    """Writes ``model`` as safetensors (config in the metadata) plus a JSON sidecar, both atomically."""
+def save_safetensors(tensors: dict[str, torch.Tensor], temporary: Path, path: Path,
+                     metadata: dict[str, str] | None = None) -> None:
+    """safetensors' ``save_file`` into ``temporary``; its I/O errors (a full disk) name ``path``, where the
+    file was to end up."""
+    from safetensors import SafetensorError
     from safetensors.torch import save_file
 
+    try:
+        save_file(tensors, str(temporary), metadata=metadata)
+    except SafetensorError as error:
+        reason = str(error).split("I/O error: ")[-1].split(" (os error")[0]
+        raise file_error(path, f"cannot write ({reason})") from None
+
+
+def save_network(model: AARMVSNet, path: str | Path, extra: dict | None = None) -> Path:
+    """Writes ``model`` as safetensors (config in the metadata) plus a JSON sidecar, both atomically."""
     path = Path(path)
     state = {key: value.detach().cpu().contiguous() for key, value in model.state_dict().items()}
     config_text = model.config.to_json()
     with atomic_path(path) as temporary:
-        save_file(state, str(temporary), metadata={CONFIG_METADATA_KEY: config_text})
+        save_safetensors(state, temporary, path, metadata={CONFIG_METADATA_KEY: config_text})
     sidecar = {"config": json.loads(config_text), "parameters": parameter_counts(model), **(extra or {})}
     with atomic_path(path.with_suffix(".json")) as temporary:
         temporary.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")

@@ -100,12 +100,12 @@ def _decode(value: Any, tensors: dict[str, torch.Tensor], path: Path) -> Any:
 
 def write_state(folder: Path, state: dict[str, Any]) -> None:
     """Writes ``state`` as ``state.json`` + ``state.safetensors`` in ``folder`` (each atomically)."""
-    from safetensors.torch import save_file
+    from aarmvs.model.weights import save_safetensors
 
     encoder = _Encoder()
     data = encoder.encode(state)
     with atomic_path(folder / STATE_TENSORS) as temporary:
-        save_file(encoder.tensors, str(temporary))
+        save_safetensors(encoder.tensors, temporary, folder / STATE_TENSORS)
     with atomic_path(folder / STATE_JSON) as temporary:
         temporary.write_text(json.dumps(data, indent=1) + "\n")
 
