@@ -1,5 +1,6 @@
 """The bad-input matrix: missing or malformed cams, pairs, images, PFM, PLY, weights, options and output
-paths, each given to the real CLI. Every case must exit with 2 and print one line on stderr that names
+paths, and crafted files for every reader (settings, summaries, training states, safetensors metadata,
+PLY headers and clouds, image and .mat sizes, number limits, viewer hosts), each given to the real CLI. Every case must exit with 2 and print one line on stderr that names
 the file (or the option), no traceback, and leave the output folder as it was (a finished one unchanged,
 a new one not created).
 
@@ -239,6 +240,298 @@ def _colmap_nan_focal(ws: Workspace):
         f"{src}: malformed COLMAP text model"  # pycolmap's reader checks the camera parameters
 
 
+# Crafted files: each reader given what a hostile or broken tool might write -----------------------------
+TRAIN_TINY = ["--layout", "synthetic", "--synthetic-scenes", "1", "--synthetic-views", "3", "--synthetic-size", "32",
+              "24", "--views", "3", "--width", "32", "--height", "24", "--num-depth", "8", "--batch-size", "1",
+              "--epochs", "1", "--num-workers", "0", "--no-validation", "--no-progress"]
+
+
+def _config(ws: Workspace, change: Callable[[dict], object] | bytes, flags: bool = True):
+    """``reconstruct --config F`` where F is the finished run's settings.json, changed (``flags=False``: without
+    the tiny settings' flags, which would override the file's values)."""
+    import json
+
+    config = ws.root / "settings.json"
+    if isinstance(change, bytes):
+        config.write_bytes(change)
+    else:
+        settings = json.loads((ws.finished / "settings.json").read_text())
+        changed = change(settings)
+        config.write_text(changed if isinstance(changed, str) else json.dumps(settings))
+    if not flags:
+        return ["reconstruct", str(ws.scene), "-o", str(ws.root / "fresh"), "--config", str(config), "--device", "cpu",
+                "--quiet"], "--num-depths must be at most"
+    return ws.run_args("reconstruct", ws.root / "fresh", "--config", str(config)), f"{config}: "
+
+
+def _set(table: str, key: str, value):
+    def change(settings: dict) -> None:
+        settings[table][key] = value
+    return change
+
+
+def _summary(ws: Workspace, text: str):
+    summary = ws.finished / "summary.json"
+    summary.write_text(text)
+    return ["evaluate", str(ws.finished), "--gt", str(ws.scene), "-o", str(ws.root / "report"), "--no-plots"], \
+        f"{summary}: "
+
+
+def _training_state(ws: Workspace, change: Callable[[dict], object]):
+    """``train --resume CHECKPOINT`` whose state.json (written by the trainer's own writer) is changed."""
+    import json
+    import math
+
+    from aarmvs.training.state import write_state
+    from aarmvs.training.trainer import STATE_FORMAT, rng_state
+
+    folder = ws.root / "checkpoint"
+    folder.mkdir()
+    write_state(folder, {"format": STATE_FORMAT, "epoch": 1, "step_in_epoch": 0, "global_step": 4,
+                         "optimizer": {"state": {}, "param_groups": []}, "scaler": {}, "rng": rng_state(),
+                         "best": {"mae": math.inf, "epoch": None}, "history": [], "train_log": []})
+    state = json.loads((folder / "state.json").read_text())
+    changed = change(state)
+    (folder / "state.json").write_text(changed if isinstance(changed, str) else json.dumps(state))
+    args = ["train", *TRAIN_TINY, "--root", str(ws.root / "scenes"), "--out-dir", str(ws.root / "run"),
+            "--resume", str(folder)]
+    return args, f"{folder / 'state.json'}: "
+
+
+def _state_set(*keys, value=None, delete: bool = False):
+    def change(state: dict) -> None:
+        target = state
+        for key in keys[:-1]:
+            target = target[key]
+        if delete:
+            del target[keys[-1]]
+        else:
+            target[keys[-1]] = value
+    return change
+
+
+def _safetensors_metadata(ws: Workspace, config_text: str):
+    """``weights info`` on a safetensors file whose network-config metadata is ``config_text``."""
+    import torch
+    from safetensors.torch import save_file
+
+    path = ws.root / "weights.safetensors"
+    save_file({"feature.conv0.weight": torch.zeros(3)}, str(path), metadata={"aarmvs_network_config": config_text})
+    return ["weights", "info", str(path)], f"{path} (metadata aarmvs_network_config): "
+
+
+def _weights_info_pickle(ws: Workspace):
+    """A pickle calling ``builtins.eval``: refused in our words, never torch's advice to turn weights_only off."""
+    path = ws.root / "eval.ckpt"
+    path.write_bytes(pickle.dumps({"model": CallsEval()}, protocol=2))
+    return ["weights", "info", str(path)], f"{path}: not a readable PyTorch checkpoint (it calls the Python object"
+
+
+class CallsEval:
+    def __reduce__(self):
+        import builtins
+
+        return builtins.eval, ("1 + 1",)
+
+
+def _text_checkpoint(ws: Workspace):
+    path = ws.root / "notes.ckpt"
+    path.write_text("this is a text file, not weights\n")
+    args = ws.run_args("depth", None, "--overwrite")
+    args[args.index("--weights") + 1] = str(path)
+    return args, f"{path}: not a readable PyTorch checkpoint (neither a zip archive nor a pickle)"
+
+
+def _cloud_file(ws: Workspace, header: bytes, body: bytes = b""):
+    ply = ws.finished / "fused.ply"
+    ply.write_bytes(header + body)
+    return ["evaluate", str(ply), "--gt", str(ws.scene / "gt" / "points.ply"), "-o", str(ws.root / "report")], \
+        f"{ply}: "
+
+
+def _bad_cloud(ws: Workspace, command: str, points, normals=None):
+    """The finished run's fused.ply replaced by ``points`` (and ``normals``), given to ``command``."""
+    import numpy as np
+
+    from aarmvs.io.ply import write_ply
+
+    points = np.asarray(points, dtype=np.float32)
+    if normals is None:
+        normals = np.tile(np.float32([0, 0, 1]), (len(points), 1))
+    ply = ws.finished / "fused.ply"
+    write_ply(ply, points, normals=np.asarray(normals, np.float32))
+    commands = {
+        "mesh": ["mesh", str(ws.finished), "-o", str(ws.root / "fresh" / "mesh.ply"), "--quiet"],
+        "export": ["export", str(ws.finished), "--format", "colmap", "-o", str(ws.root / "fresh"), "--quiet"],
+        "view": ["view", str(ws.finished), "--port", "1"],
+        "evaluate": ["evaluate", str(ply), "--gt", str(ws.scene / "gt" / "points.ply"), "-o", str(ws.root / "report")],
+    }
+    return commands[command], f"{ply}: "
+
+
+def _nan_points():
+    import numpy as np
+
+    points = np.random.default_rng(0).random((500, 3))
+    points[7] = np.nan
+    return points
+
+
+def _spread_points(count: int = 500):
+    import numpy as np
+
+    return np.random.default_rng(0).random((count, 3))
+
+
+def _image_bomb(ws: Workspace):
+    """A PNG whose header claims 100000 x 100000 pixels (a few hundred bytes on disk)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    image = ws.scene / "images" / "00000001.png"
+    image.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0))
+                      + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
+    return ws.run_args("depth", None, "--overwrite"), f"{image}: the image is 100000x100000"
+
+
+def _dtu_mat(ws: Workspace):
+    """A DTU observation mask cut in half."""
+    import numpy as np
+    from scipy.io import savemat
+
+    mask, plane = ws.root / "ObsMask1_10.mat", ws.root / "Plane1.mat"
+    savemat(mask, {"ObsMask": np.ones((20, 20, 20), bool), "BB": np.zeros((2, 3)), "Res": np.array([[1.0]])})
+    savemat(plane, {"P": np.array([[0.0], [0.0], [1.0], [0.0]])})
+    _truncate(mask)
+    ply = ws.scene / "gt" / "points.ply"
+    return ["evaluate", str(ws.finished / "fused.ply"), "--gt", str(ply), "--dtu-mask", str(mask), "--dtu-plane",
+            str(plane), "-o", str(ws.root / "report")], f"{mask}: "
+
+
+def _crop_file(ws: Workspace):
+    import json
+
+    crop = ws.root / "crop.json"
+    crop.write_text(json.dumps({"axis_min": "low", "axis_max": 1, "orthogonal_axis": "Z",
+                                "bounding_polygon": [[0, 0, 0], [1, 0, 0], [1, 1, 0]]}))
+    ply = ws.scene / "gt" / "points.ply"
+    return ["evaluate", str(ply), "--gt", str(ply), "--tanks-crop", str(crop), "--tanks-scene", "Barn", "-o",
+            str(ws.root / "report")], f"{crop}: field axis_min: expected a number"
+
+
+def _weights_sidecar(ws: Workspace):
+    """An aarmvs safetensors file without config metadata, whose JSON sidecar is a list."""
+    import torch
+    from safetensors.torch import save_file
+
+    path = ws.root / "weights.safetensors"
+    save_file({"feature.conv0.weight": torch.zeros(3)}, str(path))
+    path.with_suffix(".json").write_text("[1, 2]")
+    return ["weights", "info", str(path)], f"{path.with_suffix('.json')}: the weights sidecar must be a JSON object"
+
+
+def _stray_settings(ws: Workspace):
+    """The finished run's settings.json made unreadable: evaluate's page shows it, so it stops first."""
+    settings = ws.finished / "settings.json"
+    settings.write_bytes(b"\xff\xfe\x00binary")
+    return ["evaluate", str(ws.finished), "--gt", str(ws.scene), "-o", str(ws.root / "report"), "--no-plots"], \
+        f"{settings}: settings.json is not UTF-8 text"
+
+
+def _nested(depth: int) -> str:
+    return "[" * depth + "]" * depth
+
+
+CRAFTED = [
+    Case("config-num-depths-text", "crafted config", 'settings.json with num_depths "many"',
+         lambda ws: _config(ws, _set("depth", "num_depths", "many"))),
+    Case("config-max-size-short", "crafted config", "max_size [64]", lambda ws: _config(ws, _set("depth", "max_size", [64]))),
+    Case("config-interval-text", "crafted config", 'interval_scale "x"',
+         lambda ws: _config(ws, _set("depth", "interval_scale", "x"))),
+    Case("config-interval-inf", "crafted config", "interval_scale 1e999 (infinity)",
+         lambda ws: _config(ws, lambda s: json_text(s).replace('"interval_scale": 28.0', '"interval_scale": 1e999'))),
+    Case("config-huge-integer", "crafted config", "a 400-digit num_depths",
+         lambda ws: _config(ws, _set("depth", "num_depths", 10**400))),
+    Case("config-too-many-depths", "crafted config", "num_depths 10^9 (past the documented maximum)",
+         lambda ws: _config(ws, _set("depth", "num_depths", 10**9), flags=False)),
+    Case("config-binary", "crafted config", "a binary file as --config", lambda ws: _config(ws, b"\x89\xff\x00\x01" * 64)),
+    Case("config-deep", "crafted config", "100000 nested lists", lambda ws: _config(ws, lambda s: _nested(100_000))),
+    Case("config-unknown-field", "crafted config", "a field no options have",
+         lambda ws: _config(ws, _set("fusion", "confidence", 0.3))),
+    Case("summary-list", "crafted summary", "summary.json is a JSON list", lambda ws: _summary(ws, "[1, 2]")),
+    Case("summary-points-text", "crafted summary", 'summary.json points "many"',
+         lambda ws: _summary(ws, '{"points": "many"}')),
+    Case("summary-seconds-list", "crafted summary", "summary.json seconds as a list",
+         lambda ws: _summary(ws, '{"seconds": [1, 2]}')),
+    Case("settings-binary", "crafted summary", "settings.json of the run is binary (evaluate's page)", _stray_settings),
+    Case("state-epoch-text", "crafted state", 'state.json epoch "one"', lambda ws: _training_state(ws, _state_set("epoch", value="one"))),
+    Case("state-epoch-negative", "crafted state", "state.json epoch -3", lambda ws: _training_state(ws, _state_set("epoch", value=-3))),
+    Case("state-rng-int", "crafted state", "the rng state is an integer", lambda ws: _training_state(ws, _state_set("rng", value=5))),
+    Case("state-rng-missing", "crafted state", "no rng state", lambda ws: _training_state(ws, _state_set("rng", delete=True))),
+    Case("state-dtype", "crafted state", "an array dtype nosuchtype",
+         lambda ws: _training_state(ws, _state_set("rng", "torch", "dtype", value="nosuchtype"))),
+    Case("state-tuple-not-list", "crafted state", "a $tuple entry that is not a list",
+         lambda ws: _training_state(ws, _state_set("rng", "python", value={"$tuple": 7}))),
+    Case("state-history-text", "crafted state", "history as a string",
+         lambda ws: _training_state(ws, _state_set("history", value="long"))),
+    Case("state-best-text", "crafted state", "best as a string", lambda ws: _training_state(ws, _state_set("best", value="x"))),
+    Case("state-deep", "crafted state", "100000 nested lists as history",
+         lambda ws: _training_state(ws, lambda s: json_text(s).replace('"history": []', '"history": ' + _nested(100_000)))),
+    Case("metadata-not-json", "crafted weights", "safetensors metadata config that is not JSON",
+         lambda ws: _safetensors_metadata(ws, "{not json")),
+    Case("metadata-list", "crafted weights", "safetensors metadata config that is a list",
+         lambda ws: _safetensors_metadata(ws, "[1]")),
+    Case("metadata-wrong-type", "crafted weights", "safetensors metadata config layout 5",
+         lambda ws: _safetensors_metadata(ws, '{"layout": 5}')),
+    Case("weights-sidecar-list", "crafted weights", "the weights' JSON sidecar is a list", _weights_sidecar),
+    Case("weights-info-eval", "crafted weights", "weights info on a pickle calling builtins.eval", _weights_info_pickle),
+    Case("weights-text-file", "crafted weights", "a text file as --weights", _text_checkpoint),
+    Case("ply-huge-count", "crafted PLY", "a header claiming 9,999,999,999 vertices",
+         lambda ws: _cloud_file(ws, b"ply\nformat binary_little_endian 1.0\nelement vertex 9999999999\nproperty float x\n"
+                                    b"property float y\nproperty float z\nend_header\n", b"\0" * 120)),
+    Case("ply-duplicate-property", "crafted PLY", "property x declared twice",
+         lambda ws: _cloud_file(ws, b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\n"
+                                    b"property float x\nproperty float z\nend_header\n", b"\0" * 12)),
+    Case("ply-missing-property", "crafted PLY", "no z property",
+         lambda ws: _cloud_file(ws, b"ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\n"
+                                    b"property float y\nend_header\n", b"\0" * 8)),
+    Case("ply-empty-evaluate", "crafted PLY", "an empty cloud (evaluate)", lambda ws: _bad_cloud(ws, "evaluate", [])),
+    Case("mesh-nan", "crafted PLY", "mesh of a cloud with a NaN point", lambda ws: _bad_cloud(ws, "mesh", _nan_points())),
+    Case("mesh-identical", "crafted PLY", "mesh of 500 identical points",
+         lambda ws: _bad_cloud(ws, "mesh", [[1.0, 2.0, 3.0]] * 500)),
+    Case("mesh-zero-normals", "crafted PLY", "mesh of points with zero normals",
+         lambda ws: _bad_cloud(ws, "mesh", _spread_points(), [[0.0, 0.0, 0.0]] * 500)),
+    Case("mesh-empty", "crafted PLY", "mesh of an empty cloud", lambda ws: _bad_cloud(ws, "mesh", [])),
+    Case("export-empty", "crafted PLY", "export of an empty cloud", lambda ws: _bad_cloud(ws, "export", [])),
+    Case("export-nan", "crafted PLY", "export of a cloud with a NaN point", lambda ws: _bad_cloud(ws, "export", _nan_points())),
+    Case("view-nan", "crafted PLY", "view of a cloud with a NaN point", lambda ws: _bad_cloud(ws, "view", _nan_points())),
+    Case("image-bomb", "crafted image", "a PNG whose header says 100000x100000", _image_bomb),
+    Case("dtu-mat-truncated", "crafted .mat", "a DTU ObsMask .mat cut in half", _dtu_mat),
+    Case("tanks-crop-text", "crafted JSON", "a crop file whose axis_min is text", _crop_file),
+    Case("limit-num-depths", "limits", "--num-depths 1000000000", _option("depth", "--num-depths", "1000000000")),
+    Case("limit-curve-stretch", "limits", "--tanks-curve-stretch 1e9",
+         lambda ws: (["evaluate", str(ws.scene / "gt" / "points.ply"), "--gt", str(ws.scene / "gt" / "points.ply"),
+                      "--tanks-scene", "Barn", "--tanks-curve-stretch", "1e9", "-o", str(ws.root / "report")],
+                     "curve_stretch 1e+09")),
+    Case("ids-reversed-reconstruct", "limits", "reconstruct --ref-views 2-0", _option("reconstruct", "--ref-views", "2-0")),
+    Case("ids-reversed-depth", "limits", "depth --ref-views 2-0", _option("depth", "--ref-views", "2-0")),
+    Case("ids-empty", "limits", "depth --ref-views ,", _option("depth", "--ref-views", ",")),
+    Case("view-bad-host", "viewer", "view --host 999.1.1.1 (hung before)",
+         lambda ws: (["view", str(ws.finished), "--host", "999.1.1.1"], "--host '999.1.1.1': not an IP address")),
+    Case("view-foreign-host", "viewer", "view --host 192.0.2.1 (not this machine's)",
+         lambda ws: (["view", str(ws.finished), "--host", "192.0.2.1"], "--host '192.0.2.1': cannot listen")),
+]
+
+
+def json_text(settings: dict) -> str:
+    import json
+
+    return json.dumps(settings)
+
+
 CASES = [
     Case("cam-missing", "cams", "a view's cam file is missing", _cam_missing),
     Case("cam-garbage", "cams", "a cam file holds no camera", lambda ws: _cam(ws, lambda t: "hello\n")),
@@ -287,6 +580,7 @@ CASES = [
     Case("import-idr-npy", "import", "cameras_sphere.npz is a plain .npy", lambda ws: _idr(ws, "npy")),
     Case("import-colmap-nan", "import", "a COLMAP camera's focal length is nan", _colmap_nan_focal),
     Case("import-over-a-scene", "import", "-o is a non-empty folder (no --overwrite)", _import_into_a_scene),
+    *CRAFTED,
 ]
 
 
@@ -340,7 +634,7 @@ def run_case(case: Case, ws: Workspace, runner: Callable[[list[str]], tuple[int,
     """Damages ``ws``, runs the command with ``runner`` and compares every output folder before and after."""
     args, expected = case.damage(ws)
     watched = [ws.finished, ws.scene, ws.root / "fresh", ws.root / "report", ws.root / "imported", ws.root / "run",
-               ws.root / "a-file"]
+               ws.root / "a-file", ws.root / "checkpoint"]
     before = {path: snapshot(path) for path in watched}
     code, stderr = runner(args)
     changed = [str(path.relative_to(ws.root)) for path in watched if snapshot(path) != before[path]]
@@ -355,7 +649,10 @@ def in_process(args: list[str]) -> tuple[int, str]:
 
     err, out = io.StringIO(), io.StringIO()
     with redirect_stderr(err), redirect_stdout(out):
-        code = main(args)
+        try:
+            code = main(args)
+        except SystemExit as stop:  # a flag argparse refuses
+            code = stop.code
     return code, err.getvalue()
 
 
