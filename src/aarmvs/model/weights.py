@@ -116,7 +116,7 @@ def unpickling_reason(error: Exception, path: Path | None = None) -> str:
             head = b""
         if not head.startswith(_CHECKPOINT_MAGIC):
             return "neither a zip archive nor a pickle"
-    named = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+    named = re.search(r"(?:Unsupported global: GLOBAL|unsupported GLOBAL) ([\w.]+)", text)
     if named:
         return (f"it calls the Python object {named.group(1)}, which a checkpoint of tensors never needs; "
                 "only tensors and plain values are loaded, so nothing was run")
