@@ -38,3 +38,16 @@ def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
     assert result.returncode == 2, result.stderr[-3000:]
     assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in result.stderr, result.stderr[-3000:]
     return lines[0]
+
+
+def write_png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG of a few hundred bytes whose header claims ``width`` x ``height`` RGB pixels (a decompression bomb)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
+    return path

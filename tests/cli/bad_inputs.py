@@ -385,15 +385,9 @@ def _spread_points(count: int = 500):
 
 def _image_bomb(ws: Workspace):
     """A PNG whose header claims 100000 x 100000 pixels (a few hundred bytes on disk)."""
-    import struct
-    import zlib
+    from tests.support import write_png_header_only
 
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-
-    image = ws.scene / "images" / "00000001.png"
-    image.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0))
-                      + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
+    image = write_png_header_only(ws.scene / "images" / "00000001.png", 100_000, 100_000)
     return ws.run_args("depth", None, "--overwrite"), f"{image}: the image is 100000x100000"
 
 
@@ -519,7 +513,7 @@ CRAFTED = [
     Case("ids-reversed-reconstruct", "limits", "reconstruct --ref-views 2-0", _option("reconstruct", "--ref-views", "2-0")),
     Case("ids-reversed-depth", "limits", "depth --ref-views 2-0", _option("depth", "--ref-views", "2-0")),
     Case("ids-empty", "limits", "depth --ref-views ,", _option("depth", "--ref-views", ",")),
-    Case("view-bad-host", "viewer", "view --host 999.1.1.1 (hung before)",
+    Case("view-bad-host", "viewer", "view --host 999.1.1.1 (not an IP address)",
          lambda ws: (["view", str(ws.finished), "--host", "999.1.1.1"], "--host '999.1.1.1': not an IP address")),
     Case("view-foreign-host", "viewer", "view --host 192.0.2.1 (not this machine's)",
          lambda ws: (["view", str(ws.finished), "--host", "192.0.2.1"], "--host '192.0.2.1': cannot listen")),

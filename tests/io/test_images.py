@@ -9,7 +9,7 @@ from PIL import Image
 
 from aarmvs.errors import AarmvsError
 from aarmvs.io.images import image_size, read_image, write_image
-from tests.support import SHARED
+from tests.support import SHARED, write_png_header_only
 
 
 
@@ -145,21 +145,11 @@ def test_write_refuses_unsupported_arrays(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def _png_header_only(path, width: int, height: int) -> None:
-    """A PNG of a few hundred bytes whose header claims ``width`` x ``height`` (a decompression bomb)."""
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
-                     + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
-
-
 def test_an_image_past_the_pixel_limit_is_refused_before_decoding(tmp_path, monkeypatch):
     from aarmvs.io.images import MAX_PIXELS_ENV, check_image_file, image_size
 
     bomb = tmp_path / "bomb.png"
-    _png_header_only(bomb, 100_000, 100_000)
+    write_png_header_only(bomb, 100_000, 100_000)
     for reader in (read_image, image_size, check_image_file):
         with pytest.raises(AarmvsError, match=r"the image is 100000x100000 = 10,000,000,000 pixels") as caught:
             reader(bomb)

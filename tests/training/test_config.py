@@ -28,6 +28,8 @@ def test_defaults_are_the_papers_setting() -> None:
     ({"layout": "kitti"}, "layout"), ({"views": 1}, "views"), ({"precision": "fp8"}, "precision"),
     ({"lightings": [7]}, "lightings"), ({"depth_min": 900.0, "depth_max": 400.0}, "depth_max"),
     ({"root": None}, "root"), ({"max_steps": 0}, "max_steps"), ({"lr": 0.0}, "lr"),
+    ({"num_depth": 10**6}, "num_depth must be at most 4096"), ({"width": 20000}, "width must be at most 16384"),
+    ({"views": 65}, "views must be at most 64"),
 ])
 def test_validate_names_the_bad_option(change: dict, message: str) -> None:
     config = TrainConfig(root="data").updated(change)
@@ -47,6 +49,20 @@ def test_toml_sections_then_flags(tmp_path: Path) -> None:
     (tmp_path / "bad.toml").write_text("root = ")
     with pytest.raises(AarmvsError, match="bad.toml"):
         load_config(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[data]\nviews = "seven"\n', 'field views: expected an integer, got "seven"'),
+    ("[optim]\nlr = [1]\n", "field lr: expected a number, got [1]"),
+    ('[data]\nlightings = [1, "a"]\n', 'field lightings.1: expected an integer, got "a"'),
+    ("[run]\nvalidation = 1\n", "field validation: expected true or false, got 1"),
+])  # fmt: skip
+def test_a_config_file_value_of_the_wrong_type_is_named(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    with pytest.raises(AarmvsError) as caught:
+        load_config(path)
+    assert str(caught.value) == f"{path}: {message}"
 
 
 def test_every_option_has_help() -> None:

@@ -223,8 +223,9 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
     """Defaults, then the file at ``path`` (if any), then ``overrides`` (checked when the training starts)."""
     config = TrainConfig()
     if path is not None:
+        values = read_config_file(path)  # its errors name the file and the field
         try:
-            config = config.updated(read_config_file(path))
+            config = config.updated(values)
         except AarmvsError as error:
             raise file_error(path, str(error)) from None
     return config.updated(overrides or {})
