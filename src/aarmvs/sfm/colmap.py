@@ -125,8 +125,8 @@ def reusable_sfm(scene_dir: Path, fingerprint: dict) -> SfmSummary | None:
         saved = json.loads((Path(scene_dir) / SFM_FILE).read_text())
     except (OSError, ValueError):
         return None
-    if saved.get("fingerprint") != fingerprint or not (Path(scene_dir) / "pair.txt").is_file():
-        return None
+    if not isinstance(saved, dict) or saved.get("fingerprint") != fingerprint or not (Path(scene_dir) / "pair.txt").is_file():
+        return None  # a foreign or damaged sfm.json: the SfM runs again
     try:
         return SfmSummary(**{**saved["summary"], "reused": True})
     except (KeyError, TypeError):
