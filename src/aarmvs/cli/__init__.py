@@ -33,7 +33,7 @@ MAX_PIXELS_ENV = "AARMVS_MAX_IMAGE_PIXELS"
 #: Set to 1 to print the traceback of user-facing errors too (as ``--verbose`` does), for bug reports.
 TRACEBACK_ENV = "AARMVS_TRACEBACK"
 VERBOSE_HELP = f"on an error, print the traceback too (for bug reports; or set {TRACEBACK_ENV}=1)"
-MAX_PIXELS_HELP = (f"read image files of up to N pixels (default {MAX_IMAGE_PIXELS:,}; larger ones are refused "
+MAX_PIXELS_HELP = (f"read image files of up to N pixels ({MAX_IMAGE_PIXELS:,} unless set; larger ones are refused "
                    f"before decoding, as decompression bombs; or set {MAX_PIXELS_ENV})")
 
 

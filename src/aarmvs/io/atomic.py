@@ -61,10 +61,10 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
     An existing ``path`` is removed only after the swap, so a failed run leaves the old folder intact.
     """
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)  # its error names the folder (or the file in the way)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    except OSError as error:
+    except OSError as error:  # named by the folder the user asked for, not the hidden staging name
         raise file_error(path, f"cannot write ({error.strerror or error})") from None
     staging.chmod(0o777 & ~_current_umask())  # mkdtemp makes it private; outputs are ordinary folders
     try:
