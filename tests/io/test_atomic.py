@@ -31,3 +31,25 @@ def test_failure_leaves_nothing_behind(tmp_path: Path) -> None:
             temporary.write_bytes(b"partial")
             raise RuntimeError("killed midway")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_errors_inside_a_staging_folder_name_where_the_file_was_to_end_up(tmp_path: Path) -> None:
+    """A write that fails in the hidden staging folder (a full disk) is reported under the user's folder."""
+    import errno
+
+    from aarmvs.errors import AarmvsError
+    from aarmvs.io.atomic import atomic_folder
+
+    target = tmp_path / "workspace"
+    with pytest.raises(AarmvsError) as caught:
+        with atomic_folder(target) as staging:
+            (staging / "stereo").mkdir()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(staging / "stereo" / "a.bin"))
+    assert str(caught.value) == f"{target / 'stereo' / 'a.bin'}: cannot write (No space left on device)"
+    with pytest.raises(AarmvsError) as caught:
+        with atomic_folder(target) as staging:
+            atomic_write_text(staging / "notes.txt", "x")
+            with atomic_path(staging / "sub" / "b.txt") as temporary:  # a file's own writer fails
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(temporary))
+    assert str(caught.value).startswith(f"{target / 'sub' / 'b.txt'}: cannot write")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no staging folder left, nothing created
