@@ -3,7 +3,8 @@
 The fused cloud's normals face the camera each point came from, so the Poisson indicator needs no
 re-orientation. Vertex colours are interpolated from the points by Open3D. Poisson's surface is
 watertight, so it also spans holes and the space around the scene: trimming removes vertices of low
-sample density (``trim``) and faces far from every point (``max_spacing``).
+sample density (``trim``) and faces far from every point (``max_spacing``). Small pieces are then removed
+and the surface optionally smoothed (:mod:`aarmvs.mesh.cleanup`).
 """
 
 from __future__ import annotations
@@ -15,10 +16,12 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.mesh.cleanup import remove_small_islands, smooth_mesh
+from aarmvs.mesh.texture import texture_mesh
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import PointCloud, check_usable_cloud, read_ply
-from aarmvs.pipeline.progress import log
+from aarmvs.progress import log
 
 OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
                   "system package libusb-1.0-0: apt-get install -y libusb-1.0-0)")
@@ -30,6 +33,10 @@ class MeshStats:
     faces: int
     removed_by_density: int
     removed_by_distance: int
+    pieces: int = 1
+    """Connected pieces after trimming."""
+    removed_pieces: int = 0
+    """Of them, those removed as small islands."""
 
 
 def import_open3d():
@@ -73,10 +80,13 @@ def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray | N
         far &= ~low_density
     mesh.remove_vertices_by_mask(low_density | far)
     mesh.remove_unreferenced_vertices()
+    pieces, removed_pieces = remove_small_islands(mesh, options.min_island)
+    mesh = smooth_mesh(mesh, options.smooth)
     mesh.compute_vertex_normals()
     if mesh.has_vertex_colors():  # interpolation can overshoot [0, 1] slightly
         mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
-    stats = MeshStats(len(mesh.vertices), len(mesh.triangles), int(low_density.sum()), int(far.sum()))
+    stats = MeshStats(len(mesh.vertices), len(mesh.triangles), int(low_density.sum()), int(far.sum()),
+                      pieces, removed_pieces)
     return mesh, stats
 
 
@@ -86,6 +96,8 @@ def write_mesh(path: str | Path, mesh) -> Path:
     path = Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise file_error(path, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
+    if mesh.has_textures():
+        return _write_textured_obj(o3d, path, mesh)
     with atomic_path(path) as temporary:
         if not o3d.io.write_triangle_mesh(str(temporary), mesh, write_ascii=False, write_vertex_colors=True):
             raise file_error(path, "Open3D could not write the mesh")
@@ -94,6 +106,22 @@ def write_mesh(path: str | Path, mesh) -> Path:
                 read_ply(temporary)
             except AarmvsError:
                 raise file_error(path, "cannot write (the file came out short: is the disk full?)") from None
+    return path
+
+
+def _write_textured_obj(o3d, path: Path, mesh) -> Path:
+    """The OBJ, its MTL and PNGs written under their final names in a staging folder beside ``path``,
+    then renamed into place, the OBJ last (so that it never names files that are not there yet)."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".mesh-", dir=path.parent) as staging:
+        staged = Path(staging) / path.name
+        if not o3d.io.write_triangle_mesh(str(staged), mesh, write_ascii=False, write_vertex_colors=True):
+            raise file_error(path, "Open3D could not write the mesh")
+        for written in sorted(Path(staging).iterdir(), key=lambda item: item.name == path.name):
+            os.replace(written, path.parent / written.name)
     return path
 
 
@@ -129,10 +157,24 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud_path = folder / "fused.ply" if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
+    if options.texture and (not folder.is_dir() or output.suffix.lower() != ".obj"):
+        raise file_error(output, "a textured mesh is an .obj made from an output folder of `aarmvs reconstruct`")
+    views = _texture_views(folder) if options.texture else None
     cloud = check_meshable(read_ply(cloud_path), cloud_path)
     log(f"screened Poisson on {len(cloud):,} points (octree depth {options.depth})", show_progress)
     mesh, stats = poisson_mesh(cloud.points, cloud.normals, cloud.colors, options)
     if stats.faces == 0:
         raise AarmvsError(f"{cloud_path}: trimming left no faces; lower --trim or raise --max-spacing")
+    if views is not None:
+        used = texture_mesh(mesh, views)
+        log(f"textured from {used} of {len(views)} views", show_progress)
     write_mesh(output, mesh)
     return stats
+
+
+def _texture_views(folder: Path) -> list:
+    """The views of a reconstruction folder, read before any work (their images become the texture)."""
+    from aarmvs.io.reconstruction import read_reconstruction
+
+    reconstruction = read_reconstruction(folder)
+    return [reconstruction.views[v] for v in sorted(reconstruction.views)]

@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from aarmvs.distributed import resolve_device
+from aarmvs.device import resolve_device
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_folder, atomic_write_text, visible_files
 from aarmvs.io.cams import write_cam
@@ -46,7 +46,7 @@ from aarmvs.pipeline.depth.precision import network_dtype
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
-from aarmvs.pipeline.progress import log, progress_bar
+from aarmvs.progress import log, progress_bar
 
 SETTINGS_FILE = "settings.json"
 
