@@ -242,7 +242,7 @@ def _colmap_nan_focal(ws: Workspace):
 
 # Crafted files: each reader given what a hostile or broken tool might write -----------------------------
 TRAIN_TINY = ["--layout", "synthetic", "--synthetic-scenes", "1", "--synthetic-views", "3", "--synthetic-size", "32",
-              "24", "--views", "3", "--width", "32", "--height", "24", "--num-depth", "8", "--batch-size", "1",
+              "24", "--num-views", "3", "--max-size", "32x24", "--num-depths", "8", "--batch-size", "1",
               "--epochs", "1", "--num-workers", "0", "--no-validation", "--no-progress"]
 
 

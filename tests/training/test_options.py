@@ -29,8 +29,8 @@ def test_defaults_are_the_papers_setting() -> None:
     ({"max_size": (0, 64)}, "max_size"),
     ({"lightings": [7]}, "lightings"), ({"depth_min": 900.0, "depth_max": 400.0}, "depth_max"),
     ({"root": None}, "root"), ({"max_steps": 0}, "max_steps"), ({"lr": 0.0}, "lr"),
-    ({"num_depth": 10**6}, "num_depth must be at most 4096"), ({"width": 20000}, "width must be at most 16384"),
-    ({"views": 65}, "views must be at most 64"),
+    ({"num_depths": 10**6}, "num_depths must be at most 4096"),
+    ({"max_size": (20000, 128)}, "max_size sides must be at most 16384"), ({"num_views": 65}, "num_views must be at most 64"),
 ])
 def test_validate_names_the_bad_option(change: dict, message: str) -> None:
     config = TrainConfig(root="data").updated(change)
@@ -54,7 +54,8 @@ def test_toml_sections_then_flags(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ('[data]\nviews = "seven"\n', 'field views: expected an integer, got "seven"'),
+    ('[data]\nnum_views = "seven"\n', 'field num_views: expected an integer, got "seven"'),
+    ('[data]\nviews = "seven"\n', 'field num_views: expected an integer, got "seven"'),  # a deprecated name
     ("[optim]\nlr = [1]\n", "field lr: expected a number, got [1]"),
     ('[data]\nlightings = [1, "a"]\n', 'field lightings.1: expected an integer, got "a"'),
     ("[run]\nvalidation = 1\n", "field validation: expected true or false, got 1"),
