@@ -20,7 +20,7 @@ ARCHITECTURE = ROOT / "docs" / "architecture.md"
 #: (``pipeline``); ``__init__`` is ``aarmvs/__init__.py`` (the version). A module imports from lower layers
 #: and from its own part only: parts of one layer do not import each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "__init__"),
+    ("errors", "__init__", "limits"),
     ("shared", "progress", "device"),
     ("distributed",),
     ("geometry",),
