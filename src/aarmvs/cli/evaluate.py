@@ -91,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
         raise file_error(pred, "prediction not found")
     inputs = [pred, gt, args.gt_mask, args.pred_cloud]
     check_output_folder(args.output, "evaluation", inputs=inputs)
+    if pred.is_dir():
+        from aarmvs.view.html_report import check_page_inputs
+
+        check_page_inputs(pred)  # the page written at the end shows them: a malformed one stops the run first
     with output_lock(args.output, "evaluate"):  # one run at a time per report folder
         claim_output(Path(args.output), "evaluation")
         if pred.is_file():

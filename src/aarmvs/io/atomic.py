@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from aarmvs.errors import file_error
+from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.manifest import JOURNAL_NAME, record_temporary
 
 #: The names of this module's temporaries (``tempfile`` adds 8 random characters of ``[a-z0-9_]``):
@@ -61,25 +61,43 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
     An existing ``path`` is removed only after the swap, so a failed run leaves the old folder intact.
     """
     path = Path(os.path.abspath(path))  # "." has no name to stage beside
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    path.parent.mkdir(parents=True, exist_ok=True)  # its error names the folder (or the file in the way)
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    except OSError as error:  # named by the folder the user asked for, not the hidden staging name
+        raise file_error(path, f"cannot write ({error.strerror or error})") from None
     staging.chmod(0o777 & ~_current_umask())  # mkdtemp makes it private; outputs are ordinary folders
     try:
-        record_temporary(staging)
-        yield staging
-        with contextlib.suppress(FileNotFoundError):
-            (staging / JOURNAL_NAME).unlink()  # its temporaries are all renamed or removed by now
-        old = None
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-            record_temporary(old)
-            os.replace(path, old / path.name)
-        os.replace(staging, path)
-        if old is not None:
-            shutil.rmtree(old)
+        try:
+            record_temporary(staging)
+            yield staging
+            with contextlib.suppress(FileNotFoundError):
+                (staging / JOURNAL_NAME).unlink()  # its temporaries are all renamed or removed by now
+            old = None
+            if path.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+                record_temporary(old)
+                os.replace(path, old / path.name)
+            os.replace(staging, path)
+            if old is not None:
+                shutil.rmtree(old)
+        except OSError as error:
+            if error.filename is not None and not str(error.filename).startswith(str(staging)):
+                raise  # about another file: its own message names it
+            where = _final_name(error.filename, staging, path) if error.filename else path
+            raise file_error(where, f"cannot write ({error.strerror or error})") from None
+        except AarmvsError as error:  # a file inside the staging folder: named where it was to end up
+            if str(staging) not in str(error):
+                raise
+            raise AarmvsError(str(error).replace(str(staging), str(path))) from None
     finally:
         if staging.exists():
             shutil.rmtree(staging)
+
+
+def _final_name(name: str, staging: Path, path: Path) -> Path:
+    """Where ``name`` (a path inside ``staging``) ends up once the staging folder becomes ``path``."""
+    return path / Path(name).relative_to(staging)
 
 
 def _current_umask() -> int:
@@ -101,5 +119,7 @@ def is_temporary(path: str | Path) -> bool:
 
 
 def visible_files(folder: str | Path, pattern: str = "*") -> list[Path]:
-    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs."""
-    return sorted(path for path in Path(folder).glob(pattern) if path.is_file() and not is_temporary(path))
+    """The files of ``folder`` matching ``pattern``, sorted, without temporaries of interrupted runs and
+    without hidden files (names starting with a dot: an editor's or another tool's, never a result)."""
+    return sorted(path for path in Path(folder).glob(pattern)
+                  if path.is_file() and not path.name.startswith(".") and not is_temporary(path))

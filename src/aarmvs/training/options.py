@@ -17,7 +17,9 @@ from typing import Any, Literal, get_args
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.geometry.conventions import ResizeConvention
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.decode import decode_fields
 from aarmvs.io.tables import read_table_file
+from aarmvs.limits import MAX_IMAGE_SIDE, MAX_NUM_DEPTHS, MAX_NUM_VIEWS
 
 Layout = Literal["dtu", "blended", "scene", "synthetic"]
 Hypotheses = Literal["auto", "linear", "inverse"]
@@ -163,6 +165,12 @@ class TrainConfig:
             raise AarmvsError(f"train: num_views must be >= 2 (a reference and a source), got {self.num_views}")
         if self.num_depths < 2:
             raise AarmvsError(f"train: num_depths must be >= 2, got {self.num_depths}")
+        for name, largest in (("num_views", MAX_NUM_VIEWS), ("num_depths", MAX_NUM_DEPTHS),
+                              ("synthetic_views", MAX_NUM_VIEWS)):
+            if getattr(self, name) > largest:
+                raise AarmvsError(f"train: {name} must be at most {largest}, got {getattr(self, name)}")
+        if max(self.max_size) > MAX_IMAGE_SIDE:
+            raise AarmvsError(f"train: max_size sides must be at most {MAX_IMAGE_SIDE}, got {list(self.max_size)}")
         if self.lr <= 0 or not 0 < self.lr_gamma <= 1 or self.lr_min < 0:
             raise AarmvsError("train: need lr > 0, 0 < lr_gamma <= 1 and lr_min >= 0")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.checkpoint_chunk < 0 or self.num_workers < 0:
@@ -231,7 +239,8 @@ def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
-    """The option values in a JSON or TOML file, sections flattened."""
+    """The option values in a JSON or TOML file, sections flattened, deprecated names renamed, each of its
+    field's type."""
     data = read_table_file(path)
     flat: dict[str, Any] = {}
     for key, value in data.items():
@@ -239,15 +248,16 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
             flat.update(value)
         else:
             flat[key] = value
-    return flat
+    return decode_fields(renamed_options(flat, TrainConfig().max_size), TrainConfig, path)
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Defaults, then the file at ``path`` (if any), then ``overrides`` (checked when the training starts)."""
     config = TrainConfig()
     if path is not None:
+        values = read_config_file(path)  # its errors name the file and the field
         try:
-            config = config.updated(read_config_file(path))
+            config = config.updated(values)
         except AarmvsError as error:
             raise file_error(path, str(error)) from None
     return config.updated(overrides or {})
