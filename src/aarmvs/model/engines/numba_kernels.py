@@ -9,7 +9,10 @@ Transcendentals: without a vector math library numba calls the scalar ``expf`` (
 here), so ``exp`` is written out (range reduction, a polynomial, the exponent bits), which vectorises
 (AVX2/AVX-512); ``sigmoid(x) = 1 / (2 + expm1(-x))``, ``tanh(x) = expm1(2x) / (expm1(2x) + 2)``.
 
-Compiled on first use (about 10-20 s for all kernels), cached on disk (numba's ``cache=True``).
+Compiled on first use, only those a run's dtype calls, and cached on disk (numba's ``cache=True``, in
+:func:`.kernel_cache.cache_folder`). The helpers are plain kernels that LLVM inlines, not numba's
+``inline="always"`` (which copies their typed IR into every call site): that halved the compile time
+(42.7 against 20.3 CPU s for a float32 sweep's kernels) at the same sweep speed.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import os
 
 import numpy as np
 from llvmlite import binding, ir
+
+from aarmvs.model.engines.kernel_cache import use_cache_folder
 
 
 def _prefer_wide_vectors() -> None:
@@ -30,6 +35,7 @@ def _prefer_wide_vectors() -> None:
 
 
 _prefer_wide_vectors()
+use_cache_folder()
 
 from numba import njit, types  # noqa: E402  (after the CPU features are set)
 from numba.extending import intrinsic, overload  # noqa: E402
@@ -91,12 +97,12 @@ def _prefetch(typingctx, array, element):
     return types.void(array, element), codegen
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _from_bf16(bits):
     return _float_from_bits(np.uint32(bits) << np.uint32(16))
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _to_bf16(value):
     bits = _bits_from_float(value)
     return np.uint16((bits + np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1))) >> np.uint32(16))
@@ -112,14 +118,14 @@ def _store(array, row, column, value):
     """Stores float32 ``value`` at ``[row, column]`` of a float32 array, or of a bfloat16 one as ``uint16``."""
 
 
-@overload(_load, inline="always")
+@overload(_load)
 def _load_typed(array, row, column):
     if array.dtype == types.uint16:
         return lambda array, row, column: _from_bf16(array[row, column])
     return lambda array, row, column: np.float32(array[row, column])
 
 
-@overload(_store, inline="always")
+@overload(_store)
 def _store_typed(array, row, column, value):
     if array.dtype == types.uint16:
         def store_low(array, row, column, value):
@@ -133,7 +139,7 @@ def _store_typed(array, row, column, value):
     return store
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _expm1(x):
     """``exp(x) - 1`` without cancellation near 0: ``2^n (exp(r) - 1) + (2^n - 1)``."""
     x = min(max(x, _EXP_LOW), _EXP_HIGH)
@@ -144,12 +150,12 @@ def _expm1(x):
     return scale * taylor + (scale - _ONE)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _sigmoid(x):
     return _ONE / (_TWO + _expm1(-x))
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _tanh(x):
     """``expm1(2x) / (expm1(2x) + 2)``: exactly +-1 where float32 ``tanh`` saturates, relative accuracy
     near 0."""
@@ -193,13 +199,13 @@ def bilinear_taps(rays, trans, depth, width, height, view_rows, first_row, weigh
         first_row[p] = view_rows + (np.int64(corner_y) + 1) * padded_width + np.int64(corner_x) + 1
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _sampled_difference(table, r0, r2, w0, w1, w2, w3, rr, c):
     """The bilinear sample of channel ``c`` from the corner rows ``r0, r0+1, r2, r2+1`` minus the reference row."""
     return w0 * table[r0, c] + w1 * table[r0 + 1, c] + w2 * table[r2, c] + w3 * table[r2 + 1, c] - table[rr, c]
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _gathered_cost(table, first_row, weights, padded_width, reference_rows, cost, channels):
     pixels = cost.shape[0]
     for p in range(pixels):
@@ -230,7 +236,7 @@ def gathered_cost(table, first_row, weights, padded_width, reference_rows, cost)
 
 
 # Reweighting tail and aggregation over the views -----------------------------------------------------
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _group_affine(sums, squares, count, groups, eps, weight, bias):
     """Per-channel float32 ``(scale, shift)`` with ``GroupNorm(x) = x * scale + shift``, from the float64
     per-channel sums and sums of squares of ``count`` values each (variance ``E[x^2] - E[x]^2``)."""
@@ -248,7 +254,7 @@ def _group_affine(sums, squares, count, groups, eps, weight, bias):
     return scale, shift
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _planar_affine(planes, groups, eps, weight, bias):
     """:func:`_group_affine` of planar ``(C, P)`` float32 data: float32 sums over blocks of pixels (they
     vectorise) added in float64."""
@@ -266,7 +272,7 @@ def _planar_affine(planes, groups, eps, weight, bias):
     return _group_affine(sums, squares, pixels, groups, eps, weight, bias)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _normalised_linear4(planes, scale, shift, relu, weight, bias, out):
     """``out = weight @ act(planes * scale + shift) + bias`` for planar ``(4, P)`` data (a GroupNorm's affine
     map, a ReLU if ``relu``, a 1x1 convolution) in one pass along the pixels."""
@@ -282,7 +288,7 @@ def _normalised_linear4(planes, scale, shift, relu, weight, bias, out):
             out[o, p] = bias[o] + weight[o, 0] * a0 + weight[o, 1] * a1 + weight[o, 2] * a2 + weight[o, 3] * a3
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _shifted_tap_sums(taps, bias, width, planar):
     """``planar (4, P)``: a 3x3 convolution with 4 outputs (zero padding) from its per-pixel tap products
     ``taps (P, 36)``, column ``(3 dy + dx) * 4 + o`` holding pixel ``p``'s contribution to output ``o`` of
@@ -366,7 +372,7 @@ def mean_cost_into(total, divisor, buffer):
 
 
 # ConvLSTM cell update --------------------------------------------------------------------------------
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled, hidden):
     pool = pooled.shape[0] > 0
     for p in range(cell.shape[0]):
@@ -405,7 +411,7 @@ def lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, poole
         _lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled, hidden)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _pool_row_pair(source, column, channels, top_start, width, target):
     """2x2 max-pool of the two image rows starting at pixel ``top_start`` into one row of ``target``."""
     half_width = width // 2
@@ -473,7 +479,7 @@ def score_from_taps(taps, bias, width, score):
 
 
 # The online softmax over the hypotheses ---------------------------------------------------------------
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _exp(x):
     return _expm1(x) + _ONE
 
