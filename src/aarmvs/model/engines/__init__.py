@@ -19,7 +19,9 @@ from typing import TYPE_CHECKING
 import torch
 
 from aarmvs.errors import AarmvsError
+from aarmvs.model.engines.compiled import resolve_kernels
 from aarmvs.model.engines.fused import FusedSweep
+from aarmvs.model.engines.kernel_cache import record_compiled
 from aarmvs.model.engines.reference import ReferenceSweep
 from aarmvs.model.streaming import OnlineSoftmaxArgmax
 
@@ -120,10 +122,13 @@ def _winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tens
 
 def warm_up(network: AARMVSNet, dtype: torch.dtype) -> None:
     """Runs a tiny fused sweep on the CPU in ``dtype`` so that the compiled kernels are loaded from numba's
-    cache (or compiled) now: before forking worker processes, which then share them."""
+    cache (or compiled) now: before forking worker processes, which then share them; records that they are
+cached (:func:`.kernel_cache.will_compile`)."""
     images = torch.rand(1, 2, 3, 16, 16, generator=torch.Generator().manual_seed(0))
     projections = torch.eye(4).repeat(1, 2, 1, 1)
     projections[0, :, :3, :3] = torch.tensor([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
     projections[0, 1, 0, 3] = -1.6
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
         network(images, projections, torch.tensor([[2.0, 3.0]]))
+    if resolve_kernels(network.kernels, torch.device("cpu")) is not None:
+        record_compiled("bf16" if dtype == torch.bfloat16 else "fp32")
