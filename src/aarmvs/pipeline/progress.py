@@ -19,6 +19,15 @@ from tqdm import tqdm
 T = TypeVar("T")
 
 
+def format_seconds(seconds: float) -> str:
+    """``"45 s"``, ``"12 min"``, ``"2.5 h"``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def progress_bar(items: Iterable[T], total: int | None = None, desc: str = "", enabled: bool = True,
                  unit: str = "view") -> Iterator[T]:
     """Iterates ``items`` with a tqdm bar (elapsed time and time remaining) when ``enabled``."""

@@ -74,3 +74,26 @@ def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) ->
     plan = make_plan(scene, [0, 1, 2], [1, 2], options, torch.device("cpu"), rate)
     assert plan.views == 3 and plan.pending == 2 and plan.input_size == (64, 48) and plan.seconds > 0
     assert "D=16 (linear" in plan.describe() and "(1 finished)" in plan.describe()
+
+
+@pytest.mark.weights
+def test_prepare_kernels_says_when_it_compiles_and_then_finds_them_cached(tmp_path: Path, monkeypatch, capsys) -> None:
+    from aarmvs.pipeline.depth.predict import build_predictor
+    from aarmvs.pipeline.run.plan import prepare_kernels
+
+    if not WEIGHTS.exists():
+        pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("AARMVS_CACHE", str(tmp_path))  # no marker there yet: a first run on this machine
+    predictor = build_predictor(DepthOptions(weights=str(WEIGHTS), device="cpu"), torch.device("cpu"))
+    prepare_kernels(predictor, torch.device("cpu"), show=True)
+    first = capsys.readouterr().err.splitlines()
+    assert first[0].startswith("compiling the CPU kernels for fp32 (once per numba version and CPU: about 20 s, "
+                               f"cached in {tmp_path / 'numba'})")
+    assert first[1].startswith("CPU kernels compiled in ")
+    prepare_kernels(predictor, torch.device("cpu"), show=True)
+    assert capsys.readouterr().err == ""
+    eager = build_predictor(DepthOptions(weights=str(WEIGHTS), device="cpu", kernels="eager"), torch.device("cpu"))
+    monkeypatch.setenv("AARMVS_CACHE", str(tmp_path / "other"))
+    prepare_kernels(eager, torch.device("cpu"), show=True)  # eager operations compile nothing
+    assert capsys.readouterr().err == ""

@@ -20,7 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from aarmvs.model.engines import warm_up
+from aarmvs.model.engines.compiled import resolve_kernels
+from aarmvs.model.engines.kernel_cache import COMPILE_SECONDS, cache_folder, will_compile
 from aarmvs.pipeline.depth.workers import resolved_workers
+from aarmvs.pipeline.progress import format_seconds, log
 from aarmvs.pipeline.depth.prepare import ViewLoader
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
@@ -35,6 +39,23 @@ POOR_CLOUD_SHARE = 0.01
 PROBE_DEPTHS = 5
 #: A view with more than this share of its pixels at the ends of its sweep is called outside.
 AT_ENDS_SHARE = 0.5
+
+
+def prepare_kernels(predictor, device: torch.device, show: bool) -> None:
+    """Loads the compiled CPU kernels of the run's dtype before the probe times anything; when they are not
+    cached yet (a first run with this numba and CPU) one line says that they are being compiled, about how
+    long it takes and where they are kept, and one how long it took."""
+    if device.type != "cpu" or resolve_kernels(predictor.model.kernels, device) is None:
+        return
+    dtype = torch.bfloat16 if predictor.dtype == "bf16" else torch.float32
+    if not will_compile(predictor.dtype):
+        warm_up(predictor.model, dtype)
+        return
+    log(f"compiling the CPU kernels for {predictor.dtype} (once per numba version and CPU: about "
+        f"{format_seconds(COMPILE_SECONDS[predictor.dtype])}, cached in {cache_folder()})", show)
+    start = time.perf_counter()
+    warm_up(predictor.model, dtype)
+    log(f"CPU kernels compiled in {format_seconds(time.perf_counter() - start)}", show)
 
 
 def planned_workers(options, device: torch.device) -> int:
@@ -77,15 +98,6 @@ def _timed(predictor, views, values: np.ndarray) -> float:
     start = time.perf_counter()
     predictor.predict(views, values)
     return time.perf_counter() - start
-
-
-def format_seconds(seconds: float) -> str:
-    """``"45 s"``, ``"12 min"``, ``"2.5 h"``."""
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 @dataclass(frozen=True)

@@ -117,7 +117,12 @@ def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
 
     ``given_*``: the settings the user gave (None values count as not given), applied last.
     """
-    name = auto_preset(scene)
+    return resolve_preset(auto_preset(scene), device, given_depth, given_fusion)
+
+
+def resolve_preset(name: str, device, given_depth: dict, given_fusion: dict):
+    """``(name, DepthOptions, FusionOptions)`` that ``auto`` gives a scene of preset ``name`` on ``device``
+    (for a folder of photos before SfM: its scene is never DTU-like, so ``general``)."""
     depth, fusion = preset_depth_options(name), preset_fusion_options(name)
     if device.type == "cpu":
         # A smaller sweep needs no other fusion settings: the geometric test follows its depth resolution.

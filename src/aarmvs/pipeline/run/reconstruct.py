@@ -56,8 +56,8 @@ from aarmvs.view.report import closing_lines, write_index
 from aarmvs.io.masks import mask_image, read_mask, require_mask
 from aarmvs.pipeline.depth.prepare import preview_image
 from aarmvs.pipeline.depth.predict import view_set
-from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
-from aarmvs.pipeline.run.presets import AUTO, resolve_auto
+from aarmvs.pipeline.run.plan import make_plan, prepare_kernels, probe_workers_rate
+from aarmvs.pipeline.run.presets import AUTO, resolve_auto, resolve_preset
 from aarmvs.pipeline.depth.sweep import coverage_warning
 from aarmvs.pipeline.run.plan import fusion_warnings
 
@@ -157,7 +157,8 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
         if context.is_main:
             try:
                 sfm = dataclasses.replace(options.sfm, masks=options.sfm.masks or options.masks or photo_masks(scene_root))
-                summary = photos_to_scene(scene_root, scene_dir, sfm, options.show_progress, options.verbose)
+                summary = photos_to_scene(scene_root, scene_dir, sfm, options.show_progress, options.verbose,
+                                          depth_side=photo_depth_side(options, context))
                 log(summary.describe(), options.show_progress)
             except BaseException as caught:  # noqa: BLE001 - re-raised after the other ranks are told
                 error = caught
@@ -167,6 +168,15 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
             raise AarmvsError(f"{scene_root}: structure from motion failed on rank 0 (see its message)")
         scene_root = scene_dir
     return read_scene(scene_root)
+
+
+def photo_depth_side(options: ReconstructOptions, context: DistributedContext) -> int:
+    """The longest side of the depth stage's input on the scene SfM makes of photos (it sizes SfM's images)."""
+    if options.preset != AUTO:
+        return max(options.depth.max_size)
+    device = resolve_device(options.depth.device, context.local_rank)
+    _, depth, _ = resolve_preset("general", device, options.given.get("depth", {}), {})
+    return max(depth.max_size)
 
 
 def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
@@ -202,6 +212,7 @@ def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: 
         return
     rate = None
     if predictor is not None and pending:
+        prepare_kernels(predictor, device, options.show_progress)
         views = view_set(scene, pending[0], options.depth.num_views)
         rate = probe_workers_rate(predictor, scene, views, options.depth, device)
     plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
