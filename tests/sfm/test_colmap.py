@@ -45,12 +45,51 @@ def test_matching_pairs_of_each_matcher() -> None:
     names = ["a", "b", "c", "d"]
     exhaustive = matching_pairs(names, SfmOptions())
     assert len(exhaustive) == 6 and ("a", "d") in exhaustive
-    assert matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=1)) == [("a", "b"), ("b", "c"), ("c", "d")]
-    assert len(matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=2))) == 5
+    assert matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=1, quadratic_overlap=False)) == [
+        ("a", "b"), ("b", "c"), ("c", "d")]
+    assert len(matching_pairs(names, SfmOptions(matcher="sequential", sequential_overlap=2, quadratic_overlap=False))) == 5
+    many = [f"{i:03d}" for i in range(40)]
+    quadratic = matching_pairs(many, SfmOptions(matcher="sequential", sequential_overlap=3))
+    assert ("000", "004") in quadratic and ("000", "032") in quadratic and ("000", "005") not in quadratic
+    assert len(quadratic) == len(set(quadratic)) == 37 + 38 + 39 + 36 + 32 + 24 + 8  # steps 1, 2, 3, 4, 8, 16, 32
+
+
+def test_auto_options_are_sized_to_the_depth_stage_and_the_photo_count(tmp_path: Path) -> None:
+    cpu = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=320)  # the CPU default depth input
+    assert (cpu.max_image_size, cpu.max_features, cpu.matcher) == (1000, 2048, "exhaustive")
+    gpu = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=800)
+    assert (gpu.max_image_size, gpu.max_features) == (1600, 4096)  # never above the photos' size
+    small = SfmOptions().sized_for(photos=5, photo_side=400, depth_side=None)
+    assert (small.max_image_size, small.max_features) == (400, 2048)
+    assert SfmOptions().sized_for(photos=61, photo_side=1600, depth_side=320).matcher == "sequential"
+    tree = tmp_path / "tree.bin"
+    tree.write_bytes(b"")
+    assert SfmOptions(vocab_tree=tree).sized_for(photos=61, photo_side=1600, depth_side=320).matcher == "vocabtree"
+    given = SfmOptions(max_image_size=1200, max_features=4096, matcher="exhaustive").sized_for(500, 1600, 320)
+    assert (given.max_image_size, given.max_features, given.matcher) == (1200, 4096, "exhaustive")
+
+
+def test_plan_line_estimates_each_stage_and_suggests_a_matcher_when_exhaustive_is_long() -> None:
+    from aarmvs.sfm.plan import sfm_plan
+
+    options = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=320)
+    plan = sfm_plan(49, (1600, 1200), 1176, options)
+    line = plan.describe()
+    assert line.startswith("SfM plan: 49 photos at 1000x750 (from 1600x1200), up to 2048 features each, "
+                           "exhaustive matching of 1176 pairs, ")
+    stages = plan.stage_seconds()
+    assert set(stages) == {"features", "matching", "mapping", "scene"} and all(s > 0 for s in stages.values())
+    assert "about" in line and "\n" not in line
+    big = SfmOptions(max_image_size=1600, max_features=8192, matcher="exhaustive")
+    long = sfm_plan(300, (1600, 1200), 300 * 299 // 2, big)
+    assert long.stage_seconds()["matching"] > 600 and "--matcher sequential" in long.describe().splitlines()[1]
+    fewer = SfmOptions(max_image_size=1600, max_features=2048, matcher="exhaustive")
+    assert long.stage_seconds()["matching"] == pytest.approx(16 * sfm_plan(300, (1600, 1200), 44850, fewer).stage_seconds()["matching"])
 
 
 def test_options_validate(tmp_path: Path) -> None:
-    for bad in (dict(camera_model="PINHOLE_X"), dict(matcher="vocabtree"), dict(max_image_size=10),
+    for bad in (dict(camera_model="PINHOLE_X"), dict(matcher="vocabtree"), dict(max_image_size=10), dict(max_features=-1),
+                dict(vocab_tree=tmp_path / "no-tree.bin"),
                 dict(gpu="tpu"), dict(masks=tmp_path / "none"), dict(sequential_overlap=0)):
         with pytest.raises(AarmvsError):
             SfmOptions(**bad).validate()

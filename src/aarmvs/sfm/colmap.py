@@ -33,6 +33,8 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -44,6 +46,7 @@ from aarmvs.io.images import IMAGE_SUFFIXES, image_size, write_image
 from aarmvs.io.masks import find_mask, mask_image, read_mask, require_mask
 from aarmvs.pipeline.progress import log, progress_counter
 from aarmvs.sfm.options import SfmOptions
+from aarmvs.sfm.plan import sfm_plan
 from aarmvs.io.importers.colmap import load_colmap
 from aarmvs.io.importers.common import ImportOptions
 from aarmvs.io.scene import write_scene
@@ -65,6 +68,9 @@ class SfmSummary:
     unregistered: list[str] = field(default_factory=list)
     seconds: float = 0.0
     reused: bool = False
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    """Wall seconds of features, matching, mapping and the scene (undistortion and conversion), and the
+    process's CPU seconds of each (``features_cpu``, ...)."""
 
     def describe(self) -> str:
         """The summary line (and the unregistered photos)."""
@@ -183,9 +189,14 @@ def extract_features(pycolmap, database: Path, photo_dir: Path, photos: list[Pat
 
 
 def matching_pairs(names: list[str], options: SfmOptions) -> list[tuple[str, str]]:
-    """The photo pairs to match: every pair, or each photo with its next ``sequential_overlap`` ones."""
-    reach = options.sequential_overlap if options.matcher == "sequential" else len(names)
-    return [(a, b) for i, a in enumerate(names) for b in names[i + 1 : i + 1 + reach]]
+    """The photo pairs to match: every pair, or each photo with its next ``sequential_overlap`` ones (and,
+    with ``quadratic_overlap``, those ``2^k`` places on beyond them)."""
+    if options.matcher != "sequential":
+        return [(a, b) for i, a in enumerate(names) for b in names[i + 1 :]]
+    steps = set(range(1, options.sequential_overlap + 1))
+    if options.quadratic_overlap:
+        steps |= {2**k for k in range(len(names).bit_length()) if 2**k > options.sequential_overlap}
+    return [(a, names[i + step]) for i, a in enumerate(names) for step in sorted(steps) if i + step < len(names)]
 
 
 def match_features(pycolmap, database: Path, names: list[str], options: SfmOptions, work_dir: Path, show: bool) -> None:
@@ -271,10 +282,21 @@ def write_mvsnet_scene(scene_dir: Path, dense_dir: Path, masks: dict[str, np.nda
     return views
 
 
+@contextmanager
+def _timed(stages: dict[str, float], name: str) -> Iterator[None]:
+    """Records the wall seconds of the block as ``stages[name]`` and the process's CPU seconds (all threads)
+    as ``stages[name + "_cpu"]``."""
+    start, start_cpu = time.perf_counter(), time.process_time()
+    yield
+    stages[name] = time.perf_counter() - start
+    stages[f"{name}_cpu"] = time.process_time() - start_cpu
+
+
 # The stage ------------------------------------------------------------------------------------------------
 def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOptions | None = None,
-                    show_progress: bool = True, verbose: bool = False) -> SfmSummary:
-    """Runs SfM on the photos (or reuses a finished run) and writes the scene to ``scene_dir``."""
+                    show_progress: bool = True, verbose: bool = False, depth_side: int | None = None) -> SfmSummary:
+    """Runs SfM on the photos (or reuses a finished run) and writes the scene to ``scene_dir``; ``depth_side``:
+    the longest side of the depth stage's input, which sizes the ``auto`` image size (:meth:`SfmOptions.sized_for`)."""
     options = options or SfmOptions()
     options.validate()
     photo_dir, scene_dir = Path(photo_dir), Path(scene_dir)
@@ -285,30 +307,41 @@ def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOp
     photos = list_photos(photo_dir)
     if len(photos) < 2:
         raise AarmvsError(f"{photo_dir}: structure from motion needs at least two photos, found {len(photos)}")
+    sizes = [image_size(photo) for photo in photos]
+    largest = max(sizes, key=max)
+    options = options.sized_for(len(photos), max(largest), depth_side)
     fingerprint = sfm_fingerprint(photos, options)
     reused = reusable_sfm(scene_dir, fingerprint)
     if reused is not None:
         return reused
     pycolmap = require_pycolmap(verbose)
-    log(f"structure from motion on {len(photos)} photos (pycolmap, {options.matcher} matching)", show_progress)
+    log(f"structure from motion on {len(photos)} photos (pycolmap)", show_progress)
+    log(sfm_plan(len(photos), largest, len(matching_pairs([p.name for p in photos], options)), options).describe(),
+        show_progress)
     start = time.perf_counter()
+    stages: dict[str, float] = {}
     with atomic_folder(scene_dir) as staging:
         work_dir = staging / "sfm_work"
         work_dir.mkdir()
         database = work_dir / "database.db"
         mask_dir = colmap_mask_folder(photos, options, work_dir)
-        extract_features(pycolmap, database, photo_dir, photos, options, mask_dir, show_progress)
-        match_features(pycolmap, database, [p.name for p in photos], options, work_dir, show_progress)
-        sparse_dir, model = map_photos(pycolmap, database, photo_dir, work_dir / "sparse", len(photos), show_progress)
+        with _timed(stages, "features"):
+            extract_features(pycolmap, database, photo_dir, photos, options, mask_dir, show_progress)
+        with _timed(stages, "matching"):
+            match_features(pycolmap, database, [p.name for p in photos], options, work_dir, show_progress)
+        with _timed(stages, "mapping"):
+            sparse_dir, model = map_photos(pycolmap, database, photo_dir, work_dir / "sparse", len(photos), show_progress)
         summary = summarize(model, photos, 0.0)
         if summary.registered < 2:
             raise AarmvsError(f"{photo_dir}: structure from motion registered only {summary.registered} of "
                               f"{len(photos)} photos; the photos need more overlap and texture")
-        dense_dir = undistort(pycolmap, photo_dir, sparse_dir, work_dir / "dense")
-        masks = undistorted_masks(pycolmap, photos, options, sparse_dir, work_dir)
-        views = write_mvsnet_scene(staging, dense_dir, masks, options)
+        with _timed(stages, "scene"):
+            dense_dir = undistort(pycolmap, photo_dir, sparse_dir, work_dir / "dense")
+            masks = undistorted_masks(pycolmap, photos, options, sparse_dir, work_dir)
+            views = write_mvsnet_scene(staging, dense_dir, masks, options)
         shutil.rmtree(work_dir)
         summary.seconds = time.perf_counter() - start
+        summary.stage_seconds = {name: round(seconds, 1) for name, seconds in stages.items()}
         record = {"fingerprint": fingerprint, "summary": asdict(summary), "views": views,
                   "views_columns": ["id", "photo", "depth_min", "depth_max"]}
         atomic_write_text(staging / SFM_FILE, json.dumps(record, indent=2) + "\n")

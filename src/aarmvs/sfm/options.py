@@ -6,13 +6,26 @@ without loading it.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
 
 from aarmvs.errors import AarmvsError
 
-Matcher = Literal["exhaustive", "sequential", "vocabtree"]
+Matcher = Literal["auto", "exhaustive", "sequential", "vocabtree"]
+
+#: ``auto`` image size: this many times the depth stage's longest input side (SfM's cameras then err by a
+#: fraction of a depth-map pixel), at least :data:`MIN_AUTO_IMAGE_SIZE` (fewer pixels lose registrations).
+DEPTH_SIDE_FACTOR = 3
+MIN_AUTO_IMAGE_SIZE = 1000
+#: ``auto`` features: this many at 1600 pixels, in proportion to the image area, at least
+#: :data:`MIN_AUTO_FEATURES` (matching, most of SfM's time, grows with their square: COLMAP's 8192 at
+#: 1600 pixels made matching 49 photos take most of an hour).
+AUTO_FEATURES_AT_1600 = 4096
+MIN_AUTO_FEATURES = 2048
+#: ``auto`` matching is exhaustive up to this many photos (1,770 pairs), sequential (with quadratic
+#: overlap: also the photos 2, 4, 8, ... places on) beyond.
+EXHAUSTIVE_PHOTOS = 60
 
 
 @dataclass
@@ -23,15 +36,20 @@ class SfmOptions:
     """COLMAP camera model estimated before undistortion (SIMPLE_RADIAL, OPENCV, ...)."""
     single_camera: bool = True
     """One shared camera (intrinsics) when all photos have the same size."""
-    max_image_size: int = 1600
-    """Longest side of the images SIFT sees (COLMAP's 3200 is slow on a CPU)."""
-    max_features: int = 8192
-    """SIFT features per photo."""
-    matcher: Matcher = "exhaustive"
-    """exhaustive (every pair), sequential (neighbours in name order) or vocabtree (nearest photos by
-    the vocabulary tree --vocab-tree)."""
+    max_image_size: int = 0
+    """Longest side of the images SIFT sees; 0: from the depth stage's input (3x its longest side, at
+    least 1000 pixels, at most the photos')."""
+    max_features: int = 0
+    """SIFT features per photo; 0: 4096 at 1600 pixels, in proportion to the image area (at least 2048)."""
+    matcher: Matcher = "auto"
+    """exhaustive (every pair), sequential (neighbours in name order), vocabtree (nearest photos by the
+    vocabulary tree --vocab-tree) or auto (exhaustive up to 60 photos, else vocabtree with --vocab-tree,
+    else sequential)."""
     sequential_overlap: int = 10
     """Photos after each one that the sequential matcher pairs it with."""
+    quadratic_overlap: bool = True
+    """The sequential matcher also pairs each photo with those 2^k places on beyond the overlap (COLMAP's
+    default: loops in a walk close)."""
     vocab_tree: Path | None = None
     """A COLMAP vocabulary-tree file, for the vocabtree matcher."""
     gpu: str = "auto"
@@ -48,14 +66,16 @@ class SfmOptions:
 
         if self.camera_model not in CAMERA_MODELS:
             raise AarmvsError(f"unknown camera model {self.camera_model!r}: choose one of {', '.join(CAMERA_MODELS)}")
-        if self.max_image_size < 64:
-            raise AarmvsError(f"--sfm-max-image-size must be at least 64, got {self.max_image_size}")
-        if self.max_features < 64:
-            raise AarmvsError(f"--sfm-max-features must be at least 64, got {self.max_features}")
-        if self.matcher not in ("exhaustive", "sequential", "vocabtree"):
-            raise AarmvsError(f"--matcher must be exhaustive, sequential or vocabtree, got {self.matcher!r}")
+        if self.max_image_size != 0 and self.max_image_size < 64:
+            raise AarmvsError(f"--sfm-max-image-size must be 0 (auto) or at least 64, got {self.max_image_size}")
+        if self.max_features != 0 and self.max_features < 64:
+            raise AarmvsError(f"--sfm-max-features must be 0 (auto) or at least 64, got {self.max_features}")
+        if self.matcher not in ("auto", "exhaustive", "sequential", "vocabtree"):
+            raise AarmvsError(f"--matcher must be auto, exhaustive, sequential or vocabtree, got {self.matcher!r}")
         if self.sequential_overlap < 1:
             raise AarmvsError(f"--sequential-overlap must be at least 1, got {self.sequential_overlap}")
+        if self.vocab_tree is not None and not Path(self.vocab_tree).is_file():
+            raise AarmvsError(f"{self.vocab_tree}: vocabulary tree file does not exist")
         if self.matcher == "vocabtree" and (self.vocab_tree is None or not Path(self.vocab_tree).is_file()):
             raise AarmvsError(f"--matcher vocabtree needs --vocab-tree FILE (got {self.vocab_tree})")
         if self.gpu not in ("auto", "cpu", "cuda"):
@@ -65,6 +85,17 @@ class SfmOptions:
         if self.num_sources < 1:
             raise AarmvsError(f"--num-sources must be at least 1, got {self.num_sources}")
         return self
+
+    def sized_for(self, photos: int, photo_side: int, depth_side: int | None) -> SfmOptions:
+        """These options with ``auto`` values decided for ``photos`` photos whose longest side is ``photo_side``
+        and a depth stage whose input's longest side is ``depth_side`` (None: unknown, the minimum size)."""
+        size = self.max_image_size or min(photo_side, max(MIN_AUTO_IMAGE_SIZE, DEPTH_SIDE_FACTOR * (depth_side or 0)))
+        scale = min(size, photo_side) / 1600
+        features = self.max_features or max(MIN_AUTO_FEATURES, round(AUTO_FEATURES_AT_1600 * scale**2))
+        matcher = self.matcher
+        if matcher == "auto":
+            matcher = "exhaustive" if photos <= EXHAUSTIVE_PHOTOS else "vocabtree" if self.vocab_tree else "sequential"
+        return replace(self, max_image_size=size, max_features=features, matcher=matcher)
 
     def to_dict(self) -> dict:
         """JSON-ready values."""
