@@ -7,7 +7,7 @@ Measured as ratios within one run (the machine may be shared; every timing is th
    the released v2 weights on DTU scan 24 from ``../shared/reference/scan24_small.npz`` when present,
    else random weights and inputs), FLOPs counted with ``torch.utils.flop_counter.FlopCounterMode``
    on the reference engine, divided by its time, against a plain 3x3 convolution 48->64 at the same
-   size (fp32, channels-last). Target >= 0.45.
+   size (fp32, channels-last). Target >= 0.50 native, >= 0.45 under ISA limits (``--isa-limits``).
 2. bf16 speed-up (autocast) over fp32 on the same inputs; target: the bf16 sweep's rate in fp32
    FLOPs at least the plain fp32 convolution's (``fp32_efficiency * bf16_speedup >= 1``), with the
    share of pixels whose winner is within one hypothesis of fp32 (target >= 99%) and the confidence
@@ -26,6 +26,7 @@ Measured as ratios within one run (the machine may be shared; every timing is th
 
     python benchmarks/bench_inference.py                      # all three, threads = torch default
     python benchmarks/bench_inference.py --threads 1 --depths 32 --skip-memory
+    python benchmarks/bench_inference.py --threads 1 --skip-memory --isa-limits avx2 avx512   # + ISA-limited runs
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ import torch
 import torch.nn.functional as F
 
 from aarmvs.shared import shared_folder
+from common import ISA_LIMITS, cpu_description  # the sibling module (run from benchmarks/ or the repository)
 
 REFERENCE = shared_folder("reference") / "scan24_small.npz"
 
@@ -175,26 +177,33 @@ def count_flops(network, features, projections, depth_values) -> tuple[float, fl
 
 
 def kernel_compile_seconds() -> dict:
-    """First-run compile time of the compiled CPU kernels (an empty numba cache) and their load time once
-    cached, each in a fresh process running a small fused sweep in float32 and bfloat16."""
+    """First-run compile time of the compiled CPU kernels each dtype needs (an empty cache) and their load time
+    once cached, each in a fresh process running a small fused sweep in that dtype: wall seconds of the sweep
+    and CPU seconds of the whole process (the compile is single-threaded; on a busy machine the CPU seconds
+    are what it costs)."""
     import tempfile
 
     script = (
-        "import time, torch; torch.set_num_threads(1); start = time.perf_counter()\n"
+        "import resource, sys, time, torch; torch.set_num_threads(1); start = time.perf_counter()\n"
         "from aarmvs.model.network import AARMVSNet\n"
-        "from benchmarks.bench_inference import synthetic_inputs\n"
+        "from bench_inference import synthetic_inputs\n"
         "model = AARMVSNet().eval(); images, projections, depths = synthetic_inputs(32, 24, 3, 2)\n"
-        "with torch.no_grad():\n"
-        "    for low in (False, True):\n"
-        "        with torch.autocast('cpu', dtype=torch.bfloat16, enabled=low): model(images, projections, depths)\n"
-        "print(time.perf_counter() - start)\n"
+        "with torch.no_grad(), torch.autocast('cpu', dtype=torch.bfloat16, enabled=sys.argv[1] == 'bf16'):\n"
+        "    model(images, projections, depths)\n"
+        "usage = resource.getrusage(resource.RUSAGE_SELF)\n"
+        "print(time.perf_counter() - start, usage.ru_utime + usage.ru_stime)\n"
     )
-    root = Path(__file__).resolve().parents[1]
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-        runs = [float(subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
-                                     check=True).stdout.split()[-1]) for _ in range(2)]
-    return {"kernel_first_run_seconds": runs[0], "kernel_cached_run_seconds": runs[1]}
+    report = {}
+    for dtype in ("fp32", "bf16"):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache,
+                       PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+            runs = [[float(x) for x in subprocess.run([sys.executable, "-c", script, dtype], env=env,
+                                                      capture_output=True, text=True, check=True).stdout.split()[-2:]]
+                    for _ in range(2)]
+        report[f"kernel_first_run_seconds_{dtype}"], report[f"kernel_first_run_cpu_seconds_{dtype}"] = runs[0]
+        report[f"kernel_cached_run_seconds_{dtype}"], report[f"kernel_cached_run_cpu_seconds_{dtype}"] = runs[1]
+    return report
 
 
 def efficiency_and_bf16(args: argparse.Namespace) -> dict:
@@ -335,6 +344,24 @@ def memory(args: argparse.Namespace) -> dict:
     return report
 
 
+#: ``--isa-limits``: the environments that make this machine use a smaller instruction set.
+ISA_LIMITED = {
+    "avx2": dict(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2", NUMBA_CPU_NAME="haswell"),  # an AVX2 laptop
+    "avx512": dict(ONEDNN_MAX_CPU_ISA="AVX512_CORE"),  # AVX-512 without AMX
+}
+
+
+def isa_limited_run(limit: str, args: argparse.Namespace) -> None:
+    """The efficiency part again in a fresh process under the ISA limit ``limit``, its lines prefixed."""
+    command = [sys.executable, __file__, "--skip-compile", "--skip-memory", "--size", f"{args.size[0]}x{args.size[1]}",
+               "--views", str(args.views), "--depths", str(args.depths), "--repeats", str(args.repeats),
+               "--threads", str(args.threads), "--weights", args.weights, "--kernels", args.kernels,
+               "--reference-depths", str(args.reference_depths)]
+    done = subprocess.run(command, env=dict(os.environ, **ISA_LIMITED[limit]), capture_output=True, text=True)
+    for line in (done.stdout + done.stderr[-2000:] * bool(done.returncode)).splitlines():
+        print(f"[{limit}] {line}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--size", type=parse_size, default=(320, 240), help="WxH of the efficiency run")
@@ -348,6 +375,9 @@ def main() -> None:
                         help="the fused engine's element-wise backend (auto: compiled when available)")
     parser.add_argument("--skip-compile", action="store_true", help="do not time the kernels' first-run compilation")
     parser.add_argument("--skip-efficiency", action="store_true", help="only the memory part")
+    parser.add_argument("--isa-limits", nargs="*", default=[], choices=sorted(ISA_LIMITED),
+                        help="also run the efficiency part under these ISA limits (avx2: an AVX2 laptop, "
+                             "avx512: AVX-512 without AMX), each in a fresh process")
     parser.add_argument("--skip-memory", action="store_true", help="only the efficiency and bf16 parts")
     parser.add_argument("--memory-size", type=parse_size, default=(800, 600), help="WxH of the memory runs")
     parser.add_argument("--memory-views", type=int, default=7, help="views N of the memory runs")
@@ -361,14 +391,15 @@ def main() -> None:
     if args.child:
         print(json.dumps(memory_child(args)))
         return
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, cpus {os.cpu_count()}, "
-          f"load {os.getloadavg()[0]:.1f}, capability {torch.backends.cpu.get_cpu_capability()}")
+    print(cpu_description())
+    print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")
     if not args.skip_efficiency:
         report = efficiency_and_bf16(args)
         for key, value in report.items():
             print(f"{key:40s} {value:.4g}" if isinstance(value, float) else f"{key:40s} {value}")
         efficiency, rate = report["fp32_efficiency"], report["bf16_fp32_flop_rate_ratio"]
-        print(f"TARGET fp32 efficiency >= 0.45: {efficiency:.2f} ({'met' if efficiency >= 0.45 else 'NOT met'}); "
+        target = 0.45 if any(os.environ.get(name) for name in ISA_LIMITS) else 0.50  # under ISA limits, native
+        print(f"TARGET fp32 efficiency >= {target:.2f}: {efficiency:.2f} ({'met' if efficiency >= target else 'NOT met'}); "
               f"the convolutions alone reach {report['fp32_efficiency_ceiling']:.2f}")
         met = rate >= 1.0 and report["bf16_within_one_hypothesis"] >= 0.99
         print(f"TARGET bf16 sweep at >= 1.0x the plain conv's fp32 FLOP rate (fp32_efficiency * bf16_speedup), "
@@ -376,8 +407,14 @@ def main() -> None:
               f"({'met' if met else 'NOT met'}); the convolutions alone are "
               f"{report['bf16_speedup_of_convolutions_alone']:.2f}x faster in bf16")
     if not args.skip_compile and args.kernels != "eager":
-        for key, value in kernel_compile_seconds().items():
+        compile_report = kernel_compile_seconds()
+        for key, value in compile_report.items():
             print(f"{key:40s} {value:.4g}")
+        fp32, bf16 = compile_report["kernel_first_run_cpu_seconds_fp32"], compile_report["kernel_first_run_cpu_seconds_bf16"]
+        print(f"TARGET a first run compiles its dtype's kernels in <= 15 s: fp32 {fp32:.1f} CPU s, bf16 {bf16:.1f} CPU s "
+              f"({'met' if max(fp32, bf16) <= 15 else 'NOT met'}; wall seconds above include waiting for a shared CPU)")
+    for limit in args.isa_limits:
+        isa_limited_run(limit, args)
     if not args.skip_memory:
         report = memory(args)
         for name, values in report.items():

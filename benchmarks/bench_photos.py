@@ -1,6 +1,7 @@
 """Plain photos to a cloud: ``aarmvs reconstruct PHOTOS -o OUT`` on DTU scan 24 photos, timed, with mask coverage.
 
     .venv/bin/python benchmarks/bench_photos.py [--photos 10-19] [-o OUT] [-- extra reconstruct flags]
+    .venv/bin/python benchmarks/bench_photos.py --photos 0-48 -o bench_output/photos49   # the 49 photos
 
 Links the photos ``../shared/data/dtu_scan24/images/%06d.png`` into ``OUT/photos`` (as a new user's
 folder of photos), runs ``aarmvs reconstruct OUT/photos -o OUT/run`` with the extra flags (none: the
@@ -21,6 +22,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from common import cpu_description  # the sibling module (run from benchmarks/ or the repository)
 
 
 def main() -> None:
@@ -49,10 +52,15 @@ def main() -> None:
         sys.exit(code)
     summary = json.loads((run / "summary.json").read_text())
     coverage = photo_mask_coverage(run, data / "mask")
+    sfm = json.loads((run / "sfm_scene" / "sfm.json").read_text())
     result = {
-        "photos": len(args.photos), "flags": flags, "seconds": round(seconds, 1),
+        "cpu": cpu_description(), "photos": len(args.photos), "flags": flags, "seconds": round(seconds, 1),
+        "sfm": {key: sfm["summary"][key] for key in ("registered", "points", "reprojection_error", "mean_track_length",
+                                                      "seconds", "stage_seconds")},
+        "sfm_options": {key: sfm["fingerprint"]["options"][key] for key in ("max_image_size", "max_features", "matcher")},
         "stage_seconds": {k: round(v, 1) for k, v in summary["seconds"].items()}, "points": summary["points"],
         "min_mask_coverage": round(min(coverage.values()), 4),
+        "mean_mask_coverage": round(sum(coverage.values()) / len(coverage), 4),
         "per_view_coverage": {str(k): round(v, 4) for k, v in coverage.items()},
         "warnings": summary.get("warnings", []),
     }

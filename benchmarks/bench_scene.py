@@ -33,6 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import cpu_description  # the sibling module (run from benchmarks/ or the repository)
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT.parent / "shared" / "data" / "dtu_scan24_mvsnet"
 WORKERS_LINE = re.compile(r"workers: (\d+), peak memory per worker (\d+) MiB")
@@ -79,6 +81,7 @@ def main() -> None:
     if not args.scene.is_dir():
         sys.exit(f"bench_scene: {args.scene}: scene folder not found")
 
+    print(cpu_description())
     print(f"views {args.views}")
     print(f"size {args.size}")
     print(f"num_views {args.num_views}")
