@@ -123,7 +123,7 @@ def _winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tens
 def warm_up(network: AARMVSNet, dtype: torch.dtype) -> None:
     """Runs a tiny fused sweep on the CPU in ``dtype`` so that the compiled kernels are loaded from numba's
     cache (or compiled) now: before forking worker processes, which then share them; records that they are
-cached (:func:`.kernel_cache.will_compile`)."""
+    cached (:func:`.kernel_cache.will_compile`)."""
     images = torch.rand(1, 2, 3, 16, 16, generator=torch.Generator().manual_seed(0))
     projections = torch.eye(4).repeat(1, 2, 1, 1)
     projections[0, :, :3, :3] = torch.tensor([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
