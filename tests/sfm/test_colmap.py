@@ -84,7 +84,8 @@ def test_plan_line_estimates_each_stage_and_suggests_a_matcher_when_exhaustive_i
     long = sfm_plan(300, (1600, 1200), 300 * 299 // 2, big)
     assert long.stage_seconds()["matching"] > 600 and "--matcher sequential" in long.describe().splitlines()[1]
     fewer = SfmOptions(max_image_size=1600, max_features=2048, matcher="exhaustive")
-    assert long.stage_seconds()["matching"] == pytest.approx(16 * sfm_plan(300, (1600, 1200), 44850, fewer).stage_seconds()["matching"])
+    ratio = long.stage_seconds()["matching"] / sfm_plan(300, (1600, 1200), 44850, fewer).stage_seconds()["matching"]
+    assert 4 < ratio < 16  # 4x the features: more than 4x the time, less than the brute force's 16x
 
 
 def test_options_validate(tmp_path: Path) -> None:

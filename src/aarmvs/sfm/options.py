@@ -19,7 +19,7 @@ Matcher = Literal["auto", "exhaustive", "sequential", "vocabtree"]
 DEPTH_SIDE_FACTOR = 3
 MIN_AUTO_IMAGE_SIZE = 1000
 #: ``auto`` features: this many at 1600 pixels, in proportion to the image area, at least
-#: :data:`MIN_AUTO_FEATURES` (matching, most of SfM's time, grows with their square: COLMAP's 8192 at
+#: :data:`MIN_AUTO_FEATURES` (matching, most of SfM's time, grows faster than they do: COLMAP's 8192 at
 #: 1600 pixels made matching 49 photos take most of an hour).
 AUTO_FEATURES_AT_1600 = 4096
 MIN_AUTO_FEATURES = 2048

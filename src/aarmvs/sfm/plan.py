@@ -2,8 +2,7 @@
 
 The estimate is a model of COLMAP's three costs on the CPU, each per core (extraction runs one photo per
 core, matching and mapping use every core): SIFT in proportion to the pixels it sees, matching in
-proportion to the pairs times the features squared (the nearest-neighbour search compares every
-feature with every other), mapping in proportion to the photos, and so are undistortion and writing the scene. Its rates were measured on a 2-core
+proportion to the pairs times a power of the features (fitted: 1.33), mapping in proportion to the photos, and so are undistortion and writing the scene. Its rates were measured on a 2-core
 AMD EPYC (Zen 1, AVX2) with ``benchmarks/bench_photos.py``'s SfM stage on DTU scan 24 photos (see docs/performance.md);
 they are CPU seconds, so on a busy machine the stages take longer than said.
 """
@@ -16,15 +15,18 @@ from dataclasses import dataclass
 from aarmvs.pipeline.progress import format_seconds
 from aarmvs.sfm.options import SfmOptions
 
-#: CPU seconds of SIFT per megapixel it sees (6 photos at 1000x750: 17.6 s).
+#: CPU seconds of SIFT per megapixel it sees (6 and 10 photos at 1000x750: 17.6 and 27.7 s).
 FEATURE_SECONDS_PER_MEGAPIXEL = 3.9
-#: CPU seconds of matching and verifying one pair of photos with 2048 features each (15 pairs with
-#: 3200 features: 5.9 s).
-MATCH_SECONDS_PER_PAIR = 0.16
-#: CPU seconds of incremental mapping per photo (bundle adjustments included; 6 photos: 2.0 s, more
-#: per photo in larger models).
+#: CPU seconds of matching and verifying one pair of photos with 2048 features each (45 pairs: 31.7 s;
+#: 15 pairs with 3200 features took 5.9 s in another run: the busy machine's spread, the larger kept).
+MATCH_SECONDS_PER_PAIR = 0.7
+#: Matching grows with the features to this power: fitted to the rate above and 4.4 CPU s per pair with
+#: 8192 features at 1600 pixels (49 scan 24 photos, about 2,600 of 3,261 s on 2 cores of an Intel Xeon).
+MATCH_FEATURE_EXPONENT = 1.33
+#: CPU seconds of incremental mapping per photo (bundle adjustments included; 6 and 10 photos: 2.0 and
+#: 2.2 s; larger models cost more per photo).
 MAP_SECONDS_PER_PHOTO = 1.0
-#: CPU seconds per photo of undistortion and the scene's files (6 photos: 7.3 s).
+#: CPU seconds per photo of undistortion and the scene's files (6 and 10 photos: 7.3 and 11.9 s).
 SCENE_SECONDS_PER_PHOTO = 1.2
 #: Exhaustive matching estimated above this many seconds comes with a suggestion of another matcher.
 LONG_MATCHING_SECONDS = 600.0
@@ -50,7 +52,7 @@ class SfmPlan:
         """Estimated seconds of features, matching, mapping and the scene (undistortion, files)."""
         width, height = self.sift_size()
         features = self.photos * width * height / 1e6 * FEATURE_SECONDS_PER_MEGAPIXEL
-        matching = self.pairs * MATCH_SECONDS_PER_PAIR * (self.options.max_features / 2048) ** 2
+        matching = self.pairs * MATCH_SECONDS_PER_PAIR * (self.options.max_features / 2048) ** MATCH_FEATURE_EXPONENT
         mapping = self.photos * MAP_SECONDS_PER_PHOTO
         scene = self.photos * SCENE_SECONDS_PER_PHOTO
         return {name: seconds / self.cores for name, seconds in
