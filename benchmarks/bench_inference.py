@@ -35,7 +35,6 @@ import argparse
 from pathlib import Path
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -44,25 +43,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+import common
 from aarmvs.shared import shared_folder
-from common import ISA_LIMITS, cpu_description  # the sibling module (run from benchmarks/ or the repository)
+from common import ISA_LIMITS, cpu_description, parse_size
 
 REFERENCE = shared_folder("reference") / "scan24_small.npz"
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    width, height = (int(part) for part in text.lower().split("x"))
-    return width, height
-
-
 def best_time(function, repeats: int) -> float:
     """Best time of ``repeats`` calls (seconds), see :func:`clock`."""
-    times = []
-    for _ in range(repeats):
-        start = clock()
-        function()
-        times.append(clock() - start)
-    return min(times)
+    return common.best_time(function, repeats, clock)
 
 
 def clock() -> float:
@@ -318,7 +308,7 @@ def memory_child(args: argparse.Namespace) -> dict:
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
         network(images, projections, depth_values)
     seconds = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = common.peak_rss_bytes()
     return {"depths": args.child, "peak_bytes": peak, "seconds": seconds}
 
 

@@ -29,12 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import cpu_description  # the sibling module (run from benchmarks/ or the repository)
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    width, height = (int(part) for part in text.lower().split("x"))
-    return width, height
+from common import cpu_description, parse_size  # the sibling module (run from benchmarks/ or the repository)
 
 
 def peak_mib() -> float:

@@ -33,10 +33,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import cpu_description  # the sibling module (run from benchmarks/ or the repository)
+from aarmvs.shared import shared_folder
+from common import cpu_description, machine_line
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT.parent / "shared" / "data" / "dtu_scan24_mvsnet"
+SCENE = shared_folder("data", "dtu_scan24_mvsnet")
 WORKERS_LINE = re.compile(r"workers: (\d+), peak memory per worker (\d+) MiB")
 
 
@@ -87,6 +87,7 @@ def main() -> None:
     print(f"num_views {args.num_views}")
     print(f"num_depths {args.num_depths}")
     print(f"cpus {len(os.sched_getaffinity(0))}")
+    print(f"machine {machine_line()}")
     print(f"repeats {args.repeats}")
     for dtype in args.dtypes.split(","):
         runs: dict[str, list[float]] = {"one": [], "many": [], "single": []}

@@ -74,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
 
     from aarmvs.errors import file_error
     from aarmvs.io.lock import output_lock
-    from aarmvs.evaluation.report import (
+    from aarmvs.io.manifest import check_output_folder
+    from aarmvs.io.claim import claim_output
+    from aarmvs.view.html_report import write_index
+    from aarmvs.evaluation.evaluate import (
         evaluate_depth,
         evaluate_point_cloud,
         evaluate_reconstruction,
@@ -86,7 +89,10 @@ def run(args: argparse.Namespace) -> int:
     pred, gt = Path(args.pred), Path(args.gt)
     if not pred.exists():
         raise file_error(pred, "prediction not found")
+    inputs = [pred, gt, args.gt_mask, args.pred_cloud]
+    check_output_folder(args.output, "evaluation", inputs=inputs)
     with output_lock(args.output, "evaluate"):  # one run at a time per report folder
+        claim_output(Path(args.output), "evaluation")
         if pred.is_file():
             if pred.suffix.lower() != ".ply":
                 raise file_error(pred, "a prediction file must be a .ply point cloud (or give a folder of depth maps)")
@@ -101,11 +107,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             report = evaluate_reconstruction(pred, gt, args.output, depth_options, cloud_options, report_options,
                                              pred_cloud=args.pred_cloud, depth_subdir=args.depth_subdir)
+        page = write_index(Path(args.output), evaluation_dir=args.output)  # only -o is written, never PRED
     print(json.dumps(json_ready(_summary(report)), indent=2))
     print(f"report written to {Path(args.output) / 'report.json'}")
-    from aarmvs.view.report import write_index
-
-    page = write_index(pred if pred.is_dir() else Path(args.output), evaluation_dir=args.output)
     print(f"HTML report: {page}")
     return 0
 

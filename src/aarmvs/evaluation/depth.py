@@ -21,6 +21,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -72,8 +73,11 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
 
 
 def resample_nearest(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resamples an (H, W) map to ``size = (height, width)`` with nearest neighbour on pixel centres."""
-    height, width = size
+    """Resamples an (H, W) map to ``size = (width, height)`` with nearest neighbour on pixel centres (the
+    map itself when it has that size already)."""
+    width, height = size
+    if depth.shape[:2] == (height, width):
+        return depth
     rows = np.minimum(((np.arange(height) + 0.5) * depth.shape[0] / height).astype(np.int64), depth.shape[0] - 1)
     cols = np.minimum(((np.arange(width) + 0.5) * depth.shape[1] / width).astype(np.int64), depth.shape[1] - 1)
     return depth[rows[:, None], cols[None, :]]
@@ -168,10 +172,6 @@ class LoadedView:
     mask: np.ndarray | None
     pred_size: tuple[int, int]  # (width, height) of the prediction file
 
-    @property
-    def resampled(self) -> bool:
-        return self.pred_size != (self.gt.shape[1], self.gt.shape[0])
-
 
 @dataclass
 class DepthViewResult:
@@ -226,11 +226,13 @@ def _index(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return index
 
 
-def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None = None) -> list[DepthView]:
+def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | Path | None = None,
+                      views: Sequence[int] | None = None) -> list[DepthView]:
     """Pairs the PFMs of ``pred_dir`` with those of ``gt_dir`` (and masks) by the number in their names.
 
-    Every ground-truth view must have a prediction file (a missing one is an error: a view that
-    predicts nothing should still write an all-zero map); predictions without ground truth are ignored.
+    Every ground-truth view (of ``views`` when given: a run on some reference views) must have a prediction
+    file (a missing one is an error: a view that predicts nothing should still write an all-zero map);
+    predictions without ground truth are ignored.
     """
     pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
     for folder in (pred_dir, gt_dir) + ((Path(mask_dir),) if mask_dir else ()):
@@ -240,6 +242,10 @@ def match_depth_views(pred_dir: str | Path, gt_dir: str | Path, mask_dir: str | 
     masks = _index(Path(mask_dir), IMAGE_SUFFIXES) if mask_dir else {}
     if not gts:
         raise file_error(gt_dir, "no ground-truth .pfm depth maps in this folder")
+    if views is not None:
+        gts = {key: path for key, path in gts.items() if key.isdigit() and int(key) in set(views)}
+        if not gts:
+            raise file_error(gt_dir, f"no ground-truth depth map of the views {list(views)}")
     missing = [gts[key].name for key in gts if key not in preds]
     if missing:
         raise file_error(pred_dir, f"no predicted depth map for ground-truth view(s) {', '.join(missing[:5])}")
@@ -258,7 +264,7 @@ def load_view(view: DepthView, options: DepthMetricOptions | None = None) -> Loa
     gt = _single_channel(read_pfm(view.gt_path), view.gt_path)
     pred_size = (pred.shape[1], pred.shape[0])
     if pred.shape != gt.shape:
-        pred = resample_nearest(pred, gt.shape)
+        pred = resample_nearest(pred, (gt.shape[1], gt.shape[0]))
     mask = None
     if view.mask_path is not None:
         image = read_image(view.mask_path)
@@ -286,12 +292,14 @@ def evaluate_depth_maps(
     gt_dir: str | Path,
     mask_dir: str | Path | None = None,
     options: DepthMetricOptions | None = None,
+    views: Sequence[int] | None = None,
 ) -> DepthEvaluation:
-    """Metrics of every predicted depth map in ``pred_dir`` that has ground truth in ``gt_dir``."""
+    """Metrics of every predicted depth map in ``pred_dir`` (of ``views`` when given) that has ground truth
+    in ``gt_dir``."""
     options = (options or DepthMetricOptions()).validate()
     results: list[DepthViewResult] = []
     parts: list[_Errors] = []
-    for view in match_depth_views(pred_dir, gt_dir, mask_dir):
+    for view in match_depth_views(pred_dir, gt_dir, mask_dir, views):
         loaded = load_view(view, options)
         errors, _ = _depth_errors(loaded.pred, loaded.gt, loaded.mask)
         parts.append(errors)

@@ -15,13 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.manifest import check_output_file
 from aarmvs.io.atomic import atomic_path
 from aarmvs.mesh.cleanup import remove_small_islands, smooth_mesh
 from aarmvs.mesh.texture import texture_mesh
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import read_ply
-from aarmvs.pipeline.progress import log
+from aarmvs.progress import log
 
 OPEN3D_MISSING = ("aarmvs mesh needs Open3D: pip install 'aarmvs[mesh]' (Open3D's wheel also needs the "
                   "system package libusb-1.0-0: apt-get install -y libusb-1.0-0)")
@@ -131,6 +132,7 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     cloud_path = folder / "fused.ply" if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
+    check_output_file(output, inputs=[cloud_path])
     if options.texture and (not folder.is_dir() or output.suffix.lower() != ".obj"):
         raise file_error(output, "a textured mesh is an .obj made from an output folder of `aarmvs reconstruct`")
     views = _texture_views(folder) if options.texture else None

@@ -24,8 +24,9 @@ from pathlib import Path
 import torch
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.manifest import check_output_file
 from aarmvs.io.atomic import atomic_path
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
 from aarmvs.shared import shared_candidates
 
@@ -195,6 +196,11 @@ def load_state_strictly(model: torch.nn.Module, state: dict[str, torch.Tensor], 
     if shapes:
         more = f" and {len(shapes) - 3} more" if len(shapes) > 3 else ""
         raise file_error(source, f"weights do not fit {layout}: shapes differ: {', '.join(shapes[:3])}{more}")
+    not_finite = [key for key, value in state.items() if value.is_floating_point() and not torch.isfinite(value).all()]
+    if not_finite:
+        more = f" and {len(not_finite) - 3} more" if len(not_finite) > 3 else ""
+        raise file_error(source, f"weights hold NaN or infinite values in {', '.join(not_finite[:3])}{more} "
+                         "(a diverged training run?); use an earlier checkpoint")
     model.load_state_dict(state, strict=True)
 
 
@@ -236,7 +242,16 @@ def load_network(spec: str | Path, device: str | torch.device = "cpu", config: N
 
 
 def convert_checkpoint(checkpoint: str | Path, output: str | Path, config: NetworkConfig | None = None) -> Path:
-    """Converts a legacy checkpoint to safetensors + JSON (checked by loading it into the network first)."""
+    """Converts a legacy checkpoint to safetensors + JSON (checked by loading it into the network first).
+
+    The output's format follows its suffix: only ``.safetensors`` is written; neither it nor its JSON
+    sidecar may be the checkpoint itself."""
+    output = Path(output)
+    check_output_file(output, inputs=[checkpoint])
+    if output.suffix != ".safetensors":
+        raise file_error(output, f"the converted weights are safetensors: name the output *.safetensors, not "
+                         f"*{output.suffix or ' (no suffix)'}")
+    check_output_file(output.with_suffix(".json"), inputs=[checkpoint])
     model = build_loaded(read_checkpoint(checkpoint), config or NetworkConfig(), checkpoint)
     return save_network(model, output, extra={"source": Path(checkpoint).name, "source_sha256": sha256_file(checkpoint)})
 
@@ -279,3 +294,14 @@ def parameter_counts(model: AARMVSNet) -> dict[str, int]:
     counts = {name: sum(p.numel() for p in child.parameters()) for name, child in model.named_children()}
     counts["total"] = sum(counts.values())
     return counts
+
+
+def resolve_weights(spec: str) -> str:
+    """A local path of the weights: a given path, the released file found locally, or downloaded."""
+    if spec not in RELEASED:
+        return spec
+    try:
+        return str(find_released(spec))
+    except AarmvsError:
+        print(f"released weights '{spec}' not found locally; downloading them")
+        return str(download_weights(spec))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from aarmvs.pipeline.progress import format_seconds
+from aarmvs.progress import format_seconds
 from aarmvs.sfm.options import SfmOptions
 
 #: CPU seconds of SIFT per megapixel it sees (6 and 10 photos at 1000x750: 17.6 and 27.7 s).

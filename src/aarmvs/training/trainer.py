@@ -15,7 +15,7 @@ Outputs in ``out_dir``::
     tensorboard/                     when tensorboard is installed
 
 Exact resume: the data order of an epoch is a pure function of ``(seed, epoch)``
-(:func:`aarmvs.training.distributed.epoch_order`), and the checkpoint stores the model, the
+(:func:`aarmvs.training.sampler.epoch_order`), and the checkpoint stores the model, the
 optimiser, the loss scaler, the epoch, the step within it, the global step and the torch/numpy/python
 RNG states; a resumed run therefore takes the same steps as an uninterrupted one.
 """
@@ -38,19 +38,21 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from aarmvs.distributed import DistributedContext, close_distributed, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.tables import write_csv
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.streaming import depth_at_index
 from aarmvs.model.weights import load_network, load_state_strictly, read_safetensors, save_network
-from aarmvs.training import distributed as dist_utils
-from aarmvs.training.config import TrainConfig, save_config
+from aarmvs.training import sampler as dist_utils
+from aarmvs.training.options import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
@@ -232,7 +234,7 @@ class Trainer:
         self.out_dir = Path(config.out_dir)
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.device = resolve_device(config.device, env_local_rank)
-        autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
+        autocast_context(config.dtype, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
         if config.deterministic:
             make_deterministic()
@@ -240,7 +242,7 @@ class Trainer:
         self.train_set, self.val_set = build_datasets(config)
         self.network = network.to(self.device) if network is not None else build_network(config, self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        self.scaler = torch.amp.GradScaler("cuda", enabled=config.precision == "fp16")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=config.dtype == "fp16")
         self.schedule = LearningRateSchedule.from_config(config)
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.best: dict[str, Any] = {"mae": math.inf, "epoch": None}
@@ -302,7 +304,12 @@ class Trainer:
         """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
         problem = None
         pointer = self.out_dir / "checkpoints" / "latest"
-        if self.info.is_main and not self.config.resume and pointer.is_file():
+        if self.info.is_main:
+            try:
+                check_output_folder(self.out_dir, "training")
+            except AarmvsError as error:
+                problem = error
+        if problem is None and self.info.is_main and not self.config.resume and pointer.is_file():
             problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
                                  f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
                                  "another --out-dir")
@@ -312,6 +319,7 @@ class Trainer:
     def _run_locked(self) -> TrainResult:
         self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
+            write_manifest(self.out_dir, "training")
             save_config(self.config, self.out_dir / "config.json")
         try:
             with self._stop_after_step_on_ctrl_c():
@@ -410,7 +418,7 @@ class Trainer:
         any rank was asked to stop (Ctrl-C)."""
         config = self.config
         moved = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-        with autocast_context(config.precision, self.device):
+        with autocast_context(config.dtype, self.device):
             loss, depth = self.forward(moved["images"], moved["projections"], moved["depth_values"],
                                        moved["depth"], moved["mask"])
         self.optimizer.zero_grad(set_to_none=True)
@@ -424,11 +432,23 @@ class Trainer:
         errors.add(depth, moved["depth"], moved["mask"])
         # One collective per step carries the logged values and the Ctrl-C flag: every rank stops together.
         summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
-                                float(self._interrupt_requested)], dtype=torch.float64,
+                                float(self._interrupt_requested), float(self._diverged(loss))], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = self.info.all_reduce_sum(summary).cpu().tolist()
+        if summary[4] > 0:  # every rank stops at the same step; no checkpoint of this state is written
+            last = f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint else \
+                "no checkpoint was written"
+            raise AarmvsError(f"{self.out_dir}: training diverged at global step {self.global_step + 1} (loss "
+                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite) and stopped; "
+                              f"{last}; lower --lr (now {self.optimizer.param_groups[0]['lr']:g})")
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
+
+    def _diverged(self, loss: torch.Tensor) -> bool:
+        """The loss is not finite (without a loss scaler, which skips such steps itself) or a weight is not."""
+        if not bool(torch.isfinite(loss.detach())) and not self.scaler.is_enabled():
+            return True
+        return not all(bool(torch.isfinite(p).all()) for p in self.network.parameters())
 
     def _log_train(self, loss: float, train_mae: float, lr: float, seconds: float) -> None:
         row = {"global_step": self.global_step, "epoch": self.epoch, "lr": lr, "loss": loss,
@@ -459,7 +479,7 @@ class Trainer:
         """Validates (when there is a validation set), appends ``row`` to the history, writes the CSV,
         the plot and TensorBoard; True when this is the best validation so far."""
         if self.val_set is not None:
-            row.update({f"val_{k}": v for k, v in self.validate().items()})
+            row.update({f"val_{k}": v for k, v in self.run_validation().items()})
             self._say("epoch {}: validation mean abs error {:.3f}, ".format(row["epoch"], row["val_mae"]) + ", ".join(
                 f"within {t:g}: {100 * row[f'val_within_{t:g}']:.1f}%" for t in self.config.val_thresholds))
         self.history.append(row)
@@ -477,7 +497,7 @@ class Trainer:
         return is_best
 
     @torch.no_grad()
-    def validate(self) -> dict[str, float]:
+    def run_validation(self) -> dict[str, float]:
         """Mean absolute depth error and the shares within the thresholds over the validation set
         (this rank's shard, summed over ranks), with the inference forward."""
         self.network.eval()
@@ -490,7 +510,7 @@ class Trainer:
         for batch in tqdm(loader, desc="validation", unit="batch", leave=False, file=sys.stderr,
                           disable=not (self.config.progress and self.info.is_main)):
             moved = {k: v.to(self.device) for k, v in batch.items()}
-            with autocast_context(self.config.precision, self.device):
+            with autocast_context(self.config.dtype, self.device):
                 output = self.network(moved["images"], moved["projections"], moved["depth_values"])
             sums.add(output["depth"], moved["depth"], moved["mask"])
         self.network.train()

@@ -24,7 +24,7 @@ from aarmvs.model.engines import warm_up
 from aarmvs.model.engines.compiled import resolve_kernels
 from aarmvs.model.engines.kernel_cache import COMPILE_SECONDS, cache_folder, will_compile
 from aarmvs.pipeline.depth.workers import resolved_workers
-from aarmvs.pipeline.progress import format_seconds, log
+from aarmvs.progress import format_seconds, log
 from aarmvs.pipeline.depth.prepare import ViewLoader
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth

@@ -25,12 +25,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aarmvs.distributed import DistributedContext, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, setup_distributed
 from aarmvs.errors import AarmvsError
-from aarmvs.evaluation.report import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
+from aarmvs.evaluation.evaluate import PointCloudOptions, ReportOptions, evaluate_reconstruction, find_ground_truth
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.atomic import atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
@@ -40,23 +42,24 @@ from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predict import (
     DepthOutputs,
     build_predictor,
-    check_output_is_not_the_scene,
     check_views,
     discard_earlier_results,
     predict_depths,
     reference_views,
     refresh_output,
 )
+from aarmvs.pipeline.depth.fingerprint import ResumeCheck, check_resume
 from aarmvs.pipeline.depth.prepare import plan_geometry
+from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
 from aarmvs.pipeline.fusion.roi import ROI_FILE, RegionOfInterest, resolve_roi
-from aarmvs.pipeline.progress import StageTimer, log, log_file, note
-from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
+from aarmvs.progress import StageTimer, log, log_file, note
+from aarmvs.io.claim import claim_output
+from aarmvs.pipeline.run.options import ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
-from aarmvs.view.report import closing_lines, write_index
-from aarmvs.io.masks import mask_image, read_mask, require_mask
-from aarmvs.pipeline.depth.prepare import preview_image
+from aarmvs.view.html_report import closing_lines, write_index
+from aarmvs.pipeline.run.inputs import check_run_inputs, fusion_mask_folder, ground_truth_folder, load_view_mask
 from aarmvs.pipeline.depth.predict import view_set
 from aarmvs.pipeline.run.plan import make_plan, prepare_kernels, probe_workers_rate
 from aarmvs.pipeline.run.presets import AUTO, resolve_auto, resolve_preset
@@ -84,6 +87,8 @@ class ReconstructSummary:
     """Points that passed the tests but lay outside the region of interest (dropped)."""
     photos: dict[int, str] = field(default_factory=dict)
     """The user's photo of each view (photos through SfM; files keep the view numbers)."""
+    recomputed: dict[str, int] = field(default_factory=dict)
+    """Finished views computed again, per reason (:mod:`aarmvs.pipeline.depth.fingerprint`)."""
 
     def to_dict(self) -> dict:
         values = dataclasses.asdict(self)
@@ -94,7 +99,8 @@ class ReconstructSummary:
     def describe(self) -> str:
         """The lines printed at the end of a run."""
         lines = [
-            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)",
+            f"views: {self.views} ({self.computed} computed, {self.resumed} resumed)" + "".join(
+                f"; recomputed because {reason}: {count}" for reason, count in self.recomputed.items()),
             f"points: {self.points}" + (f" ({self.outside_roi} outside the region of interest dropped)"
                                         if self.outside_roi else ""),
             *([describe_thresholds(self.thresholds)] if self.thresholds else []),
@@ -187,28 +193,11 @@ def photo_depth_side(options: ReconstructOptions, context: DistributedContext) -
     return max(depth.max_size)
 
 
-def fusion_mask_folder(scene, options: "ReconstructOptions", photos: bool) -> Path | None:
-    """Where the masks applied before fusion are: ``--masks`` (for a scene; photos' masks were undistorted
-    into the SfM scene), else the scene's ``masks/``, else None."""
-    if options.masks is not None and not photos:
-        return Path(options.masks)
-    candidate = Path(scene.root) / "masks"
-    return candidate if candidate.is_dir() else None
-
-
-def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
-    """A view's mask (named like its image, :func:`aarmvs.io.masks.find_mask`) at the network resolution,
-    resized and cropped like its image: bool ``(H, W)``."""
-    keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
-    keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
-    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
-    return preview_image(keep, geometry)[..., 0] > 127
-
-
 # Stages ------------------------------------------------------------------------------------------------
 def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
+        claim_output(outputs.root, "reconstruction")
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
 
@@ -249,12 +238,18 @@ def together(context: DistributedContext, work, other_failed: str):
     return result
 
 
+def resume_check(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> ResumeCheck:
+    """Which finished views of ``outputs`` match what would make them now (the others are computed)."""
+    sets = {v: view_set(scene, v, options.depth.num_views) for v in ids}
+    hypotheses = {v: sweep_hypotheses(scene.views[v], options.depth.sweep()) for v in ids}
+    return check_resume(outputs, scene, ids, sets, hypotheses, options.depth, resume=not options.overwrite)
+
+
 def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
-                    context: DistributedContext, predictor):
+                    context: DistributedContext, predictor, pending_all: list[int]):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
 
     def work():
-        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
         device = resolve_device(options.depth.device, context.local_rank)
         announce_plan(scene, ids, pending_all, predictor, device, options, context)
         return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
@@ -304,14 +299,6 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
 
 
 # Evaluation ---------------------------------------------------------------------------------------------
-def ground_truth_folder(scene_root: Path, options: EvaluationOptions) -> Path | None:
-    """The ground truth to use: ``--gt``, else the scene's own ``gt/`` folder, else None."""
-    if options.gt is not None:
-        return Path(options.gt)
-    candidate = Path(scene_root) / "gt"
-    return candidate if candidate.is_dir() else None
-
-
 def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int, np.ndarray]) -> float:
     """The median ground-truth depth over the reference views (the predicted depths where gt has none)."""
     values = []
@@ -347,10 +334,11 @@ def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: Re
     if threshold is None:
         predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
         threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
+    claim_output(outputs.root / "evaluation", "evaluation")  # so that `aarmvs evaluate -o OUT/evaluation` may rewrite it
     report = evaluate_reconstruction(
         outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
         pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
-        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots),
+        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
     )
     if not aligned:
         report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
@@ -379,7 +367,7 @@ def reconstruct(scene_root: str | Path, output: str | Path, options: Reconstruct
     """Runs every stage; returns the summary on rank 0 (None on the other ranks)."""
     options = options.validate()
     output = Path(output)
-    check_output_is_not_the_scene(scene_root, output)
+    check_output_folder(output, "reconstruction", inputs=reconstruct_inputs(scene_root, options))
     context = setup_distributed(options.depth.device)
     try:
         return _reconstruct(Path(scene_root), output, options, context)
@@ -393,11 +381,19 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     with main_rank_output_lock(output, "reconstruct", context):
         if not context.is_main:
             return _run_stages(scene_root, output, options, context)
-        with log_file(output / "log.txt"):
+        with log_file(output / "log.txt", deferred=True):  # opened by the first write (a failed check leaves none)
             note("settings: " + json.dumps(options.to_dict(), default=str))
             summary = _run_stages(scene_root, output, options, context)
             note(summary.describe())
         return summary
+
+
+def reconstruct_inputs(scene_root: str | Path, options: ReconstructOptions) -> list:
+    """The paths a reconstruction reads (the output may be none of them, nor a folder above one)."""
+    from aarmvs.model.weights import RELEASED
+
+    weights = None if options.depth.weights in RELEASED else options.depth.weights
+    return [scene_root, options.evaluation.gt, options.masks, weights]
 
 
 def resolved_options(options: ReconstructOptions, scene, context: DistributedContext) -> ReconstructOptions:
@@ -424,10 +420,12 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         outputs = DepthOutputs(output)
         ids = reference_views(scene, options.depth)
         check_views(scene, ids, options.depth)
+        check_run_inputs(scene, scene_root, ids, options, photos)
         roi = resolve_roi(options.roi, scene.root)  # a bad box fails before the network runs
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
-        finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
+        check = resume_check(scene, outputs, ids, options)
+        finished_before = len(ids) - len(check.stale)
     if options.preset.startswith("auto:"):
         log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
             show)
@@ -438,7 +436,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context, predictor)
+        run_depth_stage(scene, outputs, ids, options, context, predictor, list(check.stale))
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -456,7 +454,8 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
                                  warnings, fusion_thresholds(fused.stats),
-                                 sum(view.outside_roi for view in fused.stats.values()), photo_names(output))
+                                 sum(view.outside_roi for view in fused.stats.values()), photo_names(output),
+                                 check.recomputed())
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
     atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")

@@ -24,7 +24,6 @@ stores an ``(H, W, 3)`` array pixel-interleaved, which COLMAP's own fusion then 
 
 from __future__ import annotations
 
-import math
 import shutil
 import struct
 from dataclasses import dataclass, field
@@ -34,34 +33,14 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
-from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.geometry.normals import depth_normals
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
-from aarmvs.pipeline.progress import progress_bar
-
-
-@dataclass
-class ColmapExportOptions:
-    """Settings of the COLMAP export.
-
-    Attributes:
-        filtered: zero the depth-map pixels that filtering rejected (``OUT/masks``); False exports them all.
-        visibility_tolerance: relative depth difference within which an image sees a point.
-        sparse_points: fused points (a uniform random subset) stored as the sparse model's points3D.
-    """
-
-    filtered: bool = True
-    visibility_tolerance: float = 0.01
-    sparse_points: int = 20_000
-
-    def validate(self) -> "ColmapExportOptions":
-        if not (math.isfinite(self.visibility_tolerance) and 0 < self.visibility_tolerance < 1):
-            raise AarmvsError(f"visibility tolerance must be in (0, 1), got {self.visibility_tolerance}")
-        if self.sparse_points < 0:
-            raise AarmvsError(f"sparse points must be non-negative, got {self.sparse_points}")
-        return self
+from aarmvs.export.options import ColmapExportOptions
+from aarmvs.progress import progress_bar
 
 
 #: ``IMAGE_NAME PHOTO_NAME`` per line, for photos through SfM.
@@ -220,11 +199,13 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
     """Writes the COLMAP dense workspace of the reconstruction in ``folder`` to ``workspace`` (as a whole)."""
     options = (options or ColmapExportOptions()).validate()
     folder, workspace = Path(folder), Path(workspace)
+    check_output_folder(workspace, "colmap workspace", inputs=[folder])  # a workspace of its own is replaced whole
     reconstruction = read_reconstruction(folder)
     cloud = reconstruction.fused_cloud()
     views = [reconstruction.views[v] for v in sorted(reconstruction.views)]
     depths = {view.id: exported_depth(view, folder, options.filtered) for view in views}
     with atomic_folder(workspace) as staging:
+        write_manifest(staging, "colmap workspace")
         for view in progress_bar(views, desc="export", enabled=show_progress):
             name = image_name(view)
             (staging / "images").mkdir(exist_ok=True)
