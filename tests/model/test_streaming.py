@@ -123,3 +123,31 @@ def test_depth_at_with_per_pixel_hypotheses():
     index = torch.tensor([[[1, 3]]])
     offset = torch.tensor([[[0.5, -0.5]]])
     torch.testing.assert_close(depth_at(per_pixel, index, offset), torch.tensor([[[1.375, 3 * 1.625]]]))
+
+
+# Window probability ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("refine", ["parabola", "window"])
+def test_window_probability_is_the_softmax_mass_of_the_winner_and_its_neighbours(refine):
+    generator = torch.Generator().manual_seed(2)
+    scores = 3.0 * torch.randn(2, 30, 5, 6, generator=generator)
+    scores[0, 0, 0, 0] = 40.0  # winner at the first hypothesis: no left neighbour
+    scores[0, -1, 0, 1] = 40.0  # at the last: no right neighbour
+    accumulator = _stream(scores, refine)
+    index, _ = accumulator.result()
+    probabilities = torch.nn.functional.pad(torch.softmax(scores, 1), (0, 0, 0, 0, 1, 1))
+    winner = index.unsqueeze(1)
+    expected = sum(probabilities.gather(1, winner + k).squeeze(1) for k in (0, 1, 2))
+    torch.testing.assert_close(accumulator.window_probability(), expected)
+    assert _stream(scores, "none").window_probability() is None
+
+
+def test_window_probability_does_not_halve_between_hypotheses():
+    """A peak midway between two hypotheses halves the winner's probability, not the window's."""
+    hypotheses = torch.arange(40.0)
+    peaks = torch.tensor([20.0, 20.25, 20.5]).view(1, 3, 1)
+    scores = -4.0 * (hypotheses.view(1, 1, -1) - peaks) ** 2
+    accumulator = _stream(scores.permute(0, 2, 1).unsqueeze(-1), "parabola")
+    _, winner = accumulator.result()
+    window = accumulator.window_probability().view(-1)
+    assert winner.view(-1)[2] < 0.55 * winner.view(-1)[0]
+    assert window.min() > 0.99 * window.max()

@@ -86,8 +86,12 @@ class AARMVSNet(nn.Module):
         # The fused engine runs its own dtypes; a caller's autocast stays on for the encoder only.
         no_autocast = torch.autocast(projections.device.type, enabled=False) if chosen == "fused" else contextlib.nullcontext()
         with no_autocast:
-            index, confidence, offset = sweep_winners(self, features, projections, depth_values, chosen, dtype)
-        return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
+            winners = sweep_winners(self, features, projections, depth_values, chosen, dtype)
+        out = {"depth": depth_at(depth_values, winners.index, winners.offset), "confidence": winners.confidence,
+               "index": winners.index}
+        if winners.window_confidence is not None:
+            out["window_confidence"] = winners.window_confidence
+        return out
 
     def infer_from_features(
         self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"

@@ -18,6 +18,12 @@ last hypothesis for ``parabola``, where a neighbour is missing):
   ``(p[w+1] - p[w-1]) / (p[w-1] + p[w] + p[w+1])``;
 - ``none``: 0, the authors' winner-take-all (no neighbour is tracked).
 
+With a refinement the stream also gives the **window probability** ``p[w-1] + p[w] + p[w+1]``
+(:meth:`OnlineSoftmaxArgmax.window_probability`): the probability mass around the refined depth. The
+winner's own probability halves where the true depth falls midway between two hypotheses (two
+neighbours share the mass), so on slanted surfaces it bands along iso-depth lines; the window's sum
+does not (MVSNet sums four neighbours for the same reason).
+
 :func:`depth_at` maps ``(hypotheses, index, offset)`` to depth, interpolating between neighbouring
 hypotheses in depth or, for sweeps uniform in inverse depth, in inverse depth.
 """
@@ -108,6 +114,16 @@ class OnlineSoftmaxArgmax:
             raise ValueError("no scores were added")
         return self.index, self.running_sum.reciprocal()
 
+    def window_probability(self) -> torch.Tensor | None:
+        """The softmax probability summed over the winner and its two neighbours ``(B,H,W)``: the mass
+        around the refined depth, which does not halve where the true depth falls between two
+        hypotheses (None for ``refine="none"``, which tracks no neighbour)."""
+        if self.running_sum is None:
+            raise ValueError("no scores were added")
+        if self.refine == "none":
+            return None
+        return window_probability(self.left, self.running_max, self.right, self.running_sum)
+
     def offset(self) -> torch.Tensor | None:
         """The sub-hypothesis offset ``(B,H,W)`` in ``[-1/2, 1/2]``; None for ``refine="none"``."""
         if self.running_max is None:
@@ -115,6 +131,13 @@ class OnlineSoftmaxArgmax:
         if self.refine == "none":
             return None
         return sub_hypothesis_offset(self.left, self.running_max, self.right, self.refine)
+
+
+def window_probability(left: torch.Tensor, centre: torch.Tensor, right: torch.Tensor,
+                       running_sum: torch.Tensor) -> torch.Tensor:
+    """``p[w-1] + p[w] + p[w+1]`` from the scores of ``w-1, w, w+1`` (``-inf``: no neighbour) and the
+    softmax's running sum taken relative to the winner's score."""
+    return (1.0 + torch.exp(left - centre) + torch.exp(right - centre)) / running_sum
 
 
 def sub_hypothesis_offset(left: torch.Tensor, centre: torch.Tensor, right: torch.Tensor,

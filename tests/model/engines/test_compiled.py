@@ -92,6 +92,20 @@ def test_compiled_engine_equals_eager_engine(views):
     assert float(((low["index"] - outputs["eager"]["index"]).abs() <= 1).float().mean()) >= 0.95
 
 
+def test_compiled_refinement_state_gives_the_eager_window_probability():
+    torch.manual_seed(5)
+    model = AARMVSNet().eval()
+    model.refine = "parabola"
+    features, projections, depth_values = engine_inputs(views=3)
+    outputs = {}
+    for kernels in ("eager", "numba"):
+        model.kernels = kernels
+        outputs[kernels] = model.infer_from_features(features, projections, depth_values, engine="fused")
+    window, winner = outputs["numba"]["window_confidence"], outputs["numba"]["confidence"]
+    torch.testing.assert_close(window, outputs["eager"]["window_confidence"], atol=1e-5, rtol=1e-5)
+    assert bool((window >= winner - 1e-6).all()) and bool((window <= 1 + 1e-6).all())
+
+
 def test_bfloat16_bits_round_like_torch():
     values = torch.randn(10000) * 30
     bits = as_array(values.bfloat16())

@@ -22,11 +22,13 @@ from aarmvs.pipeline.fusion.filtering import (
     consistency_from_errors,
     depth_samples,
     fixed_thresholds,
+    measured_thresholds,
     geometric_consistency,
     photometric_mask,
     reproject,
     resolution_thresholds,
     stack_sources,
+    Thresholds,
 )
 from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS
 from tests.analytic_scenes import (
@@ -65,6 +67,8 @@ def test_defaults_follow_the_paper_and_d2hc_plus_an_unopposed_level_one():
         ({"max_sources": 0}, "max sources"),
         ({"average_level": "middle"}, "average level"),
         ({"level_one": "sometimes"}, "level one must be 'unopposed' or 'always'"),
+        ({"thresholds": "guessed"}, "thresholds must be 'resolution' or 'measured'"),
+        ({"error_multiple": 0.0}, "error multiple"),
     ],
 )
 def test_bad_options_are_named(overrides, words):
@@ -437,3 +441,49 @@ def test_quantised_depths_pass_when_the_thresholds_follow_the_sweep():
                                   arguments[3]).mask.float().mean()
     assert paper < 0.6 * exact  # the paper's 1/1300 rejects most of a correctly quantised surface
     assert following > 0.95 * exact
+
+
+# Thresholds from the measured error ---------------------------------------------------------------
+def _noisy_plane(cameras, relative_noise: float, seed: int = 0):
+    """Exact plane depths with multiplicative Gaussian noise (a depth map's measured error)."""
+    generator = torch.Generator().manual_seed(seed)
+    return [d * (1 + relative_noise * torch.randn(d.shape, generator=generator)) for d in plane_depths(cameras)]
+
+
+def test_measured_thresholds_scale_to_the_sources_disagreement():
+    cameras = arc_cameras(5)
+    sources = [1, 2, 3, 4]
+    scales = {}
+    for noise in (0.002, 0.004):
+        depths = _noisy_plane(cameras, noise)
+        stack = stack_sources([depth_samples(depths[i]) for i in sources], [cameras[i] for i in sources])
+        trip = reproject(depths[0], cameras[0], stack)
+        base = fixed_thresholds(FilterOptions())
+        measured = measured_thresholds(base, trip.pixel_error, trip.relative_depth_error, FilterOptions())
+        scales[noise] = measured.depth / base.depth
+        assert measured.depth > base.depth and measured.pixel >= base.pixel
+    # Twice the noise, about twice the factor.
+    assert 1.6 < scales[0.004] / scales[0.002] < 2.4
+    # Factors set in the options stay; never below the paper's; no matched pixel: unchanged.
+    options = FilterOptions(depth_factor=0.002)
+    fixed = measured_thresholds(Thresholds(0.25, 0.002), trip.pixel_error, trip.relative_depth_error, options)
+    assert fixed.depth == 0.002 and fixed.pixel >= 0.25
+    exact = plane_depths(cameras)
+    stack = stack_sources([depth_samples(exact[i]) for i in sources], [cameras[i] for i in sources])
+    trip = reproject(exact[0], cameras[0], stack)
+    assert measured_thresholds(base, trip.pixel_error, trip.relative_depth_error, FilterOptions()) == base
+    nothing = torch.full_like(trip.pixel_error, math.nan)
+    assert measured_thresholds(base, nothing, nothing, FilterOptions()) == base
+
+
+def test_measured_thresholds_keep_noisy_surface_that_the_resolution_rule_drops():
+    cameras = arc_cameras(5)
+    depths = _noisy_plane(cameras, 0.004)
+    sources = [1, 2, 3, 4]
+    arguments = (depths[0], cameras[0], [depths[i] for i in sources], [cameras[i] for i in sources])
+    resolution = _linear_resolution(400.0, 1.0, 512)  # a fine sweep: the rule gives the paper's factors
+    following = geometric_consistency(*arguments, resolution=resolution).mask.float().mean()
+    measured = geometric_consistency(*arguments, FilterOptions(thresholds="measured"), resolution).mask.float().mean()
+    exact = plane_depths(cameras)
+    seen = float((seen_count(cameras[0], exact[0].numpy(), [cameras[i] for i in sources], 1.0) >= 2).mean())
+    assert following < 0.8 * seen and measured > 0.9 * seen

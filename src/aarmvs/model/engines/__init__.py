@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 
@@ -90,10 +90,23 @@ def flushed_subnormals(enabled: bool) -> Iterator[None]:
         torch.set_flush_denormal(False)
 
 
+class Winners(NamedTuple):
+    """What a sweep gives per pixel, each ``(B,H,W)``."""
+
+    index: torch.Tensor
+    """Winner-take-all hypothesis (long)."""
+    confidence: torch.Tensor
+    """The winner's softmax probability over all hypotheses (the authors' confidence)."""
+    offset: torch.Tensor | None
+    """Sub-hypothesis offset of ``network.refine`` (None for "none")."""
+    window_confidence: torch.Tensor | None
+    """Probability of the winner and its two neighbours (None for "none"; :mod:`aarmvs.model.streaming`)."""
+
+
 def sweep_winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
-                  engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """Winner-take-all index ``(B,H,W)`` long, its softmax probability ``(B,H,W)`` over all hypotheses and
-    the sub-hypothesis offset ``(B,H,W)`` of ``network.refine`` (None for "none").
+                  engine: str, dtype: torch.dtype) -> Winners:
+    """The sweep's :class:`Winners`: index, the winner's probability, the sub-hypothesis offset and the
+    window probability of ``network.refine``.
 
     ``engine`` is "fused" or "reference" (:func:`choose_engine`); ``network.step_compiler``, when set,
     wraps each sweep's per-hypothesis step. The fused engine on the CPU runs with subnormals flushed.
@@ -103,8 +116,8 @@ def sweep_winners(network: AARMVSNet, features: ViewFeatures, projections: torch
 
 
 def _winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
-             engine: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    indices, confidences, offsets = [], [], []
+             engine: str, dtype: torch.dtype) -> Winners:
+    indices, confidences, offsets, windows = [], [], [], []
     for items, sweep in _sweeps(network, features, projections, engine, dtype):
         step = sweep.score if network.step_compiler is None else network.step_compiler(sweep.score)
         accumulator = OnlineSoftmaxArgmax(network.refine, sweep.kernels)
@@ -115,7 +128,9 @@ def _winners(network: AARMVSNet, features: ViewFeatures, projections: torch.Tens
         indices.append(index)
         confidences.append(confidence)
         offsets.append(accumulator.offset())
-    return torch.cat(indices), torch.cat(confidences), None if offsets[0] is None else torch.cat(offsets)
+        windows.append(accumulator.window_probability())
+    joined = [None if parts[0] is None else torch.cat(parts) for parts in (offsets, windows)]
+    return Winners(torch.cat(indices), torch.cat(confidences), *joined)
 
 
 def warm_up(network: AARMVSNet, dtype: torch.dtype) -> None:

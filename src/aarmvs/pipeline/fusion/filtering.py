@@ -154,6 +154,38 @@ def resolution_thresholds(options: FilterOptions, resolution: DepthResolution | 
     return Thresholds(pixel, depth_factor)
 
 
+def measured_thresholds(thresholds: Thresholds, pixel_error: torch.Tensor, relative_error: torch.Tensor,
+                        options: FilterOptions) -> Thresholds:
+    """The factors scaled to the disagreement measured between the view and its sources.
+
+    ``pixel_error`` / ``relative_error`` are the round trip's ``(S, H, W)`` (NaN: no sample). Over
+    every (source, pixel) pair that agrees within the loosest level, the median of the errors in units
+    of ``thresholds`` is the view's measured error ``m`` (one for pixels, one for depth). Each factor becomes ``thresholds * error_multiple * m``,
+    never below the paper's factors nor above the resolution rule's ceiling. A factor the options set
+    stays as it is, and with no matched pixel the thresholds stay as given.
+    """
+    pixel_units = pixel_error / thresholds.pixel
+    depth_units = relative_error / thresholds.depth
+    matched = torch.maximum(pixel_units, depth_units) < max(options.levels)  # NaN: never
+    if not bool(matched.any()):
+        return thresholds
+    scales = [float(units[matched].median()) * options.error_multiple for units in (pixel_units, depth_units)]
+    ceiling = 1.0 / (2 * max(options.levels))
+    pixel = (thresholds.pixel if options.pixel_factor is not None
+             else _at_least(thresholds.pixel * scales[0], PAPER_PIXEL_FACTOR, math.inf))
+    depth = (thresholds.depth if options.depth_factor is not None
+             else _at_least(thresholds.depth * scales[1], PAPER_DEPTH_FACTOR, ceiling))
+    return Thresholds(pixel, depth)
+
+
+def _at_least(values: float | torch.Tensor, floor: float, ceiling: float) -> float | torch.Tensor:
+    """``values`` clamped to ``[floor, max(floor, ceiling)]`` (numbers or tensors)."""
+    top = max(floor, ceiling)
+    if isinstance(values, torch.Tensor):
+        return values.clamp(floor, top)
+    return min(max(values, floor), top)
+
+
 class Reprojection(NamedTuple):
     """The reference -> source -> reference round trip, per source ``(S, H, W)``; NaN where invalid."""
 
@@ -171,7 +203,7 @@ class Reprojection(NamedTuple):
 
 
 class ConsistencyResult(NamedTuple):
-    """What the geometric test gives one reference view, each ``(H, W)``."""
+    """What the geometric test gives one reference view, each ``(H, W)``, and the factors it used."""
 
     mask: torch.Tensor
     """Bool: the pixel passes at some level."""
@@ -179,6 +211,8 @@ class ConsistencyResult(NamedTuple):
     """Mean of the pixel's depth and the agreeing reprojected depths (the input depth where not kept)."""
     n_agreeing: torch.Tensor
     """int64: how many sources were averaged (0 where not kept)."""
+    thresholds: Thresholds | None = None
+    """The factors per level the test applied (after :func:`measured_thresholds` where asked)."""
 
 
 @dataclass(frozen=True)
@@ -421,7 +455,7 @@ def consistency_from_errors(
     index = (level - 1).clamp_(min=0).unsqueeze(0)
     n_agreeing = torch.where(mask, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
     averaged = (ref_depth + sums.gather(0, index)[0]) / (1 + n_agreeing).to(ref_depth.dtype)
-    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing)
+    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing, thresholds)
 
 
 def geometric_consistency(
@@ -456,8 +490,11 @@ def consistency_for_sources(
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
         nothing = torch.zeros_like(ref_depth, dtype=torch.bool)
-        return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64))
+        return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
     shape = (len(sources.cameras), *ref_depth.shape)
     trip = RoundTrip(*(t.view(shape) for t in _round_trip(ref_depth, ref_cam, sources)))
+    thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
+    if options.thresholds == "measured":
+        thresholds = measured_thresholds(thresholds, trip.pixel_error, trip.relative_error, options)
     return consistency_from_errors(ref_depth, trip.depth, trip.pixel_error, trip.relative_error, options, thresholds,
                                    trip.source_gap)

@@ -282,6 +282,7 @@ def _fuse_view(
     camera = cameras[ref_id]
     thresholds = resolution_thresholds(options, resolution, depth)
     consistency = consistency_for_sources(depth, camera, stack, options, thresholds)
+    thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
     if confidences is not None:
         photometric = photometric_mask(confidences[ref_id].to(depth), options.confidence_threshold) & valid

@@ -16,6 +16,7 @@ from aarmvs.errors import AarmvsError
 DEFAULT_MAX_TILT_DEGREES = 85.0
 AverageLevel = Literal["strictest", "loosest"]
 LevelOne = Literal["unopposed", "always"]
+ThresholdRule = Literal["resolution", "measured"]
 #: The authors' consistency levels (AA-RMVSNet's released fusion, after D2HC-RMVSNet): two sources or more.
 AUTHORS_LEVELS: tuple[int, ...] = tuple(range(2, 11))
 #: Ours: level 1 as well, where no source sees past the point (``level_one``).
@@ -45,6 +46,13 @@ class FilterOptions:
     level_one: LevelOne = "unopposed"
     """When ``levels`` holds 1: one agreeing source passes only where no source sees a surface beyond the
     point (``unopposed``), or wherever it agrees (``always``)."""
+
+    thresholds: ThresholdRule = "resolution"
+    """Unset factors follow the hypotheses' resolution (``resolution``), or that scaled to the error
+    measured between each view and its sources (``measured``, :func:`~aarmvs.pipeline.fusion.filtering.
+    measured_thresholds`)."""
+    error_multiple: float = 1.0
+    """``measured``: the factors are this many times the measured median error."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.levels, str):
@@ -79,6 +87,11 @@ class FilterOptions:
             raise AarmvsError(f"max sources must be an integer >= 1, got {self.max_sources!r}")
         if self.average_level not in ("strictest", "loosest"):
             raise AarmvsError(f"average level must be 'strictest' or 'loosest', got {self.average_level!r}")
+        if self.thresholds not in ("resolution", "measured"):
+            raise AarmvsError(f"thresholds must be 'resolution' or 'measured', got {self.thresholds!r}")
+        if not (isinstance(self.error_multiple, numbers.Real) and math.isfinite(self.error_multiple)
+                and self.error_multiple > 0):
+            raise AarmvsError(f"error multiple must be a positive number, got {self.error_multiple!r}")
         if self.level_one not in ("unopposed", "always"):
             raise AarmvsError(f"level one must be 'unopposed' or 'always', got {self.level_one!r}")
         return self

@@ -1,0 +1,387 @@
+"""Where the missing surface goes: recall of the fused cloud, class by class, on the acceptance scenes.
+
+    .venv/bin/python benchmarks/bench_recall.py depths --seeds 1 2 3 --num-depths 128 64 [-o OUT]
+    .venv/bin/python benchmarks/bench_recall.py analyse --seeds 1 2 3 --num-depths 128 64 [-o OUT]
+
+The scenes are ``bench_refinement.py``'s (9 views at 640x512, exact ground truth; network input
+320x256, N=5, DTU weights) with one depth range for every D: ``interval scale = 192 / D`` (D=128 at
+1.5, the acceptance setting; D=64 at 3.0; D=32 at 6.0). ``depths`` runs the network once per (seed, D)
+and keeps everything fusion may use: the refined depth (``parabola``), the winner-take-all depth
+(``--refine none``), the winner's probability (the authors' confidence) and the window probability of
+the winner and its neighbours (:mod:`aarmvs.model.streaming`), in ``OUT/seed<N>/D<D>/``. Finished
+views are kept. ``analyse`` (filtering, fusion and evaluation only, seconds per variant) classes every
+missed ground-truth point and scores the fusion variants; see :func:`miss_classes`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS
+from bench_refinement import ensure_scene
+
+RANGE_STEPS = 192.0  # D x interval scale: the same depth range for every D
+NUM_VIEWS, NETWORK_INPUT = 5, (320, 256)
+MAPS = ("depth_parabola", "depth_none")
+
+
+def depth_options(num_depths: int, refine: str = "parabola"):
+    from aarmvs.pipeline.depth.options import DepthOptions
+
+    return DepthOptions(weights="dtu", num_views=NUM_VIEWS, num_depths=num_depths,
+                        interval_scale=RANGE_STEPS / num_depths, max_size=NETWORK_INPUT, refine=refine,
+                        device="cpu", dtype="fp32")
+
+
+def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool = False) -> None:
+    """One network run per view: refined and winner-take-all depth with the winner's and the window's
+    probability (``out/depth_parabola``, ``out/depth_none``, ``out/window_confidence``). Views another
+    process has claimed are left to it; ``reverse`` takes the views from the last."""
+    from aarmvs.io.pfm import write_pfm
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predict import (
+        DepthOutputs, build_predictor, reference_views, save_settings, view_set, write_pairs_for, write_view_outputs,
+    )
+    from aarmvs.pipeline.depth.prepare import ViewLoader
+    from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+
+    scene = read_scene(scene_root)
+    options = depth_options(num_depths)
+    targets = {name: DepthOutputs(out / name) for name in MAPS}
+    window = out / "window_confidence"
+    ids = reference_views(scene, options)
+    todo = [v for v in ids if not (all(t.is_finished(v) for t in targets.values()) and (window / f"{v:08d}.pfm").is_file())]
+    for name, target in targets.items():
+        save_settings(target.settings, {"depth": depth_options(num_depths, name.split("_")[1]).fingerprint()})
+        write_pairs_for(target, scene)
+    if not todo:
+        return
+    window.mkdir(parents=True, exist_ok=True)
+    predictor = build_predictor(options)
+    if reverse:
+        todo.reverse()
+    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+        for ref_id in todo:
+            claim = window / f"{ref_id:08d}.claim"  # a second process on the same set takes other views
+            try:
+                claim.touch(exist_ok=False)
+            except FileExistsError:
+                continue
+            start = time.perf_counter()
+            hypotheses = sweep_hypotheses(scene.views[ref_id], options.sweep())
+            views = [loader.get(v) for v in view_set(scene, ref_id, options.num_views)]
+            result = predictor.infer(views, hypotheses)
+            confidence = result["confidence"][0].float().cpu().numpy()
+            maps = {"depth_parabola": result["depth"][0].float().cpu().numpy(),
+                    "depth_none": np.asarray(hypotheses, dtype=np.float32)[result["index"][0].cpu().numpy()]}
+            write_pfm(window / f"{ref_id:08d}.pfm", result["window_confidence"][0].float().cpu().numpy())
+            for name, depth in maps.items():
+                write_view_outputs(targets[name], views[0], depth, confidence, hypotheses, options.colormap)
+            claim.unlink()
+            print(f"  {out} view {ref_id}: {time.perf_counter() - start:.1f} s", flush=True)
+
+
+# Fusion settings ----------------------------------------------------------------------------------------
+PAPER_THRESHOLDS = dict(pixel_factor=0.25, depth_factor=1.0 / 1300.0)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One way to filter and fuse a (seed, D) set: which depth maps, which confidence, which fusion
+    options over the ``dtu`` preset's."""
+
+    name: str
+    refine: str = "parabola"
+    confidence: str = "winner"
+    fusion: dict = field(default_factory=dict)
+
+
+SETTINGS = [
+    Setting("the authors (none, paper thresholds, levels 2-10)", "none", "winner",
+            {**PAPER_THRESHOLDS, "levels": AUTHORS_LEVELS}),
+    Setting("default before (parabola, thresholds follow D, level 1 unopposed, winner's probability 0.3)"),
+    Setting("no confidence test", fusion={"confidence_threshold": 0.0}),
+    Setting("window probability 0.3", confidence="window"),
+    Setting("window probability 0.5", confidence="window", fusion={"confidence_threshold": 0.5}),
+    Setting("measured thresholds x1", fusion={"thresholds": "measured", "error_multiple": 1.0}),
+    Setting("measured thresholds x1.5", fusion={"thresholds": "measured", "error_multiple": 1.5}),
+    Setting("measured thresholds x2", fusion={"thresholds": "measured", "error_multiple": 2.0}),
+    Setting("window 0.3 + measured x1.5", confidence="window",
+            fusion={"thresholds": "measured", "error_multiple": 1.5}),
+]
+
+CLASSIFIED = [SETTINGS[1].name, SETTINGS[-1].name]
+
+
+def load_maps(out: Path, setting: Setting):
+    """The depth outputs of ``setting`` (depth maps, confidences, cameras, images, resolutions)."""
+    import torch
+
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.pipeline.run.reconstruct import load_depth_outputs
+
+    outputs = DepthOutputs(out / f"depth_{setting.refine}")
+    ids = sorted(int(p.stem) for p in (outputs.root / "depth").glob("*.pfm"))
+    depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, torch.device("cpu"),
+                                                                           setting.refine)
+    if setting.confidence == "window":
+        confidences = {v: torch.from_numpy(np.ascontiguousarray(read_pfm(out / "window_confidence" / f"{v:08d}.pfm"),
+                                                                dtype=np.float32)) for v in ids}
+    return depths, confidences, cameras, images, resolutions
+
+
+def fuse(scene, out: Path, setting: Setting):
+    """The fusion result of ``setting`` and the cameras it used."""
+    from aarmvs.pipeline.fusion.fuse import fuse_views
+    from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides
+
+    depths, confidences, cameras, images, resolutions = load_maps(out, setting)
+    options = with_overrides(preset_fusion_options("dtu"), setting.fusion).validate()
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    result = fuse_views(depths, confidences, cameras, images, pairs, options, progress=False, resolutions=resolutions)
+    return result, (depths, cameras, resolutions, options)
+
+
+# Ground truth -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Truth:
+    """The thinned ground-truth points (what recall counts), their normals, tau, and per view the
+    ground-truth depth at the network resolution."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    tau: float
+    depths: dict
+
+
+def load_truth(scene_root: Path, ids: list[int]) -> Truth:
+    from scipy.spatial import cKDTree
+
+    from aarmvs.evaluation.pointcloud import voxel_downsample
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.io.ply import read_ply
+
+    full = {v: np.asarray(read_pfm(scene_root / "gt" / "depth" / f"{v:08d}.pfm"), dtype=np.float64) for v in ids}
+    values = np.concatenate([d[np.isfinite(d) & (d > 0)] for d in full.values()])
+    tau = 0.01 * float(np.median(values))
+    cloud = read_ply(scene_root / "gt" / "points.ply")
+    points = voxel_downsample(np.asarray(cloud.points, dtype=np.float64), tau / 2)[0]
+    _, nearest = cKDTree(cloud.points).query(points, k=1)
+    normals = np.asarray(cloud.normals, dtype=np.float64)[nearest]
+    # The network input is the image at half size (mvsnet convention): its pixel centres are the
+    # ground truth's even pixel centres.
+    return Truth(points, normals, tau, {v: d[::2, ::2] for v, d in full.items()})
+
+
+def score(result, truth: Truth) -> dict:
+    """Thinned precision, recall and F (both clouds voxel-thinned at tau/2) and the recall distances."""
+    from aarmvs.evaluation.pointcloud import nearest_distances, voxel_downsample
+
+    predicted = voxel_downsample(np.asarray(result.points, dtype=np.float64), truth.tau / 2)[0]
+    precision = float(np.mean(nearest_distances(predicted, truth.points, truth.tau) < truth.tau))
+    distances = nearest_distances(truth.points, predicted, truth.tau)
+    recall = float(np.mean(distances < truth.tau))
+    fscore = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {"precision": precision, "recall": recall, "fscore": fscore, "points": int(len(result.points)),
+            "missed": distances >= truth.tau}
+
+
+# Classes of missed points -------------------------------------------------------------------------------
+#: Per view and pixel, how far the pixel got (smaller is further); a missed point takes the best over
+#: the views that see it.
+STAGES = {
+    0: "kept, its point near the truth (counted missed by sampling)",
+    1: "kept, but moved beyond tau by fusion's averaging",
+    2: "depth right, removed by the geometric check: two or more sources agree, not enough at any level",
+    3: "depth right, removed by the geometric check: one source agrees (opposed, or beyond level 1)",
+    4: "depth right, removed by the geometric check: no source agrees within the loosest level",
+    5: "depth right, removed by the confidence test only",
+    6: "depth right, removed by the confidence test and the geometric check",
+    7: "seen, but its pixels' depth wrong beyond tau",
+}
+UNSEEN = "seen by no view at the network's resolution"
+BORDER_PIXELS, GRAZING_DEGREES = 16, 70.0
+
+
+def pixel_stages(view: int, result, maps, truth: Truth, pairs: dict) -> np.ndarray:
+    """``(H, W)`` stage per pixel of ``view`` (:data:`STAGES`)."""
+    import torch
+
+    from aarmvs.pipeline.fusion.filtering import (
+        consistency_for_sources, depth_samples, reproject, required_levels, resolution_thresholds, stack_sources,
+    )
+    from aarmvs.pipeline.fusion.fuse import source_ids
+
+    depths, cameras, resolutions, options = maps
+    depth, camera, masks = depths[view], cameras[view], result.masks[view]
+    right = np.abs(depth.numpy() - truth.depths[view]) < truth.tau
+    # The fused depth of the kept pixels, from their points (row-major order of the final mask).
+    kept = result.points[result.point_views == view].astype(np.float64)
+    fused = np.zeros(depth.shape)
+    fused[masks.final] = (kept @ camera.R.T + camera.t)[:, 2]
+    fused_right = np.abs(fused - truth.depths[view]) < truth.tau
+    sources = source_ids(view, pairs, depths, options.max_sources)
+    stack = stack_sources([depth_samples(depths[s]) for s in sources], [cameras[s] for s in sources])
+    # The factors fusion applied (the resolution rule, then the measured scale where asked).
+    applied = consistency_for_sources(depth, camera, stack, options,
+                                      resolution_thresholds(options, resolutions[view], depth)).thresholds
+    trip = reproject(depth, camera, stack)
+    required = torch.where(trip.valid, required_levels(trip.pixel_error, trip.relative_depth_error, applied),
+                           torch.inf)
+    agree = (required < max(options.levels)).sum(0).numpy()
+    stage = np.full(depth.shape, 7, dtype=np.int8)
+    photometric, geometric, final = masks.photometric, masks.geometric, masks.final
+    stage[right & ~photometric & ~geometric] = 6
+    stage[right & ~photometric & geometric] = 5
+    failed = right & photometric & ~geometric
+    stage[failed & (agree == 0)] = 4
+    stage[failed & (agree == 1)] = 3
+    stage[failed & (agree >= 2)] = 2
+    stage[final & ~fused_right] = 1
+    stage[final & fused_right] = 0
+    return stage
+
+
+def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) -> dict:
+    """Every missed ground-truth point in one class, with the share of them near a border / grazing.
+
+    A view sees a point when the point projects inside it and the ground-truth depth at the nearest
+    pixel (network resolution) is within tau of the point's depth. The point's class is the furthest
+    stage (:data:`STAGES`) any seeing view's pixel reached, or :data:`UNSEEN`. It is *near a border*
+    when it lies within :data:`BORDER_PIXELS` network pixels of the frame in every view that sees it,
+    and *grazing* when every such view looks at it more than :data:`GRAZING_DEGREES` from its normal.
+    """
+    depths, cameras, _, _ = maps
+    points = truth.points[missed]
+    normals = truth.normals[missed]
+    best = np.full(len(points), 99, dtype=np.int16)
+    all_border = np.ones(len(points), dtype=bool)
+    all_grazing = np.ones(len(points), dtype=bool)
+    for view in sorted(depths):
+        camera = cameras[view]
+        stage = pixel_stages(view, result, maps, truth, pairs)
+        local = points @ camera.R.T + camera.t
+        z = local[:, 2]
+        uv = local @ camera.K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            col, row = np.round(uv[:, 0] / z), np.round(uv[:, 1] / z)
+        inside = (z > 0) & (col >= 0) & (row >= 0) & (col < camera.width) & (row < camera.height)
+        seen = np.zeros(len(points), dtype=bool)
+        r, c = row[inside].astype(int), col[inside].astype(int)
+        seen[inside] = np.abs(truth.depths[view][r, c] - z[inside]) < truth.tau
+        r, c = row[seen].astype(int), col[seen].astype(int)
+        best[seen] = np.minimum(best[seen], stage[r, c])
+        border = np.minimum.reduce([c, r, camera.width - 1 - c, camera.height - 1 - r]) < BORDER_PIXELS
+        ray = points[seen] - camera.center
+        cosine = np.abs(np.einsum("ij,ij->i", ray, normals[seen])) / np.linalg.norm(ray, axis=1)
+        grazing = cosine < np.cos(np.radians(GRAZING_DEGREES))
+        all_border[seen] &= border
+        all_grazing[seen] &= grazing
+    classes = {}
+    total = len(truth.points)
+    for key, name in [(99, UNSEEN), *STAGES.items()]:
+        members = best == key
+        count = int(members.sum())
+        classes[name] = {"of_all": count / total, "of_missed": count / max(1, len(points)),
+                         "border": float(all_border[members].mean()) if count else 0.0,
+                         "grazing": float(all_grazing[members].mean()) if count else 0.0}
+    return classes
+
+
+def analyse(scene_root: Path, out: Path, settings: list[Setting], classify: set[str]) -> dict:
+    """Scores of every setting on one (seed, D) set, and the missed points' classes of ``classify``."""
+    from aarmvs.io.scene import read_scene
+
+    scene = read_scene(scene_root)
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    truth = None
+    rows = {}
+    for setting in settings:
+        start = time.perf_counter()
+        result, maps = fuse(scene, out, setting)
+        truth = truth or load_truth(scene_root, sorted(maps[0]))
+        scores = score(result, truth)
+        missed = scores.pop("missed")
+        factors = [result.stats[v] for v in sorted(result.stats)]
+        scores["factors"] = {"pixel": [min(f.pixel_factor[0] for f in factors), max(f.pixel_factor[1] for f in factors)],
+                             "depth": [min(f.depth_factor[0] for f in factors), max(f.depth_factor[1] for f in factors)]}
+        if setting.name in classify:
+            scores["classes"] = miss_classes(result, maps, truth, missed, pairs)
+        rows[setting.name] = scores
+        print(f"  {out}: {setting.name}: P {100 * scores['precision']:.1f} R {100 * scores['recall']:.1f} "
+              f"F {100 * scores['fscore']:.2f} ({time.perf_counter() - start:.1f} s)", flush=True)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", choices=("depths", "analyse", "table"))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
+    parser.add_argument("--num-depths", type=int, nargs="+", default=[128, 64], help="hypothesis counts D")
+    parser.add_argument("--settings", nargs="+", help="only these settings (by name; default: all)")
+    parser.add_argument("--classify", nargs="+", default=[CLASSIFIED[0], CLASSIFIED[1]],
+                        help="settings whose missed points are classed")
+    parser.add_argument("--reverse", action="store_true", help="depths: compute the views from the last")
+    parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/recall"), help="output folder")
+    args = parser.parse_args()
+    if args.command == "table":
+        print(markdown_tables(args.output))
+        return
+    settings = [s for s in SETTINGS if args.settings is None or s.name in args.settings]
+    for num_depths in args.num_depths:
+        for seed in args.seeds:
+            scene_root = ensure_scene(args.output / f"seed{seed}" / "scene", seed)
+            out = args.output / f"seed{seed}" / f"D{num_depths}"
+            if args.command == "depths":
+                compute_depths(scene_root, out, num_depths, args.reverse)
+                continue
+            rows = analyse(scene_root, out, settings, set(args.classify))
+            path = out / "recall.json"
+            previous = json.loads(path.read_text()) if path.is_file() else {}
+            path.write_text(json.dumps(previous | rows, indent=2) + "\n")
+    if args.command == "analyse":
+        print(markdown_tables(args.output))
+
+
+def markdown_tables(output: Path) -> str:
+    """The F-score table (settings x seeds x D) and the missed points' classes of every classified setting."""
+    found = {(int(p.parent.parent.name[4:]), int(p.parent.name[1:])): json.loads(p.read_text())
+             for p in sorted(output.glob("seed*/D*/recall.json"))}
+    if not found:
+        return "(no results yet)"
+    seeds = sorted({seed for seed, _ in found})
+    lines = ["| D | setting | " + " | ".join(f"seed {s}: P / R / F" for s in seeds) + " | mean F |",
+             "| --- | --- |" + " --- |" * (len(seeds) + 1)]
+    for num_depths in sorted({d for _, d in found}, reverse=True):
+        names = [s.name for s in SETTINGS if any(s.name in found.get((seed, num_depths), {}) for seed in seeds)]
+        for name in names:
+            cells, fscores = [], []
+            for seed in seeds:
+                row = found.get((seed, num_depths), {}).get(name)
+                if row is None:
+                    cells.append("")
+                    continue
+                fscores.append(100 * row["fscore"])
+                cells.append(f"{100 * row['precision']:.1f} / {100 * row['recall']:.1f} / {100 * row['fscore']:.2f}")
+            mean = f"{np.mean(fscores):.2f}" if len(fscores) == len(seeds) else ""
+            lines.append(f"| {num_depths} | {name} | " + " | ".join(cells) + f" | {mean} |")
+    for (seed, num_depths), rows in sorted(found.items()):
+        for name, row in rows.items():
+            if "classes" not in row:
+                continue
+            lines += ["", f"Missed points, seed {seed}, D={num_depths}, {name} (recall {100 * row['recall']:.1f}%):", "",
+                      "| class | of all points | of the missed | near a border | grazing |", "| --- | --- | --- | --- | --- |"]
+            for cls, values in row["classes"].items():
+                lines.append(f"| {cls} | {100 * values['of_all']:.2f}% | {100 * values['of_missed']:.1f}% | "
+                             f"{100 * values['border']:.0f}% | {100 * values['grazing']:.0f}% |")
+    return "\n".join(lines)
+
+if __name__ == "__main__":
+    main()
