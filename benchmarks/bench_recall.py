@@ -1,7 +1,8 @@
 """Where the missing surface goes: recall of the fused cloud, class by class, on the acceptance scenes.
 
     .venv/bin/python benchmarks/bench_recall.py depths --seeds 1 2 3 --num-depths 128 64 [-o OUT]
-    .venv/bin/python benchmarks/bench_recall.py analyse --seeds 1 2 3 --num-depths 128 64 [-o OUT]
+    .venv/bin/python benchmarks/bench_recall.py analyse --seeds 1 2 3 --num-depths 128 64 [--settings I ...] [-o OUT]
+    .venv/bin/python benchmarks/bench_recall.py table [-o OUT]
 
 The scenes are ``bench_refinement.py``'s (9 views at 640x512, exact ground truth; network input
 320x256, N=5, DTU weights) with one depth range for every D: ``interval scale = 192 / D`` (D=128 at
@@ -9,8 +10,10 @@ The scenes are ``bench_refinement.py``'s (9 views at 640x512, exact ground truth
 and keeps everything fusion may use: the refined depth (``parabola``), the winner-take-all depth
 (``--refine none``), the winner's probability (the authors' confidence) and the window probability of
 the winner and its neighbours (:mod:`aarmvs.model.streaming`), in ``OUT/seed<N>/D<D>/``. Finished
-views are kept. ``analyse`` (filtering, fusion and evaluation only, seconds per variant) classes every
-missed ground-truth point and scores the fusion variants; see :func:`miss_classes`.
+views are kept. ``analyse`` (filtering, fusion and evaluation only, seconds per setting) scores every fusion setting
+(:data:`SETTINGS`, or ``--settings``) into ``OUT/seed<N>/D<D>/recall/<setting>.json`` and classes
+every missed ground-truth point of the ``--classify`` settings (:func:`miss_classes`); ``table``
+prints the markdown tables of docs/pipeline.md from what is there.
 """
 
 from __future__ import annotations
@@ -109,11 +112,10 @@ SETTINGS = [
     Setting("no confidence test", fusion={"confidence_threshold": 0.0}),
     Setting("window probability 0.3", confidence="window"),
     Setting("window probability 0.5", confidence="window", fusion={"confidence_threshold": 0.5}),
-    Setting("measured thresholds x1", fusion={"thresholds": "measured", "error_multiple": 1.0}),
-    Setting("measured thresholds x1.5", fusion={"thresholds": "measured", "error_multiple": 1.5}),
     Setting("measured thresholds x2", fusion={"thresholds": "measured", "error_multiple": 2.0}),
-    Setting("window 0.3 + measured x1.5", confidence="window",
-            fusion={"thresholds": "measured", "error_multiple": 1.5}),
+    Setting("measured thresholds x3", fusion={"thresholds": "measured", "error_multiple": 3.0}),
+    Setting("measured thresholds x4", fusion={"thresholds": "measured", "error_multiple": 4.0}),
+    Setting("window 0.3 + measured x3", confidence="window", fusion={"thresholds": "measured", "error_multiple": 3.0}),
 ]
 
 CLASSIFIED = [SETTINGS[1].name, SETTINGS[-1].name]
@@ -325,7 +327,7 @@ def main() -> None:
     parser.add_argument("command", choices=("depths", "analyse", "table"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
     parser.add_argument("--num-depths", type=int, nargs="+", default=[128, 64], help="hypothesis counts D")
-    parser.add_argument("--settings", nargs="+", help="only these settings (by name; default: all)")
+    parser.add_argument("--settings", type=int, nargs="+", help="only these settings (positions in SETTINGS; default: all)")
     parser.add_argument("--classify", nargs="+", default=[CLASSIFIED[0], CLASSIFIED[1]],
                         help="settings whose missed points are classed")
     parser.add_argument("--reverse", action="store_true", help="depths: compute the views from the last")
@@ -334,7 +336,7 @@ def main() -> None:
     if args.command == "table":
         print(markdown_tables(args.output))
         return
-    settings = [s for s in SETTINGS if args.settings is None or s.name in args.settings]
+    settings = [s for i, s in enumerate(SETTINGS) if args.settings is None or i in args.settings]
     for num_depths in args.num_depths:
         for seed in args.seeds:
             scene_root = ensure_scene(args.output / f"seed{seed}" / "scene", seed)
@@ -352,8 +354,10 @@ def main() -> None:
 
 def markdown_tables(output: Path) -> str:
     """The F-score table (settings x seeds x D) and the missed points' classes of every classified setting."""
-    found = {(int(p.parent.parent.name[4:]), int(p.parent.name[1:])): json.loads(p.read_text())
-             for p in sorted(output.glob("seed*/D*/recall.json"))}
+    found: dict = {}
+    for path in sorted(output.glob("seed*/D*/recall/*.json")):
+        key = (int(path.parent.parent.parent.name[4:]), int(path.parent.parent.name[1:]))
+        found.setdefault(key, {}).update(json.loads(path.read_text()))
     if not found:
         return "(no results yet)"
     seeds = sorted({seed for seed, _ in found})
