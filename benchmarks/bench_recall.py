@@ -344,10 +344,11 @@ def main() -> None:
             if args.command == "depths":
                 compute_depths(scene_root, out, num_depths, args.reverse)
                 continue
-            rows = analyse(scene_root, out, settings, set(args.classify))
-            path = out / "recall.json"
-            previous = json.loads(path.read_text()) if path.is_file() else {}
-            path.write_text(json.dumps(previous | rows, indent=2) + "\n")
+            positions = {s.name: i for i, s in enumerate(SETTINGS)}
+            for name, row in analyse(scene_root, out, settings, set(args.classify)).items():
+                path = out / "recall" / f"{positions[name]:02d}.json"
+                path.parent.mkdir(exist_ok=True)
+                path.write_text(json.dumps({name: row}, indent=2) + "\n")
     if args.command == "analyse":
         print(markdown_tables(args.output))
 
