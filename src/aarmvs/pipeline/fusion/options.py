@@ -50,7 +50,7 @@ class FilterOptions:
     thresholds: ThresholdRule = "resolution"
     """Unset factors follow the hypotheses' resolution (``resolution``), or that scaled to the error
     measured between each view and its sources (``measured``; filtering.measured_thresholds)."""
-    error_multiple: float = 1.0
+    error_multiple: float = 4.0
     """``measured``: the factors are this many times the measured median error."""
 
     def __post_init__(self) -> None:
