@@ -10,6 +10,7 @@ so that COLMAP's ``poisson_mesher`` / ``delaunay_mesher`` and OpenMVS's ``Interf
     stereo/normal_maps/NAME.geometric.bin    unit normals in the camera frame, facing the camera
     stereo/patch-match.cfg  stereo/fusion.cfg   each image's source images (from pair.txt)
     fused.ply  fused.ply.vis             the fused cloud and, per point, the images that see it
+    photos.txt                           for photos through SfM: NAME and the user's photo, per line
 
 Depth maps are the network's, with the pixels that filtering rejected set to 0 (``filtered``), as
 COLMAP's geometric maps are after its consistency check. A point is seen by an image when it projects
@@ -23,10 +24,9 @@ stores an ``(H, W, 3)`` array pixel-interleaved, which COLMAP's own fusion then 
 
 from __future__ import annotations
 
-import math
 import shutil
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,32 +35,15 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
-from aarmvs.pipeline.fusion.normals import depth_normals
+from aarmvs.geometry.normals import depth_normals
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
-from aarmvs.pipeline.progress import progress_bar
+from aarmvs.export.options import ColmapExportOptions
+from aarmvs.progress import progress_bar
 
 
-@dataclass
-class ColmapExportOptions:
-    """Settings of the COLMAP export.
-
-    Attributes:
-        filtered: zero the depth-map pixels that filtering rejected (``OUT/masks``); False exports them all.
-        visibility_tolerance: relative depth difference within which an image sees a point.
-        sparse_points: fused points (a uniform random subset) stored as the sparse model's points3D.
-    """
-
-    filtered: bool = True
-    visibility_tolerance: float = 0.01
-    sparse_points: int = 20_000
-
-    def validate(self) -> "ColmapExportOptions":
-        if not (math.isfinite(self.visibility_tolerance) and 0 < self.visibility_tolerance < 1):
-            raise AarmvsError(f"visibility tolerance must be in (0, 1), got {self.visibility_tolerance}")
-        if self.sparse_points < 0:
-            raise AarmvsError(f"sparse points must be non-negative, got {self.sparse_points}")
-        return self
+#: ``IMAGE_NAME PHOTO_NAME`` per line, for photos through SfM.
+PHOTOS_FILE = "photos.txt"
 
 
 @dataclass(frozen=True)
@@ -69,6 +52,8 @@ class ColmapExport:
     images: int
     points: int
     unseen_points: int
+    photos: dict[int, str] = field(default_factory=dict)
+    """The user's photo of each view (``photos.txt`` in the workspace), where known."""
 
 
 def write_colmap_array(path: Path, array: np.ndarray) -> None:
@@ -234,5 +219,9 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
         atomic_write_text(staging / "stereo" / "fusion.cfg", fusion)
         shutil.copyfile(folder / "fused.ply", staging / "fused.ply")
         write_vis(staging / "fused.ply.vis", seen, len(cloud))
+        photos = {view.id: view.photo for view in views if view.photo}
+        if photos:  # COLMAP's image names stay the view files'; this says which photo each one is
+            atomic_write_text(staging / PHOTOS_FILE, "".join(f"{image_name(reconstruction.views[v])} {name}\n"
+                                                            for v, name in sorted(photos.items())))
     unseen = len(cloud) - len(np.unique(np.concatenate(seen))) if seen else len(cloud)
-    return ColmapExport(workspace, len(views), len(cloud), int(unseen))
+    return ColmapExport(workspace, len(views), len(cloud), int(unseen), photos)
