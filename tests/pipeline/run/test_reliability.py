@@ -1,5 +1,6 @@
 """Reruns that go wrong, through the real CLI: a second run into a folder in use, a failed rerun, a rerun
-killed after the settings changed, a failed fusion, and the temporaries a killed run leaves behind."""
+killed after the settings changed, a failed fusion, the temporaries a killed run leaves behind, and the
+user's own files in an output folder (kept, whatever their names)."""
 
 from __future__ import annotations
 
@@ -97,8 +98,10 @@ def test_a_failed_rerun_deletes_nothing(base_scene: Path, output: Path, tmp_path
 def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_scene: Path, output: Path) -> None:
     import json
 
-    # pair.txt and the HTML report of the folder are not results of one depth setting: they stay in place.
-    before = {name: digest for name, digest in snapshot(output).items() if name not in ("pair.txt", "index.html")}
+    # pair.txt, the HTML report, the log and the manifest of the folder are not results of one depth setting:
+    # they stay in place.
+    before = {name: digest for name, digest in snapshot(output).items()
+              if name not in ("pair.txt", "index.html", "log.txt", ".aarmvs-output.json")}
     old_key = hashlib.sha256(json.dumps(json.loads((output / "settings.json").read_text())["depth"],
                                         sort_keys=True).encode()).hexdigest()[:12]
     kept = output / "previous" / old_key
@@ -124,10 +127,8 @@ def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_
 
 def test_a_failed_fusion_keeps_the_last_cloud_and_its_summary(base_scene: Path, output: Path) -> None:
     cloud, summary = (output / "fused.ply").read_bytes(), (output / "summary.json").read_bytes()
-    broken = output / "depth" / "00000001.pfm"
-    broken.write_bytes(broken.read_bytes()[:100])  # a finished view whose file was damaged later
-    line = one_error_line(run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "0.2"))
-    assert "00000001.pfm" in line
+    line = one_error_line(run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "1"))
+    assert "no points survived filtering" in line  # found by the fusion itself, after the depth stage
     assert (output / "fused.ply").read_bytes() == cloud and (output / "summary.json").read_bytes() == summary
 
 
@@ -135,10 +136,15 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
     depth = output / "depth"
 
     def plant() -> list[Path]:
-        """What a SIGKILL between writing and renaming leaves: hidden temporaries beside the real files."""
+        """What a SIGKILL between writing and renaming leaves: hidden temporaries beside the real files,
+        recorded in the folder's journal as atomic_path records them."""
+        from aarmvs.io.manifest import record_temporary
+
         strays = [depth / ".00000002.x8k2_q7m.tmp.pfm", output / ".fused.ab12cd34.tmp.ply"]
         shutil.copy(depth / "00000002.pfm", strays[0])
         shutil.copy(output / "fused.ply", strays[1])
+        for stray in strays:
+            record_temporary(stray)
         return strays
 
     strays = plant()
@@ -149,3 +155,18 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
     again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "precision" in again.stdout and not any(stray.exists() for stray in strays)
+
+
+def test_the_users_files_in_an_output_survive_reruns_and_evaluations(base_scene: Path, output: Path) -> None:
+    # Names like those of temporaries, but never recorded in the folder's journal: never removed.
+    mine = [output / "project" / ".photos.old-2024_jan" / "IMG_0001.jpg", output / ".notes.20241231.tmp.txt"]
+    for path in mine:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("the user's\n")
+    again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
+    assert again.returncode == 0 and "3 resumed" in again.stdout, again.stderr[-3000:]
+    evaluated = run_aarmvs("evaluate", str(output), "--gt", str(base_scene), "-o", str(output / "evaluation"),
+                           "--no-plots")
+    assert evaluated.returncode == 0, evaluated.stderr[-3000:]
+    assert all(path.read_text() == "the user's\n" for path in mine)
+    assert not (output / ".aarmvs-temporaries").exists() and not (output / "evaluation" / ".aarmvs-temporaries").exists()
