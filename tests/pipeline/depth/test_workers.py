@@ -167,8 +167,11 @@ def test_two_workers_write_the_same_bytes_as_one(scene: Path, tmp_path: Path, ca
 @pytest.mark.slow
 @pytest.mark.weights
 def test_a_worker_error_ends_the_run_in_one_line_naming_the_view(scene: Path, tmp_path: Path, capsys) -> None:
+    from aarmvs.io.manifest import write_manifest
+
     out = tmp_path / "out"
     (out / "depth_png" / "00000004.png").mkdir(parents=True)  # view 4's preview cannot be written
+    write_manifest(out, "depth")  # a depth output of the tool's own (a foreign folder is refused before any work)
     code = main(["depth", str(scene), "-o", str(out), *FLAGS, "--workers", "2", "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1, err
