@@ -10,7 +10,8 @@ import pytest
 
 from aarmvs.geometry.camera import Camera
 from aarmvs.pipeline.run.presets import preset_depth_options, preset_fusion_options, with_overrides
-from aarmvs.pipeline.run.reconstruct import EvaluationOptions, ReconstructOptions, mask_coverage, reconstruct
+from aarmvs.pipeline.run.options import EvaluationOptions
+from aarmvs.pipeline.run.reconstruct import ReconstructOptions, mask_coverage, reconstruct
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
