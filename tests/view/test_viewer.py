@@ -56,12 +56,18 @@ def _distinct_colours(png: bytes) -> tuple[int, float]:
     return len(colours), 1.0 - counts.max() / len(pixels)
 
 
-@pytest.mark.slow
-def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, tmp_path: Path) -> None:
+def _browser_or_skip():
+    """Playwright's sync API, or a skip naming what to install (viser, Playwright, headless Chromium)."""
     pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
     playwright = pytest.importorskip("playwright.sync_api", reason="pip install 'aarmvs[view]'")
     if not Path(CHROMIUM).is_file():
         pytest.skip(INSTALL_CHROMIUM)
+    return playwright
+
+
+@pytest.mark.slow
+def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, tmp_path: Path) -> None:
+    playwright = _browser_or_skip()
     from aarmvs.io.ply import read_ply
 
     out = fast_reconstruction.output
@@ -140,10 +146,7 @@ def test_selecting_a_camera_shows_its_maps_and_the_error_clouds_are_offered(fast
 
 @pytest.mark.slow
 def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruction, tmp_path: Path) -> None:
-    pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
-    playwright = pytest.importorskip("playwright.sync_api", reason="pip install 'aarmvs[view]'")
-    if not Path(CHROMIUM).is_file():
-        pytest.skip(INSTALL_CHROMIUM)
+    playwright = _browser_or_skip()
     from aarmvs.io.ply import read_ply, write_ply
 
     folder = tmp_path / "large"
