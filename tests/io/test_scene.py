@@ -190,3 +190,19 @@ def test_written_cam_depth_lines(written):
     root = written[0]
     assert (root / "cams" / "00000000_cam.txt").read_text().splitlines()[-1] == "1.0 0.01"
     assert read_cam(root / "cams" / "00000001_cam.txt").num_depth == 128
+
+
+def test_partial_read_leaves_out_views_without_images(written):
+    """What ``--ref-views 1,3`` leaves in its output: the images and cams of views 1 and 3 beside the whole
+    scene's pair file. A plain read refuses the folder; a partial one keeps views 1 and 3 and their pairs
+    among themselves, and lists the rest."""
+    root, scene, _ = written
+    for view_id in (0, 2):
+        next((root / "images").glob(f"{view_id:08d}.*")).unlink()
+        (root / "cams" / f"{view_id:08d}_cam.txt").unlink()
+    with pytest.raises(AarmvsError, match="names view 0, which has no image in images/"):
+        read_scene(root)
+    partial = read_scene(root, partial=True)
+    assert sorted(partial.views) == [1, 3] and partial.absent == (0, 2)
+    assert partial.pairs == {ref: [(src, score) for src, score in scene.pairs[ref] if src in (1, 3)] for ref in (1, 3)}
+    assert all(partial.pairs.values())

@@ -29,13 +29,16 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
-def _start_viewer(folder: Path, port: int) -> tuple[subprocess.Popen, str]:
-    """``aarmvs view`` in a child process; returns it and the URL it printed."""
+def _start_viewer(folder: Path, port: int, *flags: str, printed: list[str] | None = None) -> tuple[subprocess.Popen, str]:
+    """``aarmvs view`` in a child process; returns it and the URL it printed (its lines until then go into
+    ``printed``)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), PYTHONUNBUFFERED="1")
-    process = subprocess.Popen([sys.executable, "-m", "aarmvs", "view", str(folder), "--port", str(port)],
+    process = subprocess.Popen([sys.executable, "-m", "aarmvs", "view", str(folder), "--port", str(port), *flags],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     deadline = time.monotonic() + 60
     for line in process.stdout:
+        if printed is not None:
+            printed.append(line.rstrip())
         match = re.search(r"(http://127\.0\.0\.1:\d+)", line)
         if match and line.startswith("viewer of"):
             return process, match.group(1)
@@ -133,7 +136,7 @@ def test_selecting_a_camera_shows_its_maps_and_the_error_clouds_are_offered(fast
         assert [f.color for f in viewer.frustums].index((230, 80, 30)) == 3
         viewer.colouring.value = "error of the reconstruction"
         viewer.shown.value = 5000
-        assert viewer.summary.content.endswith("shown: 5,000")
+        assert len(viewer.first_node.points) == 5000  # all of them in the shared subset (5,000 < first_points)
     finally:
         viewer.stop()
     scene_viewer = open_viewer(fast_reconstruction.scene, ViewOptions(port=_free_port()))
@@ -142,6 +145,75 @@ def test_selecting_a_camera_shows_its_maps_and_the_error_clouds_are_offered(fast
         assert not scene_viewer.images["depth"].visible and scene_viewer.images["image"].visible
     finally:
         scene_viewer.stop()
+
+
+@pytest.mark.slow
+def test_a_run_over_some_reference_views_shows_them_and_says_what_is_skipped(fast_reconstruction,
+                                                                            tmp_path: Path) -> None:
+    pytest.importorskip("viser", reason="pip install 'aarmvs[view]'")
+    from aarmvs.view.server import open_viewer
+
+    folder = tmp_path / "ref_views"  # what `reconstruct --ref-views 1,3` leaves: files of views 1 and 3 only,
+    shutil.copytree(fast_reconstruction.output, folder)  # beside the whole scene's pair.txt
+    for view_id in (0, 2, 4):
+        for path in folder.glob(f"*/{view_id:08d}[._]*"):
+            path.unlink()
+    printed: list[str] = []
+    process, _ = _start_viewer(folder, _free_port(), printed=printed)
+    process.send_signal(signal.SIGINT)
+    rest = process.communicate(timeout=20)[0]
+    assert process.returncode == 0 and "viewer stopped" in rest, printed + [rest]
+    skipped = [line for line in printed if "skipped" in line]
+    assert skipped == [f"{folder}: 3 of the views pair.txt names have no image in images/ (a run over some "
+                       "reference views, --ref-views); skipped: 0, 2, 4"], printed
+    assert any("(2 cameras," in line for line in printed), printed
+    viewer = open_viewer(folder, ViewOptions(port=_free_port()))
+    try:
+        assert [view.id for view in viewer.views] == [1, 3] and len(viewer.frustums) == 2
+        assert viewer.summary.content.endswith("3 views of pair.txt skipped (no image)")
+        viewer.selected.value = "00000003"
+        assert viewer.images["depth"].visible
+    finally:
+        viewer.stop()
+
+
+#: The first frame's budget, and the most that the viewer's page with a tiny cloud (viser's scripts,
+#: SwiftShader's start, the frustums' textures) takes on this machine when nothing else runs. Where other
+#: work slows the machine down, that baseline page, loaded before and after the large one in the same run,
+#: takes longer, and the budget grows by the same factor (the larger of its two times over BASELINE_BUDGET):
+#: the one allowance. A page that drew the whole cloud at once would take seconds longer than the baseline
+#: at any load (docs/viewing.md has the measurements).
+FIRST_FRAME_BUDGET, BASELINE_BUDGET = 5.0, 3.0
+
+
+def _first_points_frame(driver, url: str):
+    """Opens ``url`` in a fresh browser (no compiled shader carries over) and waits for its first frame with
+    points; returns when that was (:class:`PointsDraw`, seconds from navigation), the browser and the page."""
+    from aarmvs.view.page_timing import read_page_timing, timing_script
+
+    browser = driver.chromium.launch(executable_path=CHROMIUM,
+                                     args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+    page = browser.new_page(viewport={"width": 960, "height": 640})
+    page.add_init_script(timing_script())
+    page.goto(url)
+    page.wait_for_function("window.__aarmvsTiming.points.length > 0", timeout=90_000)
+    return read_page_timing(page).first_points, browser, page
+
+
+def _canvas_png(page) -> bytes:
+    """The viewer's canvas as drawn (its drawing buffer is preserved), without waiting for a new frame as a
+    screenshot does, which takes a while when each frame draws a million points in software."""
+    import base64
+
+    data_url = page.evaluate("[...document.querySelectorAll('canvas')]"
+                             ".sort((a, b) => b.width * b.height - a.width * a.height)[0].toDataURL('image/png')")
+    return base64.b64decode(data_url.split(",", 1)[1])
+
+
+def _baseline(driver, url: str) -> float:
+    first, browser, _ = _first_points_frame(driver, url)
+    browser.close()
+    return first.done
 
 
 @pytest.mark.slow
@@ -157,30 +229,26 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
     spacing = float(np.ptp(cloud.points, axis=0).max()) * 1e-3
     points = cloud.points[picks] + rng.normal(0, spacing, (len(picks), 3)).astype(np.float32)
     write_ply(folder / "fused.ply", points, colors=cloud.colors[picks])
-    process, url = _start_viewer(folder, _free_port())
+    (large, url), (tiny, baseline_url) = _start_viewer(folder, _free_port()), \
+        _start_viewer(folder, _free_port(), "--max-points", "2000")
     try:
         with playwright.sync_playwright() as driver:
-            browser = driver.chromium.launch(executable_path=CHROMIUM,
-                                             args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-            page = browser.new_page(viewport={"width": 960, "height": 640})
-            page.goto(url)
-            page.wait_for_function("document.body.innerText.includes('points: 1,500,000')", timeout=60_000)
-            start = time.perf_counter()
-            first = None
-            while first is None and time.perf_counter() - start < 30:
-                colours, covered = _distinct_colours(page.locator("canvas").first.screenshot())
-                if colours > 500 and covered > 0.05:
-                    first = time.perf_counter() - start
+            before = _baseline(driver, baseline_url)
+            first, browser, page = _first_points_frame(driver, url)
+            colours, covered = _distinct_colours(_canvas_png(page))
+            page.wait_for_function("document.body.innerText.includes('shown: 1,500,000')", timeout=120_000)
             text = page.inner_text("body")
             browser.close()
-        # The subset draws before the rest arrives. The first frame's time depends on the CPU that runs software
-        # WebGL: 23 s on 2 cores of an AMD EPYC (Zen 1, AVX2) beside another test, against an aim of 5 s.
-        assert first is not None, "no frame showed the points within 30 s of the panel"
-        assert "shown: 1,500,000" in text
+            after = _baseline(driver, baseline_url)
+        slowdown = max(1.0, max(before, after) / BASELINE_BUDGET)
+        assert first.count == ViewOptions().first_points  # the subset, not the whole cloud
+        assert first.done <= FIRST_FRAME_BUDGET * slowdown, (first, before, after)
+        assert colours > 500 and covered > 0.05, (colours, covered)  # the points are in the picture
+        assert "points: 1,500,000" in text and "shown: 1,500,000" in text, text[:300]  # then all of them
     finally:
-        process.send_signal(signal.SIGINT)
-        process.communicate(timeout=20)
-
+        for process in (large, tiny):
+            process.send_signal(signal.SIGINT)
+            process.communicate(timeout=20)
 
 
 def test_the_background_stands_apart_from_the_points_and_frustums_from_each_other() -> None:

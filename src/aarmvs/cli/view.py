@@ -27,6 +27,8 @@ def run(args: argparse.Namespace) -> int:
 
     options = ViewOptions(**given_options(args, ViewOptions))
     viewer = open_viewer(args.folder, options)
+    if viewer.reconstruction.absent_line():
+        print(viewer.reconstruction.absent_line(), flush=True)
     if viewer.warning:
         print(f"aarmvs view: warning: {viewer.warning}", file=sys.stderr, flush=True)
     print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points; "

@@ -71,6 +71,16 @@ class Reconstruction:
     root: Path
     views: dict[int, ReconstructionView]
     pairs: Pairs
+    absent: tuple[int, ...] = ()
+    """Views of the scene that pair.txt names but the folder has no image of (a run with ``--ref-views``)."""
+
+    def absent_line(self) -> str | None:
+        """What to tell a user about :attr:`absent` (None when no view is absent)."""
+        if not self.absent:
+            return None
+        ids = ", ".join(str(view_id) for view_id in self.absent[:10]) + (", ..." if len(self.absent) > 10 else "")
+        return (f"{self.root}: {len(self.absent)} of the views pair.txt names have no image in images/ "
+                f"(a run over some reference views, --ref-views); skipped: {ids}")
 
     @property
     def cloud_path(self) -> Path | None:
@@ -97,7 +107,7 @@ def read_reconstruction(root: str | Path) -> Reconstruction:
     root = Path(root)
     if not root.is_dir():
         raise file_error(root, "folder does not exist")
-    scene = read_scene(root)
+    scene = read_scene(root, partial=True)
     photos = photo_names(root)
     views = {
         view_id: ReconstructionView(view_id, view.camera, view.image_path, root / "depth" / f"{view_id:08d}.pfm",
@@ -106,7 +116,7 @@ def read_reconstruction(root: str | Path) -> Reconstruction:
                                     photos.get(view_id))
         for view_id, view in scene.views.items()
     }
-    return Reconstruction(root, views, scene.pairs)
+    return Reconstruction(root, views, scene.pairs, scene.absent)
 
 
 def _read_map(path: Path) -> np.ndarray | None:

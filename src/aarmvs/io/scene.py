@@ -57,6 +57,8 @@ class Scene:
     root: Path
     views: dict[int, View]
     pairs: Pairs = field(default_factory=dict)
+    absent: tuple[int, ...] = ()
+    """Views the pair file names that have no image, left out of ``pairs`` (``read_scene(partial=True)``)."""
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
@@ -94,8 +96,12 @@ class Scene:
 
 
 # Reading -----------------------------------------------------------------------------------------------
-def read_scene(root: str | Path) -> Scene:
-    """Reads an MVSNet- or BlendedMVS-layout scene folder, checking that every part fits together."""
+def read_scene(root: str | Path, partial: bool = False) -> Scene:
+    """Reads an MVSNet- or BlendedMVS-layout scene folder, checking that every part fits together.
+
+    With ``partial`` (the output of a run over some reference views, ``--ref-views``, holds only their
+    images and cams beside the whole scene's pair file), views the pair file names without an image are
+    left out of the pairs and listed in :attr:`Scene.absent` instead of refused."""
     root = Path(root)
     if not root.is_dir():
         raise file_error(root, "scene folder does not exist")
@@ -118,8 +124,12 @@ def read_scene(root: str | Path) -> Scene:
     views = {view_id: _read_view(view_id, images[view_id], cams[view_id]) for view_id in sorted(images)}
     if not pair_path.exists():
         raise file_error(pair_path, "missing pair file (view selection)")
-    pairs = _read_checked_pairs(pair_path, image_dir, views)
-    return Scene(root, views, pairs)
+    pairs = _read_checked_pairs(pair_path, image_dir, views, partial)
+    named = set(pairs) | {src for sources in pairs.values() for src, _ in sources}
+    absent = tuple(sorted(named - set(views)))
+    pairs = {ref: [(src, score) for src, score in sources if src in views]
+             for ref, sources in pairs.items() if ref in views}
+    return Scene(root, views, pairs, absent)
 
 
 def _numbered_files(folder: Path, pattern: re.Pattern) -> dict[int, Path]:
@@ -152,9 +162,10 @@ def _read_view(view_id: int, image_path: Path, cam_path: Path) -> View:
     return View(view_id, image_path, camera, cam.depth_min, cam.depth_interval, cam.num_depth, cam.depth_max)
 
 
-def _read_checked_pairs(pair_path: Path, image_dir: Path, views: dict[int, View]) -> Pairs:
+def _read_checked_pairs(pair_path: Path, image_dir: Path, views: dict[int, View], partial: bool) -> Pairs:
+    """The pair file's pairs; unless ``partial``, every view they name must have an image."""
     pair_file = read_pair_file(pair_path)
-    for ref, sources in pair_file.pairs.items():
+    for ref, sources in pair_file.pairs.items() if not partial else ():
         if ref not in views:
             line = pair_file.ref_lines[ref]
             raise file_error(pair_path, f"line {line} names view {ref}, which has no image in {image_dir.name}/")

@@ -25,9 +25,11 @@ class ViewOptions:
     frustum_share: float = 0.03
     """Frustum depth as a share of the scene's extent (at most half the spacing of neighbouring cameras, so
     that frustums do not overlap)."""
-    first_points: int = 200_000
-    """Points in the first frame; the rest follow a moment later, so that a large cloud shows at once in a
-    slow (software WebGL) browser."""
+    first_points: int = 100_000
+    """Points a page gets at once (a uniform subset, drawn larger); the rest follow in chunks, so that a large
+    cloud shows within seconds also in a software-rendered (SwiftShader) browser."""
+    refine_points: int = 200_000
+    """Points each later chunk adds to a page, one chunk a second, up to the shown count."""
 
     def validate(self) -> "ViewOptions":
         """These options, checked; raises :class:`AarmvsError` naming the first bad option."""
@@ -43,4 +45,6 @@ class ViewOptions:
             raise AarmvsError(f"--frustum-share must be positive, got {self.frustum_share}")
         if self.first_points < 1:
             raise AarmvsError(f"--first-points must be at least 1, got {self.first_points}")
+        if self.refine_points < 1:
+            raise AarmvsError(f"--refine-points must be at least 1, got {self.refine_points}")
         return self

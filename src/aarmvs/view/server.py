@@ -10,9 +10,9 @@ of the panel states how many cameras and points are loaded.
 
 For contrast, the background is the grey (dark, middle or light) farthest from most of the points'
 brightness; frustums are sized from the scene and the cameras' spacing; the depth maps use the
-report's colour range (the sweep's, from the view's cam file). A large cloud arrives in two parts:
-the first ``first_points`` (a uniform subset: the cloud is shuffled) to every new page at once, the
-rest a moment later, so that a software-rendered browser draws a first frame within seconds.
+report's colour range (the sweep's, from the view's cam file). Each page gets its own copy of the
+cloud, a uniform subset at once and the rest in chunks (:mod:`aarmvs.view.refine`), so that a
+software-rendered browser draws a first frame within seconds.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.view.address import Binding, check_host
 from aarmvs.view.options import ViewOptions
+from aarmvs.view.refine import FIRST_CHUNK_DELAY, FIRST_NODE, PageCloud, Refiner, add_cloud_node, subset_point_size
 from aarmvs.io.ply import check_usable_cloud, read_ply
 from aarmvs.io.previews import confidence_preview, depth_preview, value_range
 
@@ -40,8 +41,6 @@ BACKGROUNDS = ((24, 26, 30), (112, 116, 122), (236, 237, 240))
 FRUSTUM_COLOURS = {BACKGROUNDS[0]: (200, 200, 205), BACKGROUNDS[1]: (20, 20, 20), BACKGROUNDS[2]: (20, 20, 20)}
 #: Brightness (0-255) two colours must differ by to stand apart.
 CONTRAST = 48.0
-#: Seconds between a page's first frame and the rest of the cloud.
-REFINE_DELAY = 1.0
 
 
 @dataclass(frozen=True)
@@ -141,9 +140,17 @@ def downsized_map(values: np.ndarray, longest: int) -> np.ndarray:
     return values[::step, ::step]
 
 
-def summary_line(cameras: int, points: int, shown: int) -> str:
-    """The panel's first line (the browser test reads it)."""
-    return f"cameras: {cameras} · points: {points:,} · shown: {shown:,}"
+def summary_line(cameras: int, points: int, absent: int = 0) -> str:
+    """The panel's first line (the browser test reads it); ``absent`` views of pair.txt have no image."""
+    line = f"cameras: {cameras} · points: {points:,}"
+    return line + (f" · {absent} views of pair.txt skipped (no image)" if absent else "")
+
+
+def shown_line(on_page: int, target: int) -> str:
+    """A page's second line: how many points it shows, and whether more are on their way."""
+    if on_page < target:
+        return f"shown: {on_page:,} of {target:,}, adding the rest"
+    return f"shown: {on_page:,}"
 
 
 class ReconstructionViewer:
@@ -168,10 +175,11 @@ class ReconstructionViewer:
         self.background = contrasting_background(main.colors if main is not None else np.zeros((0, 3)))
         self.server = viser.ViserServer(host=options.host, port=options.port, label="aarmvs", verbose=False)
         self._lock = threading.Lock()
-        self._rest: dict[int, bool] = {}  # pages holding a rest of the cloud, by client id
+        self.pages: dict[int, PageCloud] = {}  # the cloud on each open page, by client id
         self._build()
-        self.server.on_client_connect(self._refine_later)
-        self.server.on_client_disconnect(lambda client: self._rest.pop(client.client_id, None))
+        self.refiner = Refiner(self.pages, self._lock)
+        self.server.on_client_connect(self._open_page)
+        self.server.on_client_disconnect(self._close_page)
 
     @property
     def url(self) -> str:
@@ -194,7 +202,8 @@ class ReconstructionViewer:
         gui.configure_theme(dark_mode=self.background == BACKGROUNDS[0], control_width="large")
         self.server.scene.set_background_image(np.full((4, 4, 3), self.background, np.uint8), format="png")
         shown = min(self.total_points, self.options.max_points)
-        self.summary = gui.add_markdown(summary_line(len(self.views), self.total_points, shown))
+        self.summary = gui.add_markdown(summary_line(len(self.views), self.total_points, len(self.reconstruction.absent)),
+                                       order=0.0)
         self._set_up_and_camera()
         with gui.add_folder("points"):
             self.colouring = gui.add_dropdown("colours", tuple(self.clouds) or (IMAGE_COLOURS,),
@@ -203,8 +212,9 @@ class ReconstructionViewer:
                                              initial_value=self.options.point_size)
             self.shown = gui.add_number("shown points", initial_value=max(shown, 1), min=1,
                                         max=max(self.total_points, 1), step=1)
-        for handle in (self.colouring, self.point_size, self.shown):
+        for handle in (self.colouring, self.shown):
             handle.on_update(lambda _: self._show_cloud())
+        self.point_size.on_update(lambda _: self._resize_points())
         with gui.add_folder("cameras"):
             self.show_frustums = gui.add_checkbox("show cameras", initial_value=True)
             self.selected = gui.add_dropdown("selected", tuple(view.label for view in self.views),
@@ -214,6 +224,7 @@ class ReconstructionViewer:
         self.selected.on_update(lambda _: self._show_view(self.selected.value))
         self.show_frustums.on_update(lambda _: self._toggle_frustums())
         self.frustums = [self._add_frustum(view) for view in self.views]
+        self.first_node = None
         self._show_cloud()
         self._show_view(self.views[0].label)
 
@@ -249,42 +260,54 @@ class ReconstructionViewer:
         cloud = self.clouds.get(self.colouring.value)
         return cloud, 0 if cloud is None else min(max(int(self.shown.value), 1), len(cloud))
 
-    def _add_points(self, scene, name: str, cloud: LoadedCloud, start: int, stop: int) -> None:
-        scene.add_point_cloud(
-            name, cloud.points[start:stop], cloud.colors[start:stop],
-            point_size=float(self.point_size.value) * self.size, point_shape="rounded", precision="float32",
-        )  # fmt: skip
+    def _open_page(self, client) -> None:
+        """A new page (it has the shared subset): its line, and the rest of the cloud in chunks."""
+        line = client.gui.add_markdown("", order=0.5)  # below the summary, above the folders
+        page = PageCloud(client.scene, lambda on_page, target: setattr(line, "content", shown_line(on_page, target)))
+        with self._lock:
+            self.pages[client.client_id] = page
+            self._start(page, FIRST_CHUNK_DELAY)
+
+    def _close_page(self, client) -> None:
+        with self._lock:
+            self.pages.pop(client.client_id, None)
+
+    def _start(self, page: PageCloud, delay: float) -> None:
+        cloud, count = self._shown_cloud()
+        if cloud is not None:
+            page.show(cloud.points[:count], cloud.colors[:count], self._point_size(), self.options.first_points,
+                      self.options.refine_points, delay)
+
+    def _point_size(self) -> float:
+        """The point size for all the shown points (the slider's share of the scene's extent)."""
+        return float(self.point_size.value) * self.size
+
+    def _first_size(self) -> float:
+        """The shared subset's point size (larger than :meth:`_point_size` when it is a subset)."""
+        count = self._shown_cloud()[1]
+        return subset_point_size(self._point_size(), min(count, self.options.first_points), count)
 
     def _show_cloud(self) -> None:
-        """The first part of the cloud for every page; the rest for each page already open."""
+        """The shared subset of the chosen colouring and count; every open page starts again from it."""
         with self._lock:
             cloud, count = self._shown_cloud()
+            if self.first_node is not None:
+                self.first_node.remove()
+                self.first_node = None
             if cloud is None:
                 return
             first = min(count, self.options.first_points)
-            self._add_points(self.server.scene, "/cloud", cloud, 0, first)
-            for client in self.server.get_clients().values():
-                self._add_rest(client, cloud, first, count)
-            self.summary.content = summary_line(len(self.views), self.total_points, count)
+            self.first_node = add_cloud_node(self.server.scene, FIRST_NODE, cloud.points[:first],
+                                             cloud.colors[:first], self._first_size())
+            for page in self.pages.values():
+                self._start(page, 0.0)
 
-    def _add_rest(self, client, cloud: LoadedCloud, first: int, count: int) -> None:
-        """Points ``first:count`` on one page (none left: the page's earlier rest removed)."""
-        earlier = self._rest.pop(client.client_id, None)
-        if count > first:
-            self._add_points(client.scene, "/cloud_rest", cloud, first, count)  # replaces the earlier rest
-            self._rest[client.client_id] = True
-        elif earlier is not None:
-            client.scene.remove_by_name("/cloud_rest")
-
-    def _refine_later(self, client) -> None:
-        """A new page gets the rest of the cloud after its first frame."""
-        def refine() -> None:
-            with self._lock:
-                cloud, count = self._shown_cloud()
-                if cloud is not None:
-                    self._add_rest(client, cloud, min(count, self.options.first_points), count)
-
-        threading.Timer(REFINE_DELAY, refine).start()
+    def _resize_points(self) -> None:
+        with self._lock:
+            if self.first_node is not None:
+                self.first_node.point_size = self._first_size()
+            for page in self.pages.values():
+                page.resize(self._point_size())
 
     def _show_view(self, name: str) -> None:
         view = next(v for v in self.views if v.label == name)
@@ -301,6 +324,7 @@ class ReconstructionViewer:
             frustum.visible = bool(self.show_frustums.value)
 
     def stop(self) -> None:
+        self.refiner.stop()
         self.server.stop()
 
 
