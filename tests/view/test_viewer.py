@@ -177,12 +177,12 @@ def test_a_run_over_some_reference_views_shows_them_and_says_what_is_skipped(fas
         viewer.stop()
 
 
-#: The first frame's budget, and the most that the viewer's page with a tiny cloud (viser's scripts,
-#: SwiftShader's start, the frustums' textures) takes on this machine when nothing else runs. Where other
-#: work slows the machine down, that baseline page, loaded before and after the large one in the same run,
-#: takes longer, and the budget grows by the same factor (the larger of its two times over BASELINE_BUDGET):
-#: the one allowance. A page that drew the whole cloud at once would take seconds longer than the baseline
-#: at any load (docs/viewing.md has the measurements).
+#: The first frame's budget, and the share of it left to the viewer's page with a tiny cloud (viser's
+#: scripts, SwiftShader's start, the frustums' textures) when the subset takes 2 s. Where other work slows
+#: the machine down, that baseline page, loaded before and after the large one in the same run, takes
+#: longer, and the budget grows by the same factor (the larger of its two times over BASELINE_BUDGET): the
+#: one allowance. A page that drew the whole cloud at once takes tens of seconds longer than the baseline
+#: (docs/viewing.md has the measurements).
 FIRST_FRAME_BUDGET, BASELINE_BUDGET = 5.0, 3.0
 
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: The largest factor by which a subset's points are drawn larger than the whole cloud's (3 x the side
-#: is 9 x the pixels each point costs).
-MAX_ENLARGEMENT = 3.0
+#: The largest factor by which a subset's points are drawn larger than the whole cloud's (2 x the side
+#: is 4 x the pixels each point costs in a software renderer).
+MAX_ENLARGEMENT = 2.0
 #: Seconds from a page's connection (its first frame is being drawn) to its first chunk.
 FIRST_CHUNK_DELAY = 2.0
 #: Seconds between a page's chunks.
@@ -67,6 +67,8 @@ class PageCloud:
     step: int = 0
     due: float = 0.0
     handles: list = field(default_factory=list)
+    interval: float = REFINE_INTERVAL
+    """Seconds between chunks."""
 
     @property
     def on_page(self) -> int:
@@ -77,7 +79,7 @@ class PageCloud:
         return self.step >= len(self.stops) - 1
 
     def show(self, points: np.ndarray, colors: np.ndarray, size: float, first: int, chunk: int,
-             delay: float = REFINE_INTERVAL) -> None:
+             delay: float = FIRST_CHUNK_DELAY) -> None:
         """Starts the page again from the shared subset (the first ``first`` of ``points``, which the server's
         scene holds); the rest come with :meth:`refine`, the first chunk ``delay`` seconds from now. ``size``
         is the point size for all the points."""
@@ -103,7 +105,7 @@ class PageCloud:
             handle.point_size = size
         self.handles.append(add_cloud_node(self.scene, f"/cloud/{self.step}", self.points[start:stop],
                                            self.colors[start:stop], size))
-        self.due = time.monotonic() + REFINE_INTERVAL
+        self.due = time.monotonic() + self.interval
         self.say(self.on_page, len(self.points))
         return True
 
