@@ -23,6 +23,7 @@ import time
 
 import torch
 
+from aarmvs.model.inference import InferenceSettings
 from bench_inference import synthetic_inputs  # the sibling script (run from benchmarks/ or the repo)
 
 PAPER_MEMORY_GB = 4.25
@@ -55,7 +56,7 @@ def load_model(spec: str, device: torch.device):
     return load_network(spec, device=str(device)).eval(), f"weights {spec}"
 
 
-def measure(model, images, projections, depth_values, precision: str, engine: str, repeats: int) -> dict:
+def measure(model, images, projections, depth_values, precision: str, settings: InferenceSettings, repeats: int) -> dict:
     """Best-of-``repeats`` times of features and sweep, and the peak memory of one whole forward."""
     device = images.device
     autocast = functools.partial(torch.autocast, device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
@@ -71,7 +72,7 @@ def measure(model, images, projections, depth_values, precision: str, engine: st
             features = model.extract_features(images)
             synchronize(device)
             middle = time.perf_counter()
-            result = model.infer_from_features(features, projections, depth_values, engine=engine)
+            result = model.infer_from_features(features, projections, depth_values, settings)
             synchronize(device)
             end = time.perf_counter()
         feature_times.append(middle - start)
@@ -114,6 +115,7 @@ def main() -> None:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("CUDA is not available; pass --device cpu (with a small --size) to check the script")
     model, weights = load_model(args.weights, device)
+    compiler = None
     if args.compile:
         from torch import _dynamo
 
@@ -122,7 +124,7 @@ def main() -> None:
         for name in ("recompile_limit", "cache_size_limit"):
             if hasattr(_dynamo.config, name):
                 setattr(_dynamo.config, name, max(64, getattr(_dynamo.config, name)))
-        model.step_compiler = functools.partial(torch.compile, dynamic=False, mode=args.compile_mode)
+        compiler = functools.partial(torch.compile, dynamic=False, mode=args.compile_mode)
     width, height = args.size
     images, projections, depth_values = rig(width, height, args.views, args.depths, device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
@@ -130,7 +132,9 @@ def main() -> None:
           f"engine {args.engine}, compile {args.compile_mode if args.compile else 'off'}")
     results = {}
     for precision in args.precisions:
-        results[precision] = result = measure(model, images, projections, depth_values, precision, args.engine, args.repeats)
+        settings = InferenceSettings(engine=args.engine, compiler=compiler,
+                                     dtype=torch.bfloat16 if precision == "bf16" else torch.float32)
+        results[precision] = result = measure(model, images, projections, depth_values, precision, settings, args.repeats)
         memory = "n/a (cpu)" if result["peak_gb"] is None else (
             f"{result['peak_gb']:.2f} GB ({result['peak_gb'] / PAPER_MEMORY_GB:.0%} of the paper's {PAPER_MEMORY_GB} GB)"
         )

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.shared import shared_folder
 
 REFERENCE = shared_folder("reference") / "scan24_small.npz"
@@ -164,7 +165,7 @@ def count_flops(network, features, projections, depth_values) -> tuple[float, fl
 
     def sweep_flops(count: int) -> int:
         with torch.no_grad(), FlopCounterMode(display=False) as counter:
-            network.infer_from_features(features, projections, depth_values[:, :count], engine="reference")
+            network.infer_from_features(features, projections, depth_values[:, :count], InferenceSettings(engine="reference"))
         return counter.get_total_flops()
 
     one, two = sweep_flops(1), sweep_flops(2)
@@ -181,12 +182,13 @@ def kernel_compile_seconds() -> dict:
 
     script = (
         "import time, torch; torch.set_num_threads(1); start = time.perf_counter()\n"
+        "from aarmvs.model.inference import InferenceSettings\n"
         "from aarmvs.model.network import AARMVSNet\n"
         "from benchmarks.bench_inference import synthetic_inputs\n"
         "model = AARMVSNet().eval(); images, projections, depths = synthetic_inputs(32, 24, 3, 2)\n"
         "with torch.no_grad():\n"
         "    for low in (False, True):\n"
-        "        with torch.autocast('cpu', dtype=torch.bfloat16, enabled=low): model(images, projections, depths)\n"
+        "        model(images, projections, depths, InferenceSettings(dtype=torch.bfloat16 if low else torch.float32))\n"
         "print(time.perf_counter() - start)\n"
     )
     root = Path(__file__).resolve().parents[1]
@@ -199,7 +201,8 @@ def kernel_compile_seconds() -> dict:
 
 def efficiency_and_bf16(args: argparse.Namespace) -> dict:
     network, images, projections, depth_values, source = load_inputs(args)
-    network.kernels = args.kernels
+    settings = {name: InferenceSettings(kernels=args.kernels, dtype=dtype)
+                for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
     width, height = args.size
     with torch.no_grad():
         features = network.extract_features(images)
@@ -210,26 +213,26 @@ def efficiency_and_bf16(args: argparse.Namespace) -> dict:
     few = depth_values[:, : args.reference_depths]
     with torch.no_grad():
         reference_seconds = best_time(
-            lambda: network.infer_from_features(features, projections, few, engine="reference"), 1
+            lambda: network.infer_from_features(features, projections, few, InferenceSettings(engine="reference")), 1
         ) / few.shape[1]
     # The fused engine with its eager element-wise operations (no compiled kernels), same few hypotheses.
     eager_seconds = {}
-    for name, autocast in (("fp32", False), ("bf16", True)):
-        network.kernels = "eager"
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            eager_seconds[name] = best_time(lambda: network.infer_from_features(features, projections, few), args.repeats)
-        network.kernels = args.kernels
+    for name in ("fp32", "bf16"):
+        eager = InferenceSettings(kernels="eager", dtype=settings[name].dtype)
+        with torch.no_grad():
+            eager_seconds[name] = best_time(lambda: network.infer_from_features(features, projections, few, eager),
+                                            args.repeats)
 
     conv_seconds = {name: convolutions_only(network, width, height, images.shape[1], dtype, args.repeats)
                     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
     results: dict[str, dict] = {}
     baselines = []
-    for name, autocast in (("fp32", False), ("bf16", True)):
+    for name in ("fp32", "bf16"):
         outputs = {}
 
         def run():
-            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-                outputs["result"] = network.infer_from_features(features, projections, depth_values)
+            with torch.no_grad():
+                outputs["result"] = network.infer_from_features(features, projections, depth_values, settings[name])
 
         times, walls = [], []
         for _ in range(args.repeats):
@@ -306,8 +309,8 @@ def memory_child(args: argparse.Namespace) -> dict:
         network = AARMVSNet().eval()
     images, projections, depth_values = synthetic_inputs(width, height, args.memory_views, args.child)
     start = time.perf_counter()
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        network(images, projections, depth_values)
+    with torch.no_grad():
+        network(images, projections, depth_values, InferenceSettings(dtype=torch.bfloat16 if args.bf16 else torch.float32))
     seconds = time.perf_counter() - start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {"depths": args.child, "peak_bytes": peak, "seconds": seconds}

@@ -28,6 +28,7 @@ def measure(args: argparse.Namespace) -> dict:
 
     import torch
 
+    from aarmvs.model.inference import InferenceSettings
     from aarmvs.model.network import AARMVSNet
     from aarmvs.model.weights import load_network
 
@@ -46,19 +47,17 @@ def measure(args: argparse.Namespace) -> dict:
         extrinsic[0, 3] = -0.1 * view
         projections[0, view, :3, :4] = intrinsics @ extrinsic[:3, :4]
     depth_values = torch.linspace(2.0, 6.0, args.child, device=device)[None]
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16) if args.bf16 else torch.autocast(device.type, enabled=False)
+    settings = InferenceSettings(dtype=torch.bfloat16 if args.bf16 else torch.float32)
 
     if device.type == "cuda":
-        with autocast:  # warm-up (kernels, allocator) outside the measurement
-            model(images, projections, depth_values[:, :2])
+        model(images, projections, depth_values[:, :2], settings)  # warm-up (kernels, allocator) outside the measurement
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
         baseline = torch.cuda.memory_allocated()
     else:
         baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     start = time.perf_counter()
-    with autocast:
-        model(images, projections, depth_values)
+    model(images, projections, depth_values, settings)
     if device.type == "cuda":
         torch.cuda.synchronize()
     seconds = time.perf_counter() - start

@@ -62,17 +62,18 @@ def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> N
     """Depth maps of every view with ``mode`` into ``out/depth_<mode>`` (and winner-take-all into
     ``out/depth_none``); finished views are kept."""
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import (
-        DepthOutputs, build_predictor, reference_views, save_settings, view_set, write_pairs_for, write_view_outputs,
-    )
+    from aarmvs.io.layout import OutputLayout
+    from aarmvs.pipeline.depth.outputs import write_pairs_for, write_view_outputs
+    from aarmvs.pipeline.depth.predictor import build_predictor
     from aarmvs.pipeline.depth.prepare import ViewLoader
-    from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+    from aarmvs.pipeline.depth.previous import save_settings
+    from aarmvs.pipeline.depth.views import plan_views, reference_views
 
     scene = read_scene(scene_root)
     options = depth_options(mode)
-    targets = {mode: DepthOutputs(out / f"depth_{mode}")}
+    targets = {mode: OutputLayout(out / f"depth_{mode}")}
     if with_none:
-        targets["none"] = DepthOutputs(out / "depth_none")
+        targets["none"] = OutputLayout(out / "depth_none")
     ids = reference_views(scene, options)
     todo = [v for v in ids if not all(t.is_finished(v) for t in targets.values())]
     for name, target in targets.items():
@@ -81,11 +82,12 @@ def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> N
     if not todo:
         return
     predictor = build_predictor(options)
+    plan = plan_views(scene, todo, options, check_images=False)
     with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             start = time.perf_counter()
-            hypotheses = sweep_hypotheses(scene.views[ref_id], options.sweep())
-            views = [loader.get(v) for v in view_set(scene, ref_id, options.num_views)]
+            hypotheses = plan.hypotheses[ref_id]
+            views = [loader.get(v) for v in plan.sets[ref_id]]
             result = predictor.infer(views, hypotheses)
             confidence = result["confidence"][0].float().cpu().numpy()
             maps = {mode: result["depth"][0].float().cpu().numpy()}
@@ -144,7 +146,7 @@ def pixel_classes(scene_root: Path, depth_dir: Path, refine: str) -> dict:
     """
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.pipeline.fusion.filtering import (
         depth_samples, opposed_mask, reproject, required_levels, resolution_thresholds, stack_sources,
     )
@@ -154,7 +156,7 @@ def pixel_classes(scene_root: Path, depth_dir: Path, refine: str) -> dict:
 
     scene = read_scene(scene_root)
     ids = sorted(scene.views)
-    depths, confidences, cameras, _, resolutions = load_depth_outputs(DepthOutputs(depth_dir), ids,
+    depths, confidences, cameras, _, resolutions = load_depth_outputs(OutputLayout(depth_dir), ids,
                                                                       torch.device("cpu"), refine)
     options = FusionOptions(**AUTHORS)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
@@ -201,13 +203,13 @@ def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, fusion_change
     from aarmvs.evaluation.options import PointCloudOptions
     from aarmvs.evaluation.report import evaluate_point_cloud
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides
     from aarmvs.pipeline.run.options import ReconstructOptions
     from aarmvs.pipeline.run.reconstruct import fuse_outputs, fusion_thresholds, median_depth
 
     scene = read_scene(scene_root)
-    outputs = DepthOutputs(depth_dir)
+    outputs = OutputLayout(depth_dir)
     ids = sorted(scene.views)
     fusion = with_overrides(preset_fusion_options("dtu"), fusion_changes)
     options = ReconstructOptions(preset="dtu", depth=depth_options(refine), fusion=fusion, show_progress=False)

@@ -7,6 +7,7 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.model.config import NetworkConfig
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.weights import parameter_counts
 
@@ -94,8 +95,7 @@ def test_bfloat16_autocast_on_cpu_runs_and_stays_close():
     model = AARMVSNet().eval()
     images, projections, depth_values = tiny_inputs()
     reference = model(images, projections, depth_values)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        low = model(images, projections, depth_values)
+    low = model(images, projections, depth_values, InferenceSettings(dtype=torch.bfloat16))
     assert torch.isfinite(low["confidence"]).all() and low["confidence"].dtype == torch.float32
     assert (low["confidence"] - reference["confidence"]).abs().max() < 0.1
 

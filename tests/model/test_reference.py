@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.weights import load_network
 from tests.support import SHARED
 
@@ -97,8 +98,7 @@ def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
     with torch.no_grad():
         features = network.extract_features(images)
         full = network.infer_from_features(features, projections, depth_values)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            low = network.infer_from_features(features, projections, depth_values)
+        low = network.infer_from_features(features, projections, depth_values, InferenceSettings(dtype=torch.bfloat16))
     close = (low["index"] - full["index"]).abs() <= 1
     assert float(close.float().mean()) >= 0.99
     assert float((low["confidence"] - full["confidence"]).abs()[close].max()) <= 0.02

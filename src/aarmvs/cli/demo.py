@@ -91,20 +91,21 @@ def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> 
     from aarmvs.geometry.camera import Camera
     from aarmvs.io.cams import read_cam
     from aarmvs.io.images import read_image
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.io.ply import read_ply
     from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
     from aarmvs.pipeline.run.reconstruct import mask_coverage
 
     if not mask_dir.is_dir():
         return None
-    cameras, masks = {}, {}
+    cameras, masks, layout = {}, {}, OutputLayout(output)
     for view_id in view_ids:
         mask = read_image(mask_dir / f"{view_id:03d}.png")
         geometry = plan_geometry(mask.shape[1], mask.shape[0], depth_options.prepare_options())
         masks[view_id] = preview_image(mask, geometry)[..., 0] > 127
-        cam = read_cam(output / "cams" / f"{view_id:08d}_cam.txt")
+        cam = read_cam(layout.cam(view_id))
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)
-    return mask_coverage(read_ply(output / "fused.ply").points, cameras, masks)
+    return mask_coverage(read_ply(layout.fused_cloud).points, cameras, masks)
 
 
 def run(args: argparse.Namespace) -> int:

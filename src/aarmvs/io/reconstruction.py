@@ -16,15 +16,12 @@ from aarmvs.errors import file_error
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.pairs import Pairs
 from aarmvs.io.images import read_image
+from aarmvs.io.layout import OutputLayout
 from aarmvs.io.ply import read_ply
 from aarmvs.io.scene import read_scene
 from aarmvs.io.pfm import read_pfm
 
-FUSED_CLOUD = "fused.ply"
 GROUND_TRUTH_CLOUD = Path("gt") / "points.ply"
-#: Evaluation clouds coloured by error, by label.
-ERROR_CLOUDS = {"error of the reconstruction": Path("evaluation") / "errors_pred.ply",
-                "error of the ground truth": Path("evaluation") / "errors_gt.ply"}
 
 
 @dataclass(frozen=True)
@@ -64,18 +61,18 @@ class Reconstruction:
     @property
     def cloud_path(self) -> Path | None:
         """``fused.ply``, else the ground-truth points of a scene, else None."""
-        for path in (self.root / FUSED_CLOUD, self.root / GROUND_TRUTH_CLOUD):
+        for path in (OutputLayout(self.root).fused_cloud, self.root / GROUND_TRUTH_CLOUD):
             if path.is_file():
                 return path
         return None
 
     def error_cloud_paths(self) -> dict[str, Path]:
         """The evaluation's error-coloured clouds that exist, by label."""
-        return {label: self.root / path for label, path in ERROR_CLOUDS.items() if (self.root / path).is_file()}
+        return {label: path for label, path in OutputLayout(self.root).error_clouds().items() if path.is_file()}
 
     def fused_cloud(self):
         """``fused.ply`` as a :class:`aarmvs.io.ply.PointCloud`; a clear error when it is missing."""
-        path = self.root / FUSED_CLOUD
+        path = OutputLayout(self.root).fused_cloud
         if not path.is_file():
             raise file_error(path, "no fused point cloud (run `aarmvs reconstruct` into this folder first)")
         return read_ply(path)
@@ -87,9 +84,10 @@ def read_reconstruction(root: str | Path) -> Reconstruction:
     if not root.is_dir():
         raise file_error(root, "folder does not exist")
     scene = read_scene(root)
+    layout = OutputLayout(root)
     views = {
-        view_id: ReconstructionView(view_id, view.camera, view.image_path, root / "depth" / f"{view_id:08d}.pfm",
-                                    root / "confidence" / f"{view_id:08d}.pfm")
+        view_id: ReconstructionView(view_id, view.camera, view.image_path, layout.depth(view_id),
+                                    layout.confidence(view_id))
         for view_id, view in scene.views.items()
     }
     return Reconstruction(root, views, scene.pairs)

@@ -15,6 +15,7 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_path
+from aarmvs.io.layout import OutputLayout
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
 from aarmvs.evaluation.tanks import open3d_or_none
 from aarmvs.io.ply import read_ply
@@ -100,7 +101,7 @@ def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOpt
     if output.suffix.lower() not in MESH_SUFFIXES:
         raise file_error(output, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
     folder = Path(folder)
-    cloud_path = folder / "fused.ply" if folder.is_dir() else folder
+    cloud_path = OutputLayout(folder).fused_cloud if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
     cloud = read_ply(cloud_path)

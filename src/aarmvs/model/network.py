@@ -2,15 +2,16 @@
 
 Inference streams over the hypotheses, so memory is O(H*W) for any number of hypotheses ``D``; the
 sweep itself is computed by one of the engines of :mod:`aarmvs.model.engines` (fused by default
-without autograd, the module-by-module reference engine otherwise), picked once per call in
-:meth:`AARMVSNet._infer`. Training (:meth:`AARMVSNet.log_probabilities`) keeps the ``D`` score slices
+without autograd, the module-by-module reference engine otherwise), as the caller's
+:class:`~aarmvs.model.inference.InferenceSettings` say (engine, kernels, refinement, dtype, step
+compiler; passed to every inference entry point, never stored on the module). Training (:meth:`AARMVSNet.log_probabilities`) keeps the ``D`` score slices
 for the log-softmax.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn as nn
@@ -18,9 +19,9 @@ import torch.nn as nn
 from aarmvs.errors import AarmvsError
 from aarmvs.model.aggregation import ViewReweighting
 from aarmvs.model.config import NetworkConfig
-from aarmvs.model.engines import ViewFeatures, choose_engine, engine_dtype, sweep_winners
 from aarmvs.model.engines.reference import ReferenceSweep
 from aarmvs.model.features import FeatureNet
+from aarmvs.model.inference import InferenceSettings, SweepModules, ViewFeatures, sweep_winners
 from aarmvs.model.regularization import RecurrentRegularization
 from aarmvs.model.streaming import depth_at
 
@@ -54,14 +55,6 @@ class AARMVSNet(nn.Module):
         self.feature = FeatureNet(self.config)
         self.omega = ViewReweighting() if self.config.inter_view_aa else None
         self.cost_regularization = RecurrentRegularization()
-        #: Optional callable applied to the per-hypothesis step of inference (e.g.
-        #: ``functools.partial(torch.compile, dynamic=False)``); ``None`` runs it eagerly.
-        self.step_compiler = None
-        #: The fused engine's element-wise backend (:data:`aarmvs.model.engines.compiled.KERNELS`):
-        #: compiled CPU loops when available ("auto"), or "eager" tensor operations, or "numba".
-        self.kernels = "auto"
-        #: Sub-hypothesis refinement of inference (:mod:`aarmvs.model.streaming`); "none" is the authors'.
-        self.refine = "none"
 
     def _inference_context(self) -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if self.training else torch.no_grad()
@@ -80,32 +73,29 @@ class AARMVSNet(nn.Module):
         return features.view(batch, views, *features.shape[1:])
 
     def _infer(self, features: ViewFeatures, dtype: torch.dtype, projections: torch.Tensor, depth_values: torch.Tensor,
-               engine: str) -> dict[str, torch.Tensor]:
-        """The one inference entry: picks the engine once and streams the sweep -> ``dict(depth, confidence, index)``."""
-        chosen = choose_engine(engine, dtype)
-        # The fused engine runs its own dtypes; a caller's autocast stays on for the encoder only.
-        no_autocast = torch.autocast(projections.device.type, enabled=False) if chosen == "fused" else contextlib.nullcontext()
-        with no_autocast:
-            index, confidence, offset = sweep_winners(self, features, projections, depth_values, chosen, dtype)
+               settings: InferenceSettings) -> dict[str, torch.Tensor]:
+        """The one inference entry: streams the sweep -> ``dict(depth, confidence, index)``."""
+        modules = SweepModules(self.omega, self.cost_regularization)
+        index, confidence, offset = sweep_winners(modules, features, projections, depth_values, settings, dtype)
         return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
 
     def infer_from_features(
-        self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"
+        self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor,
+        settings: InferenceSettings = InferenceSettings(),
     ) -> dict[str, torch.Tensor]:
         """Streaming winner-take-all from features ``(B,V,C,H,W)``: ``dict(depth, confidence, index)``, each ``(B,H,W)``.
 
-        ``engine`` picks the implementation (:data:`aarmvs.model.engines.ENGINES`); both give the same
-        outputs up to floating-point rounding.
+        ``settings`` pick the engine (:data:`aarmvs.model.inference.ENGINES`: all give the same outputs
+        up to floating-point rounding), its kernels, the refinement and the dtype (default: the features').
         """
         check_inputs(features, projections, depth_values)
         with self._inference_context():
             per_view = ViewFeatures(features.shape[0], features.shape[1], lambda item, view: features[item, view])
-            dtype = engine_dtype(features.dtype, features.device.type)
-            return self._infer(per_view, dtype, projections, depth_values, engine)
+            return self._infer(per_view, settings.dtype_for(features.dtype), projections, depth_values, settings)
 
     def infer_from_view_features(
         self, view_features: Sequence[torch.Tensor], projections: torch.Tensor, depth_values: torch.Tensor,
-        *, engine: str = "auto",
+        settings: InferenceSettings = InferenceSettings(),
     ) -> dict[str, torch.Tensor]:
         """:meth:`infer_from_features` for one reference view with per-view features ``(C,H,W)``
         (reference first), as the pipeline's feature cache holds them; ``projections (1,V,4,4)``,
@@ -115,36 +105,39 @@ class AARMVSNet(nn.Module):
         check_inputs(first[None, None].expand(1, len(view_features), *first.shape), projections, depth_values)
         with self._inference_context():
             per_view = ViewFeatures(1, len(view_features), lambda item, view: view_features[view])
-            return self._infer(per_view, engine_dtype(first.dtype, first.device.type), projections, depth_values, engine)
+            return self._infer(per_view, settings.dtype_for(first.dtype), projections, depth_values, settings)
 
     def forward(
-        self, images: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor, *, engine: str = "auto"
+        self, images: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor,
+        settings: InferenceSettings = InferenceSettings(),
     ) -> dict[str, torch.Tensor]:
         """``images (B,V,3,H,W)`` (reference first), ``projections (B,V,4,4)`` world-to-pixel at the input
         resolution, ``depth_values (B,D)`` or ``(B,D,H,W)`` -> ``dict(depth, confidence, index)``.
 
         Without autograd each image's features are computed when the engine asks for them (the fused
-        engine copies them straight into its table: no second copy of all of them)."""
+        engine copies them straight into its table: no second copy of all of them). The encoder runs
+        under :meth:`InferenceSettings.autocast` (bfloat16 autocast for a bfloat16 ``settings.dtype``)."""
         check_inputs(images, projections, depth_values)
-        device_type = images.device.type
-        dtype = engine_dtype(images.dtype, device_type)
-        autocast_dtype = torch.get_autocast_dtype(device_type)
-        autocast_on = torch.is_autocast_enabled(device_type)
+        dtype = settings.dtype_for(images.dtype)
+        with self._inference_context():
+            features = ViewFeatures(images.shape[0], images.shape[1], self._encoder(images, settings, dtype))
+            return self._infer(features, dtype, projections, depth_values, settings)
+
+    def _encoder(self, images: torch.Tensor, settings: InferenceSettings,
+                 dtype: torch.dtype) -> Callable[[int, int], torch.Tensor]:
+        """``(item, view) -> (C, H, W)`` features of one image, in the settings' autocast."""
 
         def view_features(item: int, view: int) -> torch.Tensor:
-            # The encoder keeps the caller's autocast (the fused engine turns it off around itself).
-            with torch.autocast(device_type, dtype=autocast_dtype, enabled=autocast_on):
+            with settings.autocast(images.device.type, dtype):
                 return self.feature(images[item, view][None])[0]
 
-        with self._inference_context():
-            features = ViewFeatures(images.shape[0], images.shape[1], view_features)
-            return self._infer(features, dtype, projections, depth_values, engine)
+        return view_features
 
     def log_probabilities(
         self, images: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor
     ) -> torch.Tensor:
         """Training forward: ``(B,D,H,W)`` log-softmax over the hypotheses (float32), reference engine."""
         check_inputs(images, projections, depth_values)
-        sweep = ReferenceSweep(self, self.extract_features(images), projections)
+        sweep = ReferenceSweep(self.omega, self.cost_regularization, self.extract_features(images), projections)
         scores = torch.stack([sweep.score(depth_values[:, d]) for d in range(depth_values.shape[1])], dim=1)
         return torch.log_softmax(scores.float(), dim=1)

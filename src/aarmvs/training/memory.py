@@ -57,7 +57,7 @@ def chunked_log_probabilities(network: AARMVSNet, images: torch.Tensor, projecti
     hypothesis; the five ConvLSTM states ``(h, c)`` are carried between chunks as ten tensors.
     """
     check_inputs(images, projections, depth_values)
-    sweep = ReferenceSweep(network, network.extract_features(images), projections)
+    sweep = ReferenceSweep(network.omega, network.cost_regularization, network.extract_features(images), projections)
 
     def step(start: int, stop: int, *flat_states: torch.Tensor):
         states = None if not flat_states else [tuple(flat_states[i:i + 2]) for i in range(0, len(flat_states), 2)]

@@ -41,6 +41,7 @@ from torch.utils.data import DataLoader
 from aarmvs.distributed import DistributedContext, close_distributed, resolve_device, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.tables import write_csv
@@ -487,11 +488,12 @@ class Trainer:
                             num_workers=self.config.num_workers)
         from tqdm import tqdm
 
+        # Inference in the training precision: bf16 runs the bf16 sweep, fp32 and fp16 the fp32 one.
+        settings = InferenceSettings(dtype=torch.bfloat16 if self.config.precision == "bf16" else None)
         for batch in tqdm(loader, desc="validation", unit="batch", leave=False, file=sys.stderr,
                           disable=not (self.config.progress and self.info.is_main)):
             moved = {k: v.to(self.device) for k, v in batch.items()}
-            with autocast_context(self.config.precision, self.device):
-                output = self.network(moved["images"], moved["projections"], moved["depth_values"])
+            output = self.network(moved["images"], moved["projections"], moved["depth_values"], settings)
             sums.add(output["depth"], moved["depth"], moved["mask"])
         self.network.train()
         return sums.reduced(self.info).metrics()

@@ -14,10 +14,14 @@ import os
 from pathlib import Path
 
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.layout import (
+    CONFIDENCE_PREVIEW_DIR, DEPTH_PREVIEW_DIR, FUSED_CLOUD, IMAGES_DIR, INDEX_PAGE, MASKS_DIR, SETTINGS_FILE,
+    SUMMARY_FILE, OutputLayout,
+)
 
-INDEX = "index.html"
-PREVIEW_FOLDERS = (("image", "images"), ("depth", "depth_png"), ("confidence", "confidence_png"),
-                   ("kept by filtering", "masks"))
+INDEX = INDEX_PAGE
+PREVIEW_FOLDERS = (("image", IMAGES_DIR), ("depth", DEPTH_PREVIEW_DIR), ("confidence", CONFIDENCE_PREVIEW_DIR),
+                   ("kept by filtering", MASKS_DIR))
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1200px; color: #222; }
 h1 { font-size: 1.4em; } h2 { font-size: 1.15em; margin-top: 1.6em; border-bottom: 1px solid #ccc; }
@@ -35,8 +39,9 @@ def closing_lines(folder: Path) -> list[str]:
     """What to open, and with what (printed at the end of ``reconstruct`` and shown on the page)."""
     lines = [f"open the report in a browser: {folder / INDEX}",
              f"look around in 3-D: {viewer_command(folder)}  (then open the URL it prints)"]
-    if (folder / "fused.ply").is_file():
-        lines += [f"MeshLab, CloudCompare and Open3D open {folder / 'fused.ply'}",
+    cloud = OutputLayout(folder).fused_cloud
+    if cloud.is_file():
+        lines += [f"MeshLab, CloudCompare and Open3D open {cloud}",
                   f"mesh it: aarmvs mesh {folder} -o mesh.ply; hand it to COLMAP or OpenMVS: "
                   f"aarmvs export {folder} --format colmap -o WORKSPACE"]
     return lines
@@ -92,7 +97,7 @@ def _evaluation_section(folder: Path, evaluation_dir: Path) -> str:
 
 
 def _views_section(folder: Path) -> str:
-    names = sorted(path.stem for path in (folder / "depth_png").glob("*.png"))
+    names = sorted(path.stem for path in OutputLayout(folder).depth_preview_dir.glob("*.png"))
     if not names:
         return ""
     header = "".join(f"<th>{label}</th>" for label, _ in PREVIEW_FOLDERS)
@@ -114,9 +119,10 @@ def _settings_section(settings: dict | None) -> str:
 
 def render_index(folder: Path, evaluation_dir: Path | None = None) -> str:
     """The page's HTML."""
-    evaluation_dir = evaluation_dir or folder / "evaluation"
+    layout = OutputLayout(folder)
+    evaluation_dir = evaluation_dir or layout.evaluation
     opens = "".join(f"<li>{html.escape(line)}</li>" for line in closing_lines(folder))
-    links = " · ".join(_link(folder / name, folder) for name in ("fused.ply", "settings.json", "summary.json")
+    links = " · ".join(_link(folder / name, folder) for name in (FUSED_CLOUD, SETTINGS_FILE, SUMMARY_FILE)
                        if (folder / name).is_file())
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>aarmvs: {html.escape(folder.name)}</title>"
@@ -125,10 +131,10 @@ def render_index(folder: Path, evaluation_dir: Path | None = None) -> str:
         f"<p>Interactive 3-D view of the cloud and cameras: run <code>{html.escape(viewer_command(folder))}</code> "
         "and open the address it prints (by default <a href='http://127.0.0.1:8080'>http://127.0.0.1:8080</a>).</p>",
         f"<ul>{opens}</ul><p>{links}</p>",
-        _summary_section(_read_json(folder / "summary.json")),
+        _summary_section(_read_json(layout.summary)),
         _views_section(folder),
         _evaluation_section(folder, evaluation_dir),
-        _settings_section(_read_json(folder / "settings.json")),
+        _settings_section(_read_json(layout.settings)),
         "</body></html>\n",
     ]
     return "\n".join(part for part in parts if part)
@@ -137,6 +143,6 @@ def render_index(folder: Path, evaluation_dir: Path | None = None) -> str:
 def write_index(folder: str | Path, evaluation_dir: str | Path | None = None) -> Path:
     """Writes ``folder/index.html`` atomically; returns its path."""
     folder = Path(folder)
-    path = folder / INDEX
+    path = OutputLayout(folder).index_page
     atomic_write_text(path, render_index(folder, Path(evaluation_dir) if evaluation_dir else None))
     return path

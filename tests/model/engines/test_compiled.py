@@ -11,6 +11,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.model.aggregation import ViewReweighting
 from aarmvs.model.engines.compiled import as_array, resolve_kernels
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.regularization import RecurrentRegularization
 from tests.model.engines.test_engines import HEIGHT, WIDTH, engine_inputs
@@ -83,12 +84,11 @@ def test_compiled_engine_equals_eager_engine(views):
     for hypotheses in (depth_values, dense):
         outputs = {}
         for kernels in ("eager", "numba"):
-            model.kernels = kernels
-            outputs[kernels] = model.infer_from_features(features, projections, hypotheses, engine="fused")
+            settings = InferenceSettings(engine="fused", kernels=kernels)
+            outputs[kernels] = model.infer_from_features(features, projections, hypotheses, settings)
         assert torch.equal(outputs["numba"]["index"], outputs["eager"]["index"])
         torch.testing.assert_close(outputs["numba"]["confidence"], outputs["eager"]["confidence"], atol=1e-5, rtol=1e-5)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        low = model.infer_from_features(features, projections, depth_values, engine="fused")
+    low = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused", dtype=torch.bfloat16))
     assert float(((low["index"] - outputs["eager"]["index"]).abs() <= 1).float().mean()) >= 0.95
 
 
@@ -134,10 +134,12 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once():
 def test_warm_up_loads_the_kernels_of_its_dtype(dtype):
     script = (
         "import torch\n"
-        "from aarmvs.model.engines import numba_kernels, warm_up\n"
+        "from aarmvs.model.engines import numba_kernels\n"
+        "from aarmvs.model.inference import InferenceSettings\n"
         "from aarmvs.model.network import AARMVSNet\n"
+        "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
         "assert not numba_kernels.lstm_update.signatures\n"
-        f"warm_up(AARMVSNet().eval(), torch.{dtype})\n"
+        f"DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=torch.{dtype})).warm_up()\n"
         "print(' '.join(str(s) for s in numba_kernels.lstm_update.signatures))\n"
     )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)

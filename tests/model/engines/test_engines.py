@@ -14,6 +14,7 @@ from aarmvs.model.engines import fused as fused_engine
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
 from aarmvs.model.engines.gather import bilinear_taps, gather_warp, padded_feature_table
 from aarmvs.model.engines.pixel_major import nchw_view, pixel_group_norm, pixel_view, planar_group_norm
+from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.regularization import ConvLSTMCell, RecurrentRegularization
 
@@ -90,8 +91,8 @@ def test_fused_engine_equals_the_reference_engine(config):
     torch.manual_seed(4)
     model = AARMVSNet(config).eval()
     features, projections, depth_values = engine_inputs(views=4)
-    reference = model.infer_from_features(features, projections, depth_values, engine="reference")
-    fused = model.infer_from_features(features, projections, depth_values, engine="fused")
+    reference = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="reference"))
+    fused = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     assert torch.equal(fused["index"], reference["index"])
     torch.testing.assert_close(fused["confidence"], reference["confidence"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(fused["depth"], reference["depth"])
@@ -101,20 +102,20 @@ def test_block_gathering_and_batches_and_per_pixel_hypotheses(monkeypatch):
     torch.manual_seed(5)
     model = AARMVSNet().eval()
     features, projections, depth_values = engine_inputs(views=4, seed=1)
-    whole = model.infer_from_features(features, projections, depth_values, engine="fused")
+    whole = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     # Views bigger than the whole-view limit are gathered in blocks into one buffer, and the taps of
     # the 3 sources computed two views at a time (a group of 2, then of 1): same result.
     monkeypatch.setattr(fused_engine, "WHOLE_VIEW_ELEMENTS", 0)
     monkeypatch.setattr(fused_engine, "GATHER_BLOCK_ELEMENTS", 32 * 50)
     monkeypatch.setattr(fused_engine, "TAP_GROUP_PIXELS", 2 * HEIGHT * WIDTH)
-    blocks = model.infer_from_features(features, projections, depth_values, engine="fused")
+    blocks = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     assert torch.equal(blocks["index"], whole["index"]) and torch.equal(blocks["confidence"], whole["confidence"])
     # A batch of two (the second item different) and per-pixel hypotheses.
     batch_features = torch.cat([features, features.flip(-1)])
     dense = depth_values[:, :, None, None].expand(2, -1, HEIGHT, WIDTH).contiguous()
-    batched = model.infer_from_features(batch_features, projections.expand(2, -1, -1, -1), dense, engine="fused")
+    batched = model.infer_from_features(batch_features, projections.expand(2, -1, -1, -1), dense, InferenceSettings(engine="fused"))
     assert torch.equal(batched["index"][0], whole["index"][0])
-    single = model.infer_from_features(features.flip(-1), projections, depth_values, engine="fused")
+    single = model.infer_from_features(features.flip(-1), projections, depth_values, InferenceSettings(engine="fused"))
     assert torch.equal(batched["index"][1], single["index"][0])
 
 
@@ -122,9 +123,8 @@ def test_bfloat16_engine_stays_close_to_float32():
     torch.manual_seed(6)
     model = AARMVSNet().eval()
     features, projections, depth_values = engine_inputs(views=3, depths=8, seed=2)
-    full = model.infer_from_features(features, projections, depth_values, engine="fused")
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        low = model.infer_from_features(features, projections, depth_values, engine="fused")
+    full = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
+    low = model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused", dtype=torch.bfloat16))
     assert low["confidence"].dtype == torch.float32
     assert float(((low["index"] - full["index"]).abs() <= 1).float().mean()) >= 0.95
     assert float((low["confidence"] - full["confidence"]).abs().max()) < 0.1
@@ -134,9 +134,9 @@ def test_engine_choice_and_step_compiler():
     model = AARMVSNet().eval()
     features, projections, depth_values = engine_inputs(depths=3)
     with pytest.raises(AarmvsError, match="engine"):
-        model.infer_from_features(features, projections, depth_values, engine="fast")
+        model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fast"))
     with pytest.raises(AarmvsError, match="autograd"):
-        model.train().infer_from_features(features, projections, depth_values, engine="fused")
+        model.train().infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     model.eval()
     calls = []
 
@@ -147,9 +147,9 @@ def test_engine_choice_and_step_compiler():
         return wrapped
 
     plain = model.infer_from_features(features, projections, depth_values)
-    model.step_compiler = counting_compiler
     for engine in ("fused", "reference"):
-        wrapped = model.infer_from_features(features, projections, depth_values, engine=engine)
+        settings = InferenceSettings(engine=engine, compiler=counting_compiler)
+        wrapped = model.infer_from_features(features, projections, depth_values, settings)
         assert torch.equal(wrapped["index"], plain["index"])
         torch.testing.assert_close(wrapped["confidence"], plain["confidence"], atol=1e-5, rtol=1e-5)
     assert len(calls) == 2 * depth_values.shape[1]  # one wrapped call per hypothesis and engine
@@ -161,7 +161,7 @@ def test_per_view_features_equal_stacked_features():
     features, projections, depth_values = engine_inputs(views=3, seed=3)
     stacked = model.infer_from_features(features, projections, depth_values)
     for engine in ("fused", "reference"):
-        per_view = model.infer_from_view_features(list(features[0]), projections, depth_values, engine=engine)
+        per_view = model.infer_from_view_features(list(features[0]), projections, depth_values, InferenceSettings(engine=engine))
         assert torch.equal(per_view["index"], stacked["index"])
         torch.testing.assert_close(per_view["confidence"], stacked["confidence"], atol=1e-5, rtol=1e-5)
     with pytest.raises(AarmvsError, match="projections"):
@@ -190,17 +190,17 @@ def test_fused_engine_refuses_a_network_it_cannot_follow():
     model = AARMVSNet().eval()
     model.cost_regularization.cell_list[4] = ConvLSTMCell(32, 4)  # the score conv still reads 8 channels
     with pytest.raises(AarmvsError, match="cannot follow this network: the score conv"):
-        model.infer_from_features(features, projections, depth_values, engine="fused")
+        model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     model = AARMVSNet().eval()
     model.omega.reweight_network[2] = torch.nn.Conv2d(4, 1, kernel_size=3, padding=1)
     with pytest.raises(AarmvsError, match="cannot follow this network: the reweighting residual block and head"):
-        model.infer_from_features(features, projections, depth_values, engine="fused")
+        model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="fused"))
     # The reference engine computes such a network module by module.
-    assert model.infer_from_features(features, projections, depth_values, engine="reference")["depth"].shape == (1, HEIGHT, WIDTH)
+    assert model.infer_from_features(features, projections, depth_values, InferenceSettings(engine="reference"))["depth"].shape == (1, HEIGHT, WIDTH)
 
 
 def test_subnormals_are_flushed_only_inside_the_block():
-    from aarmvs.model.engines import flushed_subnormals
+    from aarmvs.model.inference import flushed_subnormals
 
     tiny, small = torch.tensor([1e-30]), torch.tensor([1e-10])
     with flushed_subnormals(True):

@@ -11,7 +11,9 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.previews import colorize
-from aarmvs.pipeline.depth.predict import DepthOptions, DepthPredictor, FeatureCache, run_depth
+from aarmvs.model.inference import InferenceSettings
+from aarmvs.pipeline.depth.predict import DepthOptions, run_depth
+from aarmvs.pipeline.depth.predictor import DepthPredictor, FeatureCache
 from aarmvs.pipeline.depth.prepare import PreparedView
 from tests.support import SHARED
 
@@ -105,7 +107,7 @@ def test_cached_features_give_the_plain_forward() -> None:
     model = AARMVSNet(NetworkConfig()).eval()
     views = _views(np.random.default_rng(0), 3)
     hypotheses = np.linspace(2.0, 6.0, 6, dtype=np.float32)
-    predictor = DepthPredictor(model, torch.device("cpu"), "fp32", feature_cache_mb=64)
+    predictor = DepthPredictor(model, torch.device("cpu"), InferenceSettings(dtype=torch.float32), feature_cache_mb=64)
     first = predictor.predict(views, hypotheses)
     second = predictor.predict([views[1], views[0], views[2]], hypotheses)
     assert predictor.cache.misses == 3 and predictor.cache.hits == 3

@@ -61,7 +61,8 @@ def test_estimate_and_plan_line() -> None:
 @pytest.mark.weights
 def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) -> None:
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import build_predictor, view_set
+    from aarmvs.pipeline.depth.predictor import build_predictor
+    from aarmvs.pipeline.depth.views import plan_views
     from aarmvs.synthetic.scene import generate_scene
 
     if not WEIGHTS.exists():
@@ -69,8 +70,9 @@ def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) ->
     scene = read_scene(generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=4))
     options = DepthOptions(weights=str(WEIGHTS), num_views=3, num_depths=16, max_size=(64, 48), device="cpu")
     predictor = build_predictor(options, torch.device("cpu"))
-    rate = probe_rate(predictor, scene, view_set(scene, 0, 3), options)
+    views = plan_views(scene, [0, 1, 2], options)
+    rate = probe_rate(predictor, scene, views.sets[0], views.hypotheses[0], options)
     assert rate.per_image > 0 and rate.per_hypothesis >= 0 and rate.per_view >= 0
-    plan = make_plan(scene, [0, 1, 2], [1, 2], options, torch.device("cpu"), rate)
+    plan = make_plan(scene, views, [1, 2], options, torch.device("cpu"), rate)
     assert plan.views == 3 and plan.pending == 2 and plan.input_size == (64, 48) and plan.seconds > 0
     assert "D=16 (linear" in plan.describe() and "(1 finished)" in plan.describe()

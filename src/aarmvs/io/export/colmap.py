@@ -35,6 +35,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.atomic import atomic_folder, atomic_path, atomic_write_text
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
+from aarmvs.io.layout import OutputLayout
 from aarmvs.pipeline.fusion.normals import depth_normals
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
@@ -107,7 +108,7 @@ def exported_depth(view: ReconstructionView, root: Path, filtered: bool) -> np.n
     if depth is None:
         raise file_error(view.depth_path, "no depth map for this view (run `aarmvs reconstruct` first)")
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-    mask_path = root / "masks" / f"{view.name}.png"
+    mask_path = OutputLayout(root).mask(view.id)
     if filtered:
         if not mask_path.is_file():
             raise file_error(mask_path, "no filtering mask (fusion has not run); export with --unfiltered")
@@ -232,7 +233,7 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
         patch_match, fusion = stereo_configs(reconstruction, views)
         atomic_write_text(staging / "stereo" / "patch-match.cfg", patch_match)
         atomic_write_text(staging / "stereo" / "fusion.cfg", fusion)
-        shutil.copyfile(folder / "fused.ply", staging / "fused.ply")
+        shutil.copyfile(OutputLayout(folder).fused_cloud, staging / "fused.ply")
         write_vis(staging / "fused.ply.vis", seen, len(cloud))
     unseen = len(cloud) - len(np.unique(np.concatenate(seen))) if seen else len(cloud)
     return ColmapExport(workspace, len(views), len(cloud), int(unseen))

@@ -11,18 +11,15 @@ behind each choice.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+import torch.nn as nn
 
 from aarmvs.geometry.warp import plane_sweep_geometry
 from aarmvs.model.engines.compiled import as_array, resolve_kernels
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
 from aarmvs.model.engines.gather import bilinear_taps, gather_warp, padded_slot, padded_table
-
-if TYPE_CHECKING:
-    from aarmvs.model.network import AARMVSNet
 
 #: Views with at most this many cost elements are gathered in one call straight into a fresh tensor
 #: (up to 32 MB in float32, which the C allocator reuses without new page faults); bigger views are
@@ -45,14 +42,14 @@ class FusedSweep:
     hypothesis: the sources are warped one at a time into a reused cost buffer, reweighted,
     accumulated into the first ConvLSTM cell's input buffer, and the fused recurrence is advanced.
     The element-wise work between the convolutions runs as compiled loops on the CPU
-    (:mod:`.numba_kernels`, chosen by ``network.kernels``), else as eager tensor operations (whose
+    (:mod:`.numba_kernels`, chosen by ``kernels``: :data:`.compiled.KERNELS`), else as eager tensor operations (whose
     gather works in pixel blocks on big views).
     """
 
-    def __init__(self, network: AARMVSNet, view_features: Callable[[int], torch.Tensor], projections: torch.Tensor,
-                 dtype: torch.dtype) -> None:
+    def __init__(self, omega: nn.Module | None, regularization: nn.Module, view_features: Callable[[int], torch.Tensor],
+                 projections: torch.Tensor, dtype: torch.dtype, kernels: str = "auto") -> None:
         reference = view_features(0)
-        self.kernels = resolve_kernels(network.kernels, reference.device)
+        self.kernels = resolve_kernels(kernels, reference.device)
         (channels, height, width), device = reference.shape, reference.device
         self.sources, self.height, self.width = projections.shape[0] - 1, height, width
         self.geometry = plane_sweep_geometry(
@@ -68,8 +65,8 @@ class FusedSweep:
         for view in range(1, self.sources + 1):
             padded_slot(self.table, view - 1, height, width).copy_(view_features(view).permute(1, 2, 0))
         self.dtype = dtype
-        self.reweighting = None if network.omega is None else FastReweighting(network.omega, dtype, device, self.kernels)
-        self.recurrence = FusedRecurrence(network.cost_regularization, height, width, dtype, device, self.kernels)
+        self.reweighting = None if omega is None else FastReweighting(omega, dtype, device, self.kernels)
+        self.recurrence = FusedRecurrence(regularization, height, width, dtype, device, self.kernels)
         if self.kernels is not None:  # compiled loops: one pass per view into reused buffers
             # In the convolution dtype: a bfloat16 conv reads it as it is, and the views' sum reads it too.
             self.cost = torch.empty(pixels, channels, dtype=dtype, device=device)

@@ -8,16 +8,12 @@ stack advanced once. Autograd flows through it; training's gradient checkpointin
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
+import torch.nn as nn
 
 from aarmvs.geometry.warp import SweepGeometry, plane_sweep_geometry, warp_with_geometry
 from aarmvs.model.aggregation import aggregate_costs, matching_costs
 from aarmvs.model.regularization import CellState
-
-if TYPE_CHECKING:
-    from aarmvs.model.network import AARMVSNet
 
 
 class PlaneSweep:
@@ -46,20 +42,24 @@ class PlaneSweep:
 
 
 class ReferenceSweep:
-    """The reference engine over one batch of reference views; :meth:`score` runs the next hypothesis."""
+    """The reference engine over one batch of reference views; :meth:`score` runs the next hypothesis.
+
+    ``omega`` is the reweighting net (None: the costs are averaged), ``regularization`` the recurrent stack.
+    """
 
     #: Tensor operations only (the fused engine's compiled CPU kernels do not apply).
     kernels = None
 
-    def __init__(self, network: AARMVSNet, features: torch.Tensor, projections: torch.Tensor) -> None:
-        self.network = network
+    def __init__(self, omega: nn.Module | None, regularization: nn.Module, features: torch.Tensor,
+                 projections: torch.Tensor) -> None:
+        self.omega, self.regularization = omega, regularization
         self.plane_sweep = PlaneSweep(features, projections)
         self.states: list[CellState] | None = None
 
     def step(self, depth: torch.Tensor, states: list[CellState] | None) -> tuple[torch.Tensor, list[CellState]]:
         """One hypothesis at depth ``(B,)`` or ``(B,H,W)``: ``(score (B,H,W), new states)``; ``None`` = zero states."""
-        cost = aggregate_costs(self.plane_sweep.costs(depth), self.network.omega)
-        return self.network.cost_regularization(cost, states)
+        cost = aggregate_costs(self.plane_sweep.costs(depth), self.omega)
+        return self.regularization(cost, states)
 
     def score(self, depth: torch.Tensor) -> torch.Tensor:
         """Score ``(B, H, W)`` of the next hypothesis (the states are carried from the previous one)."""

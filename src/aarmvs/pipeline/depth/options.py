@@ -151,12 +151,13 @@ class DepthOptions:
         """The image preparation part."""
         return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
 
-    def network_dtype(self) -> str:
-        """``fp32`` or ``bf16``: :attr:`dtype` with ``auto`` resolved for :attr:`device` on this machine."""
+    def network_dtype(self, device=None) -> str:
+        """``fp32`` or ``bf16``: :attr:`dtype` with ``auto`` resolved for ``device`` (a ``torch.device``;
+        default: :attr:`device`) on this machine. The one place ``auto`` is resolved."""
         from aarmvs.distributed import resolve_device
         from aarmvs.pipeline.depth.precision import network_dtype
 
-        return network_dtype(self.dtype, resolve_device(self.device))
+        return network_dtype(self.dtype, device if device is not None else resolve_device(self.device))
 
     def fingerprint(self) -> dict:
         """The settings a finished depth map depends on (device, kernels and caching change at most the

@@ -41,13 +41,16 @@ from typing import Iterator, Literal, Sequence
 import numpy as np
 import torch
 
+from aarmvs.distributed import resolve_device
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.model.engines import warm_up
-from aarmvs.pipeline.depth.options import parse_workers
+from aarmvs.io.scene import Scene
+from aarmvs.pipeline.depth.options import DepthOptions, PrepareOptions, parse_workers
+from aarmvs.pipeline.depth.outputs import ViewComputer
+from aarmvs.pipeline.depth.predictor import DepthPredictor, FeatureCache
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
+from aarmvs.pipeline.depth.views import ViewPlan
 from aarmvs.pipeline.progress import progress_counter
-from aarmvs.distributed import resolve_device
 
 #: Seconds the parent waits for a message before checking that every worker is still alive.
 POLL_SECONDS = 0.2
@@ -87,8 +90,8 @@ def cgroup_cpu_limit(path: Path = Path("/sys/fs/cgroup/cpu.max")) -> int | None:
         return None
 
 
-def resolved_workers(options, device: torch.device | None = None) -> int:
-    """Worker processes for ``options`` (a ``DepthOptions``) on ``device`` (default: ``options.device``).
+def resolved_workers(options: DepthOptions, device: torch.device | None = None) -> int:
+    """Worker processes for ``options`` on ``device`` (default: ``options.device``).
 
     On the CPU, ``"auto"`` means the physical cores shared among this machine's torchrun ranks
     (``LOCAL_WORLD_SIZE``), at least one. On CUDA each process drives one GPU: one worker (several GPUs
@@ -198,10 +201,9 @@ def _die_with_parent() -> None:
         pass
 
 
-def _worker_main(index: int, predictor, cache_bytes: int, compute_view, tasks, results) -> None:
+def _worker_main(index: int, predictor: DepthPredictor, cache_bytes: int, compute_view: ViewComputer,
+                 tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
     """Takes tasks until the ``None`` sentinel; reports each view, the first error, and its peak memory."""
-    from aarmvs.pipeline.depth.predict import FeatureCache
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops every worker
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent while forking
     signal.signal(signal.SIGTERM, _stop)
@@ -236,10 +238,10 @@ class WorkerPool:
     """Forked single-threaded workers, each fed one task at a time through its own queue; a context
     manager that always stops them. ``current`` maps each worker to the view it holds."""
 
-    def __init__(self, count: int, predictor, cache_bytes: int, compute_view) -> None:
+    def __init__(self, count: int, predictor: DepthPredictor, cache_bytes: int, compute_view: ViewComputer) -> None:
         context = multiprocessing.get_context("fork")  # the weights are shared, nothing is pickled
         if predictor.device.type == "cpu":  # load (or compile) the CPU kernels once: the forked workers share them
-            warm_up(predictor.model, torch.bfloat16 if predictor.dtype == "bf16" else torch.float32)
+            predictor.warm_up()
         self.tasks = [context.Queue() for _ in range(count)]
         self.results = context.Queue()
         self.current: dict[int, int] = {}
@@ -312,11 +314,11 @@ class WorkerPool:
         self.close()
 
 
-def run_in_workers(scene, todo: Sequence[int], sets: dict[int, list[int]], hypotheses: dict[int, np.ndarray],
-                   predictor, compute_view, workers: int, feature_cache_mb: int, prepare_options,
-                   show_progress: bool = True) -> WorkerRun:
-    """Computes the views of ``todo`` in ``workers`` processes; ``compute_view(predictor, views, depth_values)``
+def run_in_workers(scene: Scene, plan: ViewPlan, predictor: DepthPredictor, compute_view: ViewComputer, workers: int,
+                   feature_cache_mb: int, prepare_options: PrepareOptions, show_progress: bool = True) -> WorkerRun:
+    """Computes the views of ``plan`` in ``workers`` processes; ``compute_view(predictor, views, depth_values)``
     computes and writes one view (it runs in the workers)."""
+    todo, sets, hypotheses = plan.ids, plan.sets, plan.hypotheses
     finished: list[tuple[int, float]] = []
     peaks: list[int] = []
     cache_bytes = feature_cache_mb * 2**20 // workers

@@ -20,14 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from aarmvs.pipeline.depth.workers import resolved_workers
-from aarmvs.pipeline.depth.prepare import ViewLoader
-from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+
+from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.depth.predictor import DepthPredictor
+from aarmvs.pipeline.depth.prepare import ViewLoader, plan_geometry
 from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
-from aarmvs.pipeline.depth.predict import view_set
-from aarmvs.pipeline.depth.precision import network_dtype
-from aarmvs.pipeline.depth.prepare import plan_geometry
-from aarmvs.pipeline.depth.workers import torch_threads
+from aarmvs.pipeline.depth.views import ViewPlan
+from aarmvs.pipeline.depth.workers import resolved_workers, torch_threads
 
 #: A cloud with fewer points than this share of all depth-map pixels is called poor.
 POOR_CLOUD_SHARE = 0.01
@@ -55,15 +54,16 @@ class ProbeRate:
         return images * self.per_image + views * (self.per_view + num_depths * self.per_hypothesis)
 
 
-def probe_rate(predictor, scene, view_ids: list[int], options) -> ProbeRate:
-    """Times one view set: prepare + features, then sweeps of 1 and 5 hypotheses (see the module notes)."""
+def probe_rate(predictor: DepthPredictor, scene, view_ids: list[int], values: np.ndarray,
+               options: DepthOptions) -> ProbeRate:
+    """Times one view set (hypotheses ``values``): prepare + features, then sweeps of 1 and 5 hypotheses
+    (see the module notes)."""
     # As in the depth stage, with the loader's thread alive: the network runs several times faster
     # on the CPU then (measured: 1.8 s instead of 12 s for one 160x120 sweep of 64 hypotheses).
     with ViewLoader(scene, options.prepare_options(), keep=len(view_ids)) as loader:
         start = time.perf_counter()
         views = [loader.get(view_id) for view_id in view_ids]
         prepared = time.perf_counter() - start
-        values = sweep_hypotheses(scene.views[view_ids[0]], options.sweep())
         first = _timed(predictor, views, values[:1])  # features of every view (kept in the predictor's cache)
         _timed(predictor, views, values[:1])  # the first calls of a fresh network are slower
         one = _timed(predictor, views, values[:1])
@@ -123,34 +123,36 @@ def describe_sweep(scene, view_id: int, options) -> str:
     return f"{spacing} {near:.4g}-{far:.4g}"
 
 
-def distinct_images(scene, view_ids: list[int], num_views: int) -> int:
+def distinct_images(plan: ViewPlan, view_ids: list[int]) -> int:
     """How many different images the view sets of ``view_ids`` use."""
-    return len({image for ref in view_ids for image in view_set(scene, ref, num_views)})
+    return len({image for ref in view_ids for image in plan.sets[ref]})
 
 
-def make_plan(scene, ids: list[int], pending: list[int], options, device: torch.device, rate: ProbeRate | None,
-              ranks: int = 1) -> RunPlan:
+def make_plan(scene, plan: ViewPlan, pending: list[int], options: DepthOptions, device: torch.device,
+              rate: ProbeRate | None, ranks: int = 1) -> RunPlan:
     """The plan of the depth stage (``rate`` None: nothing pending; else measured as one worker runs,
     see :func:`probe_workers_rate`)."""
+    ids = plan.ids
     first = scene.views[ids[0]].camera.size
     geometry = plan_geometry(*first, options.prepare_options())
     workers = planned_workers(options, device) * ranks
     seconds = None
     if rate is not None and pending:
-        seconds = rate.estimate(distinct_images(scene, pending, options.num_views), len(pending),
+        seconds = rate.estimate(distinct_images(plan, pending), len(pending),
                                 options.num_depths) / workers
     return RunPlan(len(ids), len(pending), first, geometry.size, options.num_views, options.num_depths,
-                   describe_sweep(scene, ids[0], options), network_dtype(options.dtype, device), str(device), workers,
+                   describe_sweep(scene, ids[0], options), options.network_dtype(device), str(device), workers,
                    seconds)
 
 
-def probe_workers_rate(predictor, scene, view_ids: list[int], options, device: torch.device) -> ProbeRate:
+def probe_workers_rate(predictor: DepthPredictor, scene, view_ids: list[int], values: np.ndarray,
+                       options: DepthOptions, device: torch.device) -> ProbeRate:
     """:func:`probe_rate` as one worker computes: with one torch thread when several CPU workers share the
     cores (each worker has one), with the process's threads otherwise."""
     if device.type == "cpu" and planned_workers(options, device) > 1:
         with torch_threads(1):
-            return probe_rate(predictor, scene, view_ids, options)
-    return probe_rate(predictor, scene, view_ids, options)
+            return probe_rate(predictor, scene, view_ids, values, options)
+    return probe_rate(predictor, scene, view_ids, values, options)
 
 
 # After fusion ------------------------------------------------------------------------------------------

@@ -2,11 +2,9 @@
 
 Stages: (photos only: structure from motion, :mod:`aarmvs.sfm.colmap`) -> depth maps of every
 reference view (:mod:`aarmvs.pipeline.depth.predict`, sharded over ranks under torchrun) -> filtering and
-fusion (:func:`aarmvs.pipeline.fusion.fuse_scene`, rank 0) -> evaluation when ground truth is
-available. Output folder::
-
-    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation/ (with ground truth: report.json, CSV, plots)
-    depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
+fusion (:func:`aarmvs.pipeline.fusion.fuse.fuse_views`, rank 0) -> evaluation when ground truth is
+available. The output folder's layout is :mod:`aarmvs.io.layout`'s (``settings.json``, ``summary.json``,
+``fused.ply``, ``masks/``, ``evaluation/`` with ground truth, beside the depth stage's files).
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
 recomputes them); fusion always runs again (it is cheap next to the network), and ``fused.ply`` and
@@ -36,16 +34,11 @@ from aarmvs.io.images import read_image, write_image
 from aarmvs.io.pfm import read_pfm
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.options import DepthOptions
-from aarmvs.pipeline.depth.predict import (
-    DepthOutputs,
-    build_predictor,
-    check_output_is_not_the_scene,
-    check_views,
-    discard_earlier_results,
-    predict_depths,
-    reference_views,
-    refresh_output,
-)
+from aarmvs.io.layout import DEPTH_DIR, OutputLayout
+from aarmvs.pipeline.depth.predict import check_output_is_not_the_scene, predict_depths
+from aarmvs.pipeline.depth.predictor import build_predictor
+from aarmvs.pipeline.depth.previous import discard_earlier_results, refresh_output
+from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
@@ -55,7 +48,6 @@ from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.report import closing_lines, write_index
 from aarmvs.io.masks import mask_image, read_mask, require_mask
 from aarmvs.pipeline.depth.prepare import preview_image
-from aarmvs.pipeline.depth.predict import view_set
 from aarmvs.pipeline.run.plan import make_plan, probe_workers_rate
 from aarmvs.pipeline.run.presets import AUTO, resolve_auto
 from aarmvs.pipeline.depth.sweep import coverage_warning
@@ -94,10 +86,10 @@ class ReconstructSummary:
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
-            f"settings: {self.output / 'settings.json'}",
+            f"settings: {OutputLayout(self.output).settings}",
         ]
         if self.evaluation:
-            lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
+            lines.extend(describe_evaluation(self.evaluation, OutputLayout(self.output).report))
         return "\n".join(lines + self.warnings + closing_lines(self.output))
 
 
@@ -188,24 +180,24 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
 
 
 # Stages ------------------------------------------------------------------------------------------------
-def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
+def prepare_output(outputs: OutputLayout, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
         refresh_output(outputs, scene, options.depth, options.to_dict(), options.show_progress)
     context.agree(True)  # the other ranks look for finished views only after this
 
 
-def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: torch.device,
+def announce_plan(scene, plan: ViewPlan, pending: list[int], predictor, device: torch.device,
                   options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
     if not context.is_main:
         return
     rate = None
     if predictor is not None and pending:
-        views = view_set(scene, pending[0], options.depth.num_views)
-        rate = probe_workers_rate(predictor, scene, views, options.depth, device)
-    plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
-    log(plan.describe(), options.show_progress)
+        rate = probe_workers_rate(predictor, scene, plan.sets[pending[0]], plan.hypotheses[pending[0]], options.depth,
+                                  device)
+    run_plan = make_plan(scene, plan, pending, options.depth, device, rate, ranks=context.world_size)
+    log(run_plan.describe(), options.show_progress)
 
 
 def prepare_predictor(options: ReconstructOptions, context: DistributedContext):
@@ -230,21 +222,21 @@ def together(context: DistributedContext, work, other_failed: str):
     return result
 
 
-def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+def run_depth_stage(scene, outputs: OutputLayout, plan: ViewPlan, options: ReconstructOptions,
                     context: DistributedContext, predictor):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
 
     def work():
-        pending_all = [v for v in ids if options.overwrite or not outputs.is_finished(v)]
+        pending_all = [v for v in plan.ids if options.overwrite or not outputs.is_finished(v)]
         device = resolve_device(options.depth.device, context.local_rank)
-        announce_plan(scene, ids, pending_all, predictor, device, options, context)
-        return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
+        announce_plan(scene, plan, pending_all, predictor, device, options, context)
+        return predict_depths(scene, outputs, options.depth, predictor, plan.only(context.shard(list(plan.ids))),
                               resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
 
     return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
 
-def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
+def load_depth_outputs(outputs: OutputLayout, ids: list[int], device: torch.device, refine: str = "none"):
     """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion."""
     depths, confidences, cameras, images, resolutions = {}, {}, {}, {}, {}
     for view_id in ids:
@@ -259,12 +251,12 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
     return depths, confidences, cameras, images, resolutions
 
 
-def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
+def fuse_outputs(outputs: OutputLayout, scene, ids: list[int], options: ReconstructOptions,
                  mask_dir: Path | None = None):
     """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first); writes
     ``fused.ply`` and ``masks/%08d.png``."""
     device = resolve_device(options.depth.device)
-    cloud_path = outputs.root / "fused.ply"
+    cloud_path = outputs.fused_cloud
     depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
     if mask_dir is not None:
         for view_id in ids:
@@ -275,7 +267,7 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
     result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
                         resolutions=resolutions)
     for view_id, masks in result.masks.items():
-        write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
+        write_image(outputs.mask(view_id), masks.final.astype(np.uint8) * 255)
     result.write_ply(cloud_path)
     return result
 
@@ -308,7 +300,7 @@ def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
-def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
+def evaluate(gt: Path, scene, outputs: OutputLayout, ids: list[int], options: ReconstructOptions) -> dict:
     """The evaluation report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
 
     The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
@@ -325,8 +317,8 @@ def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: Re
         predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
         threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
     report = evaluate_reconstruction(
-        outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
-        pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
+        outputs.root, gt, report_dir=outputs.evaluation, cloud_options=PointCloudOptions(threshold=threshold),
+        pred_cloud=outputs.fused_cloud, depth_subdir=DEPTH_DIR if aligned else "depth-not-aligned",
         report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots),
     )
     if not aligned:
@@ -370,7 +362,7 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     with main_rank_output_lock(output, "reconstruct", context):
         if not context.is_main:
             return _run_stages(scene_root, output, options, context)
-        with log_file(output / "log.txt"):
+        with log_file(OutputLayout(output).log):
             note("settings: " + json.dumps(options.to_dict(), default=str))
             summary = _run_stages(scene_root, output, options, context)
             note(summary.describe())
@@ -398,9 +390,9 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         if options.preset == "auto":
             options = resolved_options(options, scene, context)
             note("resolved settings: " + json.dumps(options.to_dict(), default=str))
-        outputs = DepthOutputs(output)
+        outputs = OutputLayout(output)
         ids = reference_views(scene, options.depth)
-        check_views(scene, ids, options.depth)
+        plan = plan_views(scene, ids, options.depth)
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
         finished_before = 0 if options.overwrite else sum(outputs.is_finished(v) for v in ids)
@@ -412,7 +404,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context, predictor)
+        run_depth_stage(scene, outputs, plan, options, context, predictor)
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -428,17 +420,17 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
-                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
+                                 dict(timer.seconds), outputs.fused_cloud, outputs.depth_preview_dir, evaluation,
                                  warnings, fusion_thresholds(fused.stats))
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
-    atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
+    atomic_write_text(outputs.summary, json.dumps(record, indent=2, default=float) + "\n")
     discard_earlier_results(outputs, ids, show)
     write_index(output)
     return summary
 
 
-def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
+def poor_fusion_warnings(outputs: OutputLayout, ids: list[int], points: int, options: DepthOptions) -> list[str]:
     """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
     depths, sweeps = {}, {}
     for view_id in ids:
