@@ -33,7 +33,7 @@ from aarmvs.cli._common import parse_id_list, parse_size
 from aarmvs.io.images import read_image
 from aarmvs.io.scene import read_scene
 from aarmvs.io.layout import OutputLayout
-from aarmvs.pipeline.fusion.fuse import fuse_views
+from aarmvs.pipeline.fusion.fuse import fuse_scene
 from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS, FusionOptions
 from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 from aarmvs.shared import shared_folder
@@ -138,7 +138,7 @@ def main() -> None:
     depths, confidences, cameras, images, resolutions = load_depth_outputs(
         OutputLayout(output), view_ids, torch.device("cpu"), "parabola")
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    fused = {name: fuse_views(depths, confidences, cameras, images, pairs,
+    fused = {name: fuse_scene(depths, confidences, cameras, images, pairs,
                               FusionOptions(confidence_threshold=0.3, **changes).validate(), progress=False,
                               resolutions=resolutions)
              for name, changes in VARIANTS.items()}

@@ -75,7 +75,7 @@ def photo_mask_coverage(run: Path, mask_dir: Path) -> dict[int, float]:
     scene = read_scene(run / "sfm_scene")
     record = json.loads((run / "sfm_scene" / "sfm.json").read_text())
     settings = json.loads((run / "settings.json").read_text())["depth"]
-    prepare = DepthOptions(max_size=tuple(settings["max_size"]), fit=settings["fit"]).prepare_options()
+    prepare = DepthOptions.from_values({"max_size": settings["max_size"], "fit": settings["fit"]}).prepare_options()
     cameras, masks = {}, {}
     for view_id, photo, *_ in record["views"]:
         size = scene.views[view_id].camera.size

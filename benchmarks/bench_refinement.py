@@ -83,7 +83,7 @@ def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> N
         return
     predictor = build_predictor(options)
     plan = plan_views(scene, todo, options, check_images=False)
-    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+    with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             start = time.perf_counter()
             hypotheses = plan.hypotheses[ref_id]

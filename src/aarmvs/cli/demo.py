@@ -101,7 +101,7 @@ def dtu_mask_coverage(output: Path, mask_dir: Path, view_ids, depth_options) -> 
     cameras, masks, layout = {}, {}, OutputLayout(output)
     for view_id in view_ids:
         mask = read_image(mask_dir / f"{view_id:03d}.png")
-        geometry = plan_geometry(mask.shape[1], mask.shape[0], depth_options.prepare_options())
+        geometry = plan_geometry(mask.shape[1], mask.shape[0], depth_options.prepare)
         masks[view_id] = preview_image(mask, geometry)[..., 0] > 127
         cam = read_cam(layout.cam(view_id))
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 
 from aarmvs.cli._common import add_command, parse_id_list, parse_size, parse_workers, show_size
 from aarmvs.cli._options import Flag, add_option_flags, given_options
-from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.depth.options import PREPARE_VALUES, DepthOptions, PrepareOptions
 
 
 # The fields whose flags parse a text of their own.
@@ -28,13 +29,18 @@ def add_depth_arguments(parser: argparse.ArgumentParser, base: DepthOptions | No
     """
     group = parser.add_argument_group("depth maps")
     add_option_flags(group, DepthOptions, base=base, notes=notes, flags=DEPTH_FLAGS)
+    not_settings = tuple(f.name for f in fields(PrepareOptions) if f.name not in PREPARE_VALUES)
+    add_option_flags(group, PrepareOptions, base=None if base is None else base.prepare, notes=notes, flags=DEPTH_FLAGS,
+                     skip=not_settings)
     group.add_argument("--overwrite", action="store_true", help="recompute views that are already finished")
     group.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def depth_overrides(args: argparse.Namespace) -> dict:
-    """The DepthOptions fields given on the command line (all of them where the flags have defaults)."""
-    return given_options(args, DepthOptions)
+    """The flat DepthOptions values (:meth:`DepthOptions.value_names`) given on the command line (all of
+    them where the flags have defaults)."""
+    prepare = {name: value for name, value in given_options(args, PrepareOptions).items() if name in PREPARE_VALUES}
+    return {**given_options(args, DepthOptions), **prepare}
 
 
 def register(subparsers) -> None:
@@ -52,7 +58,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from aarmvs.pipeline.depth.predict import run_depth
 
-    options = DepthOptions(**depth_overrides(args))
+    options = DepthOptions.from_values(depth_overrides(args))
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)
     print(f"depth maps: {result.computed} computed ({result.seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")

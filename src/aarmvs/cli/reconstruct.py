@@ -8,7 +8,7 @@ from pathlib import Path
 
 from aarmvs.cli._common import add_command
 from aarmvs.cli._options import Flag, add_option_flags, given_options, show_value
-from aarmvs.cli.depth import DEPTH_FLAGS, add_depth_arguments
+from aarmvs.cli.depth import DEPTH_FLAGS, add_depth_arguments, depth_overrides
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.options import FusionOptions
 from aarmvs.pipeline.run import presets
@@ -26,23 +26,30 @@ EVALUATION_FLAGS = {
 }
 
 
+def flat_value(options, name: str):
+    """A field's value; for :class:`DepthOptions` one of its flat values (``max_size`` is the preparation's)."""
+    return options.values()[name] if isinstance(options, DepthOptions) else getattr(options, name)
+
+
 def preset_notes(variants: dict[str, list], flags: dict[str, Flag]) -> dict[str, str]:
     """Per field, what the presets give it: ``preset: dtu 512, tanks 512, ...`` (one value when all agree).
 
     ``variants``: per preset, its options in each variant (the tanks preset has one per ``--tanks-size``).
     """
     notes = {}
-    for field in fields(next(iter(variants.values()))[0]):
-        show = flags.get(field.name, Flag()).show or show_value
-        per_preset = {name: " or ".join(dict.fromkeys(show(getattr(o, field.name)) for o in options))
+    first = next(iter(variants.values()))[0]
+    names = first.value_names() if isinstance(first, DepthOptions) else [field.name for field in fields(first)]
+    for field_name in names:
+        show = flags.get(field_name, Flag()).show or show_value
+        per_preset = {name: " or ".join(dict.fromkeys(show(flat_value(o, field_name)) for o in options))
                       for name, options in variants.items()}
         values = set(per_preset.values())
         if values == {show_value(None)}:
             continue
         if len(values) == 1:
-            notes[field.name] = f"default: {values.pop()}"
+            notes[field_name] = f"default: {values.pop()}"
         else:
-            notes[field.name] = "preset " + ", ".join(f"{name}: {value}" for name, value in per_preset.items())
+            notes[field_name] = "preset " + ", ".join(f"{name}: {value}" for name, value in per_preset.items())
     return notes
 
 
@@ -81,7 +88,7 @@ def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
 
     config = read_config(args.config) if args.config is not None else {"preset": None, "depth": {}, "fusion": {}}
     preset = args.preset or config["preset"] or AUTO
-    given = {"depth": {**config["depth"], **given_options(args, DepthOptions)},
+    given = {"depth": {**config["depth"], **depth_overrides(args)},
              "fusion": {**config["fusion"], **given_options(args, FusionOptions)}}
     depth = presets.with_overrides(preset_depth_options(preset, args.tanks_size), given["depth"])
     fusion = presets.with_overrides(preset_fusion_options(preset), given["fusion"])

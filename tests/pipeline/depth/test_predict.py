@@ -32,7 +32,7 @@ def tiny_run(tmp_path_factory):
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet, reference/scan24_tiny.npz and weights/model_dtu_v2.ckpt")
     torch.set_num_threads(2)
     out = tmp_path_factory.mktemp("depth")
-    run = run_depth(DTU, out, DepthOptions(**TINY_OPTIONS), show_progress=False)
+    run = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
     return out, run
 
 
@@ -77,10 +77,10 @@ def test_outputs_form_a_scene_at_network_resolution(tiny_run) -> None:
 def test_rerun_resumes_and_changed_settings_recompute(tiny_run) -> None:
     out, _ = tiny_run
     before = (out / "depth" / "00000000.pfm").stat().st_mtime_ns
-    again = run_depth(DTU, out, DepthOptions(**TINY_OPTIONS), show_progress=False)
+    again = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
     assert again.computed == 0 and again.skipped == 2
     assert (out / "depth" / "00000000.pfm").stat().st_mtime_ns == before
-    changed = DepthOptions(**{**TINY_OPTIONS, "num_depths": 8, "ref_views": [24]})
+    changed = DepthOptions.from_values({**TINY_OPTIONS, "num_depths": 8, "ref_views": [24]})
     redone = run_depth(DTU, out, changed, show_progress=False)
     assert redone.computed == 1
     # Maps made with the old settings are gone, not mistaken for finished ones.
@@ -140,7 +140,7 @@ def test_options_validate() -> None:
     for bad in (dict(num_views=1), dict(num_depths=1), dict(interval_scale=0.0), dict(dtype="fp16"),
                 dict(max_size=(4, 4)), dict(refine="cubic")):
         with pytest.raises(AarmvsError):
-            DepthOptions(**bad).validate()
+            DepthOptions.from_values(bad).validate()
 
 
 @pytest.mark.slow
@@ -150,7 +150,7 @@ def test_eager_kernels_give_the_same_depth_maps(tiny_run, tmp_path) -> None:
 
     maps = {}
     for kernels in ("auto", "eager"):
-        options = DepthOptions(**{**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
+        options = DepthOptions.from_values({**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
         assert run_depth(DTU, tmp_path / kernels, options, show_progress=False).computed == 1
         maps[kernels] = [read_pfm(tmp_path / kernels / kind / "00000000.pfm") for kind in ("depth", "confidence")]
     (depth, confidence), (eager_depth, eager_confidence) = maps["auto"], maps["eager"]

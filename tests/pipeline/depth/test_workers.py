@@ -45,7 +45,7 @@ def scene(tmp_path_factory) -> Path:
 
 
 def _options(**changes) -> DepthOptions:
-    return DepthOptions(**{**dict(weights=str(WEIGHTS), num_views=3, num_depths=16, interval_scale=8.0,
+    return DepthOptions.from_values({**dict(weights=str(WEIGHTS), num_views=3, num_depths=16, interval_scale=8.0,
                                   max_size=(96, 72), device="cpu"), **changes})
 
 

@@ -45,11 +45,11 @@ def test_preset_values_and_overrides() -> None:
     args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "tanks", "--tanks-size", "960",
                                       "--num-depths", "96", "--confidence", "0.5"])
     options = options_from_args(args)
-    assert options.depth.max_size == (960, 544) and options.depth.fit == "pad" and options.depth.inverse_depth
+    assert options.depth.prepare.max_size == (960, 544) and options.depth.prepare.fit == "pad" and options.depth.inverse_depth
     assert options.depth.num_depths == 96 and options.depth.weights == "blended"
     assert options.fusion.confidence_threshold == 0.5
     dtu = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--preset", "dtu"]))
-    assert (dtu.depth.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, None)
+    assert (dtu.depth.prepare.max_size, dtu.depth.num_views, dtu.depth.num_depths, dtu.depth.interval_scale) == ((800, 600), 7, 512, None)
     assert dtu.fusion.confidence_threshold == 0.3 and dtu.depth.inverse_depth is False
     assert json.dumps(dtu.to_dict())  # the settings are JSON-ready
     # Refined depth and factors that follow the depth resolution unless fixed; fast sets none by hand.
@@ -76,12 +76,12 @@ def test_auto_picks_dtu_for_dtu_cams_and_general_for_others_and_sizes_for_the_cp
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet")
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
     name, depth, fusion = resolve_auto(read_scene(dtu), cuda, {}, {})
-    assert name == "dtu" and (depth.max_size, depth.num_views, depth.num_depths) == ((800, 600), 7, 512)
+    assert name == "dtu" and (depth.prepare.max_size, depth.num_views, depth.num_depths) == ((800, 600), 7, 512)
     name, depth, _ = resolve_auto(read_scene(dtu), cpu, {"num_depths": 128}, {"confidence_threshold": 0.5})
     assert name == "dtu" and depth.num_depths == 128  # given: kept on the CPU
-    assert (depth.max_size, depth.num_views) == (CPU_LIMITS["max_size"], CPU_LIMITS["num_views"])
+    assert (depth.prepare.max_size, depth.num_views) == (CPU_LIMITS["max_size"], CPU_LIMITS["num_views"])
     name, depth, fusion = resolve_auto(read_scene(base_scene), cpu, {"max_size": (64, 48)}, {})
-    assert name == "general" and depth.max_size == (64, 48) and depth.num_depths == CPU_LIMITS["num_depths"]
+    assert name == "general" and depth.prepare.max_size == (64, 48) and depth.num_depths == CPU_LIMITS["num_depths"]
     assert depth.inverse_depth is None and fusion.confidence_threshold == 0.3
     assert (fusion.depth_factor, fusion.pixel_factor) == (None, None)  # they follow the sweep's resolution
 
@@ -93,7 +93,7 @@ def test_config_file_then_flags(tmp_path: Path) -> None:
     toml.write_text('preset = "fast"\n[depth]\nnum_depths = 96\nmax_size = [320, 240]\n[fusion]\nconfidence_threshold = 0.2\n')
     args = build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(toml), "--num-depths", "32"])
     options = options_from_args(args)
-    assert options.preset == "fast" and options.depth.num_depths == 32 and options.depth.max_size == (320, 240)
+    assert options.preset == "fast" and options.depth.num_depths == 32 and options.depth.prepare.max_size == (320, 240)
     assert options.fusion.confidence_threshold == 0.2
     saved = tmp_path / "settings.json"
     saved.write_text(json.dumps(options.to_dict()))

@@ -68,7 +68,7 @@ def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) ->
     if not WEIGHTS.exists():
         pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
     scene = read_scene(generate_scene(tmp_path / "scene", views=3, size=(64, 48), seed=4))
-    options = DepthOptions(weights=str(WEIGHTS), num_views=3, num_depths=16, max_size=(64, 48), device="cpu")
+    options = DepthOptions.from_values(dict(weights=str(WEIGHTS), num_views=3, num_depths=16, max_size=(64, 48), device="cpu"))
     predictor = build_predictor(options, torch.device("cpu"))
     views = plan_views(scene, [0, 1, 2], options)
     rate = probe_rate(predictor, scene, views.sets[0], views.hypotheses[0], options)

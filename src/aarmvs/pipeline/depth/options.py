@@ -7,8 +7,9 @@ and answer ``--help``, without loading the network.
 from __future__ import annotations
 
 import re
-from dataclasses import asdict, dataclass
-from typing import Literal, get_args
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal, get_args
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.conventions import ResizeConvention
@@ -28,16 +29,17 @@ class PrepareOptions:
     """How images become network inputs."""
 
     max_size: tuple[int, int] = (800, 600)
-    """``(width, height)`` the resized image must fit in."""
+    """The input is resized by one scale to fit in WxH."""
     fit: FitMode = "crop"
-    """``crop`` centre-crops the resized image to a multiple of ``multiple``; ``pad`` pads it with
-    zeros to exactly ``max_size`` (which must then be a multiple of ``multiple``)."""
+    """Centre-crop the resized image to a multiple of 8, or pad it with zeros to WxH (which must then
+    be a multiple of 8)."""
     resize_convention: ResizeConvention = "mvsnet"
-    """How the intrinsics follow the resize (``mvsnet`` reproduces the authors)."""
+    """Intrinsics on resize: ``mvsnet`` scales fx, fy, cx, cy by s (the authors; the released weights),
+    ``exact`` maps u -> s(u+0.5)-0.5."""
     multiple: int = 8
     """The network needs sizes divisible by this (two stride-2 stages and a 3-level U-Net)."""
     upscale: bool = False
-    """Allow a scale above 1 for images smaller than ``max_size`` (off: they keep their size)."""
+    """Enlarge images smaller than the max size to fit it (off: a scale of at most 1)."""
 
     def validate(self) -> PrepareOptions:
         """These options, checked; raises :class:`AarmvsError` for impossible settings."""
@@ -53,6 +55,10 @@ class PrepareOptions:
         if self.resize_convention not in ("exact", "mvsnet"):
             raise AarmvsError(f"resize convention must be 'exact' or 'mvsnet', got {self.resize_convention!r}")
         return self
+
+
+#: The :class:`PrepareOptions` fields that are depth settings (``multiple`` is the network's, fixed).
+PREPARE_VALUES = ("max_size", "fit", "resize_convention", "upscale")
 
 
 def parse_workers(value: int | str) -> Workers:
@@ -91,13 +97,8 @@ class DepthOptions:
     span_intervals: float = DTU_SPAN_INTERVALS
     """For cam files without a far end (DTU's ``425.0 2.5``), the sweep spans this many intervals:
     0.4 x 511, what the authors' D=512 x 0.4 covers (425-936 mm on DTU)."""
-    max_size: tuple[int, int] = (800, 600)
-    """The input is resized by one scale to fit in WxH."""
-    fit: FitMode = "crop"
-    """Centre-crop the resized image to a multiple of 8, or pad it to WxH."""
-    resize_convention: ResizeConvention = "mvsnet"
-    """Intrinsics on resize: ``mvsnet`` scales fx, fy, cx, cy by s (the authors; the released weights),
-    ``exact`` maps u -> s(u+0.5)-0.5."""
+    prepare: PrepareOptions = field(default_factory=PrepareOptions)
+    """How images become network inputs (their flags are their own field names: ``--max-size``, ...)."""
     ref_views: list[int] | None = None
     """Reference views to compute, e.g. 0,24 or 0-9; unset: every view of pair.txt."""
     dtype: DType = "auto"
@@ -140,16 +141,41 @@ class DepthOptions:
         if self.feature_cache_mb < 0:
             raise AarmvsError(f"--feature-cache-mb must not be negative, got {self.feature_cache_mb}")
         parse_workers(self.workers)
-        self.prepare_options().validate()
+        self.prepare.validate()
         return self
 
     def sweep(self) -> SweepSettings:
         """The part that decides the hypotheses."""
         return SweepSettings.of(self)
 
-    def prepare_options(self) -> PrepareOptions:
-        """The image preparation part."""
-        return PrepareOptions(max_size=tuple(self.max_size), fit=self.fit, resize_convention=self.resize_convention)
+    # One flat form of the values (flags, presets, config files and settings.json): every field by its
+    # name, the image preparation's fields (except the fixed ``multiple``) among them.
+    @classmethod
+    def value_names(cls) -> tuple[str, ...]:
+        """The names :meth:`from_values` and :meth:`replaced` take."""
+        own = tuple(f.name for f in fields(cls) if f.name != "prepare")
+        return own + PREPARE_VALUES
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> DepthOptions:
+        """Options from flat values (missing ones keep their defaults)."""
+        return cls().replaced(**values)
+
+    def values(self) -> dict[str, Any]:
+        """The flat values, by :meth:`value_names`."""
+        prepare = self.prepare
+        return {name: getattr(prepare if name in PREPARE_VALUES else self, name) for name in self.value_names()}
+
+    def replaced(self, **changes: Any) -> DepthOptions:
+        """A copy with the flat values ``changes`` replaced; raises :class:`AarmvsError` for unknown names."""
+        unknown = sorted(set(changes) - set(self.value_names()))
+        if unknown:
+            raise AarmvsError(f"unknown depth setting(s): {', '.join(unknown)}")
+        prepare = {name: value for name, value in changes.items() if name in PREPARE_VALUES}
+        own = {name: value for name, value in changes.items() if name not in PREPARE_VALUES}
+        if "max_size" in prepare:
+            prepare["max_size"] = tuple(prepare["max_size"])
+        return replace(self, prepare=replace(self.prepare, **prepare), **own)
 
     def network_dtype(self, device=None) -> str:
         """``fp32`` or ``bf16``: :attr:`dtype` with ``auto`` resolved for ``device`` (a ``torch.device``;
@@ -164,7 +190,10 @@ class DepthOptions:
         last bits; ``dtype`` as resolved)."""
         values = asdict(self)
         values["dtype"] = self.network_dtype()
-        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap", "workers"):
+        for key in ("ref_views", "device", "kernels", "feature_cache_mb", "colormap", "workers", "prepare"):
             values.pop(key)
-        values["max_size"] = list(self.max_size)
+        prepare = self.prepare
+        values.update(max_size=list(prepare.max_size), fit=prepare.fit, resize_convention=prepare.resize_convention)
+        if prepare.upscale:  # absent when off: the settings of earlier runs (without it) stay resumable
+            values["upscale"] = True
         return values

@@ -80,12 +80,12 @@ def predict_depths(scene: Scene, outputs: OutputLayout, options: DepthOptions, p
     started = time.perf_counter()
     if run.workers > 1:
         done = run_in_workers(scene, plan.only(todo), predictor, compute, run.workers, options.feature_cache_mb,
-                              options.prepare_options(), show_progress)
+                              options.prepare, show_progress)
         run.results.extend(ViewResult(v, seconds, False, outputs.depth(v)) for v, seconds in done.finished)
         run.peak_bytes = done.peak_bytes
         run.seconds = time.perf_counter() - started
         return run
-    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+    with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for position, ref_id in enumerate(progress_bar(todo, total=len(todo), desc="depth maps", enabled=show_progress)):
             start = time.perf_counter()
             loader.prefetch(plan.sets[ref_id])

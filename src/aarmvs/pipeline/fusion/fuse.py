@@ -172,34 +172,22 @@ def fuse_scene(
     cameras: Mapping[int, Camera],
     images: Mapping[int, np.ndarray] | None,
     pairs: Mapping[int, Sequence],
-    options: FilterOptions | None = None,
+    options: FilterOptions = FusionOptions(),
     progress: bool = True,
     resolutions: Mapping[int, DepthResolution] | None = None,
 ) -> FusionResult:
     """Filters every depth map against its sources and fuses the survivors into one cloud.
+
+    ``options`` are validated by the caller (``options.validate()`` at the command's boundary, as
+    :func:`aarmvs.pipeline.run.reconstruct.reconstruct` does); they are not checked again here.
 
     ``depths`` / ``confidences``: per view ``(H, W)`` float tensors on one device (confidences None:
     no photometric test). ``cameras``: per view at its depth map's resolution. ``images``: per view
     ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
     pair order. ``resolutions``: per view the hypotheses its depth map came from; the geometric
     thresholds then follow them (see :mod:`aarmvs.pipeline.fusion.filtering`), else they are fixed.
-    Raises :class:`AarmvsError` for bad options and when no point survives.
+    Raises :class:`AarmvsError` for inputs that do not belong together and when no point survives.
     """
-    options = (options if options is not None else FusionOptions()).validate()
-    return fuse_views(depths, confidences, cameras, images, pairs, options, progress, resolutions)
-
-
-def fuse_views(
-    depths: Mapping[int, torch.Tensor],
-    confidences: Mapping[int, torch.Tensor] | None,
-    cameras: Mapping[int, Camera],
-    images: Mapping[int, np.ndarray] | None,
-    pairs: Mapping[int, Sequence],
-    options: FilterOptions,
-    progress: bool = True,
-    resolutions: Mapping[int, DepthResolution] | None = None,
-) -> FusionResult:
-    """:func:`fuse_scene` with options already validated (as :func:`aarmvs.pipeline.run.reconstruct.reconstruct` does)."""
     normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
     view_ids = [int(v) for v in depths]
     if not view_ids:

@@ -43,7 +43,8 @@ def _table(path: Path, values: dict, name: str, options_type) -> dict:
     table = values.get(name, {})
     if not isinstance(table, dict):
         raise file_error(path, f"{name} must be a table of settings")
-    known = {field.name for field in fields(options_type)}
+    known = set(options_type.value_names()) if hasattr(options_type, "value_names") else \
+        {field.name for field in fields(options_type)}
     unknown = sorted(set(table) - known)
     if unknown:
         raise file_error(path, f"unknown {name} setting(s): {', '.join(unknown)}")

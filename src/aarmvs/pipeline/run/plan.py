@@ -60,7 +60,7 @@ def probe_rate(predictor: DepthPredictor, scene, view_ids: list[int], values: np
     (see the module notes)."""
     # As in the depth stage, with the loader's thread alive: the network runs several times faster
     # on the CPU then (measured: 1.8 s instead of 12 s for one 160x120 sweep of 64 hypotheses).
-    with ViewLoader(scene, options.prepare_options(), keep=len(view_ids)) as loader:
+    with ViewLoader(scene, options.prepare, keep=len(view_ids)) as loader:
         start = time.perf_counter()
         views = [loader.get(view_id) for view_id in view_ids]
         prepared = time.perf_counter() - start
@@ -134,7 +134,7 @@ def make_plan(scene, plan: ViewPlan, pending: list[int], options: DepthOptions, 
     see :func:`probe_workers_rate`)."""
     ids = plan.ids
     first = scene.views[ids[0]].camera.size
-    geometry = plan_geometry(*first, options.prepare_options())
+    geometry = plan_geometry(*first, options.prepare)
     workers = planned_workers(options, device) * ranks
     seconds = None
     if rate is not None and pending:

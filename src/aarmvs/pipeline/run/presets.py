@@ -87,7 +87,7 @@ def preset_depth_options(name: str, tanks_size: str = "1024") -> DepthOptions:
         if tanks_size not in TANKS_SIZES:
             raise AarmvsError(f"--tanks-size must be one of {', '.join(TANKS_SIZES)}, got {tanks_size!r}")
         values["max_size"] = TANKS_SIZES[tanks_size]
-    return DepthOptions(**values)
+    return DepthOptions.from_values(values)
 
 
 def is_dtu_like(scene) -> bool:
@@ -105,11 +105,11 @@ def cpu_sized(options: DepthOptions, given: set[str]) -> DepthOptions:
     limits = CPU_LIMITS
     changes = {}
     if "max_size" not in given:
-        changes["max_size"] = tuple(min(a, b) for a, b in zip(options.max_size, limits["max_size"]))
+        changes["max_size"] = tuple(min(a, b) for a, b in zip(options.prepare.max_size, limits["max_size"]))
     for name in ("num_views", "num_depths"):
         if name not in given:
             changes[name] = min(getattr(options, name), limits[name])
-    return replace(options, **changes)
+    return options.replaced(**changes)
 
 
 def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
@@ -126,9 +126,11 @@ def resolve_auto(scene, device, given_depth: dict, given_fusion: dict):
 
 
 def with_overrides(options, overrides: dict):
-    """``options`` (a dataclass) with every non-None value of ``overrides`` that names a field replaced."""
-    names = {field.name for field in fields(options)}
+    """``options`` (a dataclass) with every non-None value of ``overrides`` that names a field replaced
+    (for :class:`DepthOptions`, one of its :meth:`~DepthOptions.value_names`)."""
+    names = set(options.value_names()) if isinstance(options, DepthOptions) else {field.name for field in fields(options)}
     unknown = set(overrides) - names
     if unknown:
         raise AarmvsError(f"unknown {type(options).__name__} setting(s): {', '.join(sorted(unknown))}")
-    return replace(options, **{key: value for key, value in overrides.items() if value is not None})
+    changes = {key: value for key, value in overrides.items() if value is not None}
+    return options.replaced(**changes) if isinstance(options, DepthOptions) else replace(options, **changes)

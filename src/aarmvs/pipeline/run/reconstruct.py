@@ -2,7 +2,7 @@
 
 Stages: (photos only: structure from motion, :mod:`aarmvs.sfm.colmap`) -> depth maps of every
 reference view (:mod:`aarmvs.pipeline.depth.predict`, sharded over ranks under torchrun) -> filtering and
-fusion (:func:`aarmvs.pipeline.fusion.fuse.fuse_views`, rank 0) -> evaluation when ground truth is
+fusion (:func:`aarmvs.pipeline.fusion.fuse.fuse_scene`, rank 0) -> evaluation when ground truth is
 available. The output folder's layout is :mod:`aarmvs.io.layout`'s (``settings.json``, ``summary.json``,
 ``fused.ply``, ``masks/``, ``evaluation/`` with ground truth, beside the depth stage's files).
 
@@ -41,7 +41,7 @@ from aarmvs.pipeline.depth.previous import discard_earlier_results, refresh_outp
 from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.fusion.filtering import DepthResolution
-from aarmvs.pipeline.fusion.fuse import fuse_views
+from aarmvs.pipeline.fusion.fuse import fuse_scene
 from aarmvs.pipeline.progress import StageTimer, log, log_file, note
 from aarmvs.pipeline.run.options import EvaluationOptions, ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
@@ -175,7 +175,7 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
     resized and cropped like its image: bool ``(H, W)``."""
     keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
     keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
-    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
+    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare)
     return preview_image(keep, geometry)[..., 0] > 127
 
 
@@ -264,7 +264,7 @@ def fuse_outputs(outputs: OutputLayout, scene, ids: list[int], options: Reconstr
             depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
             confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
                         resolutions=resolutions)
     for view_id, masks in result.masks.items():
         write_image(outputs.mask(view_id), masks.final.astype(np.uint8) * 255)
@@ -296,7 +296,7 @@ def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int,
 
 def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
-    prepare = options.prepare_options()
+    prepare = options.prepare
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
