@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from aarmvs.mesh.options import MeshOptions
     from aarmvs.mesh.poisson import mesh_reconstruction
 
-    options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing).validate()
+    options = MeshOptions(depth=args.depth, trim=args.trim, max_spacing=args.max_spacing)  # checked by the command
     start = time.perf_counter()
     stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "

@@ -52,9 +52,10 @@ def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> f
 
 
 def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, options: MeshOptions):
-    """A trimmed, coloured Poisson mesh (an ``open3d.geometry.TriangleMesh``) and what trimming removed."""
+    """A trimmed, coloured Poisson mesh (an ``open3d.geometry.TriangleMesh``) and what trimming removed.
+
+    ``options`` are validated by the caller (:func:`mesh_reconstruction` does)."""
     o3d = import_open3d()
-    options.validate()
     if len(points) < 100:
         raise AarmvsError(f"only {len(points)} points: too few for a surface")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
@@ -95,7 +96,8 @@ def write_mesh(path: str | Path, mesh) -> Path:
 
 def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions,
                         show_progress: bool = True) -> MeshStats:
-    """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
+    """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output`` (the ``aarmvs
+    mesh`` command: ``options`` are validated here, once)."""
     options.validate()
     output = Path(output)
     if output.suffix.lower() not in MESH_SUFFIXES:

@@ -45,7 +45,7 @@ from aarmvs.distributed import resolve_device
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.scene import Scene
-from aarmvs.pipeline.depth.options import DepthOptions, PrepareOptions, parse_workers
+from aarmvs.pipeline.depth.options import DepthOptions, PrepareOptions
 from aarmvs.pipeline.depth.outputs import ViewComputer
 from aarmvs.pipeline.depth.predictor import DepthPredictor, FeatureCache
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
@@ -95,9 +95,9 @@ def resolved_workers(options: DepthOptions, device: torch.device | None = None) 
 
     On the CPU, ``"auto"`` means the physical cores shared among this machine's torchrun ranks
     (``LOCAL_WORLD_SIZE``), at least one. On CUDA each process drives one GPU: one worker (several GPUs
-    run as several torchrun ranks); asking for more there is an error.
+    run as several torchrun ranks); asking for more there is an error. ``options`` are validated.
     """
-    requested = parse_workers(options.workers)
+    requested = options.workers
     device = device if device is not None else resolve_device(options.device)
     if device.type != "cpu":
         if requested not in ("auto", 1):
