@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import multiprocessing.queues
 import os
 import queue
 import signal
@@ -202,7 +203,7 @@ def _die_with_parent() -> None:
 
 
 def _worker_main(index: int, predictor: DepthPredictor, cache_bytes: int, compute_view: ViewComputer,
-                 tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
+                 tasks: multiprocessing.queues.Queue, results: multiprocessing.queues.Queue) -> None:
     """Takes tasks until the ``None`` sentinel; reports each view, the first error, and its peak memory."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which stops every worker
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent while forking
