@@ -15,7 +15,7 @@ SRC = Path(aarmvs.__file__).resolve().parent
 OUTPUT_ONLY_NAMES = {"depth_png", "confidence_png", "settings.json", "summary.json", "fused.ply", "log.txt",
                      "index.html"}
 #: Files that may spell such a name for another folder's layout.
-OTHER_LAYOUTS = {"io/export/colmap.py"}  # a COLMAP dense workspace has a fused.ply of its own
+OTHER_LAYOUTS = {"export/colmap.py"}  # a COLMAP dense workspace has a fused.ply of its own
 
 
 def test_paths_of_one_view_and_of_the_run(tmp_path: Path) -> None:

@@ -115,8 +115,8 @@ def test_evaluate_and_train_respect_the_lock(tmp_path: Path, holder) -> None:
     out = tmp_path / "out"
     commands = (["evaluate", points, "--gt", points, "-o", str(out)],
                 ["train", "--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
-                 "--synthetic-views", "3", "--synthetic-size", "32", "24", "--views", "3", "--width", "32",
-                 "--height", "24", "--num-depth", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0",
+                 "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3",
+                 "--max-size", "32x24", "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0",
                  "--no-validation", "--no-progress", "--out-dir", str(out)])
     for command in commands:
         line = one_error_line(run_aarmvs(*command))

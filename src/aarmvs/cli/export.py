@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from aarmvs.cli._common import add_command
+from aarmvs.cli._options import add_option_flags, given_options
+from aarmvs.export.options import ColmapExportOptions
 
 FORMATS = ("colmap",)
 
@@ -20,8 +22,10 @@ def register(subparsers) -> None:
     parser.add_argument("--format", choices=FORMATS, default="colmap", help="what to write")
     parser.add_argument("-o", "--output", required=True, metavar="WORKSPACE",
                         help="folder to write (replaced as a whole when the export succeeds)")
-    parser.add_argument("--unfiltered", action="store_true",
-                        help="export every depth-map pixel, not only those filtering kept")
+    add_option_flags(parser, ColmapExportOptions, base=ColmapExportOptions())
+    alias = parser.add_argument("--unfiltered", dest="filtered", action="store_false", default=argparse.SUPPRESS,
+                                help="the same as --no-filtered")
+    alias.option_field = "ColmapExportOptions.filtered"
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.set_defaults(func=run)
 
@@ -29,14 +33,17 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from aarmvs.io.export.colmap import ColmapExportOptions, export_colmap
+    from aarmvs.export.colmap import PHOTOS_FILE, export_colmap
+    from aarmvs.io.photo_names import mapping_line
 
     start = time.perf_counter()
-    result = export_colmap(args.folder, args.output, ColmapExportOptions(filtered=not args.unfiltered),
+    result = export_colmap(args.folder, args.output, ColmapExportOptions(**given_options(args, ColmapExportOptions)),
                            show_progress=not args.quiet)
     print(f"wrote {result.workspace}: COLMAP dense workspace of {result.images} images and {result.points:,} points "
           f"in {time.perf_counter() - start:.1f} s")
     if result.unseen_points:
         print(f"  {result.unseen_points:,} points agree with no exported depth map (empty visibility in fused.ply.vis)")
+    if result.photos:
+        print("  " + mapping_line(result.photos, str(result.workspace / PHOTOS_FILE), ".png"))
     print(f"  e.g. colmap delaunay_mesher --input_path {result.workspace} --output_path mesh.ply")
     return 0

@@ -5,7 +5,7 @@ input resolution) with the results beside it::
 
     depth/%08d.pfm  confidence/%08d.pfm  depth_png/%08d.png  confidence_png/%08d.png
     cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json       (aarmvs depth)
-    masks/%08d.png  fused.ply  summary.json  log.txt  evaluation/  index.html   (reconstruct)
+    masks/%08d.png  fused.ply  roi.json  summary.json  log.txt  evaluation/  index.html   (reconstruct)
     previous/<key>/   the results of other settings, kept until a run with new ones finishes
 
 Every command that writes or reads such a folder (depth, reconstruct, demo, view, mesh, export,
@@ -32,9 +32,11 @@ LOG_FILE = "log.txt"
 EVALUATION_DIR = "evaluation"
 INDEX_PAGE = "index.html"
 PREVIOUS_DIR = "previous"
+#: The region of interest fusion kept points in (a scene may hold its own, read by the fusion's ``--roi auto``).
+ROI_FILE = "roi.json"
 #: What one set of settings produces in an output folder (moved to ``previous/<key>/`` as a whole).
 RESULT_ENTRIES = (DEPTH_DIR, CONFIDENCE_DIR, DEPTH_PREVIEW_DIR, CONFIDENCE_PREVIEW_DIR, CAMS_DIR, IMAGES_DIR,
-                  MASKS_DIR, FUSED_CLOUD, SUMMARY_FILE, EVALUATION_DIR, SETTINGS_FILE)
+                  MASKS_DIR, FUSED_CLOUD, ROI_FILE, SUMMARY_FILE, EVALUATION_DIR, SETTINGS_FILE)
 #: The evaluation's clouds coloured by error, by label.
 ERROR_CLOUDS = {"error of the reconstruction": "errors_pred.ply", "error of the ground truth": "errors_gt.ply"}
 #: The evaluation's report inside ``evaluation/``.
@@ -119,6 +121,10 @@ class OutputLayout:
     @property
     def fused_cloud(self) -> Path:
         return self.root / FUSED_CLOUD
+
+    @property
+    def roi(self) -> Path:
+        return self.root / ROI_FILE
 
     @property
     def log(self) -> Path:

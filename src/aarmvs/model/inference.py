@@ -23,7 +23,7 @@ import torch
 import torch.nn as nn
 
 from aarmvs.errors import AarmvsError
-from aarmvs.model.config import Refinement
+from aarmvs.model.network_config import Refinement
 from aarmvs.model.engines.compiled import KERNELS
 from aarmvs.model.engines.fused import FusedSweep
 from aarmvs.model.engines.reference import ReferenceSweep

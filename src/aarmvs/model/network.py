@@ -18,7 +18,7 @@ import torch.nn as nn
 
 from aarmvs.errors import AarmvsError
 from aarmvs.model.aggregation import ViewReweighting
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.engines.reference import ReferenceSweep
 from aarmvs.model.features import FeatureNet
 from aarmvs.model.inference import InferenceSettings, SweepModules, ViewFeatures, sweep_winners

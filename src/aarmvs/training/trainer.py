@@ -15,7 +15,7 @@ Outputs in ``out_dir``::
     tensorboard/                     when tensorboard is installed
 
 Exact resume: the data order of an epoch is a pure function of ``(seed, epoch)``
-(:func:`aarmvs.training.distributed.epoch_order`), and the checkpoint stores the model, the
+(:func:`aarmvs.training.sampler.epoch_order`), and the checkpoint stores the model, the
 optimiser, the loss scaler, the epoch, the step within it, the global step and the torch/numpy/python
 RNG states; a resumed run therefore takes the same steps as an uninterrupted one.
 """
@@ -38,20 +38,21 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from aarmvs.distributed import DistributedContext, close_distributed, resolve_device, setup_distributed
+from aarmvs.device import resolve_device
+from aarmvs.distributed import DistributedContext, close_distributed, setup_distributed
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation import plots
 from aarmvs.model.inference import InferenceSettings
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.tables import write_csv
-from aarmvs.model.config import NetworkConfig
+from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.streaming import depth_at_index
 from aarmvs.model.weights import load_network, load_state_strictly, read_safetensors, save_network
-from aarmvs.training import distributed as dist_utils
-from aarmvs.training.config import TrainConfig, save_config
+from aarmvs.training import sampler as dist_utils
+from aarmvs.training.options import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
@@ -233,7 +234,7 @@ class Trainer:
         self.out_dir = Path(config.out_dir)
         env_local_rank = int(os.environ.get("LOCAL_RANK", "0"))
         self.device = resolve_device(config.device, env_local_rank)
-        autocast_context(config.precision, self.device)  # refuses fp16 without CUDA before any work
+        autocast_context(config.dtype, self.device)  # refuses fp16 without CUDA before any work
         self.info = setup_distributed(self.device)
         if config.deterministic:
             make_deterministic()
@@ -241,7 +242,7 @@ class Trainer:
         self.train_set, self.val_set = build_datasets(config)
         self.network = network.to(self.device) if network is not None else build_network(config, self.device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        self.scaler = torch.amp.GradScaler("cuda", enabled=config.precision == "fp16")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=config.dtype == "fp16")
         self.schedule = LearningRateSchedule.from_config(config)
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.best: dict[str, Any] = {"mae": math.inf, "epoch": None}
@@ -411,7 +412,7 @@ class Trainer:
         any rank was asked to stop (Ctrl-C)."""
         config = self.config
         moved = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-        with autocast_context(config.precision, self.device):
+        with autocast_context(config.dtype, self.device):
             loss, depth = self.forward(moved["images"], moved["projections"], moved["depth_values"],
                                        moved["depth"], moved["mask"])
         self.optimizer.zero_grad(set_to_none=True)
@@ -460,7 +461,7 @@ class Trainer:
         """Validates (when there is a validation set), appends ``row`` to the history, writes the CSV,
         the plot and TensorBoard; True when this is the best validation so far."""
         if self.val_set is not None:
-            row.update({f"val_{k}": v for k, v in self.validate().items()})
+            row.update({f"val_{k}": v for k, v in self.run_validation().items()})
             self._say("epoch {}: validation mean abs error {:.3f}, ".format(row["epoch"], row["val_mae"]) + ", ".join(
                 f"within {t:g}: {100 * row[f'val_within_{t:g}']:.1f}%" for t in self.config.val_thresholds))
         self.history.append(row)
@@ -478,7 +479,7 @@ class Trainer:
         return is_best
 
     @torch.no_grad()
-    def validate(self) -> dict[str, float]:
+    def run_validation(self) -> dict[str, float]:
         """Mean absolute depth error and the shares within the thresholds over the validation set
         (this rank's shard, summed over ranks), with the inference forward."""
         self.network.eval()
@@ -489,7 +490,7 @@ class Trainer:
         from tqdm import tqdm
 
         # Inference in the training precision: bf16 runs the bf16 sweep, fp32 and fp16 the fp32 one.
-        settings = InferenceSettings(dtype=torch.bfloat16 if self.config.precision == "bf16" else None)
+        settings = InferenceSettings(dtype=torch.bfloat16 if self.config.dtype == "bf16" else None)
         for batch in tqdm(loader, desc="validation", unit="batch", leave=False, file=sys.stderr,
                           disable=not (self.config.progress and self.info.is_main)):
             moved = {k: v.to(self.device) for k, v in batch.items()}

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from aarmvs.progress import progress_bar
 from aarmvs.errors import AarmvsError
 from aarmvs.io.layout import OutputLayout
 from aarmvs.io.lock import output_lock
@@ -31,7 +32,7 @@ from aarmvs.pipeline.depth.prepare import ViewLoader
 from aarmvs.pipeline.depth.previous import discard_earlier_results, refresh_output
 from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
-from aarmvs.pipeline.progress import progress_bar
+from aarmvs.progress import progress_bar
 
 
 @dataclass

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from aarmvs.distributed import resolve_device
+from aarmvs.device import resolve_device
 from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.weights import load_network

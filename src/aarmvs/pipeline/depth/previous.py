@@ -19,7 +19,7 @@ from aarmvs.io.layout import RESULT_ENTRIES, OutputLayout
 from aarmvs.io.scene import Scene
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.outputs import write_pairs_for
-from aarmvs.pipeline.progress import log
+from aarmvs.progress import log
 
 
 def load_settings(path: Path) -> dict | None:

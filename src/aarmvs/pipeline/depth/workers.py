@@ -42,7 +42,7 @@ from typing import Iterator, Literal, Sequence
 import numpy as np
 import torch
 
-from aarmvs.distributed import resolve_device
+from aarmvs.device import resolve_device
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.scene import Scene
@@ -51,7 +51,7 @@ from aarmvs.pipeline.depth.outputs import ViewComputer
 from aarmvs.pipeline.depth.predictor import DepthPredictor, FeatureCache
 from aarmvs.pipeline.depth.prepare import PreparedView, ViewLoader
 from aarmvs.pipeline.depth.views import ViewPlan
-from aarmvs.pipeline.progress import progress_counter
+from aarmvs.progress import progress_counter
 
 #: Seconds the parent waits for a message before checking that every worker is still alive.
 POLL_SECONDS = 0.2
