@@ -1,6 +1,7 @@
 """Plain photos to a cloud: ``aarmvs reconstruct PHOTOS -o OUT`` on DTU scan 24 photos, timed, with mask coverage.
 
     .venv/bin/python benchmarks/bench_photos.py [--photos 10-19] [-o OUT] [-- extra reconstruct flags]
+    .venv/bin/python benchmarks/bench_photos.py --photos 0-48 -o bench_output/photos49   # the 49 photos
 
 Links the photos ``../shared/data/dtu_scan24/images/%06d.png`` into ``OUT/photos`` (as a new user's
 folder of photos), runs ``aarmvs reconstruct OUT/photos -o OUT/run`` with the extra flags (none: the
@@ -22,9 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from common import cpu_description  # the sibling module (run from benchmarks/ or the repository)
+
 
 def main() -> None:
     from aarmvs.cli import main as aarmvs
+    from aarmvs.io.layout import OutputLayout
     from common import parse_ids
     from aarmvs.shared import shared_folder
 
@@ -47,12 +51,18 @@ def main() -> None:
     seconds = time.perf_counter() - start
     if code:
         sys.exit(code)
-    summary = json.loads((run / "summary.json").read_text())
+    outputs = OutputLayout(run)
+    summary = json.loads(outputs.summary.read_text())
     coverage = photo_mask_coverage(run, data / "mask")
+    sfm = json.loads((outputs.sfm_scene / "sfm.json").read_text())
     result = {
-        "photos": len(args.photos), "flags": flags, "seconds": round(seconds, 1),
+        "cpu": cpu_description(), "photos": len(args.photos), "flags": flags, "seconds": round(seconds, 1),
+        "sfm": {key: sfm["summary"][key] for key in ("registered", "points", "reprojection_error", "mean_track_length",
+                                                      "seconds", "stage_seconds")},
+        "sfm_options": {key: sfm["fingerprint"]["options"][key] for key in ("max_image_size", "max_features", "matcher")},
         "stage_seconds": {k: round(v, 1) for k, v in summary["seconds"].items()}, "points": summary["points"],
         "min_mask_coverage": round(min(coverage.values()), 4),
+        "mean_mask_coverage": round(sum(coverage.values()) / len(coverage), 4),
         "per_view_coverage": {str(k): round(v, 4) for k, v in coverage.items()},
         "warnings": summary.get("warnings", []),
     }
@@ -67,24 +77,26 @@ def photo_mask_coverage(run: Path, mask_dir: Path) -> dict[int, float]:
     from aarmvs.geometry.camera import Camera
     from aarmvs.io.cams import read_cam
     from aarmvs.io.ply import read_ply
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import DepthOptions
+    from aarmvs.pipeline.depth.options import DepthOptions
     from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
     from aarmvs.pipeline.run.reconstruct import mask_coverage
 
-    scene = read_scene(run / "sfm_scene")
-    record = json.loads((run / "sfm_scene" / "sfm.json").read_text())
-    settings = json.loads((run / "settings.json").read_text())["depth"]
-    prepare = DepthOptions.from_values({"max_size": settings["max_size"], "fit": settings["fit"]}).prepare_options()
+    outputs = OutputLayout(run)
+    scene = read_scene(outputs.sfm_scene)
+    record = json.loads((outputs.sfm_scene / "sfm.json").read_text())
+    settings = json.loads(outputs.settings.read_text())["depth"]
+    prepare = DepthOptions.from_values({"max_size": settings["max_size"], "fit": settings["fit"]}).prepare
     cameras, masks = {}, {}
     for view_id, photo, *_ in record["views"]:
         size = scene.views[view_id].camera.size
         mask = Image.open(mask_dir / f"{int(Path(photo).stem):03d}.png").convert("L").resize(size, Image.NEAREST)
         geometry = plan_geometry(*size, prepare)
         masks[view_id] = preview_image(np.repeat(np.asarray(mask)[..., None], 3, axis=2), geometry)[..., 0] > 127
-        cam = read_cam(run / "cams" / f"{view_id:08d}_cam.txt")
+        cam = read_cam(outputs.cam(view_id))
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)
-    return mask_coverage(read_ply(run / "fused.ply").points, cameras, masks)
+    return mask_coverage(read_ply(outputs.fused_cloud).points, cameras, masks)
 
 
 if __name__ == "__main__":

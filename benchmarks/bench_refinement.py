@@ -46,8 +46,9 @@ AUTHORS = {"levels": AUTHORS_LEVELS}  # the authors' level rule: two agreeing so
 def depth_options(mode: str):
     from aarmvs.pipeline.depth.options import DepthOptions
 
-    return DepthOptions(weights="dtu", num_views=NUM_VIEWS, num_depths=NUM_DEPTHS, interval_scale=INTERVAL_SCALE,
-                        max_size=NETWORK_INPUT, refine=mode, device="cpu")
+    return DepthOptions.from_values(dict(weights="dtu", num_views=NUM_VIEWS, num_depths=NUM_DEPTHS,
+                                         interval_scale=INTERVAL_SCALE, max_size=NETWORK_INPUT, refine=mode,
+                                         device="cpu"))
 
 
 def ensure_scene(root: Path, seed: int) -> Path:
@@ -82,7 +83,7 @@ def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> N
     if not todo:
         return
     predictor = build_predictor(options)
-    plan = plan_views(scene, todo, options, check_images=False)
+    plan = plan_views(scene, todo, options, check_inputs=False)
     with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             start = time.perf_counter()
@@ -101,15 +102,17 @@ def compute_depths(scene_root: Path, out: Path, mode: str, with_none: bool) -> N
 def depth_errors(scene_root: Path, depth_dir: Path) -> dict:
     """Median absolute error and shares within 0.25 / 0.5 of the hypothesis spacing (network resolution)."""
     from aarmvs.io.cams import read_cam
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.io.pfm import read_pfm
 
+    outputs = OutputLayout(depth_dir)
     errors, spacings = [], []
-    for path in sorted((depth_dir / "depth").glob("*.pfm")):
+    for path in sorted(outputs.depth_dir.glob("*.pfm")):
         # The network input is the image at half size (mvsnet convention): its pixel centres are
         # the ground truth's even pixel centres.
         truth = np.asarray(read_pfm(scene_root / "gt" / "depth" / path.name))[::2, ::2]
         predicted = np.asarray(read_pfm(path))
-        cam = read_cam(depth_dir / "cams" / f"{path.stem}_cam.txt")
+        cam = read_cam(outputs.cam(int(path.stem)))
         valid = np.isfinite(truth) & (truth > 0)
         errors.append(np.abs(predicted[valid] - truth[valid]))
         spacings.append(np.full(int(valid.sum()), cam.depth_interval))
@@ -218,7 +221,7 @@ def fuse_and_score(scene_root: Path, depth_dir: Path, refine: str, fusion_change
     scores = {"points": int(len(result.points)), "tau": tau, "factors": fusion_thresholds(result.stats)}
     for protocol, weighting in (("thinned", "voxel"), ("unthinned", "none")):
         cloud = PointCloudOptions(threshold=tau, area_weighting=weighting)
-        metrics = evaluate_point_cloud(depth_dir / "fused.ply", scene_root / "gt" / "points.ply", cloud,
+        metrics = evaluate_point_cloud(outputs.fused_cloud, scene_root / "gt" / "points.ply", cloud,
                                        report / protocol)["point_cloud"]["metrics"]
         scores[protocol] = {k: metrics[k] for k in ("precision", "recall", "fscore")}
     return scores

@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 from aarmvs.shared import shared_folder
-from common import machine_line
+from common import cpu_description, machine_line
 
 SCENE = shared_folder("data", "dtu_scan24_mvsnet")
 WORKERS_LINE = re.compile(r"workers: (\d+), peak memory per worker (\d+) MiB")
@@ -81,6 +81,7 @@ def main() -> None:
     if not args.scene.is_dir():
         sys.exit(f"bench_scene: {args.scene}: scene folder not found")
 
+    print(cpu_description())
     print(f"views {args.views}")
     print(f"size {args.size}")
     print(f"num_views {args.num_views}")

@@ -106,3 +106,16 @@ def machine_line(threads: int | None = None) -> str:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     line = f"{cpu_model()} ({features}), {cores} cores"
     return line + (f", {threads} torch threads" if threads is not None else "")
+
+
+#: The environment variables that limit the instruction sets torch, oneDNN and numba use.
+ISA_LIMITS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES")
+
+
+def cpu_description() -> str:
+    """:func:`machine_line`, torch's dispatch capability and the ISA limits in force."""
+    import torch
+
+    limits = [f"{name}={os.environ[name]}" for name in ISA_LIMITS if os.environ.get(name)]
+    return (f"cpu {machine_line()}, torch {torch.__version__} capability {torch.backends.cpu.get_cpu_capability()}, "
+            f"ISA limits: {', '.join(limits) or 'none (native)'}")

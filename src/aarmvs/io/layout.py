@@ -4,8 +4,9 @@ The folder is itself an MVSNet-layout scene (``images/``, ``cams/``, ``pair.txt`
 input resolution) with the results beside it::
 
     depth/%08d.pfm  confidence/%08d.pfm  depth_png/%08d.png  confidence_png/%08d.png
-    cams/%08d_cam.txt  images/%08d.png  pair.txt  settings.json       (aarmvs depth)
+    cams/%08d_cam.txt  images/%08d.png  fingerprints/%08d.json  pair.txt  settings.json   (aarmvs depth)
     masks/%08d.png  fused.ply  roi.json  summary.json  log.txt  evaluation/  index.html   (reconstruct)
+    sfm_scene/        the scene structure from motion made of photos                       (reconstruct PHOTOS)
     previous/<key>/   the results of other settings, kept until a run with new ones finishes
 
 Every command that writes or reads such a folder (depth, reconstruct, demo, view, mesh, export,
@@ -24,6 +25,7 @@ CONFIDENCE_PREVIEW_DIR = "confidence_png"
 CAMS_DIR = "cams"
 IMAGES_DIR = "images"
 MASKS_DIR = "masks"
+FINGERPRINTS_DIR = "fingerprints"
 PAIRS_FILE = "pair.txt"
 SETTINGS_FILE = "settings.json"
 SUMMARY_FILE = "summary.json"
@@ -32,10 +34,11 @@ LOG_FILE = "log.txt"
 EVALUATION_DIR = "evaluation"
 INDEX_PAGE = "index.html"
 PREVIOUS_DIR = "previous"
+SFM_SCENE_DIR = "sfm_scene"
 #: The region of interest fusion kept points in (a scene may hold its own, read by the fusion's ``--roi auto``).
 ROI_FILE = "roi.json"
 #: What one set of settings produces in an output folder (moved to ``previous/<key>/`` as a whole).
-RESULT_ENTRIES = (DEPTH_DIR, CONFIDENCE_DIR, DEPTH_PREVIEW_DIR, CONFIDENCE_PREVIEW_DIR, CAMS_DIR, IMAGES_DIR,
+RESULT_ENTRIES = (FINGERPRINTS_DIR, DEPTH_DIR, CONFIDENCE_DIR, DEPTH_PREVIEW_DIR, CONFIDENCE_PREVIEW_DIR, CAMS_DIR, IMAGES_DIR,
                   MASKS_DIR, FUSED_CLOUD, ROI_FILE, SUMMARY_FILE, EVALUATION_DIR, SETTINGS_FILE)
 #: The evaluation's clouds coloured by error, by label.
 ERROR_CLOUDS = {"error of the reconstruction": "errors_pred.ply", "error of the ground truth": "errors_gt.ply"}
@@ -79,9 +82,15 @@ class OutputLayout:
     def mask(self, view_id: int) -> Path:
         return self.root / MASKS_DIR / f"{view_name(view_id)}.png"
 
+    def fingerprint(self, view_id: int) -> Path:
+        """What made the view's maps (:mod:`aarmvs.pipeline.depth.fingerprint`), written after them."""
+        return self.root / FINGERPRINTS_DIR / f"{view_name(view_id)}.json"
+
     def is_finished(self, view_id: int) -> bool:
-        """Both PFMs exist (they are written last, so the view's other files exist too)."""
-        return self.depth(view_id).is_file() and self.confidence(view_id).is_file()
+        """Both PFMs and the view's fingerprint exist (written last, so the view's other files exist too);
+        whether they may be resumed is :func:`aarmvs.pipeline.depth.fingerprint.check_resume`'s to say."""
+        return self.depth(view_id).is_file() and self.confidence(view_id).is_file() and \
+            self.fingerprint(view_id).is_file()
 
     # Folders.
     @property
@@ -99,6 +108,11 @@ class OutputLayout:
     @property
     def evaluation(self) -> Path:
         return self.root / EVALUATION_DIR
+
+    @property
+    def sfm_scene(self) -> Path:
+        """``sfm_scene/``: the scene structure from motion made of a folder of photos."""
+        return self.root / SFM_SCENE_DIR
 
     @property
     def previous(self) -> Path:

@@ -17,7 +17,7 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.io.pairs import Pairs
 from aarmvs.io.images import read_image
 from aarmvs.io.layout import OutputLayout
-from aarmvs.io.ply import read_ply
+from aarmvs.io.ply import check_usable_cloud, read_ply
 from aarmvs.io.scene import read_scene
 from aarmvs.io.pfm import read_pfm
 from aarmvs.io.photo_names import photo_names
@@ -86,7 +86,7 @@ class Reconstruction:
         path = OutputLayout(self.root).fused_cloud
         if not path.is_file():
             raise file_error(path, "no fused point cloud (run `aarmvs reconstruct` into this folder first)")
-        return read_ply(path)
+        return check_usable_cloud(read_ply(path), path)
 
 
 def read_reconstruction(root: str | Path) -> Reconstruction:

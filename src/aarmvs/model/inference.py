@@ -17,7 +17,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Literal, NamedTuple, get_args
 
 import torch
 import torch.nn as nn
@@ -125,11 +125,24 @@ def flushed_subnormals(enabled: bool) -> Iterator[None]:
         torch.set_flush_denormal(False)
 
 
+class Winners(NamedTuple):
+    """What a sweep gives per pixel, each ``(B,H,W)``."""
+
+    index: torch.Tensor
+    """Winner-take-all hypothesis (long)."""
+    confidence: torch.Tensor
+    """The winner's softmax probability over all hypotheses (the authors' confidence)."""
+    offset: torch.Tensor | None
+    """Sub-hypothesis offset of ``settings.refine`` (None for "none")."""
+    window_confidence: torch.Tensor | None
+    """Probability of the winner and its two neighbours (None for "none"; :mod:`aarmvs.model.streaming`)."""
+
+
 def sweep_winners(modules: SweepModules, features: ViewFeatures, projections: torch.Tensor,
                   depth_values: torch.Tensor, settings: InferenceSettings,
-                  dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """Winner-take-all index ``(B,H,W)`` long, its softmax probability ``(B,H,W)`` over all hypotheses and
-    the sub-hypothesis offset ``(B,H,W)`` of ``settings.refine`` (None for "none").
+                  dtype: torch.dtype) -> Winners:
+    """The sweep's :class:`Winners`: index, the winner's probability, the sub-hypothesis offset and the
+    window probability of ``settings.refine``.
 
     The engine is chosen here, once (:func:`choose_engine`); ``settings.compiler``, when set, wraps
     each sweep's per-hypothesis step. The fused engine runs its own dtypes with autocast off and, on
@@ -161,8 +174,8 @@ def _sweeps(modules: SweepModules, features: ViewFeatures, projections: torch.Te
 
 def _winners(modules: SweepModules, features: ViewFeatures, projections: torch.Tensor, depth_values: torch.Tensor,
              settings: InferenceSettings, engine: str,
-             dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    indices, confidences, offsets = [], [], []
+             dtype: torch.dtype) -> Winners:
+    indices, confidences, offsets, windows = [], [], [], []
     for items, sweep in _sweeps(modules, features, projections, settings, engine, dtype):
         step = sweep.score if settings.compiler is None else settings.compiler(sweep.score)
         accumulator = OnlineSoftmaxArgmax(settings.refine, sweep.kernels)
@@ -173,4 +186,6 @@ def _winners(modules: SweepModules, features: ViewFeatures, projections: torch.T
         indices.append(index)
         confidences.append(confidence)
         offsets.append(accumulator.offset())
-    return torch.cat(indices), torch.cat(confidences), None if offsets[0] is None else torch.cat(offsets)
+        windows.append(accumulator.window_probability())
+    joined = [None if parts[0] is None else torch.cat(parts) for parts in (offsets, windows)]
+    return Winners(torch.cat(indices), torch.cat(confidences), *joined)

@@ -74,10 +74,15 @@ class AARMVSNet(nn.Module):
 
     def _infer(self, features: ViewFeatures, dtype: torch.dtype, projections: torch.Tensor, depth_values: torch.Tensor,
                settings: InferenceSettings) -> dict[str, torch.Tensor]:
-        """The one inference entry: streams the sweep -> ``dict(depth, confidence, index)``."""
+        """The one inference entry: streams the sweep -> ``dict(depth, confidence, index)``, with
+        ``window_confidence`` where ``settings.refine`` gives one."""
         modules = SweepModules(self.omega, self.cost_regularization)
-        index, confidence, offset = sweep_winners(modules, features, projections, depth_values, settings, dtype)
-        return {"depth": depth_at(depth_values, index, offset), "confidence": confidence, "index": index}
+        winners = sweep_winners(modules, features, projections, depth_values, settings, dtype)
+        out = {"depth": depth_at(depth_values, winners.index, winners.offset), "confidence": winners.confidence,
+               "index": winners.index}
+        if winners.window_confidence is not None:
+            out["window_confidence"] = winners.window_confidence
+        return out
 
     def infer_from_features(
         self, features: torch.Tensor, projections: torch.Tensor, depth_values: torch.Tensor,

@@ -171,10 +171,13 @@ def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
     """A mask image (any non-zero pixel is valid) as ``(H, W)`` bool at ``size``."""
     from PIL import Image
 
+    from aarmvs.io.images import check_pixels
+
     try:
         with Image.open(path) as image:
+            check_pixels(path, *image.size)
             mask = np.asarray(image.convert("L")) > 0
-    except OSError as error:
+    except (OSError, Image.DecompressionBombError) as error:
         raise file_error(path, f"cannot read mask image ({error})") from None
     return np.ascontiguousarray(resample_nearest(mask, size))
 
@@ -268,7 +271,7 @@ def _dtu_images(folder: Path) -> dict[tuple[int, int], Path]:
     """``(1-based view, lighting) -> path`` of the rectified images in ``folder``."""
     found = {}
     for path in folder.iterdir():
-        match = _DTU_IMAGE.search(path.name)
+        match = None if path.name.startswith(".") else _DTU_IMAGE.search(path.name)
         if match:
             found[(int(match.group(1)), int(match.group(2)))] = path
     return found

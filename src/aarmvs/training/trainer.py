@@ -45,6 +45,7 @@ from aarmvs.evaluation import plots
 from aarmvs.model.inference import InferenceSettings
 from aarmvs.io.atomic import atomic_folder, atomic_write_text
 from aarmvs.io.lock import main_rank_output_lock
+from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.tables import write_csv
 from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.loss import masked_cross_entropy
@@ -56,7 +57,7 @@ from aarmvs.training.options import TrainConfig, save_config
 from aarmvs.training.datasets import build_datasets
 from aarmvs.training.memory import chunked_log_probabilities
 from aarmvs.training.schedule import LearningRateSchedule
-from aarmvs.training.state import STATE_JSON, read_state, require, write_state
+from aarmvs.training.state import STATE_JSON, TrainingStateRecord, read_state, require, write_state
 
 STATE_FORMAT = 2
 MODEL_FILE = "model.safetensors"
@@ -203,7 +204,7 @@ def write_checkpoint(folder: Path, network: nn.Module, state: dict[str, Any]) ->
 
 def load_checkpoint_state(folder: Path, network: nn.Module) -> dict[str, Any]:
     """The training state of checkpoint ``folder``, with its network weights loaded into ``network``."""
-    state = read_state(folder)
+    state = read_state(folder, TrainingStateRecord)
     require(state, STATE_KEYS, folder / STATE_JSON)
     if state["format"] != STATE_FORMAT:
         raise file_error(folder / STATE_JSON, f"unknown checkpoint format {state['format']!r} (expected {STATE_FORMAT})")
@@ -283,7 +284,10 @@ class Trainer:
         self.epoch, self.step_in_epoch = state["epoch"], state["step_in_epoch"]
         self.global_step = state["global_step"]
         self.best, self.history, self.train_log = state["best"], state["history"], state["train_log"]
-        set_rng_state(state["rng"])
+        try:
+            set_rng_state(state["rng"])
+        except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as error:
+            raise file_error(folder / STATE_JSON, f"random-number state is malformed ({error})") from None
         self.last_checkpoint = folder
         self._say(f"resumed from {folder} at epoch {self.epoch}, step {self.step_in_epoch} "
                   f"(global step {self.global_step})")
@@ -304,7 +308,12 @@ class Trainer:
         """A fresh run (no ``resume``) never writes over the checkpoints of an earlier one in ``out_dir``."""
         problem = None
         pointer = self.out_dir / "checkpoints" / "latest"
-        if self.info.is_main and not self.config.resume and pointer.is_file():
+        if self.info.is_main:
+            try:
+                check_output_folder(self.out_dir, "training")
+            except AarmvsError as error:
+                problem = error
+        if problem is None and self.info.is_main and not self.config.resume and pointer.is_file():
             problem = file_error(self.out_dir, f"already holds a training run (checkpoints/latest: "
                                  f"{pointer.read_text().strip()}); continue it with --resume latest, or choose "
                                  "another --out-dir")
@@ -314,6 +323,7 @@ class Trainer:
     def _run_locked(self) -> TrainResult:
         self.writer = self._tensorboard() if self.info.is_main else None
         if self.info.is_main:
+            write_manifest(self.out_dir, "training")
             save_config(self.config, self.out_dir / "config.json")
         try:
             with self._stop_after_step_on_ctrl_c():
@@ -426,11 +436,23 @@ class Trainer:
         errors.add(depth, moved["depth"], moved["mask"])
         # One collective per step carries the logged values and the Ctrl-C flag: every rank stops together.
         summary = torch.tensor([float(loss.detach()), errors.absolute_error, errors.pixels,
-                                float(self._interrupt_requested)], dtype=torch.float64,
+                                float(self._interrupt_requested), float(self._diverged(loss))], dtype=torch.float64,
                                device=self.device if self.device.type == "cuda" else "cpu")
         summary = self.info.all_reduce_sum(summary).cpu().tolist()
+        if summary[4] > 0:  # every rank stops at the same step; no checkpoint of this state is written
+            last = f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint else \
+                "no checkpoint was written"
+            raise AarmvsError(f"{self.out_dir}: training diverged at global step {self.global_step + 1} (loss "
+                              f"{summary[0] / self.info.world_size:g}, or weights no longer finite) and stopped; "
+                              f"{last}; lower --lr (now {self.optimizer.param_groups[0]['lr']:g})")
         pixels = summary[2] if summary[2] > 0 else float("nan")
         return summary[0] / self.info.world_size, summary[1] / pixels, summary[3] > 0
+
+    def _diverged(self, loss: torch.Tensor) -> bool:
+        """The loss is not finite (without a loss scaler, which skips such steps itself) or a weight is not."""
+        if not bool(torch.isfinite(loss.detach())) and not self.scaler.is_enabled():
+            return True
+        return not all(bool(torch.isfinite(p).all()) for p in self.network.parameters())
 
     def _log_train(self, loss: float, train_mae: float, lr: float, seconds: float) -> None:
         row = {"global_step": self.global_step, "epoch": self.epoch, "lr": lr, "loss": loss,

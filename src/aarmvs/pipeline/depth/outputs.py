@@ -1,12 +1,13 @@
 """Writing one reference view's files (the same code in-line and in every worker).
 
 Paths come from :class:`aarmvs.io.layout.OutputLayout`; every writer is atomic and the two PFMs are
-written last, so a view whose PFMs exist is whole.
+written last, then the view's fingerprint (:mod:`aarmvs.pipeline.depth.fingerprint`), so a view whose
+PFMs and fingerprint exist is whole.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -18,6 +19,7 @@ from aarmvs.io.pairs import write_pairs
 from aarmvs.io.pfm import write_pfm
 from aarmvs.io.previews import confidence_preview, depth_preview
 from aarmvs.io.scene import Scene
+from aarmvs.pipeline.depth.fingerprint import write_fingerprint
 from aarmvs.pipeline.depth.predictor import DepthPredictor
 from aarmvs.pipeline.depth.prepare import PreparedView
 
@@ -48,7 +50,10 @@ class ViewComputer:
 
     outputs: OutputLayout
     colormap: str
+    fingerprints: dict[int, dict] = field(default_factory=dict)
+    """Per view, what makes it (:mod:`aarmvs.pipeline.depth.fingerprint`), recorded after its maps."""
 
     def __call__(self, predictor: DepthPredictor, views: Sequence[PreparedView], depth_values: np.ndarray) -> None:
         depth, confidence = predictor.predict(views, depth_values)
         write_view_outputs(self.outputs, views[0], depth, confidence, depth_values, self.colormap)
+        write_fingerprint(self.outputs, views[0].view_id, self.fingerprints[views[0].view_id])

@@ -8,10 +8,12 @@ the cameras and images at the network's input resolution, so that the output fol
 MVSNet-layout scene with depth maps (for fusion and evaluation).
 
 The parts: the views, their sets and hypotheses, checked once (:mod:`.views`); the predictor
-(:mod:`.predictor`); one view's files (:mod:`.outputs`); ``settings.json`` and the results of other
-settings in ``previous/`` (:mod:`.previous`); the worker processes (:mod:`.workers`). On the CPU the
-views are shared among one single-threaded worker process per physical core (``workers=1`` computes
-them in-line).
+(:mod:`.predictor`); one view's files (:mod:`.outputs`); what made each finished view, so that a rerun
+keeps a view only when its fingerprint (settings, weights, images and cameras of its view set) matches
+and its maps are valid (:mod:`.fingerprint`); ``settings.json`` and the results of other settings in
+``previous/`` (:mod:`.previous`); the worker processes (:mod:`.workers`). On the CPU the views are
+shared among one single-threaded worker process per physical core (``workers=1`` computes them
+in-line).
 """
 
 from __future__ import annotations
@@ -20,11 +22,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from aarmvs.progress import progress_bar
-from aarmvs.errors import AarmvsError
+from aarmvs.io.claim import claim_output
 from aarmvs.io.layout import OutputLayout
 from aarmvs.io.lock import output_lock
+from aarmvs.io.manifest import check_output_folder
 from aarmvs.io.scene import Scene, read_scene
+from aarmvs.model.weights import RELEASED
+from aarmvs.pipeline.depth.fingerprint import check_resume
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.outputs import ViewComputer
 from aarmvs.pipeline.depth.predictor import DepthPredictor, build_predictor
@@ -32,7 +36,7 @@ from aarmvs.pipeline.depth.prepare import ViewLoader
 from aarmvs.pipeline.depth.previous import discard_earlier_results, refresh_output
 from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.workers import peak_rss_bytes, resolved_workers, run_in_workers
-from aarmvs.progress import progress_bar
+from aarmvs.progress import log, progress_bar
 
 
 @dataclass
@@ -54,6 +58,8 @@ class DepthRun:
     workers: int = 1
     seconds: float = 0.0
     peak_bytes: list[int] = field(default_factory=list)
+    recomputed: dict[str, int] = field(default_factory=dict)
+    """Finished views computed again, per reason (settings, weights, images, cameras changed; invalid maps)."""
 
     @property
     def computed(self) -> int:
@@ -69,15 +75,19 @@ def predict_depths(scene: Scene, outputs: OutputLayout, options: DepthOptions, p
     """Computes and writes the depth maps of the references of ``plan`` (made by :func:`plan_views`).
 
     ``options`` are validated by the caller (:func:`run_depth`, or ``reconstruct`` for all its stages).
-    ``resume`` keeps views whose PFMs exist; the caller decides it (settings unchanged and no
-    ``--overwrite``). The caller also writes ``settings.json`` (see :func:`run_depth`).
+    ``resume`` keeps finished views whose fingerprint matches (false: ``--overwrite``). The caller also
+    writes ``settings.json`` (see :func:`run_depth`).
     """
-    todo = [view_id for view_id in plan.ids if not (resume and outputs.is_finished(view_id))]
-    run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in plan.ids if v not in todo])
+    check = check_resume(outputs, scene, plan.ids, plan.sets, plan.hypotheses, options, resume)
+    todo = [view_id for view_id in plan.ids if view_id in check.stale]
+    run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in plan.ids if v not in todo],
+                   recomputed=check.recomputed())
+    if check.describe():
+        log(check.describe(), show_progress)
     if not todo:
         return run
     run.workers = min(resolved_workers(options, predictor.device), len(todo))
-    compute = ViewComputer(outputs, options.colormap)
+    compute = ViewComputer(outputs, options.colormap, {v: check.records[v] for v in todo})
     started = time.perf_counter()
     if run.workers > 1:
         done = run_in_workers(scene, plan.only(todo), predictor, compute, run.workers, options.feature_cache_mb,
@@ -99,13 +109,6 @@ def predict_depths(scene: Scene, outputs: OutputLayout, options: DepthOptions, p
     return run
 
 
-def check_output_is_not_the_scene(scene_root: str | Path, out_dir: str | Path) -> None:
-    """The outputs include ``images/`` and ``cams/`` at the network's resolution: never over the scene's own."""
-    if Path(out_dir).exists() and Path(out_dir).resolve() == Path(scene_root).resolve():
-        raise AarmvsError(f"{out_dir}: the output folder must differ from the scene folder (its images/ and cams/ "
-                          "would be replaced)")
-
-
 def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions, overwrite: bool = False,
               show_progress: bool = True) -> DepthRun:
     """The ``aarmvs depth`` command: reads the scene, computes the depth maps, saves the settings.
@@ -114,12 +117,13 @@ def run_depth(scene_root: str | Path, out_dir: str | Path, options: DepthOptions
     the output folder is touched, and the folder is locked for the run (:func:`aarmvs.io.lock.output_lock`).
     """
     options = options.validate()
-    check_output_is_not_the_scene(scene_root, out_dir)
+    check_output_folder(out_dir, "depth", inputs=[scene_root, None if options.weights in RELEASED else options.weights])
     scene = read_scene(scene_root)
     outputs = OutputLayout(Path(out_dir))
     plan = plan_views(scene, reference_views(scene, options), options)
     predictor = build_predictor(options)
     with output_lock(out_dir, "depth"):
+        claim_output(outputs.root, "depth")
         refresh_output(outputs, scene, options, {"depth": options.fingerprint()}, show_progress)
         run = predict_depths(scene, outputs, options, predictor, plan, resume=not overwrite,
                              show_progress=show_progress)

@@ -1,8 +1,9 @@
 """``settings.json`` and the results of other settings (``previous/<key>/``).
 
-A view whose two PFMs exist is kept when the saved depth settings equal the current ones. When they
-changed, the results of the old settings move to ``previous/<key>/`` (not deleted) and stay there
-until every view is finished with the new ones; a rerun with the old settings brings them back.
+When the saved depth settings differ from the current ones, the results of the old settings move to
+``previous/<key>/`` (not deleted) and stay there until each of their views is finished with the new
+ones; a rerun with the old settings brings them back. Which finished views are kept is decided by
+their fingerprints (:mod:`aarmvs.pipeline.depth.fingerprint`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import shutil
 from pathlib import Path
 from typing import Sequence
 
+from aarmvs.files import refuse_symlink
 from aarmvs.io.atomic import atomic_folder, atomic_write_text, visible_files
 from aarmvs.io.layout import RESULT_ENTRIES, OutputLayout
 from aarmvs.io.scene import Scene
@@ -73,6 +75,7 @@ def set_aside_results(outputs: OutputLayout, new_settings: dict, show_progress: 
     """Settings changed: moves the finished results of the old ones to ``previous/<key>/`` instead of
     deleting them, and brings back results of the new settings kept there by an earlier run."""
     root = outputs.root
+    refuse_symlink(outputs.previous)  # results are moved there: never into a linked folder elsewhere
     if has_depth_maps(outputs):
         key = settings_key(load_settings(outputs.settings))
         log(f"{root}: settings changed; the results of the earlier settings are kept in "
@@ -90,12 +93,23 @@ def set_aside_results(outputs: OutputLayout, new_settings: dict, show_progress: 
 
 
 def discard_earlier_results(outputs: OutputLayout, ids: Sequence[int], show_progress: bool = True) -> None:
-    """Once every view is finished with the new settings, the results of earlier ones are dropped."""
+    """Drops the results of earlier settings kept in ``previous/<key>/`` once each of their views is finished
+    with the new settings; a set holding views outside ``ids`` (a run on a subset) is kept."""
     previous = outputs.previous
-    if previous.is_dir() and all(outputs.is_finished(view_id) for view_id in ids):
-        log(f"{outputs.root}: all {len(ids)} views done; removing the results of earlier settings in {previous}",
+    if not previous.is_dir() or not all(outputs.is_finished(view_id) for view_id in ids):
+        return
+    for kept in sorted(path for path in previous.iterdir() if path.is_dir() and not path.is_symlink()):
+        depth_dir = OutputLayout(kept).depth_dir
+        views = {int(path.stem) for path in visible_files(depth_dir, "*.pfm") if path.stem.isdigit()}
+        others = sorted(views - set(ids))
+        if others:
+            log(f"{kept}: kept, it holds the results of views {others} that this run did not compute", show_progress)
+            continue
+        log(f"{outputs.root}: all {len(ids)} views done; removing the results of earlier settings in {kept}",
             show_progress)
-        shutil.rmtree(previous)
+        shutil.rmtree(kept)
+    if not any(previous.iterdir()):
+        previous.rmdir()
 
 
 def refresh_output(outputs: OutputLayout, scene: Scene, options: DepthOptions, settings: dict,

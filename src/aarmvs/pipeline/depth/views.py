@@ -2,7 +2,8 @@
 
 :func:`plan_views` is called at the command's boundary (``aarmvs depth``, ``reconstruct``) before any
 output changes; it checks every reference's view set (sources in pair.txt that exist, one image size
-per set, images that decode) and computes each reference's depth hypotheses once. The stage and its
+per set, images that decode, the checks of :mod:`aarmvs.pipeline.depth.preflight`) and computes each
+reference's depth hypotheses once. The stage and its
 workers then take the :class:`ViewPlan` as it is.
 """
 
@@ -17,6 +18,7 @@ from aarmvs.errors import AarmvsError
 from aarmvs.io.images import check_image_file
 from aarmvs.io.scene import Scene
 from aarmvs.pipeline.depth.options import DepthOptions
+from aarmvs.pipeline.depth.preflight import check_depth_inputs
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 
 
@@ -72,17 +74,20 @@ class ViewPlan:
         return ViewPlan(tuple(ids), {v: self.sets[v] for v in ids}, {v: self.hypotheses[v] for v in ids})
 
 
-def plan_views(scene: Scene, ids: Sequence[int], options: DepthOptions, check_images: bool = True) -> ViewPlan:
+def plan_views(scene: Scene, ids: Sequence[int], options: DepthOptions, check_inputs: bool = True) -> ViewPlan:
     """Everything about the views that could fail mid-run, checked before any output changes: each
     reference's view set, the sizes within it, its depth hypotheses (computed here, once), and (with
-    ``check_images``) that every image used is whole."""
+    ``check_inputs``) that every image used is whole and the checks of
+    :func:`aarmvs.pipeline.depth.preflight.check_depth_inputs`."""
     sweep = options.sweep()
     sets, hypotheses = {}, {}
     for ref_id in ids:
         sets[ref_id] = view_set(scene, ref_id, options.num_views)
         check_view_set_sizes(scene, sets[ref_id])
         hypotheses[ref_id] = sweep_hypotheses(scene.views[ref_id], sweep)
-    if check_images:
-        for view_id in sorted({view_id for views in sets.values() for view_id in views}):
+    if check_inputs:
+        used = sorted({view_id for views in sets.values() for view_id in views})
+        for view_id in used:
             check_image_file(scene.views[view_id].image_path)
+        check_depth_inputs(scene, hypotheses, used, options)
     return ViewPlan(tuple(ids), sets, hypotheses)

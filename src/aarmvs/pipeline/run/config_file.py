@@ -1,7 +1,7 @@
 """``aarmvs reconstruct --config FILE``: the settings of an earlier run (its ``settings.json``) or a TOML file.
 
 Both hold a ``preset`` and tables ``depth`` and ``fusion`` whose keys are
-:class:`~aarmvs.pipeline.depth.predict.DepthOptions` and
+:class:`~aarmvs.pipeline.depth.options.DepthOptions` and
 :class:`~aarmvs.pipeline.fusion.fuse.FusionOptions` fields, e.g.::
 
     preset = "fast"
@@ -16,16 +16,13 @@ repeats that run; flags given with ``--config`` override its values.
 
 from __future__ import annotations
 
-from dataclasses import fields
 from pathlib import Path
 
 from aarmvs.errors import file_error
+from aarmvs.io.decode import decode_fields
 from aarmvs.io.tables import read_table_file
-from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.fuse import FusionOptions
-
-#: Fields stored as lists in JSON or TOML that the options hold as tuples.
-TUPLE_FIELDS = ("max_size", "levels")
 
 
 def read_config(path: str | Path) -> dict:
@@ -40,13 +37,9 @@ def read_config(path: str | Path) -> dict:
 
 
 def _table(path: Path, values: dict, name: str, options_type) -> dict:
+    """The ``name`` table's settings, each of its field's type (lists become tuples where the field is one);
+    ``depth`` holds :meth:`DepthOptions.value_names`."""
     table = values.get(name, {})
     if not isinstance(table, dict):
         raise file_error(path, f"{name} must be a table of settings")
-    known = set(options_type.value_names()) if hasattr(options_type, "value_names") else \
-        {field.name for field in fields(options_type)}
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise file_error(path, f"unknown {name} setting(s): {', '.join(unknown)}")
-    return {key: tuple(value) if key in TUPLE_FIELDS and isinstance(value, list) else value
-            for key, value in table.items()}
+    return decode_fields(table, options_type, path, name)

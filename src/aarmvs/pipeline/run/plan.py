@@ -21,12 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from aarmvs.model.engines.compiled import resolve_kernels
+from aarmvs.model.engines.kernel_cache import COMPILE_SECONDS, cache_folder, will_compile
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predictor import DepthPredictor
 from aarmvs.pipeline.depth.prepare import ViewLoader, plan_geometry
 from aarmvs.pipeline.depth.sweep import sweep_range, uses_inverse_depth
 from aarmvs.pipeline.depth.views import ViewPlan
 from aarmvs.pipeline.depth.workers import resolved_workers, torch_threads
+from aarmvs.progress import format_seconds, log
 
 #: A cloud with fewer points than this share of all depth-map pixels is called poor.
 POOR_CLOUD_SHARE = 0.01
@@ -34,6 +37,23 @@ POOR_CLOUD_SHARE = 0.01
 PROBE_DEPTHS = 5
 #: A view with more than this share of its pixels at the ends of its sweep is called outside.
 AT_ENDS_SHARE = 0.5
+
+
+def prepare_kernels(predictor: DepthPredictor, device: torch.device, show: bool) -> None:
+    """Loads the compiled CPU kernels of the run's dtype before the probe times anything; when they are not
+    cached yet (a first run with this numba and CPU) one line says that they are being compiled, about how
+    long it takes and where they are kept, and one how long it took."""
+    if device.type != "cpu" or resolve_kernels(predictor.settings.kernels, device) is None:
+        return
+    dtype = "bf16" if predictor.dtype == torch.bfloat16 else "fp32"
+    if not will_compile(dtype):
+        predictor.warm_up()
+        return
+    log(f"compiling the CPU kernels for {dtype} (once per numba version and CPU: about "
+        f"{format_seconds(COMPILE_SECONDS[dtype])}, cached in {cache_folder()})", show)
+    start = time.perf_counter()
+    predictor.warm_up()
+    log(f"CPU kernels compiled in {format_seconds(time.perf_counter() - start)}", show)
 
 
 def planned_workers(options, device: torch.device) -> int:
@@ -77,15 +97,6 @@ def _timed(predictor, views, values: np.ndarray) -> float:
     start = time.perf_counter()
     predictor.predict(views, values)
     return time.perf_counter() - start
-
-
-def format_seconds(seconds: float) -> str:
-    """``"45 s"``, ``"12 min"``, ``"2.5 h"``."""
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 @dataclass(frozen=True)
