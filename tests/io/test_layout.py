@@ -34,17 +34,20 @@ def test_paths_of_one_view_and_of_the_run(tmp_path: Path) -> None:
     assert layout.report == tmp_path / "evaluation" / "report.json" and layout.previous == tmp_path / "previous"
     assert {path.parent for path in layout.error_clouds().values()} == {tmp_path / "evaluation"}
     # What moves to previous/<key>/ when the settings change: every result, never previous/ itself.
-    assert "previous" not in RESULT_ENTRIES and {"depth", "fused.ply", "settings.json", "masks"} <= set(RESULT_ENTRIES)
+    assert "previous" not in RESULT_ENTRIES and {"depth", "fingerprints", "fused.ply", "settings.json", "masks"} <= set(RESULT_ENTRIES)
 
 
-def test_a_view_is_finished_when_both_maps_exist(tmp_path: Path) -> None:
+def test_a_view_is_finished_when_both_maps_and_its_fingerprint_exist(tmp_path: Path) -> None:
     layout = OutputLayout(tmp_path)
     layout.depth(0).parent.mkdir()
     layout.depth(0).write_bytes(b"")
     assert not layout.is_finished(0)
     layout.confidence(0).parent.mkdir()
     layout.confidence(0).write_bytes(b"")
-    assert layout.is_finished(0)
+    assert not layout.is_finished(0)  # the fingerprint is written last
+    layout.fingerprint(0).parent.mkdir()
+    layout.fingerprint(0).write_text("{}")
+    assert layout.is_finished(0) and layout.fingerprint(0) == tmp_path / "fingerprints" / "00000000.json"
 
 
 def test_a_reconstruction_reads_its_maps_from_the_layout(tmp_path: Path) -> None:
