@@ -28,6 +28,7 @@ from common import cpu_description  # the sibling module (run from benchmarks/ o
 
 def main() -> None:
     from aarmvs.cli import main as aarmvs
+    from aarmvs.io.layout import OutputLayout
     from common import parse_ids
     from aarmvs.shared import shared_folder
 
@@ -50,9 +51,10 @@ def main() -> None:
     seconds = time.perf_counter() - start
     if code:
         sys.exit(code)
-    summary = json.loads((run / "summary.json").read_text())
+    outputs = OutputLayout(run)
+    summary = json.loads(outputs.summary.read_text())
     coverage = photo_mask_coverage(run, data / "mask")
-    sfm = json.loads((run / "sfm_scene" / "sfm.json").read_text())
+    sfm = json.loads((outputs.sfm_scene / "sfm.json").read_text())
     result = {
         "cpu": cpu_description(), "photos": len(args.photos), "flags": flags, "seconds": round(seconds, 1),
         "sfm": {key: sfm["summary"][key] for key in ("registered", "points", "reprojection_error", "mean_track_length",
@@ -75,24 +77,26 @@ def photo_mask_coverage(run: Path, mask_dir: Path) -> dict[int, float]:
     from aarmvs.geometry.camera import Camera
     from aarmvs.io.cams import read_cam
     from aarmvs.io.ply import read_ply
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import DepthOptions
+    from aarmvs.pipeline.depth.options import DepthOptions
     from aarmvs.pipeline.depth.prepare import plan_geometry, preview_image
     from aarmvs.pipeline.run.reconstruct import mask_coverage
 
-    scene = read_scene(run / "sfm_scene")
-    record = json.loads((run / "sfm_scene" / "sfm.json").read_text())
-    settings = json.loads((run / "settings.json").read_text())["depth"]
-    prepare = DepthOptions(max_size=tuple(settings["max_size"]), fit=settings["fit"]).prepare_options()
+    outputs = OutputLayout(run)
+    scene = read_scene(outputs.sfm_scene)
+    record = json.loads((outputs.sfm_scene / "sfm.json").read_text())
+    settings = json.loads(outputs.settings.read_text())["depth"]
+    prepare = DepthOptions.from_values({"max_size": settings["max_size"], "fit": settings["fit"]}).prepare
     cameras, masks = {}, {}
     for view_id, photo, *_ in record["views"]:
         size = scene.views[view_id].camera.size
         mask = Image.open(mask_dir / f"{int(Path(photo).stem):03d}.png").convert("L").resize(size, Image.NEAREST)
         geometry = plan_geometry(*size, prepare)
         masks[view_id] = preview_image(np.repeat(np.asarray(mask)[..., None], 3, axis=2), geometry)[..., 0] > 127
-        cam = read_cam(run / "cams" / f"{view_id:08d}_cam.txt")
+        cam = read_cam(outputs.cam(view_id))
         cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, *geometry.size)
-    return mask_coverage(read_ply(run / "fused.ply").points, cameras, masks)
+    return mask_coverage(read_ply(outputs.fused_cloud).points, cameras, masks)
 
 
 if __name__ == "__main__":

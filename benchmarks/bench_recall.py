@@ -37,26 +37,27 @@ MAPS = ("depth_parabola", "depth_none")
 def depth_options(num_depths: int, refine: str = "parabola"):
     from aarmvs.pipeline.depth.options import DepthOptions
 
-    return DepthOptions(weights="dtu", num_views=NUM_VIEWS, num_depths=num_depths,
-                        interval_scale=RANGE_STEPS / num_depths, max_size=NETWORK_INPUT, refine=refine,
-                        device="cpu", dtype="fp32")
+    return DepthOptions.from_values(dict(weights="dtu", num_views=NUM_VIEWS, num_depths=num_depths,
+                                         interval_scale=RANGE_STEPS / num_depths, max_size=NETWORK_INPUT,
+                                         refine=refine, device="cpu", dtype="fp32"))
 
 
 def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool = False) -> None:
     """One network run per view: refined and winner-take-all depth with the winner's and the window's
     probability (``out/depth_parabola``, ``out/depth_none``, ``out/window_confidence``). Views another
     process has claimed are left to it; ``reverse`` takes the views from the last."""
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.io.pfm import write_pfm
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import (
-        DepthOutputs, build_predictor, reference_views, save_settings, view_set, write_pairs_for, write_view_outputs,
-    )
+    from aarmvs.pipeline.depth.outputs import write_pairs_for, write_view_outputs
+    from aarmvs.pipeline.depth.predictor import build_predictor
     from aarmvs.pipeline.depth.prepare import ViewLoader
-    from aarmvs.pipeline.depth.sweep import sweep_hypotheses
+    from aarmvs.pipeline.depth.previous import save_settings
+    from aarmvs.pipeline.depth.views import plan_views, reference_views
 
     scene = read_scene(scene_root)
     options = depth_options(num_depths)
-    targets = {name: DepthOutputs(out / name) for name in MAPS}
+    targets = {name: OutputLayout(out / name) for name in MAPS}
     window = out / "window_confidence"
     ids = reference_views(scene, options)
     todo = [v for v in ids if not (all(t.is_finished(v) for t in targets.values()) and (window / f"{v:08d}.pfm").is_file())]
@@ -69,7 +70,8 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
     predictor = build_predictor(options)
     if reverse:
         todo.reverse()
-    with ViewLoader(scene, options.prepare_options(), keep=2 * options.num_views + 2) as loader:
+    plan = plan_views(scene, todo, options, check_inputs=False)
+    with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             claim = window / f"{ref_id:08d}.claim"  # a second process on the same set takes other views
             try:
@@ -77,8 +79,8 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
             except FileExistsError:
                 continue
             start = time.perf_counter()
-            hypotheses = sweep_hypotheses(scene.views[ref_id], options.sweep())
-            views = [loader.get(v) for v in view_set(scene, ref_id, options.num_views)]
+            hypotheses = plan.hypotheses[ref_id]
+            views = [loader.get(v) for v in plan.sets[ref_id]]
             result = predictor.infer(views, hypotheses)
             confidence = result["confidence"][0].float().cpu().numpy()
             maps = {"depth_parabola": result["depth"][0].float().cpu().numpy(),
@@ -126,11 +128,11 @@ def load_maps(out: Path, setting: Setting):
     import torch
 
     from aarmvs.io.pfm import read_pfm
-    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 
-    outputs = DepthOutputs(out / f"depth_{setting.refine}")
-    ids = sorted(int(p.stem) for p in (outputs.root / "depth").glob("*.pfm"))
+    outputs = OutputLayout(out / f"depth_{setting.refine}")
+    ids = sorted(int(p.stem) for p in outputs.depth_dir.glob("*.pfm"))
     depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, torch.device("cpu"),
                                                                            setting.refine)
     if setting.confidence == "window":
@@ -141,13 +143,13 @@ def load_maps(out: Path, setting: Setting):
 
 def fuse(scene, out: Path, setting: Setting):
     """The fusion result of ``setting`` and the cameras it used."""
-    from aarmvs.pipeline.fusion.fuse import fuse_views
+    from aarmvs.pipeline.fusion.fuse import fuse_scene
     from aarmvs.pipeline.run.presets import preset_fusion_options, with_overrides
 
     depths, confidences, cameras, images, resolutions = load_maps(out, setting)
     options = with_overrides(preset_fusion_options("dtu"), setting.fusion).validate()
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_views(depths, confidences, cameras, images, pairs, options, progress=False, resolutions=resolutions)
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options, progress=False, resolutions=resolutions)
     return result, (depths, cameras, resolutions, options)
 
 

@@ -37,6 +37,7 @@ from aarmvs.io.manifest import check_output_folder, write_manifest
 from aarmvs.io.reconstruction import Reconstruction, ReconstructionView, read_reconstruction
 from aarmvs.io.images import read_image
 from aarmvs.geometry.normals import depth_normals
+from aarmvs.io.layout import OutputLayout
 from aarmvs.io.importers.colmap import ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, rotation_to_quaternion
 from aarmvs.io.importers.colmap import write_model
 from aarmvs.export.options import ColmapExportOptions
@@ -93,7 +94,7 @@ def exported_depth(view: ReconstructionView, root: Path, filtered: bool) -> np.n
     if depth is None:
         raise file_error(view.depth_path, "no depth map for this view (run `aarmvs reconstruct` first)")
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-    mask_path = root / "masks" / f"{view.name}.png"
+    mask_path = OutputLayout(root).mask(view.id)
     if filtered:
         if not mask_path.is_file():
             raise file_error(mask_path, "no filtering mask (fusion has not run); export with --unfiltered")
@@ -220,7 +221,7 @@ def export_colmap(folder: str | Path, workspace: str | Path, options: ColmapExpo
         patch_match, fusion = stereo_configs(reconstruction, views)
         atomic_write_text(staging / "stereo" / "patch-match.cfg", patch_match)
         atomic_write_text(staging / "stereo" / "fusion.cfg", fusion)
-        shutil.copyfile(folder / "fused.ply", staging / "fused.ply")
+        shutil.copyfile(OutputLayout(folder).fused_cloud, staging / "fused.ply")
         write_vis(staging / "fused.ply.vis", seen, len(cloud))
         photos = {view.id: view.photo for view in views if view.photo}
         if photos:  # COLMAP's image names stay the view files'; this says which photo each one is

@@ -17,6 +17,7 @@ import numpy as np
 from aarmvs.errors import AarmvsError, file_error
 from aarmvs.io.manifest import check_output_file
 from aarmvs.io.atomic import atomic_path
+from aarmvs.io.layout import OutputLayout
 from aarmvs.mesh.cleanup import remove_small_islands, smooth_mesh
 from aarmvs.mesh.texture import texture_mesh
 from aarmvs.mesh.options import MESH_SUFFIXES, MeshOptions
@@ -59,9 +60,10 @@ def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> f
 
 
 def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, options: MeshOptions):
-    """A trimmed, coloured Poisson mesh (an ``open3d.geometry.TriangleMesh``) and what trimming removed."""
+    """A trimmed, coloured Poisson mesh (an ``open3d.geometry.TriangleMesh``) and what trimming removed.
+
+    ``options`` are validated by the caller (:func:`mesh_reconstruction` does)."""
     o3d = import_open3d()
-    options.validate()
     if len(points) < 100:
         raise AarmvsError(f"only {len(points)} points: too few for a surface")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
@@ -149,13 +151,14 @@ def check_meshable(cloud: PointCloud, path: Path) -> PointCloud:
 
 def mesh_reconstruction(folder: str | Path, output: str | Path, options: MeshOptions,
                         show_progress: bool = True) -> MeshStats:
-    """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output``."""
+    """``folder/fused.ply`` (points, normals, colours) to a trimmed Poisson mesh at ``output`` (the ``aarmvs
+    mesh`` command: ``options`` are validated here, once)."""
     options.validate()
     output = Path(output)
     if output.suffix.lower() not in MESH_SUFFIXES:
         raise file_error(output, f"mesh files end in {' or '.join(MESH_SUFFIXES)}")
     folder = Path(folder)
-    cloud_path = folder / "fused.ply" if folder.is_dir() else folder
+    cloud_path = OutputLayout(folder).fused_cloud if folder.is_dir() else folder
     if not cloud_path.is_file():
         raise file_error(cloud_path, "no fused point cloud (give an output folder of `aarmvs reconstruct` or a PLY)")
     check_output_file(output, inputs=[cloud_path])

@@ -11,7 +11,9 @@ import torch
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.previews import colorize
-from aarmvs.pipeline.depth.predict import DepthOptions, DepthPredictor, FeatureCache, run_depth
+from aarmvs.model.inference import InferenceSettings
+from aarmvs.pipeline.depth.predict import DepthOptions, run_depth
+from aarmvs.pipeline.depth.predictor import DepthPredictor, FeatureCache
 from aarmvs.pipeline.depth.prepare import PreparedView
 from tests.support import SHARED
 
@@ -30,7 +32,7 @@ def tiny_run(tmp_path_factory):
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet, reference/scan24_tiny.npz and weights/model_dtu_v2.ckpt")
     torch.set_num_threads(2)
     out = tmp_path_factory.mktemp("depth")
-    run = run_depth(DTU, out, DepthOptions(**TINY_OPTIONS), show_progress=False)
+    run = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
     return out, run
 
 
@@ -75,10 +77,10 @@ def test_outputs_form_a_scene_at_network_resolution(tiny_run) -> None:
 def test_rerun_resumes_and_changed_settings_recompute(tiny_run) -> None:
     out, _ = tiny_run
     before = (out / "depth" / "00000000.pfm").stat().st_mtime_ns
-    again = run_depth(DTU, out, DepthOptions(**TINY_OPTIONS), show_progress=False)
+    again = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
     assert again.computed == 0 and again.skipped == 2
     assert (out / "depth" / "00000000.pfm").stat().st_mtime_ns == before
-    changed = DepthOptions(**{**TINY_OPTIONS, "num_depths": 8, "ref_views": [24]})
+    changed = DepthOptions.from_values({**TINY_OPTIONS, "num_depths": 8, "ref_views": [24]})
     redone = run_depth(DTU, out, changed, show_progress=False)
     assert redone.computed == 1
     # Maps made with the old settings are gone, not mistaken for finished ones.
@@ -105,7 +107,7 @@ def test_cached_features_give_the_plain_forward() -> None:
     model = AARMVSNet(NetworkConfig()).eval()
     views = _views(np.random.default_rng(0), 3)
     hypotheses = np.linspace(2.0, 6.0, 6, dtype=np.float32)
-    predictor = DepthPredictor(model, torch.device("cpu"), "fp32", feature_cache_mb=64)
+    predictor = DepthPredictor(model, torch.device("cpu"), InferenceSettings(dtype=torch.float32), feature_cache_mb=64)
     first = predictor.predict(views, hypotheses)
     second = predictor.predict([views[1], views[0], views[2]], hypotheses)
     assert predictor.cache.misses == 3 and predictor.cache.hits == 3
@@ -138,7 +140,7 @@ def test_options_validate() -> None:
     for bad in (dict(num_views=1), dict(num_depths=1), dict(interval_scale=0.0), dict(dtype="fp16"),
                 dict(max_size=(4, 4)), dict(refine="cubic")):
         with pytest.raises(AarmvsError):
-            DepthOptions(**bad).validate()
+            DepthOptions.from_values(bad).validate()
 
 
 @pytest.mark.slow
@@ -148,7 +150,7 @@ def test_eager_kernels_give_the_same_depth_maps(tiny_run, tmp_path) -> None:
 
     maps = {}
     for kernels in ("auto", "eager"):
-        options = DepthOptions(**{**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
+        options = DepthOptions.from_values({**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
         assert run_depth(DTU, tmp_path / kernels, options, show_progress=False).computed == 1
         maps[kernels] = [read_pfm(tmp_path / kernels / kind / "00000000.pfm") for kind in ("depth", "confidence")]
     (depth, confidence), (eager_depth, eager_confidence) = maps["auto"], maps["eager"]

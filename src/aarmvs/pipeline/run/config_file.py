@@ -1,7 +1,7 @@
 """``aarmvs reconstruct --config FILE``: the settings of an earlier run (its ``settings.json``) or a TOML file.
 
 Both hold a ``preset`` and tables ``depth`` and ``fusion`` whose keys are
-:class:`~aarmvs.pipeline.depth.predict.DepthOptions` and
+:class:`~aarmvs.pipeline.depth.options.DepthOptions` and
 :class:`~aarmvs.pipeline.fusion.fuse.FusionOptions` fields, e.g.::
 
     preset = "fast"
@@ -21,8 +21,9 @@ from pathlib import Path
 from aarmvs.errors import file_error
 from aarmvs.io.decode import decode_fields
 from aarmvs.io.tables import read_table_file
-from aarmvs.pipeline.depth.predict import DepthOptions
+from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.fusion.fuse import FusionOptions
+
 
 def read_config(path: str | Path) -> dict:
     """``{"preset": str | None, "depth": {...}, "fusion": {...}}`` from a settings.json or TOML file."""
@@ -36,7 +37,8 @@ def read_config(path: str | Path) -> dict:
 
 
 def _table(path: Path, values: dict, name: str, options_type) -> dict:
-    """The ``name`` table's settings, each of its field's type (lists become tuples where the field is one)."""
+    """The ``name`` table's settings, each of its field's type (lists become tuples where the field is one);
+    ``depth`` holds :meth:`DepthOptions.value_names`."""
     table = values.get(name, {})
     if not isinstance(table, dict):
         raise file_error(path, f"{name} must be a table of settings")
