@@ -92,15 +92,15 @@ def main() -> None:
     import torch
 
     from aarmvs.io.pairs import read_pairs
-    from aarmvs.pipeline.depth.predict import DepthOutputs
+    from aarmvs.io.layout import OutputLayout
     from aarmvs.pipeline.fusion.fuse import fuse_scene
     from aarmvs.pipeline.fusion.options import FusionOptions
     from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 
-    settings = json.loads((args.run / "settings.json").read_text())
+    outputs = OutputLayout(args.run)
+    settings = json.loads(outputs.settings.read_text())
     fusion = {**settings["fusion"], "levels": tuple(settings["fusion"]["levels"])}
-    outputs = DepthOutputs(args.run)
-    pairs = {ref: [src for src, _ in sources] for ref, sources in read_pairs(args.run / "pair.txt").items()}
+    pairs = {ref: [src for src, _ in sources] for ref, sources in read_pairs(outputs.pairs).items()}
     ids = [view for view in sorted(pairs) if outputs.is_finished(view)]
     depths, confidences, cameras, images, resolutions = load_depth_outputs(
         outputs, ids, torch.device("cpu"), settings["depth"].get("refine", "none"))

@@ -32,7 +32,7 @@ def load_view_mask(mask_dir: Path, view, options: DepthOptions) -> np.ndarray:
     resized and cropped like its image: bool ``(H, W)``."""
     keep = read_mask(require_mask(mask_dir, view.image_path.name), view.camera.size)
     keep = np.repeat(mask_image(keep)[..., None], 3, axis=2)
-    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
+    geometry = plan_geometry(view.camera.width, view.camera.height, options.prepare)
     return preview_image(keep, geometry)[..., 0] > 127
 
 
