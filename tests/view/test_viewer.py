@@ -80,17 +80,14 @@ def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, 
     try:
         assert url.startswith("http://127.0.0.1:")  # bound to this machine unless --host says otherwise
         with playwright.sync_playwright() as driver:
-            browser = driver.chromium.launch(executable_path=CHROMIUM,
-                                             args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-            page = browser.new_page(viewport={"width": 960, "height": 640})
-            page.goto(url)
-            page.wait_for_function(f"document.body.innerText.includes('cameras: {cameras}')", timeout=30_000)
-            page.wait_for_timeout(1500)  # the cloud and textures arrive over the websocket
+            first, browser, page = _first_points_frame(driver, url)
+            page.wait_for_function(f"document.body.innerText.includes('shown: {points:,}')", timeout=60_000)
+            page.wait_for_timeout(1500)  # the frustums' textures
             text = page.inner_text("body")
-            page.screenshot(path=str(tmp_path / "viewer.png"))
-            canvas = page.locator("canvas").first.screenshot()
+            canvas = _canvas_png(page)
             browser.close()
         assert f"cameras: {cameras}" in text and f"points: {points:,}" in text, text[:300]
+        assert first.count == points  # fewer than --first-points: all of them in the first frame
         assert cameras == 5 and points > 10_000
         colours, covered = _distinct_colours(canvas)
         assert colours > 500 and covered > 0.05, (colours, covered)  # the cloud and textured frustums, not blank
