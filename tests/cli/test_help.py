@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -28,13 +28,17 @@ def test_building_the_parser_imports_no_torch() -> None:
 
 
 def test_depth_help_answers_within_a_second() -> None:
+    """The CPU seconds of ``aarmvs depth --help`` (user + system, its own process): what answering costs,
+    which a busy machine does not change, unlike the wall time it waits for a core (importing torch alone
+    costs about 3 CPU seconds on a Zen 1 core)."""
     best = float("inf")
-    for _ in range(3):  # the best of three, so that a busy machine does not decide it
-        start = time.perf_counter()
+    for _ in range(3):  # the best of three
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         result = _run("import sys; from aarmvs.cli import main; sys.argv = ['aarmvs', 'depth', '--help']; main()")
-        best = min(best, time.perf_counter() - start)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        best = min(best, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
         assert "--num-depths" in result.stdout
-    assert best < 1.0, f"aarmvs depth --help took {best:.2f} s"
+    assert best < 1.0, f"aarmvs depth --help took {best:.2f} CPU seconds"
 
 
 @pytest.mark.parametrize("command", COMMANDS)
