@@ -2,10 +2,14 @@
 
 ``make test`` runs ``pytest -n auto --dist loadgroup``: tests go to one worker process per core, except
 that the tests of one ``xdist_group`` share a worker. The tests that use the session's
-``fast_reconstruction`` are put in one group here, so that it is built once, not once per worker. A
-module-scoped fixture is built at most once per worker that runs tests of its module (twice on two cores),
-which costs less than running its module's tests on one core would. Each worker's torch gets its share
-of the cores, so that workers do not oversubscribe the CPU.
+``fast_reconstruction`` are put in one group here, so that it is built once, not once per worker; a module
+whose module-scoped fixture costs more than its tests names a group of its own in its ``pytestmark``
+(the demo's run, for one). Any other module-scoped fixture is built at most once per worker that runs
+tests of its module (twice on two cores), which costs less than running its module's tests on one core
+would. xdist hands out the groups first (the largest first), then single tests in collection order:
+the modules with a slow test are moved to the front here, so that the long tests start early and the
+short ones fill the gaps at the end instead of one long test running alone. Each worker's torch gets
+its share of the cores, so that workers do not oversubscribe the CPU.
 """
 
 from __future__ import annotations
@@ -26,10 +30,22 @@ def pytest_configure(config) -> None:
         torch.set_num_threads(max(1, cores // workers))
 
 
+@pytest.hookimpl(trylast=True)  # after pytest's own ordering by fixtures, which this keeps within modules
 def pytest_collection_modifyitems(items) -> None:
     for item in items:
         if "fast_reconstruction" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group(RECONSTRUCTION_GROUP))
+    items[:] = slow_modules_first(items)
+
+
+def slow_modules_first(items: list) -> list:
+    """``items`` with the modules that hold a test marked ``slow`` first; the order within a module, and
+    among the modules of each kind, kept (so that a module-scoped fixture is set up once per worker)."""
+    def module(item) -> str:
+        return item.nodeid.split("::")[0]
+
+    slow = {module(item) for item in items if item.get_closest_marker("slow") is not None}
+    return sorted(items, key=lambda item: module(item) not in slow)
 
 
 @pytest.fixture(scope="module")

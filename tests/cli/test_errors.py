@@ -59,6 +59,14 @@ def read_only(tmp_path: Path):
         folder.chmod(0o755)
 
 
+def _input_scene(folder: Path) -> Path:
+    """A generated scene (3 views, 64x48) made in this process: an input of the commands under test."""
+    from aarmvs.synthetic.scene import generate_scene
+
+    return generate_scene(folder, views=3, size=(64, 48))
+
+
+@pytest.mark.slow
 def test_disk_full_names_the_file(full_disk) -> None:
     folder, limit, cause = full_disk
     result = run_aarmvs("synth", str(folder / "scene"), "--views", "3", "--size", "320x256", **limit)
@@ -70,8 +78,7 @@ def test_disk_full_names_the_file(full_disk) -> None:
 def test_read_only_output_folder(read_only: Path, tmp_path: Path) -> None:
     line = one_error_line(run_aarmvs("synth", str(read_only / "scene"), "--views", "3", "--size", "64x48"))
     assert str(read_only) in line and ("Read-only file system" in line or "Permission denied" in line)
-    scene = tmp_path / "scene"
-    assert run_aarmvs("synth", str(scene), "--views", "3", "--size", "64x48").returncode == 0
+    scene = _input_scene(tmp_path / "scene")
     line = one_error_line(run_aarmvs("depth", str(scene), "-o", str(read_only / "out"), "--weights", "missing.ckpt"))
     assert "missing.ckpt" in line  # the inputs are checked first
     line = one_error_line(run_aarmvs("evaluate", str(scene / "gt" / "points.ply"), "--gt", str(scene / "gt" /
@@ -80,8 +87,7 @@ def test_read_only_output_folder(read_only: Path, tmp_path: Path) -> None:
 
 
 def test_output_path_that_is_a_file_or_under_one(tmp_path: Path) -> None:
-    scene = tmp_path / "scene"
-    assert run_aarmvs("synth", str(scene), "--views", "3", "--size", "64x48").returncode == 0
+    scene = _input_scene(tmp_path / "scene")
     a_file = tmp_path / "a-file"
     a_file.write_text("keep me")
     line = one_error_line(run_aarmvs("evaluate", str(scene / "gt" / "points.ply"), "--gt",

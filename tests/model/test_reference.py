@@ -17,7 +17,9 @@ WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 FLOAT32_TWO_WAYS = 2e-4
 
 
-pytestmark = pytest.mark.usefixtures("single_thread")
+#: One worker runs this module: the network's float32 outputs on each stored input are computed once
+#: (``forward``) and checked against every reference that holds them.
+pytestmark = [pytest.mark.usefixtures("single_thread"), pytest.mark.xdist_group("reference")]
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +27,21 @@ def network():
     if not WEIGHTS.is_file():
         pytest.skip(f"released weights not found at {WEIGHTS}")
     return load_network(WEIGHTS)
+
+
+@pytest.fixture(scope="module")
+def forward(network):
+    """``forward(name, view)``: the network's float32 outputs on the inputs of ``view`` in the reference file
+    ``name``, computed on the first call (the outputs do not depend on which test asks)."""
+    outputs: dict[tuple[str, str], dict[str, torch.Tensor]] = {}
+
+    def outputs_of(name: str, view: str) -> dict[str, torch.Tensor]:
+        if (name, view) not in outputs:
+            with torch.no_grad():
+                outputs[name, view] = network(*reference_inputs(load_reference(name), view))
+        return outputs[name, view]
+
+    return outputs_of
 
 
 def load_reference(name: str):
@@ -40,12 +57,14 @@ def reference_inputs(reference, view: str, dtype: torch.dtype = torch.float32) -
 
 
 def check_against_reference(
-    network, reference, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None,
+    forward, name: str, view: str, confidence_tolerance: float = 1e-4, mean_confidence_tolerance: float | None = None,
     outputs=None,
 ) -> None:
-    """Our network on ``reference``'s inputs against the outputs in ``outputs`` (default: ``reference``'s own)."""
+    """Our network on the inputs of the reference file ``name`` against the outputs in ``outputs`` (default:
+    the file's own)."""
+    reference = load_reference(name)
     outputs = reference if outputs is None else outputs
-    out = network(*reference_inputs(reference, view))
+    out = forward(name, view)
     expected_index = np.abs(reference[f"depth_values_{view}"][:, None, None] - outputs[f"depth_{view}"][None]).argmin(0)
     agreement = float((out["index"][0].numpy() == expected_index).mean())
     confidence_errors = np.abs(out["confidence"][0].numpy() - outputs[f"confidence_{view}"])
@@ -61,22 +80,22 @@ def check_against_reference(
 
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
-def test_tiny_reference(network, view):
-    check_against_reference(network, load_reference("scan24_tiny"), view, confidence_tolerance=FLOAT32_TWO_WAYS)
+def test_tiny_reference(forward, view):
+    check_against_reference(forward, "scan24_tiny", view, confidence_tolerance=FLOAT32_TWO_WAYS)
 
 
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
-def test_tiny_reference_from_the_stored_arrays(network, view):
+def test_tiny_reference_from_the_stored_arrays(forward, view):
     # The authors' code fed exactly the stored arrays: float32 rounding is the only difference left.
     outputs = load_reference("scan24_from_arrays")
-    check_against_reference(network, load_reference("scan24_tiny"), view, outputs=outputs,
+    check_against_reference(forward, "scan24_tiny", view, outputs=outputs,
                             confidence_tolerance=FLOAT32_TWO_WAYS)
 
 
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
-def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, view):
+def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, forward, view):
     # Our network in float64 is the exact computation both float32 results round: the authors' outputs
     # and ours each lie within 1e-4 of it, whatever the CPU's vector width (AVX2 / AVX-512 / AMX
     # accumulate convolutions in different orders). Measured on view 24, AMD EPYC (Zen 1, AVX2): ours
@@ -84,7 +103,7 @@ def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, vi
     reference = load_reference("scan24_tiny")
     with torch.no_grad():
         exact = copy.deepcopy(network).double()(*reference_inputs(reference, view, torch.float64))
-        ours = network(*reference_inputs(reference, view))
+    ours = forward("scan24_tiny", view)
     exact_confidence = exact["confidence"][0].numpy()
     for name, confidence in [("ours", ours["confidence"][0].numpy()),
                              ("the authors' (stored arrays)", load_reference("scan24_from_arrays")[f"confidence_{view}"]),
@@ -95,20 +114,20 @@ def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, vi
 
 @pytest.mark.weights
 @pytest.mark.slow
-def test_small_reference_from_the_stored_arrays(network):
+def test_small_reference_from_the_stored_arrays(forward):
     outputs = load_reference("scan24_from_arrays")
-    check_against_reference(network, load_reference("scan24_small"), "00000010", outputs=outputs)
+    check_against_reference(forward, "scan24_small", "00000010", outputs=outputs)
 
 
 @pytest.mark.weights
 @pytest.mark.slow
-def test_small_reference(network):
+def test_small_reference(forward):
     # The file's outputs came through the authors' data loader, whose channels-last strided image
     # arrays round differently from the stored contiguous ones: their own code on the stored arrays
     # is 5.1e-4 from this file (../shared/reference/README.md). Hence the looser bounds here; the
     # 1e-4 bound is checked against scan24_from_arrays above.
     check_against_reference(
-        network, load_reference("scan24_small"), "00000010", confidence_tolerance=1e-3, mean_confidence_tolerance=5e-5
+        forward, "scan24_small", "00000010", confidence_tolerance=1e-3, mean_confidence_tolerance=5e-5
     )
 
 

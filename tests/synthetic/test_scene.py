@@ -204,10 +204,12 @@ def test_scene_has_a_thin_rod_and_a_low_texture_surface():
 
 @pytest.mark.slow
 def test_default_scene_renders_in_reasonable_time(tmp_path):
-    start = time.perf_counter()
+    # CPU seconds of this process (every thread): the work the rendering costs, which a busy machine
+    # does not change, unlike the wall time it waits for a core.
+    start = time.process_time()
     generate_scene(tmp_path / "full")
-    elapsed = time.perf_counter() - start
-    assert elapsed < 90.0, f"7 views at 640x512 took {elapsed:.1f} s"
+    elapsed = time.process_time() - start
+    assert elapsed < 90.0, f"7 views at 640x512 took {elapsed:.1f} CPU seconds"
     assert len(read_pairs(tmp_path / "full" / "pair.txt")) == 7
 
 

@@ -19,6 +19,9 @@ DTU = SHARED / "data" / "dtu_scan24_mvsnet"
 TINY = SHARED / "reference" / "scan24_tiny.npz"
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 
+#: One worker runs this module, so that the depth maps its tests share (``tiny_run``) are computed once.
+pytestmark = pytest.mark.xdist_group("depth-predict")
+
 # The authors' settings (winner-take-all, fp32) reproduce their reference outputs.
 TINY_OPTIONS = dict(weights=str(WEIGHTS), num_views=3, num_depths=64, interval_scale=3.0, max_size=(160, 120),
                     ref_views=[0, 24], device="cpu", refine="none", dtype="fp32")

@@ -11,6 +11,8 @@ from aarmvs.cli import main
 from tests.support import SHARED
 
 DATA = SHARED / "data"
+#: The demo's run (about 150 CPU seconds) is the cost of these tests: made once, on one worker.
+pytestmark = pytest.mark.xdist_group("demo")
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,10 @@ WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
         "--quiet", "--weights", str(WEIGHTS)]
 
-pytestmark = [pytest.mark.weights, pytest.mark.skipif(not WEIGHTS.exists(), reason="needs ../shared/weights")]
+#: Each test runs the command one to four times (a process start alone costs about 4 CPU seconds here); one
+#: worker runs them all, so that the finished reconstruction they copy is made once.
+pytestmark = [pytest.mark.slow, pytest.mark.weights, pytest.mark.xdist_group("reliability"),
+              pytest.mark.skipif(not WEIGHTS.exists(), reason="needs ../shared/weights")]
 
 
 @pytest.fixture(scope="module")
