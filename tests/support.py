@@ -32,6 +32,23 @@ def run_aarmvs(*args: str, timeout: float = 300, env_extra: dict[str, str] | Non
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, **popen)
 
 
+def run_aarmvs_here(*args: str) -> subprocess.CompletedProcess[str]:
+    """``aarmvs ARGS`` through ``aarmvs.cli.main`` in this process (for tests that are not about the
+    process: no interpreter and torch start-up); the result has the form :func:`run_aarmvs` returns."""
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from aarmvs.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as stop:  # a flag argparse refuses
+            code = stop.code if isinstance(stop.code, int) else 2
+    return subprocess.CompletedProcess(["aarmvs", *args], code, out.getvalue(), err.getvalue())
+
+
 def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
     """The single stderr line of a command that failed as a user error (exit 2, no traceback)."""
     lines = result.stderr.strip().splitlines()

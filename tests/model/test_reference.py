@@ -133,14 +133,14 @@ def test_small_reference(forward):
 
 @pytest.mark.weights
 @pytest.mark.parametrize("view", ["00000000", "00000024"])
-def test_bfloat16_stays_within_one_hypothesis_of_float32(network, view):
+def test_bfloat16_stays_within_one_hypothesis_of_float32(network, forward, view):
     # The bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.9% and is
     # benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
     # pixels, confidence within 0.010 on them; a bf16 score convolution gave 96.8% and 0.034.
     images, projections, depth_values = reference_inputs(load_reference("scan24_tiny"), view)
+    full = forward("scan24_tiny", view)
     with torch.no_grad():
         features = network.extract_features(images)
-        full = network.infer_from_features(features, projections, depth_values)
         with torch.autocast("cpu", dtype=torch.bfloat16):
             low = network.infer_from_features(features, projections, depth_values)
     close = (low["index"] - full["index"]).abs() <= 1

@@ -178,6 +178,17 @@ def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
     assert runs[0] == runs[1]
 
 
+def _train_here(*flags: str) -> int:
+    """``aarmvs train FLAGS`` in this process, quietly: the exit code."""
+    import io
+    from contextlib import redirect_stdout
+
+    from aarmvs.cli import main
+
+    with redirect_stdout(io.StringIO()):
+        return main(["train", *flags])
+
+
 @pytest.mark.slow
 def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
     from tests.support import one_error_line, run_aarmvs
@@ -186,7 +197,7 @@ def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
              "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
              "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
              "--no-progress", "--out-dir", str(tmp_path / "run")]
-    assert run_aarmvs("train", *flags).returncode == 0
+    assert _train_here(*flags) == 0  # the earlier run (in this process; the refusal below is the command's)
     files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
     before = {p: p.read_bytes() for p in files}
     line = one_error_line(run_aarmvs("train", *flags, "--lr", "0.01"))
@@ -203,7 +214,7 @@ def test_a_diverging_run_stops_with_one_line_and_keeps_the_last_good_checkpoint(
              "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
              "--num-depths", "8", "--batch-size", "1", "--num-workers", "0", "--no-validation", "--no-progress",
              "--out-dir", str(tmp_path / "run")]
-    assert run_aarmvs("train", *flags, "--epochs", "1").returncode == 0
+    assert _train_here(*flags, "--epochs", "1") == 0  # the good run (in this process)
     checkpoints = tmp_path / "run" / "checkpoints"
     before = {p: p.read_bytes() for p in checkpoints.rglob("*") if p.is_file()}
     result = run_aarmvs("train", *flags, "--epochs", "2", "--resume", "latest", "--lr", "1e30")

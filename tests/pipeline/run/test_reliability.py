@@ -1,6 +1,7 @@
 """Reruns that go wrong, through the real CLI: a second run into a folder in use, a failed rerun, a rerun
 killed after the settings changed, a failed fusion, the temporaries a killed run leaves behind, and the
-user's own files in an output folder (kept, whatever their names)."""
+user's own files in an output folder (kept, whatever their names). The runs that are locked, stopped or
+killed are processes of the ``aarmvs`` command; the others run its ``main`` in this process."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.cli.bad_inputs import snapshot
-from tests.support import SHARED, one_error_line, run_aarmvs
+from tests.support import SHARED, one_error_line, run_aarmvs, run_aarmvs_here
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
@@ -25,6 +26,7 @@ TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--inter
 #: Each test runs the command one to four times (a process start alone costs about 4 CPU seconds here); one
 #: worker runs them all, so that the finished reconstruction they copy is made once.
 pytestmark = [pytest.mark.slow, pytest.mark.weights, pytest.mark.xdist_group("reliability"),
+              pytest.mark.usefixtures("single_thread"),
               pytest.mark.skipif(not WEIGHTS.exists(), reason="needs ../shared/weights")]
 
 
@@ -39,7 +41,7 @@ def base_scene(tmp_path_factory) -> Path:
 def finished(base_scene: Path, tmp_path_factory) -> Path:
     """A finished reconstruction of the scene (8 depth planes)."""
     out = tmp_path_factory.mktemp("finished") / "out"
-    result = run_aarmvs("reconstruct", str(base_scene), "-o", str(out), *TINY)
+    result = run_aarmvs_here("reconstruct", str(base_scene), "-o", str(out), *TINY)
     assert result.returncode == 0, result.stderr[-3000:]
     return out
 
@@ -94,7 +96,7 @@ def test_a_failed_rerun_deletes_nothing(base_scene: Path, output: Path, tmp_path
     before = snapshot(output)
     for bad in (["--weights", str(tmp_path / "missing.ckpt")], ["--num-depths", "16", "--weights", str(tmp_path)]):
         for command in ("depth", "reconstruct"):
-            one_error_line(run_aarmvs(command, str(base_scene), "-o", str(output), *TINY, *bad))
+            one_error_line(run_aarmvs_here(command, str(base_scene), "-o", str(output), *TINY, *bad))
             assert snapshot(output) == before, (command, bad)
 
 
@@ -119,7 +121,7 @@ def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_
     assert {k.removeprefix(f"previous/{old_key}/"): v for k, v in snapshot(output).items()
             if k.startswith(f"previous/{old_key}/")} == before  # every old result, moved aside intact
     # The old settings again: their results come back as they were, nothing is recomputed.
-    again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
+    again = run_aarmvs_here("reconstruct", str(base_scene), "-o", str(output), *TINY)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "3 resumed" in again.stdout and not (output / "previous").exists()
     after = snapshot(output)
@@ -130,7 +132,7 @@ def test_changed_settings_keep_the_old_results_until_the_new_ones_are_done(base_
 
 def test_a_failed_fusion_keeps_the_last_cloud_and_its_summary(base_scene: Path, output: Path) -> None:
     cloud, summary = (output / "fused.ply").read_bytes(), (output / "summary.json").read_bytes()
-    line = one_error_line(run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "1"))
+    line = one_error_line(run_aarmvs_here("reconstruct", str(base_scene), "-o", str(output), *TINY, "--confidence", "1"))
     assert "no points survived filtering" in line  # found by the fusion itself, after the depth stage
     assert (output / "fused.ply").read_bytes() == cloud and (output / "summary.json").read_bytes() == summary
 
@@ -152,10 +154,10 @@ def test_temporaries_of_a_killed_run_do_not_break_later_runs(base_scene: Path, o
 
     strays = plant()
     report = output.parent / "report"
-    evaluated = run_aarmvs("evaluate", str(output), "--gt", str(base_scene), "-o", str(report), "--no-plots")
+    evaluated = run_aarmvs_here("evaluate", str(output), "--gt", str(base_scene), "-o", str(report), "--no-plots")
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     assert (report / "report.json").is_file() and all(stray.exists() for stray in strays)
-    again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
+    again = run_aarmvs_here("reconstruct", str(base_scene), "-o", str(output), *TINY)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "precision" in again.stdout and not any(stray.exists() for stray in strays)
 
@@ -166,9 +168,9 @@ def test_the_users_files_in_an_output_survive_reruns_and_evaluations(base_scene:
     for path in mine:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("the user's\n")
-    again = run_aarmvs("reconstruct", str(base_scene), "-o", str(output), *TINY)
+    again = run_aarmvs_here("reconstruct", str(base_scene), "-o", str(output), *TINY)
     assert again.returncode == 0 and "3 resumed" in again.stdout, again.stderr[-3000:]
-    evaluated = run_aarmvs("evaluate", str(output), "--gt", str(base_scene), "-o", str(output / "evaluation"),
+    evaluated = run_aarmvs_here("evaluate", str(output), "--gt", str(base_scene), "-o", str(output / "evaluation"),
                            "--no-plots")
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     assert all(path.read_text() == "the user's\n" for path in mine)
