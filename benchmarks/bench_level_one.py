@@ -31,8 +31,8 @@ import torch
 from aarmvs.cli import main as aarmvs_main
 from aarmvs.io.images import read_image
 from aarmvs.io.scene import read_scene
-from aarmvs.pipeline.depth.predict import DepthOutputs
-from aarmvs.pipeline.fusion.fuse import fuse_views
+from aarmvs.io.layout import OutputLayout
+from aarmvs.pipeline.fusion.fuse import fuse_scene
 from aarmvs.pipeline.fusion.options import AUTHORS_LEVELS, FusionOptions
 from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 from aarmvs.shared import shared_folder
@@ -136,9 +136,9 @@ def main() -> None:
 
     scene = read_scene(scene_root)
     depths, confidences, cameras, images, resolutions = load_depth_outputs(
-        DepthOutputs(output), view_ids, torch.device("cpu"), "parabola")
+        OutputLayout(output), view_ids, torch.device("cpu"), "parabola")
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    fused = {name: fuse_views(depths, confidences, cameras, images, pairs,
+    fused = {name: fuse_scene(depths, confidences, cameras, images, pairs,
                               FusionOptions(confidence_threshold=0.3, **changes).validate(), progress=False,
                               resolutions=resolutions)
              for name, changes in VARIANTS.items()}

@@ -39,7 +39,7 @@ def test_valid_tables_decode_to_the_field_types() -> None:
                        "ref_views": None}
     assert isinstance(decoded["interval_scale"], float)
     assert decode_fields({"levels": [2, 3, 4]}, FusionOptions, "run.json") == {"levels": (2, 3, 4)}
-    assert DepthOptions(**decoded).validate().max_size == (320, 240)
+    assert DepthOptions.from_values(decoded).validate().prepare.max_size == (320, 240)
 
 
 @pytest.mark.parametrize(("content", "message"), [

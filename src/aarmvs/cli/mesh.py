@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
 
     from aarmvs.mesh.poisson import mesh_reconstruction
 
-    options = MeshOptions(**given_options(args, MeshOptions)).validate()
+    options = MeshOptions(**given_options(args, MeshOptions))  # validated once, by mesh_reconstruction
     start = time.perf_counter()
     stats = mesh_reconstruction(args.folder, args.output, options, show_progress=not args.quiet)
     print(f"wrote {args.output}: {stats.vertices:,} vertices, {stats.faces:,} faces in "
