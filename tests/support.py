@@ -44,8 +44,8 @@ def run_aarmvs_here(*args: str) -> subprocess.CompletedProcess[str]:
     with redirect_stdout(out), redirect_stderr(err):
         try:
             code = main(list(args))
-        except SystemExit as stop:  # a flag argparse refuses
-            code = stop.code if isinstance(stop.code, int) else 2
+        except SystemExit as stop:  # a flag argparse refuses: the status a process would exit with
+            code = stop.code if isinstance(stop.code, int) else int(stop.code is not None)
     return subprocess.CompletedProcess(["aarmvs", *args], code, out.getvalue(), err.getvalue())
 
 

@@ -16,7 +16,7 @@ import pickle
 import shutil
 import sys
 import time
-from contextlib import redirect_stderr, redirect_stdout
+from contextlib import redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -769,15 +769,10 @@ def run_case(case: Case, ws: Workspace, runner: Callable[[list[str]], tuple[int,
 
 def in_process(args: list[str]) -> tuple[int, str]:
     """Runs ``aarmvs ARGS`` in this process (``aarmvs.cli.main``); returns the exit code and stderr."""
-    from aarmvs.cli import main
+    from tests.support import run_aarmvs_here
 
-    err, out = io.StringIO(), io.StringIO()
-    with redirect_stderr(err), redirect_stdout(out):
-        try:
-            code = main(args)
-        except SystemExit as stop:  # a flag argparse refuses
-            code = stop.code
-    return code, err.getvalue()
+    result = run_aarmvs_here(*args)
+    return result.returncode, result.stderr
 
 
 def as_subprocess(args: list[str]) -> tuple[int, str]:

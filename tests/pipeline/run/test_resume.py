@@ -5,17 +5,15 @@ generated 3-view scene, in this process."""
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
-from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.cli.bad_inputs import snapshot
-from tests.support import SHARED
+from tests.support import SHARED, run_aarmvs_here
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
@@ -28,12 +26,8 @@ pytestmark = [pytest.mark.weights, pytest.mark.usefixtures("single_thread"), pyt
 
 def run(*args: str) -> tuple[int, str, str]:
     """``aarmvs ARGS`` in this process: exit code, stdout, stderr."""
-    from aarmvs.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with redirect_stdout(out), redirect_stderr(err):
-        code = main(list(args))
-    return code, out.getvalue(), err.getvalue()
+    result = run_aarmvs_here(*args)
+    return result.returncode, result.stdout, result.stderr
 
 
 def reconstruct(scene: Path, output: Path, *extra: str, weights: Path = WEIGHTS) -> str:
