@@ -13,7 +13,7 @@ import pytest
 
 from aarmvs.cli import main
 from aarmvs.errors import AarmvsError
-from aarmvs.sfm.colmap import SfmOptions, matching_pairs, photos_to_scene, sfm_fingerprint
+from aarmvs.sfm.colmap import SfmOptions, matching_pairs, photos_to_scene, planned_pairs, sfm_fingerprint
 from tests.support import SHARED
 
 DTU_PHOTOS = SHARED / "data" / "dtu_scan24" / "images"
@@ -52,16 +52,19 @@ def test_matching_pairs_of_each_matcher() -> None:
     quadratic = matching_pairs(many, SfmOptions(matcher="sequential", sequential_overlap=3))
     assert ("000", "004") in quadratic and ("000", "032") in quadratic and ("000", "005") not in quadratic
     assert len(quadratic) == len(set(quadratic)) == 37 + 38 + 39 + 36 + 32 + 24 + 8  # steps 1, 2, 3, 4, 8, 16, 32
+    with pytest.raises(ValueError, match="retrieval_pairs"):
+        matching_pairs(names, SfmOptions(matcher="retrieval"))
 
 
 def test_auto_options_are_sized_to_the_depth_stage_and_the_photo_count(tmp_path: Path) -> None:
     cpu = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=320)  # the CPU default depth input
-    assert (cpu.max_image_size, cpu.max_features, cpu.matcher) == (1000, 2048, "exhaustive")
+    assert (cpu.max_image_size, cpu.max_features, cpu.matcher) == (1000, 2048, "retrieval")
+    assert SfmOptions().sized_for(photos=20, photo_side=1600, depth_side=320).matcher == "exhaustive"
     gpu = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=800)
     assert (gpu.max_image_size, gpu.max_features) == (1600, 4096)  # never above the photos' size
     small = SfmOptions().sized_for(photos=5, photo_side=400, depth_side=None)
     assert (small.max_image_size, small.max_features) == (400, 2048)
-    assert SfmOptions().sized_for(photos=61, photo_side=1600, depth_side=320).matcher == "sequential"
+    assert SfmOptions().sized_for(photos=21, photo_side=1600, depth_side=320).matcher == "retrieval"
     tree = tmp_path / "tree.bin"
     tree.write_bytes(b"")
     assert SfmOptions(vocab_tree=tree).sized_for(photos=61, photo_side=1600, depth_side=320).matcher == "vocabtree"
@@ -72,17 +75,21 @@ def test_auto_options_are_sized_to_the_depth_stage_and_the_photo_count(tmp_path:
 def test_plan_line_estimates_each_stage_and_suggests_a_matcher_when_exhaustive_is_long() -> None:
     from aarmvs.sfm.plan import sfm_plan
 
-    options = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=320)
+    options = SfmOptions(matcher="exhaustive").sized_for(photos=49, photo_side=1600, depth_side=320)
     plan = sfm_plan(49, (1600, 1200), 1176, options)
     line = plan.describe()
     assert line.startswith("SfM plan: 49 photos at 1000x750 (from 1600x1200), up to 2048 features each, "
                            "exhaustive matching of 1176 pairs, ")
+    names = [f"{i:06d}.png" for i in range(49)]
+    retrieval = SfmOptions().sized_for(photos=49, photo_side=1600, depth_side=320)
+    assert planned_pairs(names, retrieval) == 490 and planned_pairs(names[:5], retrieval) == 10
+    assert "retrieval matching of up to 490 pairs" in sfm_plan(49, (1600, 1200), 490, retrieval).describe()
     stages = plan.stage_seconds()
     assert set(stages) == {"features", "matching", "mapping", "scene"} and all(s > 0 for s in stages.values())
     assert "about" in line and "\n" not in line
     big = SfmOptions(max_image_size=1600, max_features=8192, matcher="exhaustive")
     long = sfm_plan(300, (1600, 1200), 300 * 299 // 2, big)
-    assert long.stage_seconds()["matching"] > 600 and "--matcher sequential" in long.describe().splitlines()[1]
+    assert long.stage_seconds()["matching"] > 600 and "--matcher retrieval" in long.describe().splitlines()[1]
     fewer = SfmOptions(max_image_size=1600, max_features=2048, matcher="exhaustive")
     ratio = long.stage_seconds()["matching"] / sfm_plan(300, (1600, 1200), 44850, fewer).stage_seconds()["matching"]
     assert 4 < ratio < 16  # 4x the features: more than 4x the time, less than the brute force's 16x
@@ -91,7 +98,8 @@ def test_plan_line_estimates_each_stage_and_suggests_a_matcher_when_exhaustive_i
 def test_options_validate(tmp_path: Path) -> None:
     for bad in (dict(camera_model="PINHOLE_X"), dict(matcher="vocabtree"), dict(max_image_size=10), dict(max_features=-1),
                 dict(vocab_tree=tmp_path / "no-tree.bin"),
-                dict(gpu="tpu"), dict(masks=tmp_path / "none"), dict(sequential_overlap=0)):
+                dict(gpu="tpu"), dict(masks=tmp_path / "none"), dict(sequential_overlap=0),
+                dict(retrieval_partners=0), dict(retrieval_features=1), dict(matcher="nearest")):
         with pytest.raises(AarmvsError):
             SfmOptions(**bad).validate()
 
@@ -131,6 +139,23 @@ def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_pa
     assert time.perf_counter() - start < 5
     assert "reused a finished SfM: 5/5" in capsys.readouterr().out
     assert (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.slow
+def test_retrieval_matcher_registers_every_photo_with_fewer_pairs(capsys, photos: Path, tmp_path: Path) -> None:
+    """The retrieval pass picks each photo's 2 best partners among 5 photos handed over in shuffled names
+    (no order to lean on): 5 to 8 of the 10 pairs are matched and every photo is registered."""
+    shuffled = tmp_path / "shuffled"
+    shuffled.mkdir()
+    for index, name in enumerate(NAMES):  # photo k gets a name whose order has nothing to do with k
+        shutil.copy(photos / name, shuffled / f"{(index * 3) % 5}_{name}")
+    assert main(["sfm", str(shuffled), "-o", str(tmp_path / "scene"), "--matcher", "retrieval",
+                 "--retrieval-partners", "2"]) == 0
+    captured = capsys.readouterr()
+    line = next(line for line in captured.err.splitlines() if line.startswith("SfM retrieval: "))
+    chosen = int(line.split()[2])
+    assert 5 <= chosen <= 8 and "of 10 pairs to match (2 partners per photo" in line, line
+    assert captured.out.startswith("structure from motion: 5/5 photos registered")
 
 
 @pytest.mark.slow

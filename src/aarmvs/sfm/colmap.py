@@ -5,9 +5,11 @@ Steps, each with its progress shown:
 1. SIFT features, one photo at a time (``pycolmap.extract_features``; one shared camera when
    ``single_camera`` and every photo has the same size; masks, when given, keep features out of
    the black parts, COLMAP's ``mask_path`` convention);
-2. matching: every pair (``exhaustive``), each photo with its next ``sequential_overlap`` ones in name
-   order (``sequential``, for videos and walks), or the nearest photos by a vocabulary tree
-   (``vocabtree``, needs ``vocab_tree``), with geometric verification;
+2. matching: every pair (``exhaustive``), each photo with the ``retrieval_partners`` photos its
+   strongest features match best (``retrieval``, :mod:`aarmvs.sfm.retrieval`, any photo order), each
+   photo with its next ``sequential_overlap`` ones in name order (``sequential``, for videos and
+   walks), or the nearest photos by a vocabulary tree (``vocabtree``, needs ``vocab_tree``), with
+   geometric verification;
 3. incremental mapping (``pycolmap.incremental_mapping``); the model with the most registered photos
    is kept, the others' photos are named, and fewer than two registered photos stop the run;
 4. undistortion to pinhole cameras (``pycolmap.undistort_images``), of the masks too;
@@ -48,6 +50,7 @@ from aarmvs.progress import log, progress_counter
 from aarmvs.sfm.child import run_in_child
 from aarmvs.sfm.options import SfmOptions
 from aarmvs.sfm.plan import sfm_plan
+from aarmvs.sfm.retrieval import retrieval_pairs
 from aarmvs.io.importers.colmap import load_colmap
 from aarmvs.io.importers.common import ImportOptions
 from aarmvs.io.scene import write_scene
@@ -190,8 +193,11 @@ def extract_features(pycolmap, database: Path, photo_dir: Path, photos: list[Pat
 
 
 def matching_pairs(names: list[str], options: SfmOptions) -> list[tuple[str, str]]:
-    """The photo pairs to match: every pair, or each photo with its next ``sequential_overlap`` ones (and,
-    with ``quadratic_overlap``, those ``2^k`` places on beyond them)."""
+    """The photo pairs to match that the names decide: every pair, or each photo with its next
+    ``sequential_overlap`` ones (and, with ``quadratic_overlap``, those ``2^k`` places on beyond them).
+    The retrieval matcher's pairs come from the features (:func:`aarmvs.sfm.retrieval.retrieval_pairs`)."""
+    if options.matcher == "retrieval":
+        raise ValueError("the retrieval matcher's pairs come from the features: use retrieval_pairs")
     if options.matcher != "sequential":
         return [(a, b) for i, a in enumerate(names) for b in names[i + 1 :]]
     steps = set(range(1, options.sequential_overlap + 1))
@@ -200,17 +206,32 @@ def matching_pairs(names: list[str], options: SfmOptions) -> list[tuple[str, str
     return [(a, names[i + step]) for i, a in enumerate(names) for step in sorted(steps) if i + step < len(names)]
 
 
-def match_features(pycolmap, database: Path, names: list[str], options: SfmOptions, work_dir: Path, show: bool) -> None:
+def planned_pairs(names: list[str], options: SfmOptions) -> int:
+    """How many pairs the matcher will match (for the retrieval matcher: at most; for vocabtree unknown, 0)."""
+    if options.matcher == "vocabtree":
+        return 0
+    if options.matcher == "retrieval":
+        return min(len(names) * (len(names) - 1) // 2, len(names) * options.retrieval_partners)
+    return len(matching_pairs(names, options))
+
+
+def match_features(pycolmap, database: Path, names: list[str], options: SfmOptions, work_dir: Path, show: bool) -> int:
     """Matches and verifies the photo pairs of the chosen matcher, in chunks of pairs (one progress step each,
-    each big enough for COLMAP's matching threads to share)."""
+    each big enough for COLMAP's matching threads to share); the number of pairs (0: the vocabulary tree's)."""
     device = _device(pycolmap, options)
     if options.matcher == "vocabtree":
         log("SfM matching (vocabulary tree)", show)
         # COLMAP aborts the process (SIGABRT) on a file that is not a vocabulary tree: run it in a child
         run_in_child(match_with_vocabulary_tree, (str(database), str(options.vocab_tree), device == pycolmap.Device.cuda),
                      Path(options.vocab_tree), "COLMAP's vocabulary-tree matching")
-        return
-    pairs = matching_pairs(names, options)
+        return 0
+    if options.matcher == "retrieval":
+        pairs = retrieval_pairs(pycolmap, database, names, options.retrieval_features, options.retrieval_partners)
+        log(f"SfM retrieval: {len(pairs)} of {len(names) * (len(names) - 1) // 2} pairs to match "
+            f"({options.retrieval_partners} partners per photo from its {options.retrieval_features} strongest features)",
+            show)
+    else:
+        pairs = matching_pairs(names, options)
     size = max(MATCH_CHUNK, -(-len(pairs) // 20))
     chunks = [pairs[start : start + size] for start in range(0, len(pairs), size)]
     pair_list = work_dir / "pairs.txt"
@@ -221,6 +242,7 @@ def match_features(pycolmap, database: Path, names: list[str], options: SfmOptio
             pairing.match_list_path = pair_list
             pycolmap.match_image_pairs(database, pairing_options=pairing, device=device)
             bar.update(len(chunk))
+    return len(pairs)
 
 
 def match_with_vocabulary_tree(database: str, vocab_tree: str, cuda: bool) -> None:
@@ -327,8 +349,7 @@ def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOp
         return reused
     pycolmap = require_pycolmap(verbose)
     log(f"structure from motion on {len(photos)} photos (pycolmap)", show_progress)
-    log(sfm_plan(len(photos), largest, len(matching_pairs([p.name for p in photos], options)), options).describe(),
-        show_progress)
+    log(sfm_plan(len(photos), largest, planned_pairs([p.name for p in photos], options), options).describe(), show_progress)
     start = time.perf_counter()
     stages: dict[str, float] = {}
     with atomic_folder(scene_dir) as staging:

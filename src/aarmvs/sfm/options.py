@@ -12,7 +12,7 @@ from typing import Literal
 
 from aarmvs.errors import AarmvsError
 
-Matcher = Literal["auto", "exhaustive", "sequential", "vocabtree"]
+Matcher = Literal["auto", "exhaustive", "retrieval", "sequential", "vocabtree"]
 
 #: ``auto`` image size: this many times the depth stage's longest input side (SfM's cameras then err by a
 #: fraction of a depth-map pixel), at least :data:`MIN_AUTO_IMAGE_SIZE` (fewer pixels lose registrations).
@@ -23,9 +23,9 @@ MIN_AUTO_IMAGE_SIZE = 1000
 #: 1600 pixels made matching 49 photos take most of an hour).
 AUTO_FEATURES_AT_1600 = 4096
 MIN_AUTO_FEATURES = 2048
-#: ``auto`` matching is exhaustive up to this many photos (1,770 pairs), sequential (with quadratic
-#: overlap: also the photos 2, 4, 8, ... places on) beyond.
-EXHAUSTIVE_PHOTOS = 60
+#: ``auto`` matching is exhaustive up to this many photos (190 pairs; about what ``retrieval`` with 10
+#: partners per photo matches there), ``retrieval`` beyond (``vocabtree`` when a tree file is given).
+EXHAUSTIVE_PHOTOS = 20
 
 
 @dataclass
@@ -42,9 +42,14 @@ class SfmOptions:
     max_features: int = 0
     """SIFT features per photo; 0: 4096 at 1600 pixels, in proportion to the image area (at least 2048)."""
     matcher: Matcher = "auto"
-    """exhaustive (every pair), sequential (neighbours in name order), vocabtree (nearest photos by the
-    vocabulary tree --vocab-tree) or auto (exhaustive up to 60 photos, else vocabtree with --vocab-tree,
-    else sequential)."""
+    """exhaustive (every pair), retrieval (each photo with the photos its strongest features match best,
+    in any order; aarmvs.sfm.retrieval), sequential (neighbours in name order), vocabtree (nearest photos
+    by the vocabulary tree --vocab-tree) or auto (exhaustive up to 20 photos, else vocabtree with
+    --vocab-tree, else retrieval)."""
+    retrieval_partners: int = 10
+    """Photos each photo is matched with by the retrieval matcher (its best-scoring ones)."""
+    retrieval_features: int = 256
+    """Largest-scale features per photo that the retrieval matcher's first pass compares."""
     sequential_overlap: int = 10
     """Photos after each one that the sequential matcher pairs it with."""
     quadratic_overlap: bool = True
@@ -70,8 +75,12 @@ class SfmOptions:
             raise AarmvsError(f"--sfm-max-image-size must be 0 (auto) or at least 64, got {self.max_image_size}")
         if self.max_features != 0 and self.max_features < 64:
             raise AarmvsError(f"--sfm-max-features must be 0 (auto) or at least 64, got {self.max_features}")
-        if self.matcher not in ("auto", "exhaustive", "sequential", "vocabtree"):
-            raise AarmvsError(f"--matcher must be auto, exhaustive, sequential or vocabtree, got {self.matcher!r}")
+        if self.matcher not in ("auto", "exhaustive", "retrieval", "sequential", "vocabtree"):
+            raise AarmvsError(f"--matcher must be auto, exhaustive, retrieval, sequential or vocabtree, got {self.matcher!r}")
+        if self.retrieval_partners < 1:
+            raise AarmvsError(f"--retrieval-partners must be at least 1, got {self.retrieval_partners}")
+        if self.retrieval_features < 2:
+            raise AarmvsError(f"--retrieval-features must be at least 2, got {self.retrieval_features}")
         if self.sequential_overlap < 1:
             raise AarmvsError(f"--sequential-overlap must be at least 1, got {self.sequential_overlap}")
         if self.vocab_tree is not None and not Path(self.vocab_tree).is_file():
@@ -94,7 +103,7 @@ class SfmOptions:
         features = self.max_features or max(MIN_AUTO_FEATURES, round(AUTO_FEATURES_AT_1600 * scale**2))
         matcher = self.matcher
         if matcher == "auto":
-            matcher = "exhaustive" if photos <= EXHAUSTIVE_PHOTOS else "vocabtree" if self.vocab_tree else "sequential"
+            matcher = "exhaustive" if photos <= EXHAUSTIVE_PHOTOS else "vocabtree" if self.vocab_tree else "retrieval"
         return replace(self, max_image_size=size, max_features=features, matcher=matcher)
 
     def to_dict(self) -> dict:

@@ -63,14 +63,15 @@ class SfmPlan:
         stages = self.stage_seconds()
         width, height = self.sift_size()
         matcher = "vocabulary-tree" if self.options.matcher == "vocabtree" else self.options.matcher
-        pairs = "" if self.options.matcher == "vocabtree" else f" of {self.pairs} pairs"
+        pairs = ("" if self.options.matcher == "vocabtree" else
+                 f" of up to {self.pairs} pairs" if self.options.matcher == "retrieval" else f" of {self.pairs} pairs")
         line = (f"SfM plan: {self.photos} photos at {width}x{height} (from {self.photo_size[0]}x{self.photo_size[1]}), "
                 f"up to {self.options.max_features} features each, {matcher} matching{pairs}, {self.cores} cores: about "
                 f"{format_seconds(sum(stages.values()))} ("
                 + ", ".join(f"{name} {format_seconds(seconds)}" for name, seconds in stages.items()) + ")")
         if self.options.matcher == "exhaustive" and stages["matching"] > LONG_MATCHING_SECONDS:
-            line += ("\nexhaustive matching is most of that: photos taken in order (a walk, a video) match faster "
-                     "with --matcher sequential, unordered ones with --matcher vocabtree --vocab-tree FILE")
+            line += ("\nexhaustive matching is most of that: --matcher retrieval matches each photo with its best "
+                     "partners only (photos in any order), --matcher sequential photos taken in order (a walk, a video)")
         return line
 
 
