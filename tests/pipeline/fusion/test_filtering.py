@@ -96,6 +96,43 @@ def test_round_trip_of_exact_depths_is_exact():
     assert torch.allclose(result.depth[result.valid], depths[0].expand(4, -1, -1)[result.valid], rtol=1e-5)
 
 
+def test_round_trip_in_blocks_of_rows_equals_one_block():
+    """The round trip computed a few rows at a time (the default for large maps) gives what one block over
+    the whole image gives: the same arithmetic per pixel, NaN and invalid depths included."""
+    from aarmvs.pipeline.fusion.filtering import _round_trip
+
+    cameras = arc_cameras(5)
+    depths = plane_depths(cameras)
+    reference = depths[0].clone()
+    reference[5:9, 3:40] = 0.0
+    reference[20, :] = math.nan
+    sources = stack_sources([depth_samples(d) for d in depths[1:]], cameras[1:])
+    whole = _round_trip(reference, cameras[0], sources, block_pixels=reference.numel())
+    for block in (1, 7 * WIDTH, 10 * WIDTH + 3):  # one row, 7 rows, a block that does not divide the height
+        blocks = _round_trip(reference, cameras[0], sources, block_pixels=block)
+        for name, one, many in zip(whole._fields, whole, blocks):
+            assert one.shape == many.shape == (4, reference.numel()), name
+            assert torch.allclose(one, many, rtol=1e-6, atol=1e-6, equal_nan=True), (name, block)
+            assert torch.equal(torch.isnan(one), torch.isnan(many)), (name, block)
+
+
+def test_agreement_counts_are_cumulative_per_level():
+    """Row k counts the sources with required < k + 1 and sums their depths (NaN / inf never agree)."""
+    from aarmvs.pipeline.fusion.filtering import agreement_counts
+
+    generator = torch.Generator().manual_seed(0)
+    required = torch.rand(6, 50, 40, generator=generator) * 12
+    required[0, :5] = math.nan
+    required[1, :3] = math.inf
+    depths = torch.rand(6, 50, 40, generator=generator) + 1
+    counts, sums = agreement_counts(required, depths, 10)
+    assert counts.shape == sums.shape == (10, 50, 40)
+    for level in range(1, 11):
+        agree = required < level  # False for NaN and inf
+        assert torch.equal(counts[level - 1], agree.sum(0).float())
+        assert torch.allclose(sums[level - 1], (depths * agree).sum(0), rtol=1e-6)
+
+
 def test_interior_plane_pixels_pass_and_keep_their_depth():
     cameras = arc_cameras(5)
     depths = plane_depths(cameras)

@@ -319,25 +319,51 @@ class RoundTrip(NamedTuple):
     """``(d_s(q) - z) / z``: the source's depth at ``q`` beyond the reference point's depth ``z`` there."""
 
 
-def _round_trip(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack) -> RoundTrip:
+#: Reference pixels per block of the round trip (whole rows): its temporaries (about 30 planes of
+#: ``sources x block`` floats) stay a few MB per source instead of growing with the image.
+ROUND_TRIP_BLOCK_PIXELS = 1 << 16
+
+
+def _round_trip(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack,
+                block_pixels: int = ROUND_TRIP_BLOCK_PIXELS) -> RoundTrip:
     """``(S, H*W)`` reprojected depths, pixel errors, relative depth errors and source gaps; NaN where invalid.
 
-    Planar layout throughout (one contiguous ``(S, N)`` plane per coordinate), which keeps every
-    step a plain vectorised pass.
+    Computed in blocks of whole reference rows (``block_pixels`` pixels or one row at least) written
+    into the four outputs, so that the temporaries stay small and in cache; every pixel's arithmetic
+    is the same as in one block (:func:`_round_trip_rows`).
     """
     check_depth_matches_camera(ref_depth, ref_cam, "reference view")
-    count = len(sources.cameras)
+    count, (height, width) = len(sources.cameras), ref_depth.shape
     depth = ref_depth.reshape(-1)
     depth = torch.where(valid_depth_mask(depth), depth, torch.zeros_like(depth))  # 0: fails at the end
-    pixels = pixel_coordinates(ref_cam, ref_depth)
     grid_size = (sources.samples.shape[-1], sources.samples.shape[-2])
-    forward, backward = (
+    matrices = tuple(
         torch.as_tensor(m, dtype=ref_depth.dtype, device=ref_depth.device)
         for m in _round_trip_matrices(ref_cam, sources.cameras, grid_size)
     )
+    outputs = RoundTrip(*(torch.empty(count, height * width, dtype=ref_depth.dtype, device=ref_depth.device)
+                          for _ in RoundTrip._fields))
+    rows = max(1, block_pixels // max(width, 1))
+    for first in range(0, height, rows):
+        last = min(height, first + rows)
+        block = _round_trip_rows(depth[first * width : last * width], first, last, width, sources, matrices)
+        for output, values in zip(outputs, block):
+            output[:, first * width : last * width] = values
+    return outputs
+
+
+def _round_trip_rows(depth: torch.Tensor, first: int, last: int, width: int, sources: SourceStack,
+                     matrices: tuple[torch.Tensor, torch.Tensor]) -> RoundTrip:
+    """The round trip of reference rows ``first .. last - 1`` (``depth``: their ``(rows*W,)`` depths, 0
+    where invalid); planar layout throughout (one contiguous ``(S, n)`` plane per coordinate)."""
+    count = len(sources.cameras)
+    forward, backward = matrices
+    v, u = torch.meshgrid(torch.arange(first, last, dtype=depth.dtype, device=depth.device),
+                          torch.arange(width, dtype=depth.dtype, device=depth.device), indexing="ij")
+    pixels = torch.stack([u.reshape(-1), v.reshape(-1)])
 
     # Reference pixels into every source at once: planes (g_x z, g_y z, z) per source.
-    scaled = torch.cat([pixels * depth, depth.unsqueeze(0), torch.ones_like(depth).unsqueeze(0)])  # (4, N)
+    scaled = torch.cat([pixels * depth, depth.unsqueeze(0), torch.ones_like(depth).unsqueeze(0)])  # (4, n)
     projected = (forward.reshape(count * 3, 4) @ scaled).view(count, 3, -1)
     z = projected[:, 2]
     inverse_z = z.clamp_min(1e-20).reciprocal_()  # finite even behind the camera (rejected below)
@@ -347,7 +373,7 @@ def _round_trip(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack) 
     grid[:, 2] = 1.0
     sampled = F.grid_sample(
         sources.samples,
-        grid[:, :2].transpose(1, 2).view(count, ref_cam.height, ref_cam.width, 2),
+        grid[:, :2].transpose(1, 2).reshape(count, last - first, width, 2),
         mode="bilinear",
         padding_mode="border",  # the border is NaN: anything outside the map samples NaN
         align_corners=True,
@@ -399,7 +425,15 @@ def agreement_counts(
     counts.scatter_add_(0, bins, torch.ones_like(required))
     sums = torch.zeros(shape, dtype=depths.dtype, device=depths.device)
     sums.scatter_add_(0, bins, depths)  # non-finite depths only reach the unread last row
-    return counts.cumsum_(0)[:max_level], sums.cumsum_(0)[:max_level]
+    return _running_sum(counts)[:max_level], _running_sum(sums)[:max_level]
+
+
+def _running_sum(rows: torch.Tensor) -> torch.Tensor:
+    """``rows.cumsum_(0)`` as one in-place add per row (the same sums in the same order; on the CPU
+    ``cumsum`` along the outer dimension of large planes is several times slower)."""
+    for index in range(1, rows.shape[0]):
+        rows[index] += rows[index - 1]
+    return rows
 
 
 def opposed_mask(source_gap: torch.Tensor, thresholds: Thresholds, options: FilterOptions) -> torch.Tensor:
