@@ -49,6 +49,44 @@ def test_header_is_standard(tmp_path):
     ]  # fmt: skip
 
 
+def test_streamed_pieces_read_back_in_order_with_a_header_of_fixed_length(tmp_path):
+    from aarmvs.io.ply import PlyWriter
+
+    rng = np.random.default_rng(0)
+    pieces = [(rng.normal(size=(n, 3)).astype(np.float32), rng.integers(0, 256, (n, 3), dtype=np.uint8),
+               rng.normal(size=(n, 3)).astype(np.float32)) for n in (5, 0, 1234)]
+    path = tmp_path / "s.ply"
+    with PlyWriter(path, colors=True, normals=True) as writer:
+        assert len(writer.header(0)) == len(writer.header(10**19))
+        for points, colors, normals in pieces:
+            writer.add(points, colors, normals)
+        assert not path.exists()  # only once the block ends
+    cloud = read_ply(path)
+    assert np.array_equal(cloud.points, np.concatenate([p[0] for p in pieces]))
+    assert np.array_equal(cloud.colors, np.concatenate([p[1] for p in pieces]))
+    assert np.array_equal(cloud.normals, np.concatenate([p[2] for p in pieces]))
+    header = path.read_bytes().split(b"end_header\n")[0].decode().splitlines()
+    assert header[2] == "element vertex 1239" and header[-1].rstrip() == "comment written by aarmvs"
+
+
+def test_a_failed_stream_leaves_no_file_and_the_old_one_stays(tmp_path):
+    from aarmvs.io.ply import PlyWriter
+
+    path = tmp_path / "s.ply"
+    write_ply(path, np.ones((3, 3)))
+    with pytest.raises(RuntimeError):
+        with PlyWriter(path, colors=False, normals=False) as writer:
+            writer.add(np.zeros((10, 3)))
+            raise RuntimeError("stopped")
+    with pytest.raises(ValueError, match="2 points added, 3 declared"):
+        with PlyWriter(path, colors=False, normals=False, count=3) as writer:
+            writer.add(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="colours"):
+        with PlyWriter(path, colors=True, normals=False) as writer:
+            writer.add(np.zeros((2, 3)))
+    assert np.array_equal(read_ply(path).points, np.ones((3, 3))) and [p.name for p in tmp_path.iterdir()] == ["s.ply"]
+
+
 def test_reads_ascii_and_faces(tmp_path):
     text = (
         "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 3\nproperty float x\nproperty float y\n"

@@ -9,6 +9,7 @@ read with one ``numpy`` call (millions of points per second); anything else goes
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,31 +61,96 @@ def write_ply(
 ) -> None:
     """Writes a binary little-endian PLY atomically; ``dtype`` is float32 or float64 for xyz/normals."""
     cloud = PointCloud(points, colors, normals)
-    real = np.dtype(dtype).newbyteorder("<")
-    if real.kind != "f" or real.itemsize not in (4, 8):
-        raise ValueError(f"PLY coordinates must be float32 or float64, got {dtype}")
-    fields = [(name, real) for name in ("x", "y", "z")]
-    if cloud.normals is not None:
-        fields += [(name, real) for name in ("nx", "ny", "nz")]
-    if cloud.colors is not None:
-        fields += [(name, np.dtype(np.uint8)) for name in ("red", "green", "blue")]
-    records = np.empty(len(cloud), dtype=fields)
-    for axis, name in enumerate("xyz"):
-        records[name] = cloud.points[:, axis]
-    if cloud.normals is not None:
-        for axis, name in enumerate(("nx", "ny", "nz")):
-            records[name] = cloud.normals[:, axis]
-    if cloud.colors is not None:
-        for axis, name in enumerate(("red", "green", "blue")):
-            records[name] = cloud.colors[:, axis]
-    type_name = "float" if real.itemsize == 4 else "double"
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(cloud)}"]
-    header += [f"property {type_name if kind.kind == 'f' else 'uchar'} {name}" for name, kind in fields]
-    header.append("end_header")
-    with atomic_path(path) as temporary:
-        with open(temporary, "wb") as handle:
-            handle.write(("\n".join(header) + "\n").encode("ascii"))
-            records.tofile(handle)
+    with PlyWriter(path, colors=cloud.colors is not None, normals=cloud.normals is not None, dtype=dtype,
+                   count=len(cloud)) as writer:
+        writer.add(cloud.points, cloud.colors, cloud.normals)
+
+
+#: Points per record block that :class:`PlyWriter` converts and writes at once.
+WRITE_BLOCK_POINTS = 1 << 20
+
+
+class PlyWriter:
+    """A binary little-endian PLY written piece by piece (``add``), atomically: the file appears under its
+    name only when the ``with`` block ends without an error, holding every piece in order.
+
+    With ``count`` unknown (None) the header's vertex count is written last: a padding comment keeps
+    the header the same length whatever the count, so the points go straight to the file and are
+    never held together. With ``count`` given the header is the plain one, and a different number of
+    points added is an error.
+    """
+
+    def __init__(self, path: str | Path, colors: bool, normals: bool, dtype: type | np.dtype = np.float32,
+                 count: int | None = None) -> None:
+        real = np.dtype(dtype).newbyteorder("<")
+        if real.kind != "f" or real.itemsize not in (4, 8):
+            raise ValueError(f"PLY coordinates must be float32 or float64, got {dtype}")
+        self.path, self.colors, self.normals = Path(path), colors, normals
+        fields = [(name, real) for name in ("x", "y", "z")]
+        if normals:
+            fields += [(name, real) for name in ("nx", "ny", "nz")]
+        if colors:
+            fields += [(name, np.dtype(np.uint8)) for name in ("red", "green", "blue")]
+        self.record = np.dtype(fields)
+        self.count = 0
+        self.declared = count
+        self._atomic = None
+        self._handle = None
+
+    def header(self, count: int) -> bytes:
+        """The header for ``count`` points, always as long as for the largest count (20 digits)."""
+        type_name = "float" if self.record["x"].itemsize == 4 else "double"
+        lines = ["ply", "format binary_little_endian 1.0", f"element vertex {count}"]
+        lines += [f"property {type_name if self.record[name].kind == 'f' else 'uchar'} {name}"
+                  for name in self.record.names]
+        if self.declared is None:
+            lines.append("comment written by aarmvs" + " " * (20 - len(str(count))))
+        return ("\n".join([*lines, "end_header"]) + "\n").encode("ascii")
+
+    def __enter__(self) -> "PlyWriter":
+        self._atomic = atomic_path(self.path)
+        temporary = self._atomic.__enter__()
+        try:
+            self._handle = open(temporary, "wb")
+            self._handle.write(self.header(self.declared or 0))
+        except BaseException:
+            self._atomic.__exit__(*sys.exc_info())
+            raise
+        return self
+
+    def add(self, points: np.ndarray, colors: np.ndarray | None = None, normals: np.ndarray | None = None) -> None:
+        """Appends ``(n, 3)`` points (and their ``(n, 3)`` uint8 colours and normals, as the writer was made for)."""
+        if (colors is not None) != self.colors or (normals is not None) != self.normals:
+            raise ValueError(f"this PLY takes colours: {self.colors}, normals: {self.normals}")
+        cloud = PointCloud(points, colors, normals)
+        for start in range(0, len(cloud), WRITE_BLOCK_POINTS):
+            part = slice(start, start + WRITE_BLOCK_POINTS)
+            records = np.empty(len(cloud.points[part]), dtype=self.record)
+            for axis, name in enumerate("xyz"):
+                records[name] = cloud.points[part, axis]
+            if cloud.normals is not None:
+                for axis, name in enumerate(("nx", "ny", "nz")):
+                    records[name] = cloud.normals[part, axis]
+            if cloud.colors is not None:
+                for axis, name in enumerate(("red", "green", "blue")):
+                    records[name] = cloud.colors[part, axis]
+            records.tofile(self._handle)
+        self.count += len(cloud)
+
+    def __exit__(self, kind, value, traceback) -> bool:
+        mismatch = None
+        try:
+            if kind is None and self.declared is not None and self.count != self.declared:
+                mismatch = ValueError(f"{self.path}: {self.count} points added, {self.declared} declared")
+            elif kind is None:
+                self._handle.seek(0)
+                self._handle.write(self.header(self.count))
+        finally:
+            self._handle.close()
+        if mismatch is not None:
+            self._atomic.__exit__(ValueError, mismatch, None)  # the temporary is removed
+            raise mismatch
+        return bool(self._atomic.__exit__(kind, value, traceback))
 
 
 def read_ply(path: str | Path) -> PointCloud:
