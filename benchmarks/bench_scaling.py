@@ -6,8 +6,10 @@ log-log slopes (1.0: linear).
    ``bench_inference.synthetic_inputs``): against the pixels (``--sizes``, at ``--depth-fixed``
    hypotheses) and against D (``--depths``, at ``--size-fixed``), N = ``--views``.
 2. Filtering + fusion (``bench_fusion``'s analytic scene, exact depth maps, 10 sources per view, the
-   default FusionOptions, torch's threads): against the views (``--view-counts``) at ``--fusion-size``.
-   Target: 49 views at 1600x1200 in <= 60 s and <= 4 GB.
+   default FusionOptions, torch's threads): against the views (``--view-counts``) at ``--fusion-size``,
+   the maps written as PFM files first (not timed), then read as fusion asks for them and the points
+   written to a PLY as they are made, as ``aarmvs reconstruct`` does (``--fusion-in-memory``: every map
+   in dicts and the cloud returned in memory). Target: 49 views at 1600x1200 in <= 60 s and <= 4 GB.
 
     python benchmarks/bench_scaling.py                  # the default grid: a few minutes on 2 cores
     python benchmarks/bench_scaling.py --sizes 160x120 320x240 640x480 1280x960 --depths 32 64 128 256 \\
@@ -55,23 +57,55 @@ def depth_child(width: int, height: int, views: int, depths: int) -> dict:
     return {"seconds": seconds, "peak_mib": peak_mib()}
 
 
-def fusion_child(views: int, width: int, height: int) -> dict:
+def fusion_child(views: int, width: int, height: int, streamed: int = 1) -> dict:
+    """Fusion of ``views`` generated views; ``streamed``: depth and confidence read from PFM files as
+    fusion asks for them and the points written to a PLY as they are made (as ``aarmvs reconstruct``
+    does), else every map held in dicts and the cloud returned in memory."""
+    import tempfile
+
     import numpy as np
     import torch
 
+    from aarmvs.io.pfm import read_pfm, write_pfm
     from aarmvs.pipeline.fusion.fuse import FusionOptions, fuse_scene
     from bench_fusion import analytic_depth, nearest_pairs, rig
 
     cameras = rig(views, width, height)
     pairs = nearest_pairs(cameras)
-    depths = {v: torch.from_numpy(analytic_depth(camera)) for v, camera in enumerate(cameras)}
-    confidences = {v: torch.full((height, width), 0.9) for v in depths}
-    images = {v: np.full((height, width, 3), 128, np.uint8) for v in depths}
-    before = peak_mib()
-    start = time.perf_counter()
-    result = fuse_scene(depths, confidences, dict(enumerate(cameras)), images, pairs, FusionOptions(), progress=False)
-    seconds = time.perf_counter() - start
-    return {"seconds": seconds, "peak_mib": peak_mib(), "inputs_peak_mib": before, "points": len(result.points)}
+    with tempfile.TemporaryDirectory() as folder:
+        def depth_file(view: int) -> Path:
+            return Path(folder) / f"{view:08d}_depth.pfm"
+
+        def confidence_file(view: int) -> Path:
+            return Path(folder) / f"{view:08d}_confidence.pfm"
+
+        def grey(view: int) -> np.ndarray:
+            return np.full((height, width, 3), 128, np.uint8)
+
+        for view, camera in enumerate(cameras):
+            write_pfm(depth_file(view), analytic_depth(camera))
+            write_pfm(confidence_file(view), np.full((height, width), 0.9, np.float32))
+        before = peak_mib()
+        start, start_cpu = time.perf_counter(), time.process_time()
+        ids = list(range(views))
+        if streamed:
+            from aarmvs.pipeline.fusion.views import LazyViews
+
+            depths = LazyViews(ids, lambda v: torch.from_numpy(read_pfm(depth_file(v))))
+            confidences = LazyViews(ids, lambda v: torch.from_numpy(read_pfm(confidence_file(v))))
+            images = LazyViews(ids, grey)
+        else:
+            depths = {v: torch.from_numpy(read_pfm(depth_file(v))) for v in ids}
+            confidences = {v: torch.from_numpy(read_pfm(confidence_file(v))) for v in ids}
+            images = {v: grey(v) for v in ids}
+        output = Path(folder) / "fused.ply" if streamed else None
+        extra = {"output": output} if streamed else {}
+        result = fuse_scene(depths, confidences, dict(enumerate(cameras)), images, pairs, FusionOptions(),
+                            progress=False, **extra)
+        seconds, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    points = result.point_count if streamed else len(result.points)
+    return {"seconds": seconds, "cpu_seconds": cpu, "peak_mib": peak_mib(), "inputs_peak_mib": before,
+            "points": points}
 
 
 def run_child(kind: str, *values: int) -> dict:
@@ -92,7 +126,9 @@ def slope(xs: list[float], ys: list[float]) -> float:
 
 def report(name: str, xs: list[float], results: list[dict]) -> None:
     for x, result in zip(xs, results):
-        print(f"{name}_{x:g} seconds {result['seconds']:.3f} peak_mib {result['peak_mib']:.0f}")
+        extra = "".join(f" {key} {result[key]:.1f}" if isinstance(result[key], float) else f" {key} {result[key]}"
+                        for key in ("cpu_seconds", "inputs_peak_mib", "points") if key in result)
+        print(f"{name}_{x:g} seconds {result['seconds']:.3f} peak_mib {result['peak_mib']:.0f}{extra}")
     if len(xs) > 1:
         print(f"{name}_slope_time {slope(xs, [r['seconds'] for r in results]):.2f} "
               f"{name}_slope_peak_memory {slope(xs, [r['peak_mib'] for r in results]):.2f}")
@@ -110,6 +146,9 @@ def main() -> None:
     parser.add_argument("--fusion-size", type=parse_size, default=(1600, 1200), help="depth-map size of the fusion axis")
     parser.add_argument("--skip-depth", action="store_true", help="only the fusion axis")
     parser.add_argument("--skip-fusion", action="store_true", help="only the depth axes")
+    parser.add_argument("--fusion-in-memory", action="store_true",
+                        help="fusion with every map held in dicts and the cloud returned in memory (instead of maps "
+                             "read as needed and points written as made, as aarmvs reconstruct does)")
     parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -118,7 +157,8 @@ def main() -> None:
         print(json.dumps(child(*map(int, values))))
         return
     print(cpu_description())
-    print(f"load {os.getloadavg()[0]:.1f} (depth: process CPU seconds of one thread; fusion: wall seconds)")
+    print(f"load {os.getloadavg()[0]:.1f} (depth: process CPU seconds of one thread; fusion: wall seconds, "
+          "and cpu_seconds: the process's CPU seconds, all threads)")
     if not args.skip_depth:
         pixels = [w * h for w, h in args.sizes]
         report("depth_pixels", pixels,
@@ -126,7 +166,8 @@ def main() -> None:
         report("depth_hypotheses", args.depths,
                [run_child("depth", *args.size_fixed, args.views, d) for d in args.depths])
     if not args.skip_fusion:
-        results = [run_child("fusion", views, *args.fusion_size) for views in args.view_counts]
+        streamed = 0 if args.fusion_in_memory else 1
+        results = [run_child("fusion", views, *args.fusion_size, streamed) for views in args.view_counts]
         report("fusion_views", args.view_counts, results)
         for views, result in zip(args.view_counts, results):
             if views == 49 and args.fusion_size == (1600, 1200):

@@ -264,3 +264,43 @@ def test_on_a_generated_scene_level_one_adds_the_surface_only_two_views_see(tmp_
     assert np.mean(seen == 2) > 0.75 and np.all(seen >= 1)
     # On exact depth maps a source rarely opposes (only where its bilinear sample straddles a depth edge).
     assert len(always.points) - len(default.points) < 0.01 * len(default.points)
+
+
+# Views read as needed, points written as made ------------------------------------------------------
+def test_lazy_views_and_a_streamed_cloud_give_the_same_points(tmp_path):
+    """Inputs behind LazyViews (each view loaded a bounded number of times) and the points written to a
+    PLY as each view makes them: the same cloud, point for point, as dicts and a cloud held in memory."""
+    from aarmvs.io.ply import read_ply
+    from aarmvs.pipeline.fusion import fuse as fuse_module
+    from aarmvs.pipeline.fusion.views import LazyViews
+
+    depths, confidences, cameras, images, pairs = plane_scene(7)
+    held = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    ids = list(depths)
+    lazy = {name: LazyViews(ids, values.__getitem__) for name, values in
+            (("depths", depths), ("confidences", confidences), ("images", images))}
+    path = tmp_path / "fused.ply"
+    small_cache = 3  # fewer than the 6 sources per view: sources are prepared again, nothing changes
+    original, fuse_module.SOURCE_CACHE_VIEWS = fuse_module.SOURCE_CACHE_VIEWS, small_cache
+    try:
+        streamed = fuse_scene(lazy["depths"], lazy["confidences"], cameras, lazy["images"], pairs, progress=False,
+                              output=path)
+    finally:
+        fuse_module.SOURCE_CACHE_VIEWS = original
+    assert streamed.points is None and streamed.path == path and streamed.point_count == held.point_count == len(held.points)
+    cloud = read_ply(path)
+    assert np.array_equal(cloud.points, held.points) and np.array_equal(cloud.normals, held.normals)
+    assert np.array_equal(cloud.colors, held.colors) and held.point_views.dtype == np.int32
+    assert streamed.stats == held.stats
+    assert all(np.array_equal(streamed.masks[v].final, held.masks[v].final) for v in ids)
+    # Each depth map: once for the checks, once as a reference, and as a source whenever the cache had let it go.
+    assert 2 * len(ids) <= lazy["depths"].loads <= 2 * len(ids) + 6 * len(ids)
+    assert lazy["images"].loads == len(ids) and lazy["confidences"].loads == 2 * len(ids)
+
+
+def test_a_streamed_fusion_that_fails_leaves_no_file(tmp_path):
+    depths, confidences, cameras, images, pairs = plane_scene()
+    low = {v: torch.full_like(d, 0.1) for v, d in depths.items()}
+    with pytest.raises(AarmvsError, match="no points survived"):
+        fuse_scene(depths, low, cameras, images, pairs, progress=False, output=tmp_path / "fused.ply")
+    assert list(tmp_path.iterdir()) == []

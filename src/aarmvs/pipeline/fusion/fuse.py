@@ -10,14 +10,22 @@ call. The caller writes the PLY (:meth:`FusionResult.write_ply`) and the per-vie
 
 Each kept pixel gives one point, on its own pixel ray at the fused depth (as the authors' mean
 average fusion); points of different views are not merged.
+
+Memory stays bounded by the views one reference needs, not by the scene: the inputs are read view by
+view from the given mappings (which may load lazily, :class:`aarmvs.pipeline.fusion.views.ViewFiles`),
+each source's prepared depth map is kept in a small cache (:data:`SOURCE_CACHE_VIEWS`, least recently
+used first out; neighbouring references share most sources), and with ``output`` the points go to
+the PLY as each view produces them instead of being held.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections import OrderedDict
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -25,7 +33,7 @@ from tqdm.auto import tqdm
 
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
-from aarmvs.io.ply import PointCloud, write_ply
+from aarmvs.io.ply import PlyWriter, PointCloud, write_ply
 from aarmvs.pipeline.fusion.filtering import (
     DepthResolution,
     SourceStack,
@@ -75,27 +83,45 @@ class ViewStats:
         return dataclasses.asdict(self)
 
 
+#: Prepared source depth maps kept between references (each ``(H + 2) x (W + 2)`` float32: 7.7 MB at
+#: 1600x1200); two references' worth of the default 10 sources.
+SOURCE_CACHE_VIEWS = 21
+
+
 @dataclass(frozen=True)
 class FusionResult:
-    """The fused cloud (``N`` points) and what filtering did per view."""
+    """The fused cloud (``N`` points) and what filtering did per view.
 
-    points: np.ndarray
+    When the points were written to a PLY as they were made (``output``), ``points``, ``colors``,
+    ``normals`` and ``point_views`` are None and ``path`` names the file."""
+
+    points: np.ndarray | None
     """(N, 3) float32 world points."""
     colors: np.ndarray | None
     """(N, 3) uint8 RGB from the reference images (None when no images were given)."""
-    normals: np.ndarray
+    normals: np.ndarray | None
     """(N, 3) float32 unit world-frame normals, facing the view each point came from."""
-    point_views: np.ndarray
-    """(N,) int64: the reference view of each point."""
+    point_views: np.ndarray | None
+    """(N,) int32: the reference view of each point."""
     masks: dict[int, ViewMasks]
     stats: dict[int, ViewStats]
+    point_count: int = 0
+    """N."""
+    path: Path | None = None
+    """The PLY the points were written to (None: they are held here)."""
 
     def point_cloud(self):
-        """As an :class:`aarmvs.io.ply.PointCloud`."""
+        """As an :class:`aarmvs.io.ply.PointCloud` (read back from ``path`` when the points were written)."""
+        if self.points is None:
+            from aarmvs.io.ply import read_ply
+
+            return read_ply(self.path)
         return PointCloud(self.points, self.colors, self.normals)
 
     def write_ply(self, path: str | Path) -> None:
         """Writes the cloud as one binary PLY (points, colours, normals)."""
+        if self.points is None:
+            raise ValueError(f"the points were written to {self.path} as they were made")
         write_ply(path, self.points, colors=self.colors, normals=self.normals)
 
 
@@ -179,6 +205,7 @@ def fuse_scene(
     progress: bool = False,
     resolutions: Mapping[int, DepthResolution] | None = None,
     roi: RegionOfInterest | None = None,
+    output: str | Path | None = None,
 ) -> FusionResult:
     """Filters every depth map against its sources and fuses the survivors into one cloud.
 
@@ -187,10 +214,12 @@ def fuse_scene(
     ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
     pair order. ``resolutions``: per view the hypotheses its depth map came from; the geometric
     thresholds then follow them (see :mod:`aarmvs.pipeline.fusion.filtering`), else they are fixed.
+    ``output``: a PLY that the points are written to as each view makes them (atomically: it appears
+    when fusion is done; the result then holds no points). Any mapping may load its views lazily.
     Raises :class:`AarmvsError` for bad options and when no point survives.
     """
     options = (options if options is not None else FusionOptions()).validate()
-    return fuse_views(depths, confidences, cameras, images, pairs, options, progress, resolutions, roi)
+    return fuse_views(depths, confidences, cameras, images, pairs, options, progress, resolutions, roi, output)
 
 
 def fuse_views(
@@ -203,59 +232,111 @@ def fuse_views(
     progress: bool = False,
     resolutions: Mapping[int, DepthResolution] | None = None,
     roi: RegionOfInterest | None = None,
+    output: str | Path | None = None,
 ) -> FusionResult:
     """:func:`fuse_scene` with options already validated (as :func:`aarmvs.pipeline.run.reconstruct.reconstruct` does)."""
     normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
     view_ids = [int(v) for v in depths]
     if not view_ids:
         raise AarmvsError("no depth maps to fuse")
-    prepared = _prepare_depths(depths, confidences, cameras)
-    colors = None if images is None else _prepare_images(images, depths)
+    _check_inputs(depths, confidences, cameras, images)
+    samples = _SampleCache(lambda view_id: depth_samples(depths[view_id].float()), SOURCE_CACHE_VIEWS)
 
-    pieces: list[_ViewPoints] = []
-    piece_views: list[int] = []
+    points = _PointCollector() if output is None else None
     masks: dict[int, ViewMasks] = {}
     stats: dict[int, ViewStats] = {}
-    for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
-        sources = source_ids(ref_id, pairs, depths, options.max_sources)
-        stack = stack_sources([prepared[s] for s in sources], [cameras[s] for s in sources])
-        resolution = None if resolutions is None else resolutions.get(ref_id)
-        view_masks, view_stats, piece = _fuse_view(
-            ref_id, depths, confidences, cameras, colors, stack, sources, options, normal_tilt, resolution, roi
-        )
-        masks[ref_id], stats[ref_id] = view_masks, view_stats
+    with PlyWriter(output, colors=images is not None, normals=True) if output is not None else nullcontext() as writer:
+        for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
+            sources = source_ids(ref_id, pairs, depths, options.max_sources)
+            stack = stack_sources([samples.get(s) for s in sources], [cameras[s] for s in sources])
+            resolution = None if resolutions is None else resolutions.get(ref_id)
+            colors = None if images is None else _reference_colors(images[ref_id], ref_id, tuple(depths[ref_id].shape))
+            view_masks, view_stats, piece = _fuse_view(
+                ref_id, depths[ref_id], None if confidences is None else confidences[ref_id],
+                cameras[ref_id], colors, stack, sources, options, normal_tilt, resolution, roi)
+            del stack
+            masks[ref_id], stats[ref_id] = view_masks, view_stats
+            if writer is not None:
+                writer.add(piece.points.numpy(), piece.colors, piece.normals.numpy())
+            else:
+                points.add(piece, ref_id)
+        if not any(view.final for view in stats.values()):
+            _nothing_survived(view_ids, options)  # raised inside the block: no file is left
+    if points is None:
+        return FusionResult(None, None, None, None, masks, stats, writer.count, Path(output))
+    return points.result(images is not None, masks, stats)
+
+
+def _nothing_survived(view_ids: Sequence[int], options: FilterOptions) -> None:
+    raise AarmvsError(
+        f"no points survived filtering for views {_describe_views(view_ids)}; lower --confidence "
+        f"(now {options.confidence_threshold:g}) or loosen the geometric check (levels, pixel/depth "
+        "factors), and check that the depth maps, cameras and pairs belong together"
+    )
+
+
+class _SampleCache:
+    """Prepared source depth maps by view id, at most ``capacity`` of them (least recently used out)."""
+
+    def __init__(self, prepare: Callable[[int], torch.Tensor], capacity: int) -> None:
+        self.prepare, self.capacity = prepare, capacity
+        self.entries: OrderedDict[int, torch.Tensor] = OrderedDict()
+
+    def get(self, view_id: int) -> torch.Tensor:
+        if view_id in self.entries:
+            self.entries.move_to_end(view_id)
+            return self.entries[view_id]
+        value = self.prepare(view_id)
+        self.entries[view_id] = value
+        while len(self.entries) > self.capacity:
+            self.entries.popitem(last=False)
+        return value
+
+
+class _PointCollector:
+    """The views' kept points, held until the end and then put together into one set of arrays."""
+
+    def __init__(self) -> None:
+        self.pieces: list[_ViewPoints] = []
+        self.views: list[int] = []
+
+    def add(self, piece: _ViewPoints, view_id: int) -> None:
         if piece.points.shape[0]:
-            pieces.append(piece)
-            piece_views.append(ref_id)
+            self.pieces.append(piece)
+            self.views.append(view_id)
 
-    if not pieces:
-        raise AarmvsError(
-            f"no points survived filtering for views {_describe_views(view_ids)}; lower --confidence "
-            f"(now {options.confidence_threshold:g}) or loosen the geometric check (levels, pixel/depth "
-            "factors), and check that the depth maps, cameras and pairs belong together"
-        )
-    return _assemble(pieces, piece_views, images is not None, masks, stats)
+    def result(self, with_colors: bool, masks: dict[int, ViewMasks], stats: dict[int, ViewStats]) -> FusionResult:
+        """The arrays, filled piece by piece (each piece let go once copied: never two copies of the cloud)."""
+        total = sum(piece.points.shape[0] for piece in self.pieces)
+        points = np.empty((total, 3), np.float32)
+        normals = np.empty((total, 3), np.float32)
+        colors = np.empty((total, 3), np.uint8) if with_colors else None
+        point_views = np.empty(total, np.int32)
+        start = 0
+        for view_id in self.views:
+            piece = self.pieces.pop(0)
+            end = start + piece.points.shape[0]
+            points[start:end] = piece.points.numpy()
+            normals[start:end] = piece.normals.numpy()
+            if colors is not None:
+                colors[start:end] = piece.colors
+            point_views[start:end] = view_id
+            start = end
+        return FusionResult(points, colors, normals, point_views, masks, stats, total)
 
 
-def _prepare_images(images: Mapping[int, np.ndarray], depths: Mapping[int, torch.Tensor]) -> dict[int, np.ndarray]:
-    """Every view's image as ``(H, W, 3)`` uint8, checked against its depth map."""
-    prepared = {}
-    for view_id, depth in depths.items():
-        if view_id not in images:
-            raise AarmvsError(f"view {view_id}: no image")
-        prepared[view_id] = _reference_colors(images[view_id], view_id, tuple(depth.shape))
-    return prepared
-
-
-def _prepare_depths(
+def _check_inputs(
     depths: Mapping[int, torch.Tensor],
     confidences: Mapping[int, torch.Tensor] | None,
     cameras: Mapping[int, Camera],
-) -> dict[int, torch.Tensor]:
-    """Checks every view's inputs once and prepares its depth map for sampling."""
-    device = next(iter(depths.values())).device
-    prepared: dict[int, torch.Tensor] = {}
-    for view_id, depth in depths.items():
+    images: Mapping[int, np.ndarray] | None,
+) -> torch.device:
+    """Checks every view's inputs once, before any work (one view at a time: lazy mappings load each once
+    here); the depth maps' device."""
+    device = None
+    for view_id in depths:
+        depth = depths[view_id]
+        device = depth.device if device is None else device
         if view_id not in cameras:
             raise AarmvsError(f"view {view_id}: no camera")
         if depth.device != device:
@@ -266,16 +347,17 @@ def _prepare_depths(
                 raise AarmvsError(f"view {view_id}: no confidence map")
             if confidences[view_id].shape != depth.shape:
                 raise AarmvsError(f"view {view_id}: confidence map and depth map differ in size")
-        prepared[view_id] = depth_samples(depth.float())
-    return prepared
+        if images is not None and view_id not in images:
+            raise AarmvsError(f"view {view_id}: no image")
+    return device
 
 
 def _fuse_view(
     ref_id: int,
-    depths: Mapping[int, torch.Tensor],
-    confidences: Mapping[int, torch.Tensor] | None,
-    cameras: Mapping[int, Camera],
-    colors: Mapping[int, np.ndarray] | None,
+    depth: torch.Tensor,
+    confidence: torch.Tensor | None,
+    camera: Camera,
+    colors: np.ndarray | None,
     stack: SourceStack,
     sources: list[int],
     options: FilterOptions,
@@ -283,15 +365,15 @@ def _fuse_view(
     resolution: DepthResolution | None = None,
     roi: RegionOfInterest | None = None,
 ) -> tuple[ViewMasks, ViewStats, _ViewPoints]:
-    """Filters one reference view and returns its masks, counts and kept points."""
-    depth = depths[ref_id].float()
-    camera = cameras[ref_id]
+    """Filters one reference view (its depth, confidence or None, camera and ``(H, W, 3)`` colours or None)
+    and returns its masks, counts and kept points."""
+    depth = depth.float()
     thresholds = resolution_thresholds(options, resolution, depth)
     consistency = consistency_for_sources(depth, camera, stack, options, thresholds)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
-    if confidences is not None:
-        photometric = photometric_mask(confidences[ref_id].to(depth), options.confidence_threshold) & valid
+    if confidence is not None:
+        photometric = photometric_mask(confidence.to(depth), options.confidence_threshold) & valid
     else:
         photometric = valid
     final = photometric & consistency.mask
@@ -307,7 +389,7 @@ def _fuse_view(
     kept_normals = _to_world(normals[:, final], camera, translate=False)
 
     final_np = final.cpu().numpy()
-    kept_colors = None if colors is None else colors[ref_id][final_np]
+    kept_colors = None if colors is None else colors[final_np]
     view_masks = ViewMasks(photometric.cpu().numpy(), consistency.mask.cpu().numpy(), final_np)
     view_stats = ViewStats(
         view_id=ref_id,
@@ -332,20 +414,3 @@ def _value_range(values: float | torch.Tensor, valid: torch.Tensor) -> tuple[flo
         return value, value
     chosen = values[valid]
     return float(chosen.min()), float(chosen.max())
-
-
-def _assemble(
-    pieces: list[_ViewPoints],
-    piece_views: list[int],
-    with_colors: bool,
-    masks: dict[int, ViewMasks],
-    stats: dict[int, ViewStats],
-) -> FusionResult:
-    """Concatenates the per-view points into the result."""
-    points = torch.cat([p.points for p in pieces]).numpy().astype(np.float32, copy=False)
-    normals = torch.cat([p.normals for p in pieces]).numpy().astype(np.float32, copy=False)
-    colors = np.concatenate([p.colors for p in pieces]) if with_colors else None
-    point_views = np.concatenate(
-        [np.full(p.points.shape[0], view, dtype=np.int64) for p, view in zip(pieces, piece_views)]
-    )
-    return FusionResult(points, colors, normals, point_views, masks, stats)
