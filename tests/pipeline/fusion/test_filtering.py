@@ -524,3 +524,27 @@ def test_measured_thresholds_keep_noisy_surface_that_the_resolution_rule_drops()
     exact = plane_depths(cameras)
     seen = float((seen_count(cameras[0], exact[0].numpy(), [cameras[i] for i in sources], 1.0) >= 2).mean())
     assert following < 0.8 * seen and measured > 0.9 * seen
+
+
+@pytest.mark.parametrize("overrides", [{}, {"thresholds": "measured"}, {"levels": AUTHORS_LEVELS},
+                                       {"average_level": "strictest"}])
+def test_the_rule_in_blocks_of_rows_equals_one_block(overrides):
+    """consistency_for_sources applies the rule a few rows at a time: the same masks, counts and fused
+    depths as over the whole image at once, with per-pixel thresholds and with measured ones."""
+    from aarmvs.pipeline.fusion.filtering import consistency_for_sources
+
+    cameras = arc_cameras(5)
+    depths = _noisy_plane(cameras, 2e-4)
+    depths[0][10:14, :] = 0.0
+    options = FilterOptions(**overrides).validate()
+    thresholds = resolution_thresholds(options, _linear_resolution(40.0, 0.5, 64), depths[0])
+    assert isinstance(thresholds.pixel, torch.Tensor)
+    sources = stack_sources([depth_samples(d) for d in depths[1:]], cameras[1:])
+    whole = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, block_pixels=depths[0].numel())
+    assert 0.2 < whole.mask.float().mean() < 1
+    for block in (WIDTH, 9 * WIDTH + 5):
+        rows = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, block_pixels=block)
+        assert torch.equal(rows.mask, whole.mask) and torch.equal(rows.n_agreeing, whole.n_agreeing)
+        assert torch.allclose(rows.fused_depth, whole.fused_depth, rtol=1e-6)
+        for ours, theirs in zip(rows.thresholds, whole.thresholds):
+            assert torch.equal(torch.as_tensor(ours), torch.as_tensor(theirs))

@@ -68,7 +68,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple, Sequence
+from typing import Iterator, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -319,21 +319,34 @@ class RoundTrip(NamedTuple):
     """``(d_s(q) - z) / z``: the source's depth at ``q`` beyond the reference point's depth ``z`` there."""
 
 
-#: Reference pixels per block of the round trip (whole rows): its temporaries (about 30 planes of
+#: Reference pixels per block of the round trip and the rule (whole rows; 8K to 256K took the same
+#: time at 1600x1200, one block of the whole image twice as long): the temporaries (about 30 planes of
 #: ``sources x block`` floats) stay a few MB per source instead of growing with the image.
-ROUND_TRIP_BLOCK_PIXELS = 1 << 16
+ROUND_TRIP_BLOCK_PIXELS = 1 << 15
 
 
 def _round_trip(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack,
                 block_pixels: int = ROUND_TRIP_BLOCK_PIXELS) -> RoundTrip:
     """``(S, H*W)`` reprojected depths, pixel errors, relative depth errors and source gaps; NaN where invalid.
 
-    Computed in blocks of whole reference rows (``block_pixels`` pixels or one row at least) written
-    into the four outputs, so that the temporaries stay small and in cache; every pixel's arithmetic
-    is the same as in one block (:func:`_round_trip_rows`).
+    Computed in blocks of whole reference rows (:func:`_round_trip_blocks`) written into the four
+    outputs, so that the temporaries stay small; every pixel's arithmetic is the same as in one block.
     """
-    check_depth_matches_camera(ref_depth, ref_cam, "reference view")
     count, (height, width) = len(sources.cameras), ref_depth.shape
+    outputs = RoundTrip(*(torch.empty(count, height * width, dtype=ref_depth.dtype, device=ref_depth.device)
+                          for _ in RoundTrip._fields))
+    for first, last, block in _round_trip_blocks(ref_depth, ref_cam, sources, block_pixels):
+        for output, values in zip(outputs, block):
+            output[:, first * width : last * width] = values
+    return outputs
+
+
+def _round_trip_blocks(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack,
+                       block_pixels: int = ROUND_TRIP_BLOCK_PIXELS) -> Iterator[tuple[int, int, RoundTrip]]:
+    """The round trip of reference rows ``first .. last - 1`` at a time (``block_pixels`` pixels, one row at
+    least): ``(first, last, RoundTrip of (S, (last - first) * W))``."""
+    check_depth_matches_camera(ref_depth, ref_cam, "reference view")
+    height, width = ref_depth.shape
     depth = ref_depth.reshape(-1)
     depth = torch.where(valid_depth_mask(depth), depth, torch.zeros_like(depth))  # 0: fails at the end
     grid_size = (sources.samples.shape[-1], sources.samples.shape[-2])
@@ -341,15 +354,10 @@ def _round_trip(ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack,
         torch.as_tensor(m, dtype=ref_depth.dtype, device=ref_depth.device)
         for m in _round_trip_matrices(ref_cam, sources.cameras, grid_size)
     )
-    outputs = RoundTrip(*(torch.empty(count, height * width, dtype=ref_depth.dtype, device=ref_depth.device)
-                          for _ in RoundTrip._fields))
     rows = max(1, block_pixels // max(width, 1))
     for first in range(0, height, rows):
         last = min(height, first + rows)
-        block = _round_trip_rows(depth[first * width : last * width], first, last, width, sources, matrices)
-        for output, values in zip(outputs, block):
-            output[:, first * width : last * width] = values
-    return outputs
+        yield first, last, _round_trip_rows(depth[first * width : last * width], first, last, width, sources, matrices)
 
 
 def _round_trip_rows(depth: torch.Tensor, first: int, last: int, width: int, sources: SourceStack,
@@ -518,17 +526,40 @@ def geometric_consistency(
 
 def consistency_for_sources(
     ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
-    thresholds: Thresholds | None = None,
+    thresholds: Thresholds | None = None, block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
 ) -> ConsistencyResult:
-    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated)."""
+    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated).
+
+    The rule is applied per block of reference rows (each pixel's outcome depends on that pixel alone),
+    so the per-source planes never exist for the whole image at once; only measured thresholds, which
+    need every pixel's errors first, compute the whole round trip before the rule.
+    """
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
         nothing = torch.zeros_like(ref_depth, dtype=torch.bool)
         return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
-    shape = (len(sources.cameras), *ref_depth.shape)
-    trip = RoundTrip(*(t.view(shape) for t in _round_trip(ref_depth, ref_cam, sources)))
+    count, (height, width) = len(sources.cameras), ref_depth.shape
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     if options.thresholds == "measured":
+        shape = (count, height, width)
+        trip = RoundTrip(*(t.view(shape) for t in _round_trip(ref_depth, ref_cam, sources)))
         thresholds = measured_thresholds(thresholds, trip.pixel_error, trip.relative_error, options)
-    return consistency_from_errors(ref_depth, trip.depth, trip.pixel_error, trip.relative_error, options, thresholds,
-                                   trip.source_gap)
+        rows = max(1, block_pixels // max(width, 1))
+        blocks = ((first, min(height, first + rows), RoundTrip(*(t[:, first : first + rows] for t in trip)))
+                  for first in range(0, height, rows))
+    else:
+        blocks = ((first, last, RoundTrip(*(t.view(count, last - first, width) for t in block)))
+                  for first, last, block in _round_trip_blocks(ref_depth, ref_cam, sources, block_pixels))
+    mask = torch.empty_like(ref_depth, dtype=torch.bool)
+    fused_depth = torch.empty_like(ref_depth)
+    n_agreeing = torch.empty_like(ref_depth, dtype=torch.int64)
+    for first, last, block in blocks:
+        part = consistency_from_errors(ref_depth[first:last], block.depth, block.pixel_error, block.relative_error,
+                                       options, _rows_of(thresholds, first, last), block.source_gap)
+        mask[first:last], fused_depth[first:last], n_agreeing[first:last] = part.mask, part.fused_depth, part.n_agreeing
+    return ConsistencyResult(mask, fused_depth, n_agreeing, thresholds)
+
+
+def _rows_of(thresholds: Thresholds, first: int, last: int) -> Thresholds:
+    """The factors of reference rows ``first .. last - 1`` (numbers stay numbers)."""
+    return Thresholds(*(value[first:last] if isinstance(value, torch.Tensor) else value for value in thresholds))
