@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aarmvs.errors import AarmvsError
-from aarmvs.io.pfm import read_pfm, write_pfm
+from aarmvs.io.pfm import pfm_shape, read_pfm, write_pfm
 from tests.support import SHARED
 
 
@@ -73,3 +73,15 @@ def test_bad_files(tmp_path, data, message):
     with pytest.raises(AarmvsError) as caught:
         read_pfm(tmp_path / "bad.pfm")
     assert str(tmp_path / "bad.pfm") in str(caught.value) and message in str(caught.value)
+
+
+def test_shape_from_the_header_alone(tmp_path):
+    write_pfm(tmp_path / "d.pfm", np.zeros((7, 11), np.float32))
+    assert pfm_shape(tmp_path / "d.pfm") == (7, 11)
+    data = (tmp_path / "d.pfm").read_bytes()
+    (tmp_path / "t.pfm").write_bytes(data[:-4])
+    with pytest.raises(AarmvsError, match="truncated PFM data"):
+        pfm_shape(tmp_path / "t.pfm")
+    (tmp_path / "n.pfm").write_bytes(b"P6 1 1 255\n\x00\x00\x00")
+    with pytest.raises(AarmvsError, match="not a PFM file"):
+        pfm_shape(tmp_path / "n.pfm")

@@ -24,15 +24,8 @@ def read_pfm(path: str | Path) -> np.ndarray:
     path = Path(path)
     try:
         with open(path, "rb") as handle:
-            match = _HEADER.match(handle.read(256))
-            if match is None:
-                raise file_error(path, "not a PFM file (expected a 'Pf' or 'PF' header, size and scale)")
-            kind, width, height, scale, expected = _parse_header(path, match)
-            available = path.stat().st_size - match.end()
-            if available < expected:
-                shape = f"{width}x{height}x{3 if kind == b'PF' else 1}"
-                raise file_error(path, f"truncated PFM data: {available} bytes, expected {expected} for {shape}")
-            handle.seek(match.end())
+            kind, width, height, scale, expected, start = _read_header(handle, path)
+            handle.seek(start)
             payload = handle.read(expected)  # only what the header declares, never more than the file holds
     except OSError as error:
         raise file_error(path, f"cannot read PFM file ({error})") from None
@@ -41,6 +34,32 @@ def read_pfm(path: str | Path) -> np.ndarray:
     values = np.frombuffer(payload, dtype=dtype, count=width * height * channels)
     shape = (height, width, 3) if channels == 3 else (height, width)
     return np.ascontiguousarray(np.flipud(values.reshape(shape)).astype(np.float32))
+
+
+def pfm_shape(path: str | Path) -> tuple[int, int]:
+    """``(height, width)`` of a PFM file from its header alone, checked as :func:`read_pfm` checks it
+    (a truncated file fails here too); the pixels are not read."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            _, width, height, _, _, _ = _read_header(handle, path)
+    except OSError as error:
+        raise file_error(path, f"cannot read PFM file ({error})") from None
+    return height, width
+
+
+def _read_header(handle, path: Path) -> tuple[bytes, int, int, float, int, int]:
+    """``(kind, width, height, scale, payload bytes, payload offset)`` of an open PFM file, checked against
+    the file's size."""
+    match = _HEADER.match(handle.read(256))
+    if match is None:
+        raise file_error(path, "not a PFM file (expected a 'Pf' or 'PF' header, size and scale)")
+    kind, width, height, scale, expected = _parse_header(path, match)
+    available = path.stat().st_size - match.end()
+    if available < expected:
+        shape = f"{width}x{height}x{3 if kind == b'PF' else 1}"
+        raise file_error(path, f"truncated PFM data: {available} bytes, expected {expected} for {shape}")
+    return kind, width, height, scale, expected, match.end()
 
 
 def _parse_header(path: Path, match: re.Match) -> tuple[bytes, int, int, float, int]:

@@ -21,6 +21,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ from aarmvs.io.lock import main_rank_output_lock
 from aarmvs.io.manifest import check_output_folder
 from aarmvs.io.cams import read_cam
 from aarmvs.io.images import read_image, write_image
-from aarmvs.io.pfm import read_pfm
+from aarmvs.io.pfm import pfm_shape, read_pfm
 from aarmvs.io.photo_names import mapping_line, photo_names
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.options import DepthOptions
@@ -53,6 +54,7 @@ from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_views
+from aarmvs.pipeline.fusion.views import LazyViews
 from aarmvs.pipeline.fusion.roi import ROI_FILE, RegionOfInterest, resolve_roi
 from aarmvs.progress import StageTimer, log, log_file, note
 from aarmvs.io.claim import claim_output
@@ -258,39 +260,47 @@ def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: Recon
     return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
 
-def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
-    """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion."""
-    depths, confidences, cameras, images, resolutions = {}, {}, {}, {}, {}
+def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none",
+                       keep: Callable[[int], np.ndarray] | None = None):
+    """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion.
+
+    The cameras and resolutions are read now; the maps and images are read as fusion asks for them
+    (:class:`aarmvs.pipeline.fusion.views.LazyViews`: a few views in memory at a time). ``keep``: a view's
+    bool ``(H, W)`` mask; depth and confidence are 0 outside it.
+    """
+    def pixels(view_id: int, path: Path) -> torch.Tensor:
+        values = torch.from_numpy(np.ascontiguousarray(read_pfm(path), dtype=np.float32)).to(device)
+        if keep is not None:
+            values = torch.where(torch.from_numpy(keep(view_id)).to(device), values, torch.zeros_like(values))
+        return values
+
+    cameras, resolutions = {}, {}
     for view_id in ids:
-        depth = read_pfm(outputs.depth(view_id))
+        height, width = pfm_shape(outputs.depth(view_id))
         cam = read_cam(outputs.cam(view_id))
-        depths[view_id] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).to(device)
-        confidences[view_id] = torch.from_numpy(
-            np.ascontiguousarray(read_pfm(outputs.confidence(view_id)), dtype=np.float32)).to(device)
-        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, depth.shape[1], depth.shape[0])
-        images[view_id] = read_image(outputs.image(view_id))
+        cameras[view_id] = Camera.from_extrinsic(cam.intrinsic, cam.extrinsic, width, height)
         resolutions[view_id] = DepthResolution.from_cam(cam, refine, str(outputs.cam(view_id)))
+    depths = LazyViews(ids, lambda v: pixels(v, outputs.depth(v)))
+    confidences = LazyViews(ids, lambda v: pixels(v, outputs.confidence(v)))
+    images = LazyViews(ids, lambda v: read_image(outputs.image(v)))
     return depths, confidences, cameras, images, resolutions
 
 
 def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
                  mask_dir: Path | None = None, roi: RegionOfInterest | None = None):
     """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first, points outside
-    ``roi`` after); writes ``fused.ply``, ``masks/%08d.png`` and the box used (``roi.json``)."""
+    ``roi`` after); writes ``fused.ply`` (the points as each view makes them), ``masks/%08d.png`` and the
+    box used (``roi.json``)."""
     device = resolve_device(options.depth.device)
     cloud_path = outputs.root / "fused.ply"
-    depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
-    if mask_dir is not None:
-        for view_id in ids:
-            keep = torch.from_numpy(load_view_mask(mask_dir, scene.views[view_id], options.depth)).to(device)
-            depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
-            confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
+    keep = None if mask_dir is None else (lambda view_id: load_view_mask(mask_dir, scene.views[view_id], options.depth))
+    depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine,
+                                                                           keep)
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
     result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
-                        resolutions=resolutions, roi=roi)
+                        resolutions=resolutions, roi=roi, output=cloud_path)
     for view_id, masks in result.masks.items():
         write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
-    result.write_ply(cloud_path)
     if roi is not None:
         atomic_write_text(outputs.root / ROI_FILE, json.dumps(roi.to_dict(), indent=2) + "\n")
     else:
@@ -442,7 +452,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     with timer.stage("fusion"):
         log("filtering and fusion", show)
         fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos), roi)
-    warnings = poor_fusion_warnings(outputs, ids, int(len(fused.points)), options.depth)
+    warnings = poor_fusion_warnings(outputs, ids, fused.point_count, options.depth)
     for line in warnings:
         log(line)
     evaluation = None
@@ -451,7 +461,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         with timer.stage("evaluation"):
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
-    summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
+    summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, fused.point_count,
                                  dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
                                  warnings, fusion_thresholds(fused.stats),
                                  sum(view.outside_roi for view in fused.stats.values()), photo_names(output),
