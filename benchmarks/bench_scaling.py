@@ -124,14 +124,22 @@ def slope(xs: list[float], ys: list[float]) -> float:
     return sum((x - mx) * (y - my) for x, y in zip(lx, ly)) / spread if spread else float("nan")
 
 
-def report(name: str, xs: list[float], results: list[dict]) -> None:
-    for x, result in zip(xs, results):
-        extra = "".join(f" {key} {result[key]:.1f}" if isinstance(result[key], float) else f" {key} {result[key]}"
-                        for key in ("cpu_seconds", "inputs_peak_mib", "points") if key in result)
-        print(f"{name}_{x:g} seconds {result['seconds']:.3f} peak_mib {result['peak_mib']:.0f}{extra}")
+def point_line(name: str, x: float, result: dict) -> str:
+    extra = "".join(f" {key} {result[key]:.1f}" if isinstance(result[key], float) else f" {key} {result[key]}"
+                    for key in ("cpu_seconds", "inputs_peak_mib", "points") if key in result)
+    return f"{name}_{x:g} seconds {result['seconds']:.3f} peak_mib {result['peak_mib']:.0f}{extra}"
+
+
+def measure(name: str, xs: list[float], child) -> list[dict]:
+    """``child(x)`` for every x, each point's line printed as soon as it is measured, then the slopes."""
+    results = []
+    for x in xs:
+        results.append(child(x))
+        print(point_line(name, x, results[-1]), flush=True)
     if len(xs) > 1:
         print(f"{name}_slope_time {slope(xs, [r['seconds'] for r in results]):.2f} "
-              f"{name}_slope_peak_memory {slope(xs, [r['peak_mib'] for r in results]):.2f}")
+              f"{name}_slope_peak_memory {slope(xs, [r['peak_mib'] for r in results]):.2f}", flush=True)
+    return results
 
 
 def main() -> None:
@@ -160,15 +168,13 @@ def main() -> None:
     print(f"load {os.getloadavg()[0]:.1f} (depth: process CPU seconds of one thread; fusion: wall seconds, "
           "and cpu_seconds: the process's CPU seconds, all threads)")
     if not args.skip_depth:
-        pixels = [w * h for w, h in args.sizes]
-        report("depth_pixels", pixels,
-               [run_child("depth", w, h, args.views, args.depth_fixed) for w, h in args.sizes])
-        report("depth_hypotheses", args.depths,
-               [run_child("depth", *args.size_fixed, args.views, d) for d in args.depths])
+        sizes = {w * h: (w, h) for w, h in args.sizes}
+        measure("depth_pixels", list(sizes), lambda pixels: run_child("depth", *sizes[pixels], args.views, args.depth_fixed))
+        measure("depth_hypotheses", args.depths, lambda d: run_child("depth", *args.size_fixed, args.views, d))
     if not args.skip_fusion:
         streamed = 0 if args.fusion_in_memory else 1
-        results = [run_child("fusion", views, *args.fusion_size, streamed) for views in args.view_counts]
-        report("fusion_views", args.view_counts, results)
+        results = measure("fusion_views", args.view_counts,
+                          lambda views: run_child("fusion", views, *args.fusion_size, streamed))
         for views, result in zip(args.view_counts, results):
             if views == 49 and args.fusion_size == (1600, 1200):
                 met = result["seconds"] <= 60 and result["peak_mib"] <= 4096

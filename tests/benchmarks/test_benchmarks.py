@@ -21,6 +21,7 @@ TINY_RUNS = {
     "bench_evaluation.py": ["--points", "2000"],
     "bench_png16.py": ["--size", "64", "--repeat", "1"],
     "bench_fusion.py": ["--views", "3", "--size", "64x48"],
+    "bench_scaling.py": ["--skip-depth", "--view-counts", "2", "3", "--fusion-size", "64x48"],
 }
 # The network's benchmarks (bench_gpu, bench_training, bench_inference, ...) take a minute or more even at a
 # tiny size here (compiling kernels, building the network): their --help runs.
