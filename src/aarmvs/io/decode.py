@@ -128,12 +128,17 @@ def decode_fields(value: Any, options_type: type, path: str | Path, prefix: str 
 
 @cache
 def partial_fields(options_type: type) -> type:
-    """A ``TypedDict`` of every field of ``options_type`` but nested dataclasses, none of them required."""
+    """A ``TypedDict`` of every field of ``options_type``, none of them required; an options type whose
+    values are flat (a nested dataclass's fields among its own) names them and their types by a
+    ``value_types()`` class method."""
     from pydantic import ConfigDict
     from typing_extensions import TypedDict
 
-    hints = typing.get_type_hints(options_type)
-    fields = {field.name: hints[field.name] for field in dataclasses.fields(options_type)}
+    if hasattr(options_type, "value_types"):
+        fields = dict(options_type.value_types())
+    else:
+        hints = typing.get_type_hints(options_type)
+        fields = {field.name: hints[field.name] for field in dataclasses.fields(options_type)}
     record = TypedDict(f"Partial{options_type.__name__}", fields, total=False)  # type: ignore[misc]
     record.__pydantic_config__ = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)  # type: ignore[attr-defined]
     return record

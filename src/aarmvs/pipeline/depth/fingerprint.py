@@ -20,18 +20,14 @@ import numpy as np
 
 from aarmvs.errors import AarmvsError
 from aarmvs.io.atomic import atomic_write_text
+from aarmvs.io.layout import OutputLayout
 from aarmvs.io.pfm import read_pfm
 
-FINGERPRINT_DIR = "fingerprints"
 _FORMAT = 1
 #: Reasons a finished view is computed again, in the order they are tested.
 NOT_FINISHED = "not computed yet"
 OVERWRITE = "--overwrite"
 _DIGESTS: dict[tuple, str] = {}
-
-
-def fingerprint_path(root: Path, view_id: int) -> Path:
-    return Path(root) / FINGERPRINT_DIR / f"{view_id:08d}.json"
 
 
 def file_digest(path: str | Path) -> str:
@@ -71,14 +67,14 @@ def view_fingerprint(scene, view_ids: Sequence[int], settings: dict, weights: st
                       for view_id in view_ids]}
 
 
-def write_fingerprint(root: Path, view_id: int, record: dict) -> None:
-    atomic_write_text(fingerprint_path(root, view_id), json.dumps(record, sort_keys=True) + "\n")
+def write_fingerprint(outputs: OutputLayout, view_id: int, record: dict) -> None:
+    atomic_write_text(outputs.fingerprint(view_id), json.dumps(record, sort_keys=True) + "\n")
 
 
-def read_fingerprint(root: Path, view_id: int) -> dict | None:
+def read_fingerprint(outputs: OutputLayout, view_id: int) -> dict | None:
     """The recorded fingerprint, or None when absent or unreadable."""
     try:
-        record = json.loads(fingerprint_path(root, view_id).read_text())
+        record = json.loads(outputs.fingerprint(view_id).read_text())
     except (OSError, ValueError, UnicodeDecodeError):
         return None
     return record if isinstance(record, dict) else None
@@ -146,7 +142,7 @@ class ResumeCheck:
         return f"recomputing {total} finished view{'s' * (total != 1)}: {reasons}"
 
 
-def check_resume(outputs, scene, ids: Sequence[int], sets: dict[int, list[int]], hypotheses: dict[int, np.ndarray],
+def check_resume(outputs: OutputLayout, scene, ids: Sequence[int], sets: dict[int, list[int]], hypotheses: dict[int, np.ndarray],
                  options, resume: bool = True) -> ResumeCheck:
     """The fingerprints of ``ids`` (their view ``sets`` and depth ``hypotheses``) and the views to compute."""
     settings, weights = options.fingerprint(), weights_digest(options.weights)
@@ -161,7 +157,7 @@ def check_resume(outputs, scene, ids: Sequence[int], sets: dict[int, list[int]],
             values = np.asarray(hypotheses[view_id], dtype=np.float64)
             step = float(np.abs(np.diff(values)).max()) if len(values) > 1 else float(values[0])
             low, high = max(float(values.min()) - step, 0.0), float(values.max()) + step
-            reason = difference(read_fingerprint(outputs.root, view_id), records[view_id]) or \
+            reason = difference(read_fingerprint(outputs, view_id), records[view_id]) or \
                 map_problem(outputs.depth(view_id), outputs.confidence(view_id), low, high)
             if reason is not None:
                 stale[view_id] = reason

@@ -62,10 +62,10 @@ def check_eight_bit(path: Path) -> None:
 def check_input_size(scene, view_id: int, options: DepthOptions) -> None:
     view = scene.views[view_id]
     try:
-        plan_geometry(view.camera.width, view.camera.height, options.prepare_options())
+        plan_geometry(view.camera.width, view.camera.height, options.prepare)
     except AarmvsError as error:
-        raise file_error(view.image_path, f"{error} at --max-size {options.max_size[0]}x{options.max_size[1]}") \
-            from None
+        width, height = options.prepare.max_size
+        raise file_error(view.image_path, f"{error} at --max-size {width}x{height}") from None
 
 
 def check_hypotheses(scene, view_id: int, values: np.ndarray) -> None:
