@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import cpu_description, parse_ids  # the sibling module (run from benchmarks/ or the repository)
+from bench_roi import similarity  # the sibling modules (run from benchmarks/ or the repository)
+from common import cpu_description, parse_ids
 
 
 def timed(function, *args):
@@ -34,14 +35,9 @@ def timed(function, *args):
 
 def similarity_residuals(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Distances between ``target`` and ``source`` (both ``(n, 3)``) after the least-squares similarity
-    (Umeyama) that maps ``source`` onto ``target``."""
-    mean_s, mean_t = source.mean(0), target.mean(0)
-    s, t = source - mean_s, target - mean_t
-    u, sigma, vt = np.linalg.svd(t.T @ s / len(s))
-    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rotation = u @ sign @ vt
-    scale = np.trace(np.diag(sigma) @ sign) / (s**2).sum(1).mean()
-    return np.linalg.norm(t - scale * s @ rotation.T, axis=1)
+    that maps ``source`` onto ``target``."""
+    scale, rotation, shift = similarity(source, target)
+    return np.linalg.norm(target - (scale * source @ rotation.T + shift), axis=1)
 
 
 def centres(model) -> dict[str, np.ndarray]:
