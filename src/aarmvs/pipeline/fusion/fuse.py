@@ -12,7 +12,7 @@ Each kept pixel gives one point, on its own pixel ray at the fused depth (as the
 average fusion); points of different views are not merged.
 
 Memory stays bounded by the views one reference needs, not by the scene: the inputs are read view by
-view from the given mappings (which may load lazily, :class:`aarmvs.pipeline.fusion.views.ViewFiles`),
+view from the given mappings (which may load lazily, :class:`aarmvs.pipeline.fusion.views.LazyViews`),
 each source's prepared depth map is kept in a small cache (:data:`SOURCE_CACHE_VIEWS`, least recently
 used first out; neighbouring references share most sources), and with ``output`` the points go to
 the PLY as each view produces them instead of being held.
