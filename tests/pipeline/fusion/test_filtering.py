@@ -41,11 +41,12 @@ pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 # Options ------------------------------------------------------------------------------------------
-def test_defaults_follow_the_paper_and_d2hc_plus_an_unopposed_level_one():
+def test_defaults_follow_the_paper_and_d2hc_plus_unopposed_levels_one_and_zero():
     options = FilterOptions()
     assert options.confidence_threshold == 0.3
     assert AUTHORS_LEVELS == tuple(range(2, 11))
-    assert options.levels == (1, *AUTHORS_LEVELS) and options.level_one == "unopposed"
+    assert options.levels == (0, 1, *AUTHORS_LEVELS) and options.level_one == "unopposed"
+    assert options.level_one_factor == 3.0 and options.level_zero_confidence == 0.5
     # Unset factors are the paper's 1/4 px and 1/1300 (scaled only when the depth resolution is known).
     assert options.pixel_factor is None and options.depth_factor is None
     assert fixed_thresholds(options) == (0.25, 1 / 1300)
@@ -60,7 +61,10 @@ def test_defaults_follow_the_paper_and_d2hc_plus_an_unopposed_level_one():
         ({"confidence_threshold": 1.5}, r"--confidence \(threshold\) must be in \[0, 1\]"),
         ({"levels": ()}, "levels"),
         ({"levels": (3, 2)}, "increasing"),
-        ({"levels": (0, 1)}, "levels"),
+        ({"levels": (0,)}, "one >= 1"),
+        ({"levels": (-1, 1)}, "levels"),
+        ({"level_one_factor": 0.0}, "level one factor"),
+        ({"level_zero_confidence": 1.5}, "level zero confidence"),
         ({"pixel_factor": 0.0}, "pixel factor"),
         ({"depth_factor": -1.0}, "depth factor"),
         ({"depth_factor": 0.2}, "below 1"),
@@ -117,9 +121,9 @@ def test_interior_plane_pixels_pass_and_keep_their_depth():
 
 
 # The level rule -----------------------------------------------------------------------------------
-def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps=None, **options):
-    """Runs the level rule on per-source errors (and source gaps) given as rows ``(S, pixels)``; the
-    authors' levels unless ``levels`` is given."""
+def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps=None, confidence=None, **options):
+    """Runs the level rule on per-source errors (and source gaps, and the reference's confidence per
+    pixel) given as rows ``(S, pixels)``; the authors' levels unless ``levels`` is given."""
     options.setdefault("levels", AUTHORS_LEVELS)
     pixel_error = torch.tensor(pixel_errors, dtype=torch.float32).unsqueeze(1)  # (S, 1, P)
     relative = torch.zeros_like(pixel_error) if relative_errors is None else torch.tensor(
@@ -128,8 +132,9 @@ def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps
         depths, dtype=torch.float32).unsqueeze(1)
     ref = torch.full(pixel_error.shape[1:], ref_depth)
     gap = None if gaps is None else torch.tensor(gaps, dtype=torch.float32).unsqueeze(1)
+    confidence = None if confidence is None else torch.tensor([confidence], dtype=torch.float32)
     return consistency_from_errors(ref, reprojected, pixel_error, relative, FilterOptions(**options),
-                                   source_gap=gap)
+                                   source_gap=gap, confidence=confidence)
 
 
 def test_level_rule_with_more_than_ten_sources():
@@ -180,13 +185,68 @@ def test_level_one_passes_unless_a_source_sees_past_the_point():
     gaps = [[0.0] * 6, [nan, -0.05, 0.99 * tolerance, 1.01 * tolerance, 0.05, nan]]
     depths = [[102.0] * 6, [500.0] * 6]
     levels = tuple(range(1, 11))
-    unopposed = _rule(errors, depths=depths, gaps=gaps, levels=levels)
+    unopposed = _rule(errors, depths=depths, gaps=gaps, levels=levels, level_one_factor=1.0)
     assert unopposed.mask[0].tolist() == [True, True, True, False, False, False]
     assert unopposed.n_agreeing[0].tolist() == [1, 1, 1, 0, 0, 0]
     assert unopposed.fused_depth[0, 0].item() == pytest.approx(101.0)  # the pixel's own and the source's
-    always = _rule(errors, depths=depths, gaps=gaps, levels=levels, level_one="always")
+    always = _rule(errors, depths=depths, gaps=gaps, levels=levels, level_one="always", level_one_factor=1.0)
     assert always.mask[0].tolist() == [True] * 5 + [False]
     assert not _rule(errors, depths=depths, gaps=gaps).mask.any()  # the authors' levels: two sources or more
+
+
+def test_level_one_accepts_its_source_within_level_one_factor_times_the_factors():
+    # One source at 0.5 px (2x the 1/4 px factor), 0.74 px (2.96x), 0.76 px (3.04x); the other far off.
+    errors = [[0.5, 0.74, 0.76], [5.0] * 3]
+    depths = [[103.0] * 3, [500.0] * 3]
+    levels = tuple(range(1, 11))
+    assert _rule(errors, depths=depths, levels=levels).mask[0].tolist() == [True, True, False]
+    assert not _rule(errors, depths=depths, levels=levels, level_one_factor=1.0).mask.any()
+    assert _rule(errors, depths=depths, levels=levels, level_one_factor=2.5).mask[0].tolist() == [True, False, False]
+    # The depth is averaged with the one source within reach; levels 2 and up keep their own factors.
+    assert _rule(errors, depths=depths, levels=levels).fused_depth[0, 0].item() == pytest.approx(101.5)
+    assert not _rule([[0.6], [0.6]], levels=AUTHORS_LEVELS).mask.any()  # level 2: within 0.5 px
+
+
+def test_level_zero_keeps_a_confident_pixel_that_no_source_opposes():
+    nan, tolerance = math.nan, 10 / 1300
+    # No source agrees anywhere. Pixels 0-2: sources see nothing, an occluder in front, a surface just
+    # within the loosest tolerance beyond; pixel 3: a source sees through the point; pixel 4: not
+    # confident enough; pixel 5: no depth.
+    errors = [[5.0] * 6, [nan] * 6]
+    gaps = [[nan, -0.05, 0.99 * tolerance, 1.01 * tolerance, nan, nan], [nan] * 6]
+    confidence = [0.9, 0.6, 0.5, 0.9, 0.49, 0.9]
+    result = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), ref_depth=100.0)
+    assert result.mask[0].tolist() == [True, True, True, False, False, True]
+    assert result.n_agreeing[0].tolist() == [0] * 6 and result.fused_depth[0, 0].item() == 100.0
+    zero_depth = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), ref_depth=0.0)
+    assert not zero_depth.mask.any()
+    assert not _rule(errors, gaps=gaps, levels=tuple(range(0, 11))).mask.any()  # no confidence map
+    assert not _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(1, 11))).mask.any()
+    assert not _rule(errors, gaps=gaps, confidence=confidence).mask.any()  # the authors' levels
+    stricter = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), level_zero_confidence=0.8)
+    assert stricter.mask[0].tolist() == [True, False, False, False, False, True]
+
+
+def test_level_zero_keeps_surface_no_source_sees_and_drops_depth_a_source_sees_through():
+    cameras = arc_cameras(5)
+    exact = plane_depths(cameras)
+    wrong = exact[2].clone()
+    box = (slice(40, 70), slice(60, 100))
+    wrong[box] *= 0.9  # 10% in front of the plane: the point floats in free space the sources see through
+    sources = [0, 4]
+    confidence = torch.ones_like(wrong)
+    arguments = (wrong, cameras[2], [exact[i] for i in sources], [cameras[i] for i in sources])
+    kept = geometric_consistency(*arguments, confidence=confidence).mask.numpy()
+    levels_only = geometric_consistency(*arguments, FilterOptions(levels=tuple(range(1, 11))),
+                                        confidence=confidence).mask.numpy()
+    outside = np.ones(wrong.shape, dtype=bool)
+    outside[box] = False
+    seen = seen_count(cameras[2], exact[2].numpy(), [cameras[i] for i in sources], 0.01)
+    # Outside the box the plane is right: level 0 keeps it all, also where no source sees it.
+    assert kept[outside].all() and (~levels_only[outside & (seen == 0)]).all() and (outside & (seen == 0)).any()
+    # Inside it the sources that see the plane there see past the wrong depth: dropped.
+    seen_wrong = seen_count(cameras[2], wrong.numpy(), [cameras[i] for i in sources], -0.01)
+    assert not kept[box][seen_wrong[box] >= 1].any() and (seen_wrong[box] >= 1).mean() > 0.5
 
 
 def test_surface_that_one_source_sees_passes_by_default_but_not_by_the_authors_rule():
@@ -482,8 +542,9 @@ def test_measured_thresholds_keep_noisy_surface_that_the_resolution_rule_drops()
     sources = [1, 2, 3, 4]
     arguments = (depths[0], cameras[0], [depths[i] for i in sources], [cameras[i] for i in sources])
     resolution = _linear_resolution(400.0, 1.0, 512)  # a fine sweep: the rule gives the paper's factors
-    following = geometric_consistency(*arguments, resolution=resolution).mask.float().mean()
-    measured = geometric_consistency(*arguments, FilterOptions(thresholds="measured"), resolution).mask.float().mean()
+    rule = dict(levels=tuple(range(1, 11)), level_one_factor=1.0)  # the factors alone decide
+    following = geometric_consistency(*arguments, FilterOptions(**rule), resolution).mask.float().mean()
+    measured = geometric_consistency(*arguments, FilterOptions(thresholds="measured", **rule), resolution).mask.float().mean()
     exact = plane_depths(cameras)
     seen = float((seen_count(cameras[0], exact[0].numpy(), [cameras[i] for i in sources], 1.0) >= 2).mean())
     assert following < 0.8 * seen and measured > 0.9 * seen

@@ -98,9 +98,11 @@ def test_nothing_surviving_is_a_clear_error():
     low = {v: torch.full_like(d, 0.1) for v, d in depths.items()}
     with pytest.raises(AarmvsError, match=r"no points survived filtering for views 0, 1, 2, 3, 4; lower --confidence"):
         fuse_scene(depths, low, cameras, images, pairs, progress=False)
-    lonely = {v: [] for v in depths}  # no sources: the geometric test cannot pass
+    lonely = {v: [] for v in depths}  # no sources: only level 0 can pass
     with pytest.raises(AarmvsError, match="no points survived filtering"):
-        fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+        fuse_scene(depths, confidences, cameras, images, lonely, FusionOptions(levels=range(1, 11)), progress=False)
+    alone = fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+    assert all(alone.stats[v].final == alone.stats[v].valid_depth for v in depths)
 
 
 def test_sphere_with_missing_depths_and_an_empty_view():
@@ -221,9 +223,10 @@ def test_quantised_depth_maps_fuse_with_factors_that_follow_their_sweep():
     step, first = 6.0, 400.0
     quantised = {v: first + torch.round((d - first) / step) * step for v, d in depths.items()}
     resolutions = {v: DepthResolution(first, first + 63 * step, 64) for v in depths}
-    paper = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False)
-    following = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False, resolutions=resolutions)
-    exact = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    rule = FusionOptions(levels=range(1, 11), level_one_factor=1.0)  # the factors alone decide
+    paper = fuse_scene(quantised, confidences, cameras, images, pairs, rule, progress=False)
+    following = fuse_scene(quantised, confidences, cameras, images, pairs, rule, progress=False, resolutions=resolutions)
+    exact = fuse_scene(depths, confidences, cameras, images, pairs, rule, progress=False)
     assert len(paper.points) < 0.6 * len(exact.points) and len(following.points) > 0.95 * len(exact.points)
     stats = following.stats[0]
     depth = quantised[0]

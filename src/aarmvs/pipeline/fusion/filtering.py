@@ -413,22 +413,37 @@ def opposed_mask(source_gap: torch.Tensor, thresholds: Thresholds, options: Filt
 
 
 def select_level(counts: torch.Tensor, options: FilterOptions, opposed: torch.Tensor | None = None) -> torch.Tensor:
-    """Per pixel the level used for averaging (see ``average_level``), 0 where no level passes.
+    """Per pixel the level >= 1 used for averaging (see ``average_level``), 0 where none passes.
 
     Level ``i`` passes when ``counts[i - 1] >= i`` (at least ``i`` sources agree at level ``i``); with
     fewer than ``i`` sources it never does. With ``level_one="unopposed"`` level 1 passes only where
-    ``opposed`` (bool, per pixel; None: nowhere) is False.
+    ``opposed`` (bool, per pixel; None: nowhere) is False. Level 0 is :func:`level_zero_mask`'s.
     """
-    levels = torch.tensor(options.levels, dtype=torch.int64, device=counts.device)
+    levels = torch.tensor(counted_levels(options), dtype=torch.int64, device=counts.device)
     shape = (-1, *([1] * (counts.ndim - 1)))
     passes = counts[levels - 1] >= levels.to(counts.dtype).view(shape)  # (L, ...)
-    if opposed is not None and options.level_one == "unopposed" and options.levels[0] == 1:
+    if opposed is not None and options.level_one == "unopposed" and int(levels[0]) == 1:
         passes[0] &= ~opposed
     if options.average_level == "loosest":
         return torch.where(passes, levels.view(shape), 0).amax(0)
     beyond = int(levels[-1]) + 1
     strictest = torch.where(passes, levels.view(shape), beyond).amin(0)
     return torch.where(strictest == beyond, 0, strictest)
+
+
+def counted_levels(options: FilterOptions) -> tuple[int, ...]:
+    """The levels that need agreeing sources (all but level 0)."""
+    return tuple(i for i in options.levels if i >= 1)
+
+
+def level_zero_mask(ref_depth: torch.Tensor, confidence: torch.Tensor | None, opposed: torch.Tensor | None,
+                    options: FilterOptions) -> torch.Tensor:
+    """Per pixel: level 0 passes (a valid depth whose confidence is at least ``level_zero_confidence``,
+    no source opposing it). False everywhere when ``levels`` lacks 0 or there is no confidence map."""
+    if 0 not in options.levels or confidence is None:
+        return torch.zeros_like(ref_depth, dtype=torch.bool)
+    passes = valid_depth_mask(ref_depth) & (confidence.to(ref_depth) >= options.level_zero_confidence)
+    return passes if opposed is None else passes & ~opposed
 
 
 def consistency_from_errors(
@@ -439,23 +454,29 @@ def consistency_from_errors(
     options: FilterOptions,
     thresholds: Thresholds | None = None,
     source_gap: torch.Tensor | None = None,
+    confidence: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths.
 
     ``thresholds``: the factors per level (default: :func:`fixed_thresholds` of the options).
-    ``source_gap`` ``(S, H, W)``: what :func:`opposed_mask` needs for ``level_one="unopposed"`` (None: no
-    source opposes).
+    ``source_gap`` ``(S, H, W)``: what :func:`opposed_mask` needs for the unopposed levels 1 and 0 (None:
+    no source opposes). ``confidence`` ``(H, W)``: what level 0 needs (None: level 0 never passes).
     """
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     required = required_levels(pixel_error, relative_error, thresholds)
     counts, sums = agreement_counts(required, reprojected_depth, max(options.levels))
+    if options.level_one_factor != 1.0:  # level 1's one source may agree more loosely than 1x the factors
+        within = required < options.level_one_factor  # NaN: never
+        counts[0] = within.sum(0).to(counts.dtype)
+        sums[0] = torch.where(within, reprojected_depth, torch.zeros_like(reprojected_depth)).sum(0)
     opposed = None if source_gap is None else opposed_mask(source_gap, thresholds, options)
     level = select_level(counts, options, opposed)
-    mask = level > 0
+    agreed = level > 0
     index = (level - 1).clamp_(min=0).unsqueeze(0)
-    n_agreeing = torch.where(mask, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
+    n_agreeing = torch.where(agreed, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
     averaged = (ref_depth + sums.gather(0, index)[0]) / (1 + n_agreeing).to(ref_depth.dtype)
-    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing, thresholds)
+    mask = agreed | level_zero_mask(ref_depth, confidence, opposed, options)
+    return ConsistencyResult(mask, torch.where(agreed, averaged, ref_depth), n_agreeing, thresholds)
 
 
 def geometric_consistency(
@@ -465,13 +486,15 @@ def geometric_consistency(
     src_cams: Sequence[Camera],
     options: FilterOptions | None = None,
     resolution: DepthResolution | None = None,
+    confidence: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """The dynamic geometric test of one reference view against its sources (batched in one call).
 
     ``ref_depth`` is ``(H, W)``; ``src_depths`` a sequence of ``(H_s, W_s)`` maps (or an ``(S, H, W)``
     tensor), each with its camera at that map's resolution. All sources given are used (the caller
     picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass. With the
-    reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`).
+    reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`); with its
+    ``confidence`` map level 0 may pass.
     """
     options = (options or FilterOptions()).validate()
     if len(src_depths) != len(src_cams):
@@ -479,22 +502,24 @@ def geometric_consistency(
     for index, (depth, camera) in enumerate(zip(src_depths, src_cams)):
         check_depth_matches_camera(depth, camera, f"source {index}")
     sources = stack_sources([depth_samples(d.to(ref_depth)) for d in src_depths], src_cams)
-    return consistency_for_sources(ref_depth, ref_cam, sources, options, resolution_thresholds(options, resolution, ref_depth))
+    return consistency_for_sources(ref_depth, ref_cam, sources, options,
+                                   resolution_thresholds(options, resolution, ref_depth), confidence)
 
 
 def consistency_for_sources(
     ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
-    thresholds: Thresholds | None = None,
+    thresholds: Thresholds | None = None, confidence: torch.Tensor | None = None,
 ) -> ConsistencyResult:
-    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated)."""
+    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated);
+    ``confidence`` (the reference's map) lets level 0 pass."""
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
-        nothing = torch.zeros_like(ref_depth, dtype=torch.bool)
-        return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
+        kept = level_zero_mask(ref_depth, confidence, None, options)
+        return ConsistencyResult(kept, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
     shape = (len(sources.cameras), *ref_depth.shape)
     trip = RoundTrip(*(t.view(shape) for t in _round_trip(ref_depth, ref_cam, sources)))
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     if options.thresholds == "measured":
         thresholds = measured_thresholds(thresholds, trip.pixel_error, trip.relative_error, options)
     return consistency_from_errors(ref_depth, trip.depth, trip.pixel_error, trip.relative_error, options, thresholds,
-                                   trip.source_gap)
+                                   trip.source_gap, confidence)

@@ -287,11 +287,12 @@ def _fuse_view(
     depth = depths[ref_id].float()
     camera = cameras[ref_id]
     thresholds = resolution_thresholds(options, resolution, depth)
-    consistency = consistency_for_sources(depth, camera, stack, options, thresholds)
+    confidence = None if confidences is None else confidences[ref_id].to(depth)
+    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
-    if confidences is not None:
-        photometric = photometric_mask(confidences[ref_id].to(depth), options.confidence_threshold) & valid
+    if confidence is not None:
+        photometric = photometric_mask(confidence, options.confidence_threshold) & valid
     else:
         photometric = valid
     final = photometric & consistency.mask

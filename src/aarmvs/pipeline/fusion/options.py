@@ -19,20 +19,22 @@ LevelOne = Literal["unopposed", "always"]
 ThresholdRule = Literal["resolution", "measured"]
 #: The authors' consistency levels (AA-RMVSNet's released fusion, after D2HC-RMVSNet): two sources or more.
 AUTHORS_LEVELS: tuple[int, ...] = tuple(range(2, 11))
-#: Ours: level 1 as well, where no source sees past the point (``level_one``).
-DEFAULT_LEVELS: tuple[int, ...] = tuple(range(1, 11))
+#: Ours: level 1 as well, where no source sees past the point (``level_one``), and level 0 for a
+#: confident pixel that no source contradicts (``level_zero_confidence``).
+DEFAULT_LEVELS: tuple[int, ...] = tuple(range(0, 11))
 
 
 @dataclass
 class FilterOptions:
-    """Options of the photometric and dynamic geometric tests (defaults: the paper / D2HC, plus level 1
-    where no source opposes it; ``levels=AUTHORS_LEVELS`` is the authors' rule)."""
+    """Options of the photometric and dynamic geometric tests (defaults: the paper / D2HC, plus levels 1
+    and 0 where no source opposes them; ``levels=AUTHORS_LEVELS`` is the authors' rule)."""
 
     confidence_threshold: float = 0.3
     """Keep pixels whose confidence is >= this (paper: 0.3; authors' DTU script: 0.35)."""
     levels: tuple[int, ...] = DEFAULT_LEVELS
     """Consistency levels i: at level i, i sources must agree within i*pixel_factor px, i*depth_factor
-    (the authors': 2 3 4 5 6 7 8 9 10; level 1 as ``level_one`` says)."""
+    (the authors': 2 3 4 5 6 7 8 9 10; level 1 as ``level_one`` and ``level_one_factor`` say; level 0,
+    no agreeing source, as ``level_zero_confidence`` says)."""
     pixel_factor: float | None = None
     """Reprojection-error threshold per level, in pixels; unset: the paper's 1/4 px, scaled with the depth
     resolution of the hypotheses when it is known (:mod:`aarmvs.pipeline.fusion.filtering`)."""
@@ -46,6 +48,15 @@ class FilterOptions:
     level_one: LevelOne = "unopposed"
     """When ``levels`` holds 1: one agreeing source passes only where no source sees a surface beyond the
     point (``unopposed``), or wherever it agrees (``always``)."""
+
+    level_one_factor: float = 3.0
+    """Level 1's tolerance in multiples of the factors: its one source agrees within this many times
+    pixel_factor and depth_factor (1: the tightest level's; measured on generated scenes,
+    docs/pipeline.md)."""
+    level_zero_confidence: float = 0.5
+    """When ``levels`` holds 0: a pixel no other level keeps passes with no agreeing source when its
+    confidence is at least this and no source opposes it (surface the other views see wrongly or not
+    at all); without a confidence map level 0 never passes."""
 
     thresholds: ThresholdRule = "resolution"
     """Unset factors follow the hypotheses' resolution (``resolution``), or that scaled to the error
@@ -68,9 +79,10 @@ class FilterOptions:
         if (
             not isinstance(levels, tuple)
             or not levels
-            or not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) and i >= 1 for i in levels)
+            or not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) and i >= 0 for i in levels)
+            or max(levels) < 1
         ):
-            raise AarmvsError(f"consistency levels must be a non-empty list of integers >= 1, got {levels!r}")
+            raise AarmvsError(f"consistency levels must be a list of integers >= 0 with one >= 1, got {levels!r}")
         if list(levels) != sorted(set(levels)):
             raise AarmvsError(f"consistency levels must be strictly increasing, got {list(levels)}")
         for name in ("pixel_factor", "depth_factor"):
@@ -91,6 +103,12 @@ class FilterOptions:
         if not (isinstance(self.error_multiple, numbers.Real) and math.isfinite(self.error_multiple)
                 and self.error_multiple > 0):
             raise AarmvsError(f"error multiple must be a positive number, got {self.error_multiple!r}")
+        for name in ("level_one_factor", "level_zero_confidence"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+                raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
+        if self.level_zero_confidence > 1:
+            raise AarmvsError(f"level zero confidence must be in (0, 1], got {self.level_zero_confidence!r}")
         if self.level_one not in ("unopposed", "always"):
             raise AarmvsError(f"level one must be 'unopposed' or 'always', got {self.level_one!r}")
         return self
