@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/bench_level_one.py [--scene dtu|temple] [--views IDS] [--size WxH] [-o OUT]
 
 Reconstructs a few views with the ``dtu`` preset at a small input (D=512; one worker), then fuses the
-same depth maps three ways: the authors' levels 2-10, the default's level 1 where no source opposes,
-and level 1 always. Neither scene has a ground-truth cloud, so precision has a proxy:
+same depth maps five ways: the authors' levels 2-10, level 1 where no source opposes (within the
+tightest factors, the rule before level 0), level 1 always, level 1 within 3x the factors, and the
+default (levels 0 and 1 where no source opposes, level 1 within 3x). Neither scene has a ground-truth cloud, so precision has a proxy:
 
 - ``dtu`` (``../shared/data/dtu_scan24_mvsnet``, default views 24 and its first 7 pair sources): the
   visual hull of the 49 object masks of ``../shared/data/dtu_scan24/mask``. A point is inside when it
@@ -38,10 +39,13 @@ from aarmvs.pipeline.run.reconstruct import load_depth_outputs
 from aarmvs.shared import shared_folder
 from common import parse_ids, parse_size
 
+BEFORE = dict(levels=tuple(range(1, 11)), level_one_factor=1.0)
 VARIANTS = {
     "levels 2-10 (the authors)": dict(levels=AUTHORS_LEVELS),
-    "level 1 unopposed (default)": {},
-    "level 1 always": dict(level_one="always"),
+    "level 1 unopposed (before)": BEFORE,
+    "level 1 always": dict(BEFORE, level_one="always"),
+    "level 1 within 3x": dict(levels=BEFORE["levels"]),
+    "default (level 0 at 0.5, level 1 within 3x, unopposed)": {},
 }
 DEFAULT_VIEWS = {"dtu": "24,25,32,23,14,33,15,31", "temple": "0-7"}
 #: The temple model's tight bounding box (metres, the dataset's README).
@@ -144,7 +148,7 @@ def main() -> None:
              for name, changes in VARIANTS.items()}
     comparisons = {name: (result, fused["levels 2-10 (the authors)"]) for name, result in fused.items()}
     comparisons["kept out by the opposition test (always, not the default)"] = (
-        fused["level 1 always"], fused["level 1 unopposed (default)"])
+        fused["level 1 always"], fused["level 1 unopposed (before)"])
     masks = dtu_masks(scene) if args.scene == "dtu" else None
     rows = {}
     for name, (result, baseline) in comparisons.items():

@@ -105,20 +105,32 @@ class Setting:
     fusion: dict = field(default_factory=dict)
 
 
+#: The rule before levels 0 and 1-within-3x: level 1 within the tightest factors, no level 0.
+BEFORE = dict(levels=tuple(range(1, 11)), level_one_factor=1.0)
+
 SETTINGS = [
     Setting("the authors (none, paper thresholds, levels 2-10)", "none", "winner",
             {**PAPER_THRESHOLDS, "levels": AUTHORS_LEVELS}),
-    Setting("default before (parabola, thresholds follow D, level 1 unopposed, winner's probability 0.3)"),
-    Setting("no confidence test", fusion={"confidence_threshold": 0.0}),
-    Setting("window probability 0.3", confidence="window"),
-    Setting("window probability 0.5", confidence="window", fusion={"confidence_threshold": 0.5}),
-    Setting("measured thresholds x2", fusion={"thresholds": "measured", "error_multiple": 2.0}),
-    Setting("measured thresholds x3", fusion={"thresholds": "measured", "error_multiple": 3.0}),
-    Setting("measured thresholds x4", fusion={"thresholds": "measured", "error_multiple": 4.0}),
-    Setting("window 0.3 + measured x3", confidence="window", fusion={"thresholds": "measured", "error_multiple": 3.0}),
+    Setting("default before (parabola, thresholds follow D, level 1 unopposed, winner's probability 0.3)",
+            fusion=BEFORE),
+    Setting("no confidence test", fusion={**BEFORE, "confidence_threshold": 0.0}),
+    Setting("window probability 0.3", confidence="window", fusion=BEFORE),
+    Setting("window probability 0.5", confidence="window", fusion={**BEFORE, "confidence_threshold": 0.5}),
+    Setting("measured thresholds x2", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 2.0}),
+    Setting("measured thresholds x3", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
+    Setting("measured thresholds x4", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 4.0}),
+    Setting("window 0.3 + measured x3", confidence="window",
+            fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
+    Setting("level 1 within 3x the factors", fusion={"levels": BEFORE["levels"]}),
+    Setting("level 0 at confidence 0.5", fusion={"level_one_factor": 1.0}),
+    Setting("default (level 0 at confidence 0.5, level 1 within 3x)"),
+    Setting("default, level 0 at confidence 0.6", fusion={"level_zero_confidence": 0.6}),
+    Setting("default, level 0 at confidence 0.4", fusion={"level_zero_confidence": 0.4}),
+    Setting("default, window probability (level 0 at 0.9)", confidence="window", fusion={"level_zero_confidence": 0.9}),
+    Setting("default + measured x3", fusion={"thresholds": "measured", "error_multiple": 3.0}),
 ]
 
-CLASSIFIED = [SETTINGS[1].name, SETTINGS[-1].name]
+CLASSIFIED = [SETTINGS[1].name, SETTINGS[11].name]
 
 
 def load_maps(out: Path, setting: Setting):
@@ -328,7 +340,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
     parser.add_argument("--num-depths", type=int, nargs="+", default=[128, 64], help="hypothesis counts D")
     parser.add_argument("--settings", type=int, nargs="+", help="only these settings (positions in SETTINGS; default: all)")
-    parser.add_argument("--classify", nargs="+", default=[CLASSIFIED[0], CLASSIFIED[1]],
+    parser.add_argument("--classify", nargs="+", default=CLASSIFIED,
                         help="settings whose missed points are classed")
     parser.add_argument("--reverse", action="store_true", help="depths: compute the views from the last")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/recall"), help="output folder")

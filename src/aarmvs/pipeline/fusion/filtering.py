@@ -26,18 +26,21 @@ with 4 sources only levels 2, 3 and 4 matter. (The authors' script also tests ``
 sources + 1``, which can never hold, and indexes past its level list with more than 10 sources; neither
 quirk is reproduced.)
 
-**Level 1 where no source opposes** (not in the paper; default ``levels`` 1..10, ``level_one=
+**Levels 1 and 0 where no source opposes** (not in the paper; default ``levels`` 0..10, ``level_one=
 "unopposed"``). Surface that only one source sees (the others look at it from outside their frame, or
 see something in front of it) can never pass the authors' rule. Level 1 keeps a pixel that one source
-confirms within the tightest factors, unless some source *opposes* it: the source's own depth at ``q``
+confirms within ``level_one_factor`` (3) times the factors, unless some source *opposes* it: the source's own depth at ``q``
 lies beyond the reference point's depth ``z`` in that source by more than the loosest level's tolerance,
 ``(d_s(q) - z) / z > max(levels) * depth_factor``, i.e. the source sees through where the point would be
 (a free-space violation in the visibility-based fusion of Merrell et al., which the paper cites). A
 source that sees something in front of the point (an occluder) or has no sample does not oppose.
 ``level_one="always"`` drops the test; ``levels`` 2..10
-(:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 1 only adds
-pixels; those passing at level 2 or above are averaged as by the authors' rule, unless
-``average_level="strictest"`` picks level 1 for them.
+(:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 0 keeps a pixel
+that no source confirms when its confidence is at least ``level_zero_confidence`` (0.5) and no source
+opposes it: surface the other views see wrongly or not at all (on the generated scenes most missed
+surface is seen by two views, one of them wrong there; docs/pipeline.md). Its depth is its own.
+Levels 1 and 0 only add pixels; those passing at level 2 or above are averaged as by the authors'
+rule, unless ``average_level="strictest"`` picks level 1 for them.
 
 **Thresholds that follow the depth resolution** (not in the paper; the default when the hypotheses
 are known, see :class:`DepthResolution`). The paper set 1/4 px and 1/1300 for DTU at D=512 with 1 mm
