@@ -267,3 +267,41 @@ def test_on_a_generated_scene_level_one_adds_the_surface_only_two_views_see(tmp_
     assert np.mean(seen == 2) > 0.75 and np.all(seen >= 1)
     # On exact depth maps a source rarely opposes (only where its bilinear sample straddles a depth edge).
     assert len(always.points) - len(default.points) < 0.01 * len(default.points)
+
+
+def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(tmp_path):
+    """The largest class the recall analysis found: surface two views see, one of them with a wrong
+    (and unconfident) depth there. Level 0 keeps the right view's pixels; the wrong ones stay out."""
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.io.scene import read_scene
+    from aarmvs.synthetic.scene import SynthOptions, generate_scene, views_seeing
+
+    root = generate_scene(tmp_path / "scene", options=SynthOptions(views=9, size=(160, 128), seed=1))
+    scene = read_scene(root)
+    ids = sorted(scene.views)
+    cameras = {v: scene.views[v].camera for v in ids}
+    truth = {v: np.asarray(read_pfm(root / "gt" / "depth" / f"{v:08d}.pfm"), dtype=np.float32) for v in ids}
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    broken = 4
+    depths = {v: torch.from_numpy(np.ascontiguousarray(truth[v])) for v in ids}
+    depths[broken] = depths[broken] * 0.8  # wrong everywhere, 20% too near: an occluder to the others
+    confidences = {v: torch.ones_like(d) for v, d in depths.items()}
+    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.5
+    before = FusionOptions(levels=range(1, 11), level_one_factor=1.0)
+    default, old = (fuse_scene(depths, confidences, cameras, None, pairs, options, progress=False)
+                    for options in (FusionOptions(), before))
+    # The broken view's points float where chance puts them on other surface, seldom.
+    assert default.masks[broken].final.mean() < 0.01 and old.masks[broken].final.mean() < 0.01
+    only, kept, kept_before = 0, 0, 0
+    for view in (v for v in ids if v != broken):
+        valid = truth[view] > 0
+        points = cameras[view].unproject(cameras[view].pixel_grid()[valid], truth[view][valid])
+        seers = views_seeing(points, [cameras[v] for v in ids], [truth[v] for v in ids])
+        with_broken = views_seeing(points, [cameras[broken]], [truth[broken]])
+        only_pair = np.zeros(valid.shape, dtype=bool)
+        only_pair[valid] = (seers == 2) & (with_broken == 1)  # this view and the broken one
+        assert not (old.masks[view].final & ~default.masks[view].final).any()  # levels 0 and 1 only add
+        only += int(only_pair.sum())
+        kept += int(default.masks[view].final[only_pair].sum())
+        kept_before += int(old.masks[view].final[only_pair].sum())
+    assert only > 500 and kept > 0.95 * only and kept_before < 0.05 * only
