@@ -270,12 +270,15 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
     pixel (network resolution) is within tau of the point's depth. The point's class is the furthest
     stage (:data:`STAGES`) any seeing view's pixel reached, or :data:`UNSEEN`. It is *near a border*
     when it lies within :data:`BORDER_PIXELS` network pixels of the frame in every view that sees it,
-    and *grazing* when every such view looks at it more than :data:`GRAZING_DEGREES` from its normal.
+    and *grazing* when every such view looks at it more than :data:`GRAZING_DEGREES` from its normal;
+    ``two_views_one_right``: the share seen by exactly two views, one of them with a right depth.
     """
     depths, cameras, _, _ = maps
     points = truth.points[missed]
     normals = truth.normals[missed]
     best = np.full(len(points), 99, dtype=np.int16)
+    seeing = np.zeros(len(points), dtype=np.int16)  # views that see the point ...
+    right_in = np.zeros(len(points), dtype=np.int16)  # ... and of those, views whose depth there is right
     all_border = np.ones(len(points), dtype=bool)
     all_grazing = np.ones(len(points), dtype=bool)
     for view in sorted(depths):
@@ -292,6 +295,9 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
         seen[inside] = np.abs(truth.depths[view][r, c] - z[inside]) < truth.tau
         r, c = row[seen].astype(int), col[seen].astype(int)
         best[seen] = np.minimum(best[seen], stage[r, c])
+        seeing[seen] += 1
+        right = np.abs(depths[view].numpy()[r, c] - truth.depths[view][r, c]) < truth.tau
+        right_in[np.flatnonzero(seen)[right]] += 1
         border = np.minimum.reduce([c, r, camera.width - 1 - c, camera.height - 1 - r]) < BORDER_PIXELS
         ray = points[seen] - camera.center
         cosine = np.abs(np.einsum("ij,ij->i", ray, normals[seen])) / np.linalg.norm(ray, axis=1)
@@ -305,7 +311,9 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
         count = int(members.sum())
         classes[name] = {"of_all": count / total, "of_missed": count / max(1, len(points)),
                          "border": float(all_border[members].mean()) if count else 0.0,
-                         "grazing": float(all_grazing[members].mean()) if count else 0.0}
+                         "grazing": float(all_grazing[members].mean()) if count else 0.0,
+                         "two_views_one_right": float(np.mean((seeing[members] == 2) & (right_in[members] == 1)))
+                         if count else 0.0}
     return classes
 
 
@@ -394,10 +402,13 @@ def markdown_tables(output: Path) -> str:
             if "classes" not in row:
                 continue
             lines += ["", f"Missed points, seed {seed}, D={num_depths}, {name} (recall {100 * row['recall']:.1f}%):", "",
-                      "| class | of all points | of the missed | near a border | grazing |", "| --- | --- | --- | --- | --- |"]
+                      "| class | of all points | of the missed | near a border | grazing | seen by 2 views, right in 1 |",
+                      "| --- | --- | --- | --- | --- | --- |"]
             for cls, values in row["classes"].items():
+                pair = values.get("two_views_one_right")
                 lines.append(f"| {cls} | {100 * values['of_all']:.2f}% | {100 * values['of_missed']:.1f}% | "
-                             f"{100 * values['border']:.0f}% | {100 * values['grazing']:.0f}% |")
+                             f"{100 * values['border']:.0f}% | {100 * values['grazing']:.0f}% | "
+                             f"{'' if pair is None else f'{100 * pair:.0f}%'} |")
     return "\n".join(lines)
 
 if __name__ == "__main__":
