@@ -12,7 +12,7 @@ default (levels 0 and 1 where no source opposes, level 1 within 3x). Neither sce
   falls in the mask of every view whose image it projects into (surface off the object, such as the
   table, counts as outside too); reported for all points and for those from pixels inside their own
   view's mask.
-- ``temple`` (``../shared/data/middlebury_templeSR``, imported once into OUT/scene; default views
+- ``temple`` (``../shared/data/middlebury_templeSR``, imported once into OUT_scene; default views
   0-7): the temple's bounding box from the dataset's README, grown by 10% on each side.
 
 For each variant: the points, the share inside, and the points it adds to the authors' (and those
@@ -95,13 +95,13 @@ def share(values: np.ndarray) -> float:
 
 
 def prepare_scene(name: str, output: Path) -> Path:
-    """The scene folder to reconstruct (the temple is imported once into ``output/scene``)."""
+    """The scene folder to reconstruct (the temple is imported once into ``OUT_scene``, beside ``output``)."""
     data = shared_folder() / "data"
     if name == "dtu":
         return data / "dtu_scan24_mvsnet"
     from aarmvs.io.importers.convert import import_scene
 
-    scene_root = output / "scene"
+    scene_root = output.with_name(f"{output.name}_scene")  # beside the output: it may not hold its input
     if not (scene_root / "pair.txt").is_file():
         import_scene(data / "middlebury_templeSR", scene_root)
     return scene_root

@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_recall.py depths --seeds 1 2 3 --num-depths 128 64 [-o OUT]
     .venv/bin/python benchmarks/bench_recall.py analyse --seeds 1 2 3 --num-depths 128 64 [--settings I ...] [-o OUT]
     .venv/bin/python benchmarks/bench_recall.py table [-o OUT]
+    .venv/bin/python benchmarks/bench_recall.py cost --seeds 1 --num-depths 32 64 128
 
 The scenes are ``bench_refinement.py``'s (9 views at 640x512, exact ground truth; network input
 320x256, N=5, DTU weights) with one depth range for every D: ``interval scale = 192 / D`` (D=128 at
@@ -13,7 +14,8 @@ the winner and its neighbours (:mod:`aarmvs.model.streaming`), in ``OUT/seed<N>/
 views are kept. ``analyse`` (filtering, fusion and evaluation only, seconds per setting) scores every fusion setting
 (:data:`SETTINGS`, or ``--settings``) into ``OUT/seed<N>/D<D>/recall/<setting>.json`` and classes
 every missed ground-truth point of the ``--classify`` settings (:func:`miss_classes`); ``table``
-prints the markdown tables of docs/pipeline.md from what is there.
+prints the markdown tables of docs/pipeline.md from what is there; ``cost`` measures the depth
+stage's fixed and per-hypothesis seconds (as the plan line does) and prints the scene's time at each D.
 """
 
 from __future__ import annotations
@@ -88,6 +90,27 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
                 write_view_outputs(targets[name], views[0], depth, confidence, hypotheses, options.colormap)
             claim.unlink()
             print(f"  {out} view {ref_id}: {time.perf_counter() - start:.1f} s", flush=True)
+
+
+def sweep_costs(scene_root: Path, counts: list[int]) -> dict:
+    """The depth stage's measured cost on one view set (:func:`aarmvs.pipeline.run.plan.probe_rate`, as
+    the plan line measures it; process CPU seconds beside wall seconds) and, from it, the seconds of
+    the scene's views at each D of ``counts``."""
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predict import build_predictor, reference_views, view_set
+    from aarmvs.pipeline.run.plan import distinct_images, probe_rate
+
+    scene = read_scene(scene_root)
+    options = depth_options(max(counts))
+    predictor = build_predictor(options)
+    ids = reference_views(scene, options)
+    cpu, wall = time.process_time(), time.perf_counter()
+    rate = probe_rate(predictor, scene, view_set(scene, ids[0], options.num_views), options)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    images = distinct_images(scene, ids, options.num_views)
+    seconds = {d: rate.estimate(images, len(ids), d) for d in counts}
+    return {"per_image": rate.per_image, "per_view": rate.per_view, "per_hypothesis": rate.per_hypothesis,
+            "probe_cpu_over_wall": cpu / wall, "seconds": seconds}
 
 
 # Fusion settings ----------------------------------------------------------------------------------------
@@ -344,7 +367,7 @@ def analyse(scene_root: Path, out: Path, settings: list[Setting], classify: set[
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("depths", "analyse", "table"))
+    parser.add_argument("command", choices=("depths", "analyse", "table", "cost"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
     parser.add_argument("--num-depths", type=int, nargs="+", default=[128, 64], help="hypothesis counts D")
     parser.add_argument("--settings", type=int, nargs="+", help="only these settings (positions in SETTINGS; default: all)")
@@ -355,6 +378,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "table":
         print(markdown_tables(args.output))
+        return
+    if args.command == "cost":
+        scene_root = ensure_scene(args.output / f"seed{args.seeds[0]}" / "scene", args.seeds[0])
+        costs = sweep_costs(scene_root, sorted(args.num_depths))
+        print(json.dumps(costs, indent=2))
         return
     settings = [s for i, s in enumerate(SETTINGS) if args.settings is None or i in args.settings]
     for num_depths in args.num_depths:
