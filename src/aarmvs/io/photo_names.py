@@ -11,17 +11,16 @@ import json
 from pathlib import Path
 
 from aarmvs.errors import file_error
+from aarmvs.io.layout import OutputLayout
 
 SFM_FILE = "sfm.json"
-#: Where a reconstruction keeps the SfM scene of its photos.
-SFM_SCENE = "sfm_scene"
 
 
 def photo_names(root: str | Path) -> dict[int, str]:
     """``{view id: photo name}`` from ``root/sfm.json`` (an SfM scene) or ``root/sfm_scene/sfm.json``
     (a reconstruction of photos); empty for other folders."""
     root = Path(root)
-    for path in (root / SFM_FILE, root / SFM_SCENE / SFM_FILE):
+    for path in (root / SFM_FILE, OutputLayout(root).sfm_scene / SFM_FILE):
         if path.is_file():
             return _read_names(path)
     return {}

@@ -51,9 +51,11 @@ def test_a_fresh_process_caches_its_kernels_in_the_aarmvs_folder(tmp_path: Path)
     process loads them instead of compiling (numba counts cache hits)."""
     script = (
         "import torch\n"
+        "from aarmvs.model.engines import numba_kernels\n"
+        "from aarmvs.model.inference import InferenceSettings\n"
         "from aarmvs.model.network import AARMVSNet\n"
-        "from aarmvs.model.engines import numba_kernels, warm_up\n"
-        "warm_up(AARMVSNet().eval(), torch.float32)\n"
+        "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
+        "DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=torch.float32)).warm_up()\n"
         "hits = sum(sum(k.stats.cache_hits.values()) for k in (numba_kernels.lstm_update, numba_kernels.gathered_cost))\n"
         "print(hits, len(numba_kernels.transcendentals.signatures))\n"
     )

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from aarmvs.errors import AarmvsError, file_error
+from aarmvs.io.layout import ROI_FILE
 
-ROI_FILE = "roi.json"
 #: Sparse points seen by fewer photos than this are left out of the box (two-view points hold most outliers).
 MIN_TRACK = 3
 #: The box spans this percentile to 100 minus it of the points along each principal axis.

@@ -2,11 +2,9 @@
 
 Stages: (photos only: structure from motion, :mod:`aarmvs.sfm.colmap`) -> depth maps of every
 reference view (:mod:`aarmvs.pipeline.depth.predict`, sharded over ranks under torchrun) -> filtering and
-fusion (:func:`aarmvs.pipeline.fusion.fuse_scene`, rank 0) -> evaluation when ground truth is
-available. Output folder::
-
-    settings.json  summary.json  fused.ply  masks/%08d.png  evaluation/ (with ground truth: report.json, CSV, plots)
-    depth/ confidence/ depth_png/ confidence_png/ cams/ images/ pair.txt  (see predict.py)
+fusion (:func:`aarmvs.pipeline.fusion.fuse.fuse_scene`, rank 0) -> evaluation when ground truth is
+available. The output folder's layout is :mod:`aarmvs.io.layout`'s (``settings.json``, ``summary.json``,
+``fused.ply``, ``masks/``, ``evaluation/`` with ground truth, beside the depth stage's files).
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
 recomputes them); fusion always runs again (it is cheap next to the network), and ``fused.ply`` and
@@ -39,28 +37,22 @@ from aarmvs.io.pfm import read_pfm
 from aarmvs.io.photo_names import mapping_line, photo_names
 from aarmvs.io.scene import read_scene
 from aarmvs.pipeline.depth.options import DepthOptions
-from aarmvs.pipeline.depth.predict import (
-    DepthOutputs,
-    build_predictor,
-    check_views,
-    discard_earlier_results,
-    predict_depths,
-    reference_views,
-    refresh_output,
-)
+from aarmvs.io.layout import DEPTH_DIR, OutputLayout
 from aarmvs.pipeline.depth.fingerprint import ResumeCheck, check_resume
+from aarmvs.pipeline.depth.predict import predict_depths
+from aarmvs.pipeline.depth.predictor import build_predictor
+from aarmvs.pipeline.depth.previous import discard_earlier_results, refresh_output
+from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.prepare import plan_geometry
-from aarmvs.pipeline.depth.sweep import sweep_hypotheses
 from aarmvs.pipeline.fusion.filtering import DepthResolution
-from aarmvs.pipeline.fusion.fuse import fuse_views
-from aarmvs.pipeline.fusion.roi import ROI_FILE, RegionOfInterest, resolve_roi
+from aarmvs.pipeline.fusion.fuse import fuse_scene
+from aarmvs.pipeline.fusion.roi import RegionOfInterest, resolve_roi
 from aarmvs.progress import StageTimer, log, log_file, note
 from aarmvs.io.claim import claim_output
 from aarmvs.pipeline.run.options import ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.html_report import closing_lines, write_index
 from aarmvs.pipeline.run.inputs import check_run_inputs, fusion_mask_folder, ground_truth_folder, load_view_mask
-from aarmvs.pipeline.depth.predict import view_set
 from aarmvs.pipeline.run.plan import make_plan, prepare_kernels, probe_workers_rate
 from aarmvs.pipeline.run.presets import AUTO, resolve_auto, resolve_preset
 from aarmvs.pipeline.depth.sweep import coverage_warning
@@ -107,11 +99,11 @@ class ReconstructSummary:
             "time: " + ", ".join(f"{name} {value:.1f} s" for name, value in self.seconds.items()),
             f"point cloud: {self.ply}",
             f"depth previews: {self.previews}",
-            f"settings: {self.output / 'settings.json'}",
-            *([mapping_line(self.photos, "summary.json")] if self.photos else []),
+            f"settings: {OutputLayout(self.output).settings}",
+            *([mapping_line(self.photos, OutputLayout(self.output).summary.name)] if self.photos else []),
         ]
         if self.evaluation:
-            lines.extend(describe_evaluation(self.evaluation, self.output / "evaluation" / "report.json"))
+            lines.extend(describe_evaluation(self.evaluation, OutputLayout(self.output).report))
         return "\n".join(lines + self.warnings + closing_lines(self.output))
 
 
@@ -166,7 +158,7 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
     if not scene_root.exists():
         raise AarmvsError(f"{scene_root}: scene folder does not exist")
     if is_photo_folder(scene_root):
-        scene_dir = output / "sfm_scene"
+        scene_dir = OutputLayout(output).sfm_scene
         error: BaseException | None = None
         if context.is_main:
             try:
@@ -187,14 +179,14 @@ def load_scene(scene_root: Path, output: Path, context: DistributedContext, opti
 def photo_depth_side(options: ReconstructOptions, context: DistributedContext) -> int:
     """The longest side of the depth stage's input on the scene SfM makes of photos (it sizes SfM's images)."""
     if options.preset != AUTO:
-        return max(options.depth.max_size)
+        return max(options.depth.prepare.max_size)
     device = resolve_device(options.depth.device, context.local_rank)
     _, depth, _ = resolve_preset("general", device, options.given.get("depth", {}), {})
-    return max(depth.max_size)
+    return max(depth.prepare.max_size)
 
 
 # Stages ------------------------------------------------------------------------------------------------
-def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, context: DistributedContext) -> None:
+def prepare_output(outputs: OutputLayout, scene, options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 sets aside results of other depth settings and saves the new settings and pairs."""
     if context.is_main:
         claim_output(outputs.root, "reconstruction")
@@ -202,7 +194,7 @@ def prepare_output(outputs: DepthOutputs, scene, options: ReconstructOptions, co
     context.agree(True)  # the other ranks look for finished views only after this
 
 
-def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: torch.device,
+def announce_plan(scene, plan: ViewPlan, pending: list[int], predictor, device: torch.device,
                   options: ReconstructOptions, context: DistributedContext) -> None:
     """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
     if not context.is_main:
@@ -210,10 +202,10 @@ def announce_plan(scene, ids: list[int], pending: list[int], predictor, device: 
     rate = None
     if predictor is not None and pending:
         prepare_kernels(predictor, device, options.show_progress)
-        views = view_set(scene, pending[0], options.depth.num_views)
-        rate = probe_workers_rate(predictor, scene, views, options.depth, device)
-    plan = make_plan(scene, ids, pending, options.depth, device, rate, ranks=context.world_size)
-    log(plan.describe(), options.show_progress)
+        rate = probe_workers_rate(predictor, scene, plan.sets[pending[0]], plan.hypotheses[pending[0]], options.depth,
+                                  device)
+    run_plan = make_plan(scene, plan, pending, options.depth, device, rate, ranks=context.world_size)
+    log(run_plan.describe(), options.show_progress)
 
 
 def prepare_predictor(options: ReconstructOptions, context: DistributedContext):
@@ -238,27 +230,26 @@ def together(context: DistributedContext, work, other_failed: str):
     return result
 
 
-def resume_check(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> ResumeCheck:
+def resume_check(scene, outputs: OutputLayout, plan: ViewPlan, options: ReconstructOptions) -> ResumeCheck:
     """Which finished views of ``outputs`` match what would make them now (the others are computed)."""
-    sets = {v: view_set(scene, v, options.depth.num_views) for v in ids}
-    hypotheses = {v: sweep_hypotheses(scene.views[v], options.depth.sweep()) for v in ids}
-    return check_resume(outputs, scene, ids, sets, hypotheses, options.depth, resume=not options.overwrite)
+    return check_resume(outputs, scene, plan.ids, plan.sets, plan.hypotheses, options.depth,
+                        resume=not options.overwrite)
 
 
-def run_depth_stage(scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions,
+def run_depth_stage(scene, outputs: OutputLayout, plan: ViewPlan, options: ReconstructOptions,
                     context: DistributedContext, predictor, pending_all: list[int]):
     """Every rank computes its share of the views; all ranks then meet (and fail together)."""
 
     def work():
         device = resolve_device(options.depth.device, context.local_rank)
-        announce_plan(scene, ids, pending_all, predictor, device, options, context)
-        return predict_depths(scene, outputs.root, options.depth, predictor=predictor, view_ids=context.shard(ids),
+        announce_plan(scene, plan, pending_all, predictor, device, options, context)
+        return predict_depths(scene, outputs, options.depth, predictor, plan.only(context.shard(list(plan.ids))),
                               resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
 
     return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
 
-def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.device, refine: str = "none"):
+def load_depth_outputs(outputs: OutputLayout, ids: list[int], device: torch.device, refine: str = "none"):
     """The depth maps, confidences, cameras, images and depth resolutions of the finished views, for fusion."""
     depths, confidences, cameras, images, resolutions = {}, {}, {}, {}, {}
     for view_id in ids:
@@ -273,12 +264,12 @@ def load_depth_outputs(outputs: DepthOutputs, ids: list[int], device: torch.devi
     return depths, confidences, cameras, images, resolutions
 
 
-def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: ReconstructOptions,
+def fuse_outputs(outputs: OutputLayout, scene, ids: list[int], options: ReconstructOptions,
                  mask_dir: Path | None = None, roi: RegionOfInterest | None = None):
     """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first, points outside
     ``roi`` after); writes ``fused.ply``, ``masks/%08d.png`` and the box used (``roi.json``)."""
     device = resolve_device(options.depth.device)
-    cloud_path = outputs.root / "fused.ply"
+    cloud_path = outputs.fused_cloud
     depths, confidences, cameras, images, resolutions = load_depth_outputs(outputs, ids, device, options.depth.refine)
     if mask_dir is not None:
         for view_id in ids:
@@ -286,15 +277,15 @@ def fuse_outputs(outputs: DepthOutputs, scene, ids: list[int], options: Reconstr
             depths[view_id] = torch.where(keep, depths[view_id], torch.zeros_like(depths[view_id]))
             confidences[view_id] = torch.where(keep, confidences[view_id], torch.zeros_like(confidences[view_id]))
     pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
-    result = fuse_views(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
+    result = fuse_scene(depths, confidences, cameras, images, pairs, options.fusion, progress=options.show_progress,
                         resolutions=resolutions, roi=roi)
     for view_id, masks in result.masks.items():
-        write_image(outputs.root / "masks" / f"{view_id:08d}.png", masks.final.astype(np.uint8) * 255)
+        write_image(outputs.mask(view_id), masks.final.astype(np.uint8) * 255)
     result.write_ply(cloud_path)
     if roi is not None:
-        atomic_write_text(outputs.root / ROI_FILE, json.dumps(roi.to_dict(), indent=2) + "\n")
+        atomic_write_text(outputs.roi, json.dumps(roi.to_dict(), indent=2) + "\n")
     else:
-        (outputs.root / ROI_FILE).unlink(missing_ok=True)  # fused.ply no longer follows it
+        (outputs.roi).unlink(missing_ok=True)  # fused.ply no longer follows it
     return result
 
 
@@ -314,11 +305,11 @@ def median_depth(gt_depth_dir: Path | None, ids: list[int], predicted: dict[int,
 
 def crops_or_pads(scene, ids: list[int], options: DepthOptions) -> bool:
     """True when some view's network input is cropped or padded (depth maps then miss gt alignment)."""
-    prepare = options.prepare_options()
+    prepare = options.prepare
     return any(plan_geometry(*scene.views[v].camera.size, prepare).offset != (0, 0) for v in ids)
 
 
-def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: ReconstructOptions) -> dict:
+def evaluate(gt: Path, scene, outputs: OutputLayout, ids: list[int], options: ReconstructOptions) -> dict:
     """The evaluation report (``OUT/evaluation/``): depth maps and fused-cloud precision/recall.
 
     The precision/recall distance is ``--eval-distance``, or ``--eval-fraction`` of the median
@@ -334,10 +325,10 @@ def evaluate(gt: Path, scene, outputs: DepthOutputs, ids: list[int], options: Re
     if threshold is None:
         predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
         threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
-    claim_output(outputs.root / "evaluation", "evaluation")  # so that `aarmvs evaluate -o OUT/evaluation` may rewrite it
+    claim_output(outputs.evaluation, "evaluation")  # so that `aarmvs evaluate -o OUT/evaluation` may rewrite it
     report = evaluate_reconstruction(
-        outputs.root, gt, report_dir=outputs.root / "evaluation", cloud_options=PointCloudOptions(threshold=threshold),
-        pred_cloud=outputs.root / "fused.ply", depth_subdir="depth" if aligned else "depth-not-aligned",
+        outputs.root, gt, report_dir=outputs.evaluation, cloud_options=PointCloudOptions(threshold=threshold),
+        pred_cloud=outputs.fused_cloud, depth_subdir=DEPTH_DIR if aligned else "depth-not-aligned",
         report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
     )
     if not aligned:
@@ -381,7 +372,7 @@ def _reconstruct(scene_root: Path, output: Path, options: ReconstructOptions,
     with main_rank_output_lock(output, "reconstruct", context):
         if not context.is_main:
             return _run_stages(scene_root, output, options, context)
-        with log_file(output / "log.txt", deferred=True):  # opened by the first write (a failed check leaves none)
+        with log_file(OutputLayout(output).log, deferred=True):  # opened by the first write (a failed check leaves none)
             note("settings: " + json.dumps(options.to_dict(), default=str))
             summary = _run_stages(scene_root, output, options, context)
             note(summary.describe())
@@ -417,14 +408,14 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         if options.preset == "auto":
             options = resolved_options(options, scene, context)
             note("resolved settings: " + json.dumps(options.to_dict(), default=str))
-        outputs = DepthOutputs(output)
+        outputs = OutputLayout(output)
         ids = reference_views(scene, options.depth)
-        check_views(scene, ids, options.depth)
+        plan = plan_views(scene, ids, options.depth)
         check_run_inputs(scene, scene_root, ids, options, photos)
         roi = resolve_roi(options.roi, scene.root)  # a bad box fails before the network runs
         predictor = prepare_predictor(options, context)  # the weights load before any output changes
         prepare_output(outputs, scene, options, context)
-        check = resume_check(scene, outputs, ids, options)
+        check = resume_check(scene, outputs, plan, options)
         finished_before = len(ids) - len(check.stale)
     if options.preset.startswith("auto:"):
         log(f"preset: {options.preset} ({'DTU-like cams' if options.preset == 'auto:dtu' else 'cams with a far end'})",
@@ -436,7 +427,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, ids, options, context, predictor, list(check.stale))
+        run_depth_stage(scene, outputs, plan, options, context, predictor, list(check.stale))
     if not context.is_main:
         return None
     with timer.stage("fusion"):
@@ -452,19 +443,19 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
             log("evaluation against the ground truth", show)
             evaluation = evaluate(gt, scene, outputs, ids, options)
     summary = ReconstructSummary(output, len(ids), len(ids) - finished_before, finished_before, int(len(fused.points)),
-                                 dict(timer.seconds), output / "fused.ply", output / "depth_png", evaluation,
+                                 dict(timer.seconds), outputs.fused_cloud, outputs.depth_preview_dir, evaluation,
                                  warnings, fusion_thresholds(fused.stats),
                                  sum(view.outside_roi for view in fused.stats.values()), photo_names(output),
                                  check.recomputed())
     summary.seconds["total"] = timer.total
     record = {**summary.to_dict(), "settings": options.to_dict()}  # what fused.ply was made with
-    atomic_write_text(output / "summary.json", json.dumps(record, indent=2, default=float) + "\n")
+    atomic_write_text(outputs.summary, json.dumps(record, indent=2, default=float) + "\n")
     discard_earlier_results(outputs, ids, show)
     write_index(output)
     return summary
 
 
-def poor_fusion_warnings(outputs: DepthOutputs, ids: list[int], points: int, options: DepthOptions) -> list[str]:
+def poor_fusion_warnings(outputs: OutputLayout, ids: list[int], points: int, options: DepthOptions) -> list[str]:
     """:func:`aarmvs.pipeline.run.plan.fusion_warnings` on the written depth maps and their sweeps."""
     depths, sweeps = {}, {}
     for view_id in ids:
