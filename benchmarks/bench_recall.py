@@ -99,17 +99,19 @@ def sweep_costs(scene_root: Path, counts: list[int]) -> dict:
     the plan line measures it; process CPU seconds beside wall seconds) and, from it, the seconds of
     the scene's views at each D of ``counts``."""
     from aarmvs.io.scene import read_scene
-    from aarmvs.pipeline.depth.predict import build_predictor, reference_views, view_set
+    from aarmvs.pipeline.depth.predictor import build_predictor
+    from aarmvs.pipeline.depth.views import plan_views, reference_views
     from aarmvs.pipeline.run.plan import distinct_images, probe_rate
 
     scene = read_scene(scene_root)
     options = depth_options(max(counts))
     predictor = build_predictor(options)
     ids = reference_views(scene, options)
+    plan = plan_views(scene, ids, options, check_inputs=False)
     cpu, wall = time.process_time(), time.perf_counter()
-    rate = probe_rate(predictor, scene, view_set(scene, ids[0], options.num_views), options)
+    rate = probe_rate(predictor, scene, plan.sets[ids[0]], plan.hypotheses[ids[0]], options)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
-    images = distinct_images(scene, ids, options.num_views)
+    images = distinct_images(plan, ids)
     seconds = {d: rate.estimate(images, len(ids), d) for d in counts}
     return {"per_image": rate.per_image, "per_view": rate.per_view, "per_hypothesis": rate.per_hypothesis,
             "probe_cpu_over_wall": cpu / wall, "seconds": seconds}
