@@ -56,13 +56,20 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
     from aarmvs.pipeline.depth.prepare import ViewLoader
     from aarmvs.pipeline.depth.previous import save_settings
     from aarmvs.pipeline.depth.views import plan_views, reference_views
+    from aarmvs.pipeline.depth.fingerprint import read_fingerprint, view_fingerprint, weights_digest, write_fingerprint
 
     scene = read_scene(scene_root)
     options = depth_options(num_depths)
     targets = {name: OutputLayout(out / name) for name in MAPS}
     window = out / "window_confidence"
     ids = reference_views(scene, options)
-    todo = [v for v in ids if not (all(t.is_finished(v) for t in targets.values()) and (window / f"{v:08d}.pfm").is_file())]
+    plan = plan_views(scene, ids, options, check_inputs=False)
+    weights = weights_digest(options.weights)
+    records = {name: {v: view_fingerprint(scene, plan.sets[v], depth_options(num_depths, name.split("_")[1]).fingerprint(),
+                                          weights) for v in ids} for name in MAPS}
+    adopt_unrecorded(targets, records, window)
+    todo = [v for v in ids if not ((window / f"{v:08d}.pfm").is_file() and all(
+        read_fingerprint(t, v) == records[name][v] and t.is_finished(v) for name, t in targets.items()))]
     for name, target in targets.items():
         save_settings(target.settings, {"depth": depth_options(num_depths, name.split("_")[1]).fingerprint()})
         write_pairs_for(target, scene)
@@ -72,7 +79,6 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
     predictor = build_predictor(options)
     if reverse:
         todo.reverse()
-    plan = plan_views(scene, todo, options, check_inputs=False)
     with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             claim = window / f"{ref_id:08d}.claim"  # a second process on the same set takes other views
@@ -90,6 +96,7 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
             write_pfm(window / f"{ref_id:08d}.pfm", result["window_confidence"][0].float().cpu().numpy())
             for name, depth in maps.items():
                 write_view_outputs(targets[name], views[0], depth, confidence, hypotheses, options.colormap)
+                write_fingerprint(targets[name], ref_id, records[name][ref_id])  # last: the view is whole
             claim.unlink()
             print(f"  {out} view {ref_id}: {time.perf_counter() - start:.1f} s", flush=True)
 
@@ -115,6 +122,24 @@ def sweep_costs(scene_root: Path, counts: list[int]) -> dict:
     seconds = {d: rate.estimate(images, len(ids), d) for d in counts}
     return {"per_image": rate.per_image, "per_view": rate.per_view, "per_hypothesis": rate.per_hypothesis,
             "probe_cpu_over_wall": cpu / wall, "seconds": seconds}
+
+
+def adopt_unrecorded(targets: dict, records: dict, window: Path) -> None:
+    """Views whose maps were written without a fingerprint (by this benchmark before it recorded them)
+    get today's record, when the folder's saved settings are today's and every map is there."""
+    from aarmvs.pipeline.depth.fingerprint import write_fingerprint
+    from aarmvs.pipeline.depth.previous import load_settings
+
+    for name, target in targets.items():
+        views = records[name]
+        first = next(iter(views.values()))
+        if load_settings(target.settings) != {"depth": first["depth"]}:
+            continue
+        for view_id, record in views.items():
+            whole = target.depth(view_id).is_file() and target.confidence(view_id).is_file() and \
+                (window / f"{view_id:08d}.pfm").is_file() and not (window / f"{view_id:08d}.claim").exists()
+            if whole and not target.fingerprint(view_id).is_file():
+                write_fingerprint(target, view_id, record)
 
 
 # Fusion settings ----------------------------------------------------------------------------------------
