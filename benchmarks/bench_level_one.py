@@ -3,9 +3,9 @@
     .venv/bin/python benchmarks/bench_level_one.py [--scene dtu|temple] [--views IDS] [--size WxH] [-o OUT]
 
 Reconstructs a few views with the ``dtu`` preset at a small input (D=512; one worker), then fuses the
-same depth maps five ways: the authors' levels 2-10, level 1 where no source opposes (within the
-tightest factors, the rule before level 0), level 1 always, level 1 within 3x the factors, and the
-default (levels 0 and 1 where no source opposes, level 1 within 3x). Neither scene has a ground-truth cloud, so precision has a proxy:
+same depth maps six ways: the authors' levels 2-10, level 1 where no source opposes (the rule
+before level 0), level 1 always, level 1 within 3x the factors, that with level 0, and the default
+(levels 0 and 1 where no source opposes). Neither scene has a ground-truth cloud, so precision has a proxy:
 
 - ``dtu`` (``../shared/data/dtu_scan24_mvsnet``, default views 24 and its first 7 pair sources): the
   visual hull of the 49 object masks of ``../shared/data/dtu_scan24/mask``. A point is inside when it
@@ -44,8 +44,9 @@ VARIANTS = {
     "levels 2-10 (the authors)": dict(levels=AUTHORS_LEVELS),
     "level 1 unopposed (before)": BEFORE,
     "level 1 always": dict(BEFORE, level_one="always"),
-    "level 1 within 3x": dict(levels=BEFORE["levels"]),
-    "default (level 0 at 0.5, level 1 within 3x, unopposed)": {},
+    "level 1 within 3x": dict(BEFORE, level_one_factor=3.0),
+    "levels 0 at 0.5 and 1 within 3x": dict(level_one_factor=3.0),
+    "default (level 0 at 0.5, level 1 unopposed)": {},
 }
 DEFAULT_VIEWS = {"dtu": "24,25,32,23,14,33,15,31", "temple": "0-7"}
 #: The temple model's tight bounding box (metres, the dataset's README).

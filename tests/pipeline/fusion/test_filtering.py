@@ -46,7 +46,7 @@ def test_defaults_follow_the_paper_and_d2hc_plus_unopposed_levels_one_and_zero()
     assert options.confidence_threshold == 0.3
     assert AUTHORS_LEVELS == tuple(range(2, 11))
     assert options.levels == (0, 1, *AUTHORS_LEVELS) and options.level_one == "unopposed"
-    assert options.level_one_factor == 3.0 and options.level_zero_confidence == 0.5
+    assert options.level_one_factor == 1.0 and options.level_zero_confidence == 0.5
     # Unset factors are the paper's 1/4 px and 1/1300 (scaled only when the depth resolution is known).
     assert options.pixel_factor is None and options.depth_factor is None
     assert fixed_thresholds(options) == (0.25, 1 / 1300)
@@ -199,11 +199,12 @@ def test_level_one_accepts_its_source_within_level_one_factor_times_the_factors(
     errors = [[0.5, 0.74, 0.76], [5.0] * 3]
     depths = [[103.0] * 3, [500.0] * 3]
     levels = tuple(range(1, 11))
-    assert _rule(errors, depths=depths, levels=levels).mask[0].tolist() == [True, True, False]
-    assert not _rule(errors, depths=depths, levels=levels, level_one_factor=1.0).mask.any()
+    within_3x = _rule(errors, depths=depths, levels=levels, level_one_factor=3.0)
+    assert within_3x.mask[0].tolist() == [True, True, False]
+    assert not _rule(errors, depths=depths, levels=levels).mask.any()  # the default: within 1x
     assert _rule(errors, depths=depths, levels=levels, level_one_factor=2.5).mask[0].tolist() == [True, False, False]
     # The depth is averaged with the one source within reach; levels 2 and up keep their own factors.
-    assert _rule(errors, depths=depths, levels=levels).fused_depth[0, 0].item() == pytest.approx(101.5)
+    assert within_3x.fused_depth[0, 0].item() == pytest.approx(101.5)
     assert not _rule([[0.6], [0.6]], levels=AUTHORS_LEVELS).mask.any()  # level 2: within 0.5 px
 
 

@@ -29,7 +29,7 @@ quirk is reproduced.)
 **Levels 1 and 0 where no source opposes** (not in the paper; default ``levels`` 0..10, ``level_one=
 "unopposed"``). Surface that only one source sees (the others look at it from outside their frame, or
 see something in front of it) can never pass the authors' rule. Level 1 keeps a pixel that one source
-confirms within ``level_one_factor`` (3) times the factors, unless some source *opposes* it: the
+confirms within ``level_one_factor`` (1) times the factors, unless some source *opposes* it: the
 source's own depth at ``q`` lies beyond the reference point's depth ``z`` in that source by more than
 the loosest level's tolerance, ``(d_s(q) - z) / z > max(levels) * depth_factor``, i.e. the source sees
 through where the point would be

@@ -49,10 +49,10 @@ class FilterOptions:
     """When ``levels`` holds 1: one agreeing source passes only where no source sees a surface beyond the
     point (``unopposed``), or wherever it agrees (``always``)."""
 
-    level_one_factor: float = 3.0
+    level_one_factor: float = 1.0
     """Level 1's tolerance in multiples of the factors: its one source agrees within this many times
-    pixel_factor and depth_factor (1: the tightest level's; measured on generated scenes,
-    docs/pipeline.md)."""
+    pixel_factor and depth_factor (1: the tightest level's; 3 wins recall on generated scenes but keeps
+    more off-object surface on DTU, docs/pipeline.md)."""
     level_zero_confidence: float = 0.5
     """When ``levels`` holds 0: a pixel no other level keeps passes with no agreeing source when its
     confidence is at least this and no source opposes it (surface the other views see wrongly or not
