@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_recall.py depths --seeds 1 2 3 --num-depths 128 64 [-o OUT]
     .venv/bin/python benchmarks/bench_recall.py analyse --seeds 1 2 3 --num-depths 128 64 [--settings I ...] [-o OUT]
     .venv/bin/python benchmarks/bench_recall.py table [-o OUT]
+    .venv/bin/python benchmarks/bench_recall.py cost --seeds 1 --num-depths 32 64 128
 
 The scenes are ``bench_refinement.py``'s (9 views at 640x512, exact ground truth; network input
 320x256, N=5, DTU weights) with one depth range for every D: ``interval scale = 192 / D`` (D=128 at
@@ -13,7 +14,8 @@ the winner and its neighbours (:mod:`aarmvs.model.streaming`), in ``OUT/seed<N>/
 views are kept. ``analyse`` (filtering, fusion and evaluation only, seconds per setting) scores every fusion setting
 (:data:`SETTINGS`, or ``--settings``) into ``OUT/seed<N>/D<D>/recall/<setting>.json`` and classes
 every missed ground-truth point of the ``--classify`` settings (:func:`miss_classes`); ``table``
-prints the markdown tables of docs/pipeline.md from what is there.
+prints the markdown tables of docs/pipeline.md from what is there; ``cost`` measures the depth
+stage's fixed and per-hypothesis seconds (as the plan line does) and prints the scene's time at each D.
 """
 
 from __future__ import annotations
@@ -54,13 +56,20 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
     from aarmvs.pipeline.depth.prepare import ViewLoader
     from aarmvs.pipeline.depth.previous import save_settings
     from aarmvs.pipeline.depth.views import plan_views, reference_views
+    from aarmvs.pipeline.depth.fingerprint import read_fingerprint, view_fingerprint, weights_digest, write_fingerprint
 
     scene = read_scene(scene_root)
     options = depth_options(num_depths)
     targets = {name: OutputLayout(out / name) for name in MAPS}
     window = out / "window_confidence"
     ids = reference_views(scene, options)
-    todo = [v for v in ids if not (all(t.is_finished(v) for t in targets.values()) and (window / f"{v:08d}.pfm").is_file())]
+    plan = plan_views(scene, ids, options, check_inputs=False)
+    weights = weights_digest(options.weights)
+    records = {name: {v: view_fingerprint(scene, plan.sets[v], depth_options(num_depths, name.split("_")[1]).fingerprint(),
+                                          weights) for v in ids} for name in MAPS}
+    adopt_unrecorded(targets, records, window)
+    todo = [v for v in ids if not ((window / f"{v:08d}.pfm").is_file() and all(
+        read_fingerprint(t, v) == records[name][v] and t.is_finished(v) for name, t in targets.items()))]
     for name, target in targets.items():
         save_settings(target.settings, {"depth": depth_options(num_depths, name.split("_")[1]).fingerprint()})
         write_pairs_for(target, scene)
@@ -70,7 +79,6 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
     predictor = build_predictor(options)
     if reverse:
         todo.reverse()
-    plan = plan_views(scene, todo, options, check_inputs=False)
     with ViewLoader(scene, options.prepare, keep=2 * options.num_views + 2) as loader:
         for ref_id in todo:
             claim = window / f"{ref_id:08d}.claim"  # a second process on the same set takes other views
@@ -88,8 +96,50 @@ def compute_depths(scene_root: Path, out: Path, num_depths: int, reverse: bool =
             write_pfm(window / f"{ref_id:08d}.pfm", result["window_confidence"][0].float().cpu().numpy())
             for name, depth in maps.items():
                 write_view_outputs(targets[name], views[0], depth, confidence, hypotheses, options.colormap)
+                write_fingerprint(targets[name], ref_id, records[name][ref_id])  # last: the view is whole
             claim.unlink()
             print(f"  {out} view {ref_id}: {time.perf_counter() - start:.1f} s", flush=True)
+
+
+def sweep_costs(scene_root: Path, counts: list[int]) -> dict:
+    """The depth stage's measured cost on one view set (:func:`aarmvs.pipeline.run.plan.probe_rate`, as
+    the plan line measures it; process CPU seconds beside wall seconds) and, from it, the seconds of
+    the scene's views at each D of ``counts``."""
+    from aarmvs.io.scene import read_scene
+    from aarmvs.pipeline.depth.predictor import build_predictor
+    from aarmvs.pipeline.depth.views import plan_views, reference_views
+    from aarmvs.pipeline.run.plan import distinct_images, probe_rate
+
+    scene = read_scene(scene_root)
+    options = depth_options(max(counts))
+    predictor = build_predictor(options)
+    ids = reference_views(scene, options)
+    plan = plan_views(scene, ids, options, check_inputs=False)
+    cpu, wall = time.process_time(), time.perf_counter()
+    rate = probe_rate(predictor, scene, plan.sets[ids[0]], plan.hypotheses[ids[0]], options)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    images = distinct_images(plan, ids)
+    seconds = {d: rate.estimate(images, len(ids), d) for d in counts}
+    return {"per_image": rate.per_image, "per_view": rate.per_view, "per_hypothesis": rate.per_hypothesis,
+            "probe_cpu_over_wall": cpu / wall, "seconds": seconds}
+
+
+def adopt_unrecorded(targets: dict, records: dict, window: Path) -> None:
+    """Views whose maps were written without a fingerprint (by this benchmark before it recorded them)
+    get today's record, when the folder's saved settings are today's and every map is there."""
+    from aarmvs.pipeline.depth.fingerprint import write_fingerprint
+    from aarmvs.pipeline.depth.previous import load_settings
+
+    for name, target in targets.items():
+        views = records[name]
+        first = next(iter(views.values()))
+        if load_settings(target.settings) != {"depth": first["depth"]}:
+            continue
+        for view_id, record in views.items():
+            whole = target.depth(view_id).is_file() and target.confidence(view_id).is_file() and \
+                (window / f"{view_id:08d}.pfm").is_file() and not (window / f"{view_id:08d}.claim").exists()
+            if whole and not target.fingerprint(view_id).is_file():
+                write_fingerprint(target, view_id, record)
 
 
 # Fusion settings ----------------------------------------------------------------------------------------
@@ -107,20 +157,34 @@ class Setting:
     fusion: dict = field(default_factory=dict)
 
 
+#: The rule before levels 0 and 1-within-3x: level 1 within the tightest factors, no level 0.
+BEFORE = dict(levels=tuple(range(1, 11)), level_one_factor=1.0)
+
 SETTINGS = [
     Setting("the authors (none, paper thresholds, levels 2-10)", "none", "winner",
             {**PAPER_THRESHOLDS, "levels": AUTHORS_LEVELS}),
-    Setting("default before (parabola, thresholds follow D, level 1 unopposed, winner's probability 0.3)"),
-    Setting("no confidence test", fusion={"confidence_threshold": 0.0}),
-    Setting("window probability 0.3", confidence="window"),
-    Setting("window probability 0.5", confidence="window", fusion={"confidence_threshold": 0.5}),
-    Setting("measured thresholds x2", fusion={"thresholds": "measured", "error_multiple": 2.0}),
-    Setting("measured thresholds x3", fusion={"thresholds": "measured", "error_multiple": 3.0}),
-    Setting("measured thresholds x4", fusion={"thresholds": "measured", "error_multiple": 4.0}),
-    Setting("window 0.3 + measured x3", confidence="window", fusion={"thresholds": "measured", "error_multiple": 3.0}),
+    Setting("default before (parabola, thresholds follow D, level 1 unopposed, winner's probability 0.3)",
+            fusion=BEFORE),
+    Setting("no confidence test", fusion={**BEFORE, "confidence_threshold": 0.0}),
+    Setting("window probability 0.3", confidence="window", fusion=BEFORE),
+    Setting("window probability 0.5", confidence="window", fusion={**BEFORE, "confidence_threshold": 0.5}),
+    Setting("measured thresholds x2", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 2.0}),
+    Setting("measured thresholds x3", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
+    Setting("measured thresholds x4", fusion={**BEFORE, "thresholds": "measured", "error_multiple": 4.0}),
+    Setting("window 0.3 + measured x3", confidence="window",
+            fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
+    Setting("level 1 within 3x the factors", fusion={"levels": BEFORE["levels"], "level_one_factor": 3.0}),
+    Setting("default (level 0 at confidence 0.5)"),
+    Setting("level 0 at 0.5 + level 1 within 3x", fusion={"level_one_factor": 3.0}),
+    Setting("level 0 at 0.6 + level 1 within 3x", fusion={"level_zero_confidence": 0.6, "level_one_factor": 3.0}),
+    Setting("level 0 at 0.4 + level 1 within 3x", fusion={"level_zero_confidence": 0.4, "level_one_factor": 3.0}),
+    Setting("window probability, level 0 at 0.9 + level 1 within 3x", confidence="window",
+            fusion={"level_zero_confidence": 0.9, "level_one_factor": 3.0}),
+    Setting("level 0 at 0.5 + level 1 within 3x + measured x3",
+            fusion={"thresholds": "measured", "error_multiple": 3.0, "level_one_factor": 3.0}),
 ]
 
-CLASSIFIED = [SETTINGS[1].name, SETTINGS[-1].name]
+CLASSIFIED = [SETTINGS[1].name, SETTINGS[10].name]
 
 
 def load_maps(out: Path, setting: Setting):
@@ -260,12 +324,15 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
     pixel (network resolution) is within tau of the point's depth. The point's class is the furthest
     stage (:data:`STAGES`) any seeing view's pixel reached, or :data:`UNSEEN`. It is *near a border*
     when it lies within :data:`BORDER_PIXELS` network pixels of the frame in every view that sees it,
-    and *grazing* when every such view looks at it more than :data:`GRAZING_DEGREES` from its normal.
+    and *grazing* when every such view looks at it more than :data:`GRAZING_DEGREES` from its normal;
+    ``two_views_one_right``: the share seen by exactly two views, one of them with a right depth.
     """
     depths, cameras, _, _ = maps
     points = truth.points[missed]
     normals = truth.normals[missed]
     best = np.full(len(points), 99, dtype=np.int16)
+    seeing = np.zeros(len(points), dtype=np.int16)  # views that see the point ...
+    right_in = np.zeros(len(points), dtype=np.int16)  # ... and of those, views whose depth there is right
     all_border = np.ones(len(points), dtype=bool)
     all_grazing = np.ones(len(points), dtype=bool)
     for view in sorted(depths):
@@ -282,6 +349,9 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
         seen[inside] = np.abs(truth.depths[view][r, c] - z[inside]) < truth.tau
         r, c = row[seen].astype(int), col[seen].astype(int)
         best[seen] = np.minimum(best[seen], stage[r, c])
+        seeing[seen] += 1
+        right = np.abs(depths[view].numpy()[r, c] - truth.depths[view][r, c]) < truth.tau
+        right_in[np.flatnonzero(seen)[right]] += 1
         border = np.minimum.reduce([c, r, camera.width - 1 - c, camera.height - 1 - r]) < BORDER_PIXELS
         ray = points[seen] - camera.center
         cosine = np.abs(np.einsum("ij,ij->i", ray, normals[seen])) / np.linalg.norm(ray, axis=1)
@@ -295,7 +365,9 @@ def miss_classes(result, maps, truth: Truth, missed: np.ndarray, pairs: dict) ->
         count = int(members.sum())
         classes[name] = {"of_all": count / total, "of_missed": count / max(1, len(points)),
                          "border": float(all_border[members].mean()) if count else 0.0,
-                         "grazing": float(all_grazing[members].mean()) if count else 0.0}
+                         "grazing": float(all_grazing[members].mean()) if count else 0.0,
+                         "two_views_one_right": float(np.mean((seeing[members] == 2) & (right_in[members] == 1)))
+                         if count else 0.0}
     return classes
 
 
@@ -326,17 +398,22 @@ def analyse(scene_root: Path, out: Path, settings: list[Setting], classify: set[
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("depths", "analyse", "table"))
+    parser.add_argument("command", choices=("depths", "analyse", "table", "cost"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="scene seeds")
     parser.add_argument("--num-depths", type=int, nargs="+", default=[128, 64], help="hypothesis counts D")
     parser.add_argument("--settings", type=int, nargs="+", help="only these settings (positions in SETTINGS; default: all)")
-    parser.add_argument("--classify", nargs="+", default=[CLASSIFIED[0], CLASSIFIED[1]],
+    parser.add_argument("--classify", nargs="+", default=CLASSIFIED,
                         help="settings whose missed points are classed")
     parser.add_argument("--reverse", action="store_true", help="depths: compute the views from the last")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/recall"), help="output folder")
     args = parser.parse_args()
     if args.command == "table":
         print(markdown_tables(args.output))
+        return
+    if args.command == "cost":
+        scene_root = ensure_scene(args.output / f"seed{args.seeds[0]}" / "scene", args.seeds[0])
+        costs = sweep_costs(scene_root, sorted(args.num_depths))
+        print(json.dumps(costs, indent=2))
         return
     settings = [s for i, s in enumerate(SETTINGS) if args.settings is None or i in args.settings]
     for num_depths in args.num_depths:
@@ -384,10 +461,13 @@ def markdown_tables(output: Path) -> str:
             if "classes" not in row:
                 continue
             lines += ["", f"Missed points, seed {seed}, D={num_depths}, {name} (recall {100 * row['recall']:.1f}%):", "",
-                      "| class | of all points | of the missed | near a border | grazing |", "| --- | --- | --- | --- | --- |"]
+                      "| class | of all points | of the missed | near a border | grazing | seen by 2 views, right in 1 |",
+                      "| --- | --- | --- | --- | --- | --- |"]
             for cls, values in row["classes"].items():
+                pair = values.get("two_views_one_right")
                 lines.append(f"| {cls} | {100 * values['of_all']:.2f}% | {100 * values['of_missed']:.1f}% | "
-                             f"{100 * values['border']:.0f}% | {100 * values['grazing']:.0f}% |")
+                             f"{100 * values['border']:.0f}% | {100 * values['grazing']:.0f}% | "
+                             f"{'' if pair is None else f'{100 * pair:.0f}%'} |")
     return "\n".join(lines)
 
 if __name__ == "__main__":

@@ -98,9 +98,11 @@ def test_nothing_surviving_is_a_clear_error():
     low = {v: torch.full_like(d, 0.1) for v, d in depths.items()}
     with pytest.raises(AarmvsError, match=r"no points survived filtering for views 0, 1, 2, 3, 4; lower --confidence"):
         fuse_scene(depths, low, cameras, images, pairs, progress=False)
-    lonely = {v: [] for v in depths}  # no sources: the geometric test cannot pass
+    lonely = {v: [] for v in depths}  # no sources: only level 0 can pass
     with pytest.raises(AarmvsError, match="no points survived filtering"):
-        fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+        fuse_scene(depths, confidences, cameras, images, lonely, FusionOptions(levels=range(1, 11)), progress=False)
+    alone = fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+    assert all(alone.stats[v].final == alone.stats[v].valid_depth for v in depths)
 
 
 def test_sphere_with_missing_depths_and_an_empty_view():
@@ -221,9 +223,10 @@ def test_quantised_depth_maps_fuse_with_factors_that_follow_their_sweep():
     step, first = 6.0, 400.0
     quantised = {v: first + torch.round((d - first) / step) * step for v, d in depths.items()}
     resolutions = {v: DepthResolution(first, first + 63 * step, 64) for v in depths}
-    paper = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False)
-    following = fuse_scene(quantised, confidences, cameras, images, pairs, progress=False, resolutions=resolutions)
-    exact = fuse_scene(depths, confidences, cameras, images, pairs, progress=False)
+    rule = FusionOptions(levels=range(1, 11), level_one_factor=1.0)  # the factors alone decide
+    paper = fuse_scene(quantised, confidences, cameras, images, pairs, rule, progress=False)
+    following = fuse_scene(quantised, confidences, cameras, images, pairs, rule, progress=False, resolutions=resolutions)
+    exact = fuse_scene(depths, confidences, cameras, images, pairs, rule, progress=False)
     assert len(paper.points) < 0.6 * len(exact.points) and len(following.points) > 0.95 * len(exact.points)
     stats = following.stats[0]
     depth = quantised[0]
@@ -304,3 +307,41 @@ def test_a_streamed_fusion_that_fails_leaves_no_file(tmp_path):
     with pytest.raises(AarmvsError, match="no points survived"):
         fuse_scene(depths, low, cameras, images, pairs, progress=False, output=tmp_path / "fused.ply")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(tmp_path):
+    """The largest class the recall analysis found: surface two views see, one of them with a wrong
+    (and unconfident) depth there. Level 0 keeps the right view's pixels; the wrong ones stay out."""
+    from aarmvs.io.pfm import read_pfm
+    from aarmvs.io.scene import read_scene
+    from aarmvs.synthetic.scene import SynthOptions, generate_scene, views_seeing
+
+    root = generate_scene(tmp_path / "scene", options=SynthOptions(views=9, size=(160, 128), seed=1))
+    scene = read_scene(root)
+    ids = sorted(scene.views)
+    cameras = {v: scene.views[v].camera for v in ids}
+    truth = {v: np.asarray(read_pfm(root / "gt" / "depth" / f"{v:08d}.pfm"), dtype=np.float32) for v in ids}
+    pairs = {ref: [src for src, _ in sources] for ref, sources in scene.pairs.items()}
+    broken = 4
+    depths = {v: torch.from_numpy(np.ascontiguousarray(truth[v])) for v in ids}
+    depths[broken] = depths[broken] * 0.8  # wrong everywhere, 20% too near: an occluder to the others
+    confidences = {v: torch.ones_like(d) for v, d in depths.items()}
+    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.5
+    before = FusionOptions(levels=range(1, 11), level_one_factor=1.0)
+    default, old = (fuse_scene(depths, confidences, cameras, None, pairs, options, progress=False)
+                    for options in (FusionOptions(), before))
+    # The broken view's points float where chance puts them on other surface, seldom.
+    assert default.masks[broken].final.mean() < 0.01 and old.masks[broken].final.mean() < 0.01
+    only, kept, kept_before = 0, 0, 0
+    for view in (v for v in ids if v != broken):
+        valid = truth[view] > 0
+        points = cameras[view].unproject(cameras[view].pixel_grid()[valid], truth[view][valid])
+        seers = views_seeing(points, [cameras[v] for v in ids], [truth[v] for v in ids])
+        with_broken = views_seeing(points, [cameras[broken]], [truth[broken]])
+        only_pair = np.zeros(valid.shape, dtype=bool)
+        only_pair[valid] = (seers == 2) & (with_broken == 1)  # this view and the broken one
+        assert not (old.masks[view].final & ~default.masks[view].final).any()  # levels 0 and 1 only add
+        only += int(only_pair.sum())
+        kept += int(default.masks[view].final[only_pair].sum())
+        kept_before += int(old.masks[view].final[only_pair].sum())
+    assert only > 500 and kept > 0.95 * only and kept_before < 0.05 * only

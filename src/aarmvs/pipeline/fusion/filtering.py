@@ -26,18 +26,22 @@ with 4 sources only levels 2, 3 and 4 matter. (The authors' script also tests ``
 sources + 1``, which can never hold, and indexes past its level list with more than 10 sources; neither
 quirk is reproduced.)
 
-**Level 1 where no source opposes** (not in the paper; default ``levels`` 1..10, ``level_one=
+**Levels 1 and 0 where no source opposes** (not in the paper; default ``levels`` 0..10, ``level_one=
 "unopposed"``). Surface that only one source sees (the others look at it from outside their frame, or
 see something in front of it) can never pass the authors' rule. Level 1 keeps a pixel that one source
-confirms within the tightest factors, unless some source *opposes* it: the source's own depth at ``q``
-lies beyond the reference point's depth ``z`` in that source by more than the loosest level's tolerance,
-``(d_s(q) - z) / z > max(levels) * depth_factor``, i.e. the source sees through where the point would be
+confirms within ``level_one_factor`` (1) times the factors, unless some source *opposes* it: the
+source's own depth at ``q`` lies beyond the reference point's depth ``z`` in that source by more than
+the loosest level's tolerance, ``(d_s(q) - z) / z > max(levels) * depth_factor``, i.e. the source sees
+through where the point would be
 (a free-space violation in the visibility-based fusion of Merrell et al., which the paper cites). A
 source that sees something in front of the point (an occluder) or has no sample does not oppose.
 ``level_one="always"`` drops the test; ``levels`` 2..10
-(:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 1 only adds
-pixels; those passing at level 2 or above are averaged as by the authors' rule, unless
-``average_level="strictest"`` picks level 1 for them.
+(:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 0 keeps a pixel
+that no source confirms when its confidence is at least ``level_zero_confidence`` (0.5) and no source
+opposes it: surface the other views see wrongly or not at all (on the generated scenes most missed
+surface is seen by two views, one of them wrong there; docs/pipeline.md). Its depth is its own.
+Levels 1 and 0 only add pixels; those passing at level 2 or above are averaged as by the authors'
+rule, unless ``average_level="strictest"`` picks level 1 for them.
 
 **Thresholds that follow the depth resolution** (not in the paper; the default when the hypotheses
 are known, see :class:`DepthResolution`). The paper set 1/4 px and 1/1300 for DTU at D=512 with 1 mm
@@ -455,22 +459,37 @@ def opposed_mask(source_gap: torch.Tensor, thresholds: Thresholds, options: Filt
 
 
 def select_level(counts: torch.Tensor, options: FilterOptions, opposed: torch.Tensor | None = None) -> torch.Tensor:
-    """Per pixel the level used for averaging (see ``average_level``), 0 where no level passes.
+    """Per pixel the level >= 1 used for averaging (see ``average_level``), 0 where none passes.
 
     Level ``i`` passes when ``counts[i - 1] >= i`` (at least ``i`` sources agree at level ``i``); with
     fewer than ``i`` sources it never does. With ``level_one="unopposed"`` level 1 passes only where
-    ``opposed`` (bool, per pixel; None: nowhere) is False.
+    ``opposed`` (bool, per pixel; None: nowhere) is False. Level 0 is :func:`level_zero_mask`'s.
     """
-    levels = torch.tensor(options.levels, dtype=torch.int64, device=counts.device)
+    levels = torch.tensor(counted_levels(options), dtype=torch.int64, device=counts.device)
     shape = (-1, *([1] * (counts.ndim - 1)))
     passes = counts[levels - 1] >= levels.to(counts.dtype).view(shape)  # (L, ...)
-    if opposed is not None and options.level_one == "unopposed" and options.levels[0] == 1:
+    if opposed is not None and options.level_one == "unopposed" and int(levels[0]) == 1:
         passes[0] &= ~opposed
     if options.average_level == "loosest":
         return torch.where(passes, levels.view(shape), 0).amax(0)
     beyond = int(levels[-1]) + 1
     strictest = torch.where(passes, levels.view(shape), beyond).amin(0)
     return torch.where(strictest == beyond, 0, strictest)
+
+
+def counted_levels(options: FilterOptions) -> tuple[int, ...]:
+    """The levels that need agreeing sources (all but level 0)."""
+    return tuple(i for i in options.levels if i >= 1)
+
+
+def level_zero_mask(ref_depth: torch.Tensor, confidence: torch.Tensor | None, opposed: torch.Tensor | None,
+                    options: FilterOptions) -> torch.Tensor:
+    """Per pixel: level 0 passes (a valid depth whose confidence is at least ``level_zero_confidence``,
+    no source opposing it). False everywhere when ``levels`` lacks 0 or there is no confidence map."""
+    if 0 not in options.levels or confidence is None:
+        return torch.zeros_like(ref_depth, dtype=torch.bool)
+    passes = valid_depth_mask(ref_depth) & (confidence.to(ref_depth) >= options.level_zero_confidence)
+    return passes if opposed is None else passes & ~opposed
 
 
 def consistency_from_errors(
@@ -481,23 +500,29 @@ def consistency_from_errors(
     options: FilterOptions,
     thresholds: Thresholds | None = None,
     source_gap: torch.Tensor | None = None,
+    confidence: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths.
 
     ``thresholds``: the factors per level (default: :func:`fixed_thresholds` of the options).
-    ``source_gap`` ``(S, H, W)``: what :func:`opposed_mask` needs for ``level_one="unopposed"`` (None: no
-    source opposes).
+    ``source_gap`` ``(S, H, W)``: what :func:`opposed_mask` needs for the unopposed levels 1 and 0 (None:
+    no source opposes). ``confidence`` ``(H, W)``: what level 0 needs (None: level 0 never passes).
     """
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     required = required_levels(pixel_error, relative_error, thresholds)
     counts, sums = agreement_counts(required, reprojected_depth, max(options.levels))
+    if options.level_one_factor != 1.0:  # level 1's one source may agree more loosely than 1x the factors
+        within = required < options.level_one_factor  # NaN: never
+        counts[0] = within.sum(0).to(counts.dtype)
+        sums[0] = torch.where(within, reprojected_depth, torch.zeros_like(reprojected_depth)).sum(0)
     opposed = None if source_gap is None else opposed_mask(source_gap, thresholds, options)
     level = select_level(counts, options, opposed)
-    mask = level > 0
+    agreed = level > 0
     index = (level - 1).clamp_(min=0).unsqueeze(0)
-    n_agreeing = torch.where(mask, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
+    n_agreeing = torch.where(agreed, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
     averaged = (ref_depth + sums.gather(0, index)[0]) / (1 + n_agreeing).to(ref_depth.dtype)
-    return ConsistencyResult(mask, torch.where(mask, averaged, ref_depth), n_agreeing, thresholds)
+    mask = agreed | level_zero_mask(ref_depth, confidence, opposed, options)
+    return ConsistencyResult(mask, torch.where(agreed, averaged, ref_depth), n_agreeing, thresholds)
 
 
 def geometric_consistency(
@@ -507,13 +532,15 @@ def geometric_consistency(
     src_cams: Sequence[Camera],
     options: FilterOptions | None = None,
     resolution: DepthResolution | None = None,
+    confidence: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """The dynamic geometric test of one reference view against its sources (batched in one call).
 
     ``ref_depth`` is ``(H, W)``; ``src_depths`` a sequence of ``(H_s, W_s)`` maps (or an ``(S, H, W)``
     tensor), each with its camera at that map's resolution. All sources given are used (the caller
     picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass. With the
-    reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`).
+    reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`); with its
+    ``confidence`` map level 0 may pass.
     """
     options = (options or FilterOptions()).validate()
     if len(src_depths) != len(src_cams):
@@ -521,14 +548,17 @@ def geometric_consistency(
     for index, (depth, camera) in enumerate(zip(src_depths, src_cams)):
         check_depth_matches_camera(depth, camera, f"source {index}")
     sources = stack_sources([depth_samples(d.to(ref_depth)) for d in src_depths], src_cams)
-    return consistency_for_sources(ref_depth, ref_cam, sources, options, resolution_thresholds(options, resolution, ref_depth))
+    return consistency_for_sources(ref_depth, ref_cam, sources, options,
+                                   resolution_thresholds(options, resolution, ref_depth), confidence)
 
 
 def consistency_for_sources(
     ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
-    thresholds: Thresholds | None = None, block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
+    thresholds: Thresholds | None = None, confidence: torch.Tensor | None = None,
+    block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
 ) -> ConsistencyResult:
-    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated).
+    """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated);
+    ``confidence`` (the reference's map) lets level 0 pass.
 
     The rule is applied per block of reference rows (each pixel's outcome depends on that pixel alone),
     so the per-source planes never exist for the whole image at once; only measured thresholds, which
@@ -536,8 +566,8 @@ def consistency_for_sources(
     """
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
-        nothing = torch.zeros_like(ref_depth, dtype=torch.bool)
-        return ConsistencyResult(nothing, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
+        kept = level_zero_mask(ref_depth, confidence, None, options)
+        return ConsistencyResult(kept, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
     count, (height, width) = len(sources.cameras), ref_depth.shape
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     if options.thresholds == "measured":
@@ -555,7 +585,8 @@ def consistency_for_sources(
     n_agreeing = torch.empty_like(ref_depth, dtype=torch.int64)
     for first, last, block in blocks:
         part = consistency_from_errors(ref_depth[first:last], block.depth, block.pixel_error, block.relative_error,
-                                       options, _rows_of(thresholds, first, last), block.source_gap)
+                                       options, _rows_of(thresholds, first, last), block.source_gap,
+                                       None if confidence is None else confidence[first:last])
         mask[first:last], fused_depth[first:last], n_agreeing[first:last] = part.mask, part.fused_depth, part.n_agreeing
     return ConsistencyResult(mask, fused_depth, n_agreeing, thresholds)
 

@@ -355,11 +355,12 @@ def _fuse_view(
     and returns its masks, counts and kept points."""
     depth = depth.float()
     thresholds = resolution_thresholds(options, resolution, depth)
-    consistency = consistency_for_sources(depth, camera, stack, options, thresholds)
+    confidence = None if confidence is None else confidence.to(depth)
+    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
     if confidence is not None:
-        photometric = photometric_mask(confidence.to(depth), options.confidence_threshold) & valid
+        photometric = photometric_mask(confidence, options.confidence_threshold) & valid
     else:
         photometric = valid
     final = photometric & consistency.mask
