@@ -46,7 +46,8 @@ VARIANTS = {
     "level 1 always": dict(BEFORE, level_one="always"),
     "level 1 within 3x": dict(BEFORE, level_one_factor=3.0),
     "levels 0 at 0.5 and 1 within 3x": dict(level_one_factor=3.0),
-    "default (level 0 at 0.5, level 1 unopposed)": {},
+    "level 0 at 0.5, level 1 unopposed": dict(level_zero_confidence=0.5),
+    "default (level 0 at 0.7, level 1 unopposed)": {},
 }
 DEFAULT_VIEWS = {"dtu": "24,25,32,23,14,33,15,31", "temple": "0-7"}
 #: The temple model's tight bounding box (metres, the dataset's README).

@@ -174,7 +174,7 @@ SETTINGS = [
     Setting("window 0.3 + measured x3", confidence="window",
             fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
     Setting("level 1 within 3x the factors", fusion={"levels": BEFORE["levels"], "level_one_factor": 3.0}),
-    Setting("default (level 0 at confidence 0.5)"),
+    Setting("level 0 at confidence 0.5", fusion={"level_zero_confidence": 0.5}),
     Setting("level 0 at 0.5 + level 1 within 3x", fusion={"level_one_factor": 3.0}),
     Setting("level 0 at 0.6 + level 1 within 3x", fusion={"level_zero_confidence": 0.6, "level_one_factor": 3.0}),
     Setting("level 0 at 0.4 + level 1 within 3x", fusion={"level_zero_confidence": 0.4, "level_one_factor": 3.0}),
@@ -182,6 +182,7 @@ SETTINGS = [
             fusion={"level_zero_confidence": 0.9, "level_one_factor": 3.0}),
     Setting("level 0 at 0.5 + level 1 within 3x + measured x3",
             fusion={"thresholds": "measured", "error_multiple": 3.0, "level_one_factor": 3.0}),
+    Setting("default (level 0 at confidence 0.7)"),
 ]
 
 CLASSIFIED = [SETTINGS[1].name, SETTINGS[10].name]

@@ -46,7 +46,7 @@ def test_defaults_follow_the_paper_and_d2hc_plus_unopposed_levels_one_and_zero()
     assert options.confidence_threshold == 0.3
     assert AUTHORS_LEVELS == tuple(range(2, 11))
     assert options.levels == (0, 1, *AUTHORS_LEVELS) and options.level_one == "unopposed"
-    assert options.level_one_factor == 1.0 and options.level_zero_confidence == 0.5
+    assert options.level_one_factor == 1.0 and options.level_zero_confidence == 0.7
     # Unset factors are the paper's 1/4 px and 1/1300 (scaled only when the depth resolution is known).
     assert options.pixel_factor is None and options.depth_factor is None
     assert fixed_thresholds(options) == (0.25, 1 / 1300)
@@ -252,7 +252,7 @@ def test_level_zero_keeps_a_confident_pixel_that_no_source_opposes():
     # confident enough; pixel 5: no depth.
     errors = [[5.0] * 6, [nan] * 6]
     gaps = [[nan, -0.05, 0.99 * tolerance, 1.01 * tolerance, nan, nan], [nan] * 6]
-    confidence = [0.9, 0.6, 0.5, 0.9, 0.49, 0.9]
+    confidence = [0.9, 0.8, 0.7, 0.9, 0.69, 0.9]
     result = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), ref_depth=100.0)
     assert result.mask[0].tolist() == [True, True, True, False, False, True]
     assert result.n_agreeing[0].tolist() == [0] * 6 and result.fused_depth[0, 0].item() == 100.0
@@ -261,7 +261,7 @@ def test_level_zero_keeps_a_confident_pixel_that_no_source_opposes():
     assert not _rule(errors, gaps=gaps, levels=tuple(range(0, 11))).mask.any()  # no confidence map
     assert not _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(1, 11))).mask.any()
     assert not _rule(errors, gaps=gaps, confidence=confidence).mask.any()  # the authors' levels
-    stricter = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), level_zero_confidence=0.8)
+    stricter = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), level_zero_confidence=0.85)
     assert stricter.mask[0].tolist() == [True, False, False, False, False, True]
 
 

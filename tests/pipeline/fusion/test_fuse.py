@@ -326,7 +326,7 @@ def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(
     depths = {v: torch.from_numpy(np.ascontiguousarray(truth[v])) for v in ids}
     depths[broken] = depths[broken] * 0.8  # wrong everywhere, 20% too near: an occluder to the others
     confidences = {v: torch.ones_like(d) for v, d in depths.items()}
-    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.5
+    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.7
     before = FusionOptions(levels=range(1, 11), level_one_factor=1.0)
     default, old = (fuse_scene(depths, confidences, cameras, None, pairs, options, progress=False)
                     for options in (FusionOptions(), before))

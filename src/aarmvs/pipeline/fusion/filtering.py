@@ -37,7 +37,7 @@ through where the point would be
 source that sees something in front of the point (an occluder) or has no sample does not oppose.
 ``level_one="always"`` drops the test; ``levels`` 2..10
 (:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 0 keeps a pixel
-that no source confirms when its confidence is at least ``level_zero_confidence`` (0.5) and no source
+that no source confirms when its confidence is at least ``level_zero_confidence`` (0.7) and no source
 opposes it: surface the other views see wrongly or not at all (on the generated scenes most missed
 surface is seen by two views, one of them wrong there; docs/pipeline.md). Its depth is its own.
 Levels 1 and 0 only add pixels; those passing at level 2 or above are averaged as by the authors'

@@ -53,7 +53,7 @@ class FilterOptions:
     """Level 1's tolerance in multiples of the factors: its one source agrees within this many times
     pixel_factor and depth_factor (1: the tightest level's; 3 wins recall on generated scenes but keeps
     more off-object surface on DTU, docs/pipeline.md)."""
-    level_zero_confidence: float = 0.5
+    level_zero_confidence: float = 0.7
     """When ``levels`` holds 0: a pixel no other level keeps passes with no agreeing source when its
     confidence is at least this and no source opposes it (surface the other views see wrongly or not
     at all); without a confidence map level 0 never passes."""
