@@ -31,9 +31,12 @@ def run(args: argparse.Namespace) -> int:
         print(viewer.reconstruction.absent_line(), flush=True)
     if viewer.warning:
         print(f"aarmvs view: warning: {viewer.warning}", file=sys.stderr, flush=True)
-    print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points; "
-          f"listening on {viewer.binding.described(viewer.server.get_port())})", flush=True)
-    print("open it in a browser; Ctrl-C stops the viewer", flush=True)
-    serve_until_interrupted(viewer)
+    try:  # a Ctrl-C right after the URL, before serving begins, stops the viewer the same way
+        print(f"viewer of {args.folder}: {viewer.url}  ({len(viewer.views)} cameras, {viewer.total_points:,} points; "
+              f"listening on {viewer.binding.described(viewer.server.get_port())})", flush=True)
+        print("open it in a browser; Ctrl-C stops the viewer", flush=True)
+        serve_until_interrupted(viewer)
+    except KeyboardInterrupt:
+        viewer.stop()
     print("viewer stopped", flush=True)
     return 0
