@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,7 @@ from aarmvs.training.options import TrainConfig
 from aarmvs.model.streaming import depth_at_index
 from aarmvs.training.state import read_state
 from aarmvs.training.trainer import Trainer
-from tests.support import SHARED
+from tests.support import SHARED, run_aarmvs_here
 
 DTU_2VIEW = SHARED / "data" / "dtu_train_2view"
 
@@ -40,8 +41,10 @@ def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
 
 @pytest.mark.slow
 def test_training_on_synthetic_samples_lowers_loss_and_depth_error(tmp_path: Path) -> None:
+    # 40x32 pixels and 16 hypotheses: small enough to be cheap, large enough that 30 steps must learn
+    # (a run that learned nothing keeps the loss near log 16 and the error near the chance level).
     config = TrainConfig(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
-                         synthetic_size=[64, 48], num_views=3, max_size=(64, 48), num_depths=16, batch_size=1,
+                         synthetic_size=[40, 32], num_views=3, max_size=(40, 32), num_depths=16, batch_size=1,
                          epochs=10, lr=1e-3, lr_gamma=1.0, num_workers=0, validation=False, progress=False,
                          out_dir=str(tmp_path / "run"), log_every=3, seed=3)
     trainer = Trainer(config)
@@ -123,7 +126,6 @@ def test_fine_tuning_the_dtu_weights_on_the_real_2view_sample_reports_validation
 def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
     import os
     import signal
-    import subprocess
     import sys
     import time
 
@@ -152,9 +154,8 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes(tmp_path: Path) -> None:
     assert stopped_at >= 1
     state = read_state(run / "checkpoints" / name)
     assert state["global_step"] == stopped_at
-    resumed = subprocess.run([str(aarmvs), "train", "--resume", "latest", "--out-dir", str(run),
-                              "--max-steps", str(stopped_at + 1)], env=env, capture_output=True, text=True,
-                             timeout=240)
+    # The checkpoint resumes (in this process: the signal above is what needs a process of its own).
+    resumed = run_aarmvs_here("train", "--resume", "latest", "--out-dir", str(run), "--max-steps", str(stopped_at + 1))
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert f"trained {stopped_at + 1} steps" in resumed.stdout
 
@@ -168,14 +169,28 @@ def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
              "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
              "--no-progress", "--log-every", "1", "--deterministic"]
     runs = []
-    for name in ("first", "second"):
-        result = run_aarmvs("train", *flags, "--out-dir", str(tmp_path / name), env_extra={"OMP_NUM_THREADS": "2"})
+    # The first run in this process (with whatever state its earlier tests left), the second in a fresh
+    # interpreter (other addresses, hash seed, start-up): the same bits from both.
+    for name, run in (("first", _train_deterministic_here), ("second", run_aarmvs)):
+        result = run("train", *flags, "--out-dir", str(tmp_path / name), env_extra={"OMP_NUM_THREADS": "2"})
         assert result.returncode == 0, result.stderr[-2000:]
         config = json.loads((tmp_path / name / "config.json").read_text())
         assert config["deterministic"] is True
         runs.append(((tmp_path / name / "checkpoints" / "epoch_001" / "model.safetensors").read_bytes(),
                      [row["loss"] for row in csv.DictReader((tmp_path / name / "train.csv").open())]))
     assert runs[0] == runs[1]
+
+
+def _train_deterministic_here(*args: str, env_extra: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``aarmvs ARGS`` in this process with ``env_extra``'s torch threads; the global switches that
+    ``--deterministic`` turns (deterministic kernels, one thread) are put back afterwards."""
+    threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(int(env_extra["OMP_NUM_THREADS"]))
+    try:
+        return run_aarmvs_here(*args)
+    finally:
+        torch.use_deterministic_algorithms(deterministic)
+        torch.set_num_threads(threads)
 
 
 def _train_here(*flags: str) -> int:
@@ -191,16 +206,16 @@ def _train_here(*flags: str) -> int:
 
 @pytest.mark.slow
 def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
-    from tests.support import one_error_line, run_aarmvs
+    from tests.support import one_error_line
 
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
              "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
              "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
              "--no-progress", "--out-dir", str(tmp_path / "run")]
-    assert _train_here(*flags) == 0  # the earlier run (in this process; the refusal below is the command's)
+    assert _train_here(*flags) == 0  # the earlier run
     files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
     before = {p: p.read_bytes() for p in files}
-    line = one_error_line(run_aarmvs("train", *flags, "--lr", "0.01"))
+    line = one_error_line(run_aarmvs_here("train", *flags, "--lr", "0.01"))
     assert f"{tmp_path / 'run'}: already holds a training run (checkpoints/latest: epoch_001)" in line
     assert {p: p.read_bytes() for p in files} == before
     assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files
@@ -208,16 +223,14 @@ def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_a_diverging_run_stops_with_one_line_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
-    from tests.support import run_aarmvs
-
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
              "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
              "--num-depths", "8", "--batch-size", "1", "--num-workers", "0", "--no-validation", "--no-progress",
              "--out-dir", str(tmp_path / "run")]
-    assert _train_here(*flags, "--epochs", "1") == 0  # the good run (in this process)
+    assert _train_here(*flags, "--epochs", "1") == 0  # the good run
     checkpoints = tmp_path / "run" / "checkpoints"
     before = {p: p.read_bytes() for p in checkpoints.rglob("*") if p.is_file()}
-    result = run_aarmvs("train", *flags, "--epochs", "2", "--resume", "latest", "--lr", "1e30")
+    result = run_aarmvs_here("train", *flags, "--epochs", "2", "--resume", "latest", "--lr", "1e30")
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-3000:]
     line = result.stderr.strip().splitlines()[-1]
     assert "training diverged at global step" in line and f"the last good checkpoint is {checkpoints / 'epoch_001'}" \

@@ -18,8 +18,10 @@ from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 BIN = Path(sys.executable).parent
+# The evaluation's numbers are kept (summary.json), its plots left out: they are rank 0's alone and
+# cost more than the depth maps here.
 TINY_FLAGS = ["--preset", "fast", "--max-size", "64x48", "--num-views", "3", "--num-depths", "16",
-              "--interval-scale", "12", "--device", "cpu", "--quiet", "--confidence", "0.05"]
+              "--interval-scale", "12", "--device", "cpu", "--quiet", "--confidence", "0.05", "--no-eval-plots"]
 
 
 def test_shards_cover_every_view_once() -> None:
@@ -54,14 +56,18 @@ def _run(command: list[str], env_extra: dict | None = None) -> subprocess.Comple
 
 @pytest.mark.slow
 @pytest.mark.weights
-def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path) -> None:
+@pytest.mark.usefixtures("single_thread")
+def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path, monkeypatch) -> None:
     if not WEIGHTS.exists():
         pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.ply import read_ply
+    from tests.support import run_aarmvs_here
 
     flags = [str(tiny_scene), "--weights", str(WEIGHTS), *TINY_FLAGS]
-    single = _run([str(BIN / "aarmvs"), "reconstruct", *flags, "-o", str(tmp_path / "one")])
+    # The one process is this one (one torch thread, as each rank below has): no start-up to pay for it.
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    single = run_aarmvs_here("reconstruct", *flags, "-o", str(tmp_path / "one"))
     assert single.returncode == 0, single.stderr
     torchrun = [str(BIN / "torchrun"), "--standalone", "--nproc-per-node", "2", str(BIN / "aarmvs"), "reconstruct", *flags]
     double = _run([*torchrun, "-o", str(tmp_path / "two")])
