@@ -69,17 +69,16 @@ def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path, monkeypatch) -> N
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     single = run_aarmvs_here("reconstruct", *flags, "-o", str(tmp_path / "one"))
     assert single.returncode == 0, single.stderr
+    # One launch of two ranks, each running its own worker processes on its shard (2 views each, one
+    # per worker): the sharding over ranks, rank 0's fusion of every rank's views and the workers under
+    # a rank all show in its outputs; a rank's views computed in its own process are the single run's code.
     torchrun = [str(BIN / "torchrun"), "--standalone", "--nproc-per-node", "2", str(BIN / "aarmvs"), "reconstruct", *flags]
-    double = _run([*torchrun, "-o", str(tmp_path / "two")])
+    double = _run([*torchrun, "--workers", "2", "-o", str(tmp_path / "two")])
     assert double.returncode == 0, double.stderr
     assert double.stdout.count("points:") == 1  # only rank 0 fuses and reports
-    # Each rank may also run its own worker processes on its shard.
-    with_workers = _run([*torchrun, "--workers", "2", "-o", str(tmp_path / "workers")])
-    assert with_workers.returncode == 0, with_workers.stderr
     for view_id in range(4):
         name = f"{view_id:08d}.pfm"
-        for run in ("two", "workers"):
-            np.testing.assert_array_equal(read_pfm(tmp_path / "one" / "depth" / name), read_pfm(tmp_path / run / "depth" / name))
+        np.testing.assert_array_equal(read_pfm(tmp_path / "one" / "depth" / name), read_pfm(tmp_path / "two" / "depth" / name))
     one, two = read_ply(tmp_path / "one" / "fused.ply"), read_ply(tmp_path / "two" / "fused.ply")
     assert len(one.points) == len(two.points) > 0
     summary = json.loads((tmp_path / "two" / "summary.json").read_text())
