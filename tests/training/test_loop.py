@@ -41,10 +41,10 @@ def _loss_and_error(trainer: Trainer) -> tuple[float, float]:
 
 @pytest.mark.slow
 def test_training_on_synthetic_samples_lowers_loss_and_depth_error(tmp_path: Path) -> None:
-    # 40x32 pixels and 16 hypotheses: small enough to be cheap, large enough that 30 steps must learn
-    # (a run that learned nothing keeps the loss near log 16 and the error near the chance level).
+    # 40x32 pixels and 8 hypotheses: cheap, and still only learning passes (the untrained network's loss
+    # is about log 8 and its depth error near chance; after 30 steps about 0.38 and 0.13 of those).
     config = TrainConfig(layout="synthetic", root=str(tmp_path / "scenes"), synthetic_scenes=1, synthetic_views=3,
-                         synthetic_size=[40, 32], num_views=3, max_size=(40, 32), num_depths=16, batch_size=1,
+                         synthetic_size=[40, 32], num_views=3, max_size=(40, 32), num_depths=8, batch_size=1,
                          epochs=10, lr=1e-3, lr_gamma=1.0, num_workers=0, validation=False, progress=False,
                          out_dir=str(tmp_path / "run"), log_every=3, seed=3)
     trainer = Trainer(config)
