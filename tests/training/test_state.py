@@ -67,8 +67,8 @@ def test_crafted_pickle_state_is_refused_and_runs_nothing(tmp_path: Path) -> Non
     assert marker.exists()
     marker.unlink()
 
-    result = run_aarmvs_here("train", *TINY_TRAIN, "--root", str(tmp_path / "scenes"), "--out-dir", str(tmp_path / "run"),
-                        "--resume", str(checkpoint))
+    result = run_aarmvs_here("train", *TINY_TRAIN, "--root", str(tmp_path / "scenes"),
+                             "--out-dir", str(tmp_path / "run"), "--resume", str(checkpoint))
     line = one_error_line(result)
     assert "state.pt" in line and "never loaded" in line and not marker.exists()
 
@@ -84,7 +84,7 @@ def test_a_state_json_with_an_unknown_marker_is_refused(tmp_path: Path) -> None:
 
 
 def test_nan_learning_rate_is_one_line(tmp_path: Path) -> None:
-    result = run_aarmvs_here("train", *TINY_TRAIN, "--root", str(tmp_path / "scenes"), "--out-dir", str(tmp_path / "run"),
-                        "--lr", "nan")
+    result = run_aarmvs_here("train", *TINY_TRAIN, "--root", str(tmp_path / "scenes"),
+                             "--out-dir", str(tmp_path / "run"), "--lr", "nan")
     assert one_error_line(result) == "aarmvs train: error: train: lr must be a finite number, got nan"
     assert not (tmp_path / "run").exists()

@@ -78,7 +78,8 @@ def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path, monkeypatch) -> N
     assert double.stdout.count("points:") == 1  # only rank 0 fuses and reports
     for view_id in range(4):
         name = f"{view_id:08d}.pfm"
-        np.testing.assert_array_equal(read_pfm(tmp_path / "one" / "depth" / name), read_pfm(tmp_path / "two" / "depth" / name))
+        np.testing.assert_array_equal(read_pfm(tmp_path / "one" / "depth" / name),
+                                      read_pfm(tmp_path / "two" / "depth" / name))
     one, two = read_ply(tmp_path / "one" / "fused.ply"), read_ply(tmp_path / "two" / "fused.ply")
     assert len(one.points) == len(two.points) > 0
     summary = json.loads((tmp_path / "two" / "summary.json").read_text())
