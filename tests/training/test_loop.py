@@ -183,14 +183,23 @@ def test_deterministic_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
 
 def _train_deterministic_here(*args: str, env_extra: dict[str, str]) -> subprocess.CompletedProcess[str]:
     """``aarmvs ARGS`` in this process with ``env_extra``'s torch threads; the global switches that
-    ``--deterministic`` turns (deterministic kernels, one thread) are put back afterwards."""
+    ``--deterministic`` turns (deterministic kernels, one thread, cuDNN's and cuBLAS's settings) are put back."""
+    import os
+
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    workspace = os.environ.get("CUBLAS_WORKSPACE_CONFIG")
+    cudnn = torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic
     torch.set_num_threads(int(env_extra["OMP_NUM_THREADS"]))
     try:
         return run_aarmvs_here(*args)
     finally:
         torch.use_deterministic_algorithms(deterministic)
         torch.set_num_threads(threads)
+        torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = cudnn
+        if workspace is None:
+            os.environ.pop("CUBLAS_WORKSPACE_CONFIG", None)
+        else:
+            os.environ["CUBLAS_WORKSPACE_CONFIG"] = workspace
 
 
 def _train_here(*flags: str) -> int:
