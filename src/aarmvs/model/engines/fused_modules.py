@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from aarmvs.errors import AarmvsError
 from aarmvs.model.engines.compiled import as_array
 from aarmvs.model.aggregation import ViewReweighting
+from aarmvs.model.engines.convolution import Convolution
 from aarmvs.model.engines.pixel_major import (
     nchw_view,
     pixel_group_norm,
@@ -74,8 +75,7 @@ class FastReweighting:
                  "the reweighting head must give one sigmoid channel")
         precise = torch.promote_types(dtype, torch.float32)
         as_type = lambda p, to=precise: p.detach().to(device, to)  # noqa: E731
-        self.conv_weight = as_type(module.conv.weight, dtype).contiguous(memory_format=torch.channels_last)
-        self.conv_bias = as_type(module.conv.bias, dtype)
+        self.conv = Convolution(module.conv.weight, module.conv.bias, dtype, device, padding=1)
         norms = (module.norm, residual.inner_norm, residual.outer_norm)
         self.norms = [(n.num_groups, as_type(n.weight), as_type(n.bias), n.eps) for n in norms]
         linears = (residual.inner_conv, residual.outer_conv, module.head)
@@ -116,7 +116,7 @@ class FastReweighting:
             torch.mul(factor, cost, out=total) if first else total.addcmul_(factor, cost)
             return
         if conv_input.dtype == torch.bfloat16:
-            conv = pixel_view(F.conv2d(nchw_view(conv_input, height, width), self.conv_weight, self.conv_bias, padding=1))
+            conv = pixel_view(self.conv(nchw_view(conv_input, height, width)))
         else:
             if self.taps is None or self.taps.shape[0] != conv_input.shape[0]:
                 self.taps = torch.empty(conv_input.shape[0], self.tap_weight.shape[1], dtype=self.tap_weight.dtype)
@@ -129,7 +129,7 @@ class FastReweighting:
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""
-        conv = F.conv2d(nchw_view(cost, height, width), self.conv_weight, self.conv_bias, padding=1)
+        conv = self.conv(nchw_view(cost, height, width))
         hidden = conv[0].to(self.precise).contiguous().view(conv.shape[1], -1)  # planar (4, H*W)
         (first, first_bias), (second, second_bias), (last, last_bias) = self.linears
         hidden = planar_group_norm(hidden, *self.norms[0]).relu_()
@@ -157,9 +157,8 @@ class FusedCell:
         channels = cell.conv.in_channels
         doubling = torch.ones(4 * self.hidden, dtype=cell.conv.weight.dtype, device=cell.conv.weight.device)
         doubling[3 * self.hidden :] = 2.0
-        weight = cell.conv.weight.detach() * doubling.view(-1, 1, 1, 1)
-        self.weight = weight.to(device, dtype).contiguous(memory_format=torch.channels_last)
-        self.bias = (cell.conv.bias.detach() * doubling).to(device, dtype)
+        self.conv = Convolution(cell.conv.weight.detach() * doubling.view(-1, 1, 1, 1), cell.conv.bias.detach() * doubling,
+                                dtype, device, padding=1)
         self.buffer = torch.zeros(height * width, channels, dtype=dtype, device=device)
         # The cell state stays in at least float32 (it accumulates over all hypotheses).
         self.cell = torch.zeros(height * width, self.hidden, dtype=torch.promote_types(dtype, torch.float32), device=device)
@@ -182,7 +181,7 @@ class FusedCell:
     def step(self) -> torch.Tensor:
         """Advances the cell by one hypothesis; returns the new ``h`` (a view of the buffer)."""
         hidden = self.hidden
-        gates = pixel_view(F.conv2d(nchw_view(self.buffer, self.height, self.width), self.weight, self.bias, padding=1))
+        gates = pixel_view(self.conv(nchw_view(self.buffer, self.height, self.width)))
         if self.kernels is not None:
             mirror, column = (self.mirrors[0][0].buffer, self.mirrors[0][1]) if self.mirrors else (self.buffer[:0], 0)
             _require(len(self.mirrors) <= 1, "a cell's h may feed one skip")
@@ -250,9 +249,9 @@ class FusedRecurrence:
     @staticmethod
     def _deconv_params(deconv: Deconv, dtype: torch.dtype, device: torch.device) -> tuple:
         as_type = lambda p: p.detach().to(device, dtype)  # noqa: E731
-        weight = as_type(deconv.conv.weight).contiguous(memory_format=torch.channels_last)
-        return (weight, as_type(deconv.conv.bias), deconv.gn.num_groups,
-                as_type(deconv.gn.weight), as_type(deconv.gn.bias), deconv.gn.eps)
+        convolution = Convolution(deconv.conv.weight, deconv.conv.bias, dtype, device, transposed=True, stride=2,
+                                  padding=1, output_padding=1)
+        return (convolution, deconv.gn.num_groups, as_type(deconv.gn.weight), as_type(deconv.gn.bias), deconv.gn.eps)
 
     @property
     def cost_input(self) -> torch.Tensor:
@@ -261,10 +260,10 @@ class FusedRecurrence:
 
     def _deconv_into(self, which: int, source: torch.Tensor, size: tuple[int, int], target: FusedCell) -> None:
         """``relu(GN(deconv(source)))`` into the first columns of ``target``'s buffer."""
-        weight, bias, groups, gn_weight, gn_bias, eps = self.deconvs[which]
+        convolution, groups, gn_weight, gn_bias, eps = self.deconvs[which]
         # The h columns are copied out once: the transposed convolution wants a dense channels-last input.
         dense = nchw_view(source.contiguous(), *size)
-        up = pixel_view(F.conv_transpose2d(dense, weight, bias, stride=2, padding=1, output_padding=1))
+        up = pixel_view(convolution(dense))
         if self.kernels is None:
             out = target.buffer[:, : up.shape[1]]
             pixel_group_norm(up, groups, gn_weight, gn_bias, eps, out=out).clamp_(min=0)
