@@ -18,9 +18,12 @@ WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 FLOAT32_TWO_WAYS = 2e-4
 
 
-#: One worker runs this module: the network's float32 outputs on each stored input are computed once
-#: (``forward``) and checked against every reference that holds them.
-pytestmark = [pytest.mark.usefixtures("single_thread"), pytest.mark.xdist_group("reference")]
+#: The network's float32 outputs on each stored input are computed once (``forward``) and checked against
+#: every reference that holds them: the tests of one input share a worker (one xdist group per tiny view,
+#: one for the small reference), so that two workers split the module without computing an input twice.
+pytestmark = [pytest.mark.usefixtures("single_thread")]
+TINY_VIEWS = [pytest.param(view, marks=pytest.mark.xdist_group(f"reference-{view}")) for view in ("00000000", "00000024")]
+SMALL_GROUP = pytest.mark.xdist_group("reference-small")
 
 
 @pytest.fixture(scope="module")
@@ -80,13 +83,13 @@ def check_against_reference(
 
 
 @pytest.mark.weights
-@pytest.mark.parametrize("view", ["00000000", "00000024"])
+@pytest.mark.parametrize("view", TINY_VIEWS)
 def test_tiny_reference(forward, view):
     check_against_reference(forward, "scan24_tiny", view, confidence_tolerance=FLOAT32_TWO_WAYS)
 
 
 @pytest.mark.weights
-@pytest.mark.parametrize("view", ["00000000", "00000024"])
+@pytest.mark.parametrize("view", TINY_VIEWS)
 def test_tiny_reference_from_the_stored_arrays(forward, view):
     # The authors' code fed exactly the stored arrays: float32 rounding is the only difference left.
     outputs = load_reference("scan24_from_arrays")
@@ -95,7 +98,7 @@ def test_tiny_reference_from_the_stored_arrays(forward, view):
 
 
 @pytest.mark.weights
-@pytest.mark.parametrize("view", ["00000000", "00000024"])
+@pytest.mark.parametrize("view", TINY_VIEWS)
 def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, forward, view):
     # Our network in float64 is the exact computation both float32 results round: the authors' outputs
     # and ours each lie within 1e-4 of it, whatever the CPU's vector width (AVX2 / AVX-512 / AMX
@@ -115,6 +118,7 @@ def test_ours_and_the_authors_float32_lie_within_rounding_of_float64(network, fo
 
 @pytest.mark.weights
 @pytest.mark.slow
+@SMALL_GROUP
 def test_small_reference_from_the_stored_arrays(forward):
     outputs = load_reference("scan24_from_arrays")
     check_against_reference(forward, "scan24_small", "00000010", outputs=outputs)
@@ -122,6 +126,7 @@ def test_small_reference_from_the_stored_arrays(forward):
 
 @pytest.mark.weights
 @pytest.mark.slow
+@SMALL_GROUP
 def test_small_reference(forward):
     # The file's outputs came through the authors' data loader, whose channels-last strided image
     # arrays round differently from the stored contiguous ones: their own code on the stored arrays
@@ -133,7 +138,7 @@ def test_small_reference(forward):
 
 
 @pytest.mark.weights
-@pytest.mark.parametrize("view", ["00000000", "00000024"])
+@pytest.mark.parametrize("view", TINY_VIEWS)
 def test_bfloat16_stays_within_one_hypothesis_of_float32(network, forward, view):
     # The bf16 accuracy criterion on real scan 24 (the small reference, D=128, gives 98.9% and is
     # benchmarked instead: benchmarks/bench_inference.py). Measured here: 99.3% / 99.8% of
