@@ -36,7 +36,14 @@ def tiny_run(tmp_path_factory):
     torch.set_num_threads(2)
     out = tmp_path_factory.mktemp("depth")
     run = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
-    return out, run
+    return out, run, _maps(out, "00000000")
+
+
+def _maps(out, key: str) -> list[np.ndarray]:
+    """The depth and confidence maps of view ``key`` in the output folder ``out``."""
+    from aarmvs.io.pfm import read_pfm
+
+    return [read_pfm(out / kind / f"{key}.pfm") for kind in ("depth", "confidence")]
 
 
 @pytest.mark.slow
@@ -45,7 +52,7 @@ def tiny_run(tmp_path_factory):
 def test_depth_matches_the_authors_within_one_hypothesis(tiny_run, view_id: int) -> None:
     from aarmvs.io.pfm import read_pfm
 
-    out, run = tiny_run
+    out, run, _ = tiny_run
     reference = np.load(TINY)
     key = f"{view_id:08d}"
     depth = read_pfm(out / "depth" / f"{key}.pfm")
@@ -62,7 +69,7 @@ def test_outputs_form_a_scene_at_network_resolution(tiny_run) -> None:
     from aarmvs.io.cams import read_cam
     from aarmvs.io.images import read_image
 
-    out, run = tiny_run
+    out, run, _ = tiny_run
     assert run.computed == 2
     reference = np.load(TINY)
     cam = read_cam(out / "cams" / "00000000_cam.txt")
@@ -78,7 +85,7 @@ def test_outputs_form_a_scene_at_network_resolution(tiny_run) -> None:
 @pytest.mark.slow
 @pytest.mark.weights
 def test_rerun_resumes_and_changed_settings_recompute(tiny_run) -> None:
-    out, _ = tiny_run
+    out, _, _ = tiny_run
     before = (out / "depth" / "00000000.pfm").stat().st_mtime_ns
     again = run_depth(DTU, out, DepthOptions.from_values(TINY_OPTIONS), show_progress=False)
     assert again.computed == 0 and again.skipped == 2
@@ -149,13 +156,10 @@ def test_options_validate() -> None:
 @pytest.mark.slow
 @pytest.mark.weights
 def test_eager_kernels_give_the_same_depth_maps(tiny_run, tmp_path) -> None:
-    from aarmvs.io.pfm import read_pfm
-
-    maps = {}
-    for kernels in ("auto", "eager"):
-        options = DepthOptions.from_values({**TINY_OPTIONS, "ref_views": [0], "kernels": kernels})
-        assert run_depth(DTU, tmp_path / kernels, options, show_progress=False).computed == 1
-        maps[kernels] = [read_pfm(tmp_path / kernels / kind / "00000000.pfm") for kind in ("depth", "confidence")]
-    (depth, confidence), (eager_depth, eager_confidence) = maps["auto"], maps["eager"]
+    # The compiled kernels' maps: tiny_run's view 0 (kernels "auto"), read when it was made.
+    depth, confidence = tiny_run[2]
+    options = DepthOptions.from_values({**TINY_OPTIONS, "ref_views": [0], "kernels": "eager"})
+    assert run_depth(DTU, tmp_path, options, show_progress=False).computed == 1
+    eager_depth, eager_confidence = _maps(tmp_path, "00000000")
     assert (depth == eager_depth).mean() >= 0.9999
     np.testing.assert_allclose(confidence, eager_confidence, atol=1e-4)
