@@ -244,9 +244,12 @@ def _group_affine(sums, squares, count, groups, eps, weight, bias):
     per_group = channels // groups
     scale, shift = np.empty(channels, np.float32), np.empty(channels, np.float32)
     for g in range(groups):
-        members = slice(g * per_group, (g + 1) * per_group)
-        mean = sums[members].sum() / (per_group * count)
-        variance = max(squares[members].sum() / (per_group * count) - mean * mean, 0.0)
+        group_sum, group_square = 0.0, 0.0
+        for c in range(g * per_group, (g + 1) * per_group):  # a loop, not slices and sum(): half the compile time
+            group_sum += sums[c]
+            group_square += squares[c]
+        mean = group_sum / (per_group * count)
+        variance = max(group_square / (per_group * count) - mean * mean, 0.0)
         inverse = 1.0 / np.sqrt(variance + eps)
         for c in range(g * per_group, (g + 1) * per_group):
             scale[c] = inverse * weight[c]
