@@ -29,6 +29,7 @@ from aarmvs.errors import AarmvsError, file_error
 from aarmvs.evaluation.options import DepthMetricOptions
 from aarmvs.io.atomic import visible_files
 from aarmvs.io.images import IMAGE_SUFFIXES, read_image
+from aarmvs.io.masks import channel_max
 from aarmvs.io.pfm import read_pfm
 
 
@@ -277,7 +278,7 @@ def load_view(view: DepthView, options: DepthMetricOptions | None = None) -> Loa
     mask = None
     if view.mask_path is not None:
         image = read_image(view.mask_path)
-        mask = (image.max(axis=-1) if image.ndim == 3 else image) > options.mask_threshold
+        mask = channel_max(image) > options.mask_threshold
         if mask.shape != gt.shape:
             raise file_error(
                 view.mask_path, f"mask is {mask.shape[1]}x{mask.shape[0]}, ground truth {gt.shape[1]}x{gt.shape[0]}"

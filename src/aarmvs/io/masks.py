@@ -39,11 +39,24 @@ def require_mask(mask_dir: str | Path, image_name: str) -> Path:
 
 def read_mask(path: str | Path, size: tuple[int, int] | None = None, threshold: int = 0) -> np.ndarray:
     """A mask file as bool ``(H, W)``: any channel above ``threshold`` keeps; checked against ``size`` (W, H)."""
-    values = np.asarray(read_image(path))
-    values = values.max(axis=2) if values.ndim == 3 else values
+    values = channel_max(np.asarray(read_image(path)))
     if size is not None and values.shape != (size[1], size[0]):
         raise file_error(path, f"mask is {values.shape[1]}x{values.shape[0]}, its image {size[0]}x{size[1]}")
     return values > threshold
+
+
+def channel_max(image: np.ndarray) -> np.ndarray:
+    """The largest channel of each pixel of an ``(H, W, C)`` image as ``(H, W)`` (an ``(H, W)`` image as it is).
+
+    Equal to ``image.max(axis=2)``, as elementwise maxima of the channel planes: numpy's reduction over a
+    short last axis is about ten times slower (a quarter of ``aarmvs import``'s CPU time on DTU's masks).
+    """
+    if image.ndim != 3:
+        return image
+    largest = image[..., 0].copy()
+    for channel in range(1, image.shape[2]):
+        np.maximum(largest, image[..., channel], out=largest)
+    return largest
 
 
 def mask_image(keep: np.ndarray) -> np.ndarray:
