@@ -19,7 +19,10 @@ from aarmvs.io.pfm import read_pfm
 from aarmvs.io.ply import read_ply
 from aarmvs.synthetic.layout import build_scene_model, camera_rig
 from aarmvs.synthetic.render import render_view
+from aarmvs.pipeline.run.demo import SYNTHETIC
 from aarmvs.synthetic.scene import SMALL, SynthOptions, generate_scene
+from tests.demo_run import GROUP as DEMO_GROUP
+from tests.demo_run import demo_run_once, demo_selected
 
 TINY = SynthOptions(views=3, size=(96, 80))
 
@@ -203,14 +206,22 @@ def test_scene_has_a_thin_rod_and_a_low_texture_surface():
 
 
 @pytest.mark.slow
-def test_default_scene_renders_in_reasonable_time(tmp_path):
+@pytest.mark.xdist_group(DEMO_GROUP)
+def test_default_scene_renders_in_reasonable_time(request, tmp_path_factory):
     # CPU seconds of this process (every thread): the work the rendering costs, which a busy machine
-    # does not change, unlike the wall time it waits for a core.
-    start = time.process_time()
-    generate_scene(tmp_path / "full")
-    elapsed = time.process_time() - start
+    # does not change, unlike the wall time it waits for a core. Where this pytest run includes the
+    # demo's tests, the demo's own render of the default scene is the one timed (it is made anyway).
+    if demo_selected(request.session) and SYNTHETIC == dict(views=7, size=(640, 512), seed=0):
+        run = demo_run_once(tmp_path_factory)
+        root, elapsed = run.output / "synthetic_scene", run.scene_cpu_seconds
+    else:
+        root = tmp_path_factory.mktemp("default") / "full"
+        start = time.process_time()
+        generate_scene(root)
+        elapsed = time.process_time() - start
     assert elapsed < 90.0, f"7 views at 640x512 took {elapsed:.1f} CPU seconds"
-    assert len(read_pairs(tmp_path / "full" / "pair.txt")) == 7
+    assert len(read_pairs(root / "pair.txt")) == 7
+    assert read_image(root / "images" / "00000006.png").shape == (512, 640, 3)
 
 
 def test_synth_dot_overwrite_replaces_the_current_scene_and_leaves_nothing_beside_it(tmp_path, monkeypatch, capsys):

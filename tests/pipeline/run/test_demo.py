@@ -8,26 +8,19 @@ from pathlib import Path
 import pytest
 
 from aarmvs.cli import main
+from tests.demo_run import GROUP, demo_run_once
 from tests.support import SHARED
 
 DATA = SHARED / "data"
 #: The demo's run (about 150 CPU seconds) is the cost of these tests: made once, on one worker.
-pytestmark = pytest.mark.xdist_group("demo")
+pytestmark = pytest.mark.xdist_group(GROUP)
 
 
 @pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    from aarmvs.errors import AarmvsError
-    from aarmvs.model.weights import find_released
-
-    try:
-        find_released("dtu")
-    except AarmvsError:
-        pytest.skip("needs the released DTU weights (../shared/weights/model_dtu_v2.ckpt)")
-    out = tmp_path_factory.mktemp("demo") / "demo_output"
-    code = main(["demo", "-o", str(out), "--quiet", "--data", str(DATA)])
-    assert code == 0
-    return out
+def demo_run(tmp_path_factory) -> Path:
+    run = demo_run_once(tmp_path_factory)
+    assert run.exit_code == 0
+    return run.output
 
 
 @pytest.mark.slow
