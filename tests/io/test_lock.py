@@ -117,7 +117,7 @@ def test_readers_skip_temporaries(tmp_path: Path) -> None:
 
 def test_evaluate_and_train_respect_the_lock(tmp_path: Path, holder) -> None:
     from aarmvs.synthetic.scene import generate_scene
-    from tests.support import one_error_line, run_aarmvs
+    from tests.support import one_error_line, run_aarmvs_here
 
     scene = generate_scene(tmp_path / "scene", views=3, size=(32, 24), seed=2)
     points = str(scene / "gt" / "points.ply")
@@ -127,7 +127,7 @@ def test_evaluate_and_train_respect_the_lock(tmp_path: Path, holder) -> None:
                  "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
                  "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0",
                  "--no-validation", "--no-progress", "--out-dir", str(out)])
-    for command in commands:
-        line = one_error_line(run_aarmvs(*command))
+    for command in commands:  # the lock is another process's (the holder); the refused commands run here
+        line = one_error_line(run_aarmvs_here(*command))
         assert f"{out}: in use by 'aarmvs holder' (pid {holder.pid}" in line, command
     assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]

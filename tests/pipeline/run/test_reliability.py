@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 
 from tests.cli.bad_inputs import snapshot
-from tests.support import SHARED, one_error_line, run_aarmvs, run_aarmvs_here
+from tests.support import SHARED, one_error_line, run_aarmvs_here
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
-        "--quiet", "--weights", str(WEIGHTS)]
+        "--quiet", "--weights", str(WEIGHTS), "--no-eval-plots"]  # the evaluation's plots are not what is checked
 
 #: Each test runs the command one to four times (a process start alone costs about 4 CPU seconds here); one
 #: worker runs them all, so that the finished reconstruction they copy is made once.
@@ -74,7 +74,8 @@ def test_a_second_run_into_a_folder_in_use_stops_at_once(base_scene: Path, tmp_p
         wait_for(lambda: (out / ".aarmvs.lock").is_file() and str(first.pid) in (out / ".aarmvs.lock").read_text(),
                  first)
         first.send_signal(signal.SIGSTOP)  # holds the lock while the second run tries
-        second = run_aarmvs("reconstruct", str(base_scene), "-o", str(out), *TINY, "--num-depths", "16")
+        # The lock is held by another process (the stopped one); the refused run may be this one.
+        second = run_aarmvs_here("reconstruct", str(base_scene), "-o", str(out), *TINY, "--num-depths", "16")
         line = one_error_line(second)
         assert f"{out}: in use by 'aarmvs reconstruct' (pid {first.pid} on host" in line
         first.send_signal(signal.SIGCONT)

@@ -17,7 +17,7 @@ from tests.support import SHARED, run_aarmvs_here
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 TINY = ["--max-size", "64x48", "--num-views", "3", "--num-depths", "8", "--interval-scale", "28", "--device", "cpu",
-        "--quiet", "--workers", "1"]
+        "--quiet", "--workers", "1", "--no-eval-plots"]  # the evaluation's plots are not what these tests check
 
 #: One worker runs this module, so that the finished reconstruction its tests copy (``base``) is made once.
 pytestmark = [pytest.mark.weights, pytest.mark.usefixtures("single_thread"), pytest.mark.xdist_group("resume"),
