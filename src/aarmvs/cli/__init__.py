@@ -101,6 +101,39 @@ def os_error_message(error: OSError, output: str | Path | None = None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs ``aarmvs ARGV`` and returns its exit code. Called as the program itself (``argv`` None: the
+    ``aarmvs`` script, ``python -m aarmvs.cli``), it ends the process as soon as the command is done
+    (:func:`exit_at_once`)."""
+    code = run_command(argv)
+    if argv is None:
+        exit_at_once(code)
+    return code
+
+
+def exit_at_once(code: int) -> None:
+    """Ends the process with ``code`` after the exit handlers (``atexit``: worker processes, finalizers)
+    and with the output flushed, but without the interpreter's teardown: collecting and freeing every
+    object of torch, numba and the network costs about 1 CPU second on a Zen 1 core (several seconds of
+    waiting for a Ctrl-C on a busy machine) and writes nothing. Every file and lock of a command is closed
+    by its own ``with`` blocks before this. While another (non-daemon) thread runs, the process ends as
+    usual, after it."""
+    import atexit
+    import threading
+
+    if any(thread.is_alive() and not thread.daemon for thread in threading.enumerate()
+           if thread is not threading.main_thread()):
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can reach it
+            pass
+    os._exit(code)
+
+
+def run_command(argv: list[str] | None = None) -> int:
+    """``aarmvs ARGV`` (default: the process's arguments): the exit code; user errors as one line."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

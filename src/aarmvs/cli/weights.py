@@ -79,10 +79,12 @@ def run_convert(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from aarmvs.model.weights import cache_dir, load_network, sha256_file, weights_file
+    from aarmvs.model.weight_files import weights_file
 
-    model = load_network(args.weights)
-    path = weights_file(args.weights)
+    path = weights_file(args.weights)  # a wrong path is refused before torch loads
+    from aarmvs.model.weights import cache_dir, load_network, sha256_file
+
+    model = load_network(path)
     print(f"weights: {path} (sha256 {sha256_file(path)})")
     print(f"cache folder: {cache_dir()}")
     _print_counts(model)

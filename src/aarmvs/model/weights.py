@@ -7,7 +7,8 @@ plus a JSON sidecar (same name, ``.json``) with that config for people and tools
 
 ``load_network("dtu")`` / ``load_network("blended")`` look for the released weights in the user cache
 (``$AARMVS_CACHE/weights`` if set, else ``~/.cache/aarmvs/weights``), then in ``../shared/weights``
-beside the repository and beside the current directory. ``aarmvs weights download dtu`` fills the cache.
+beside the repository and beside the current directory (:mod:`aarmvs.model.weight_files`, which loads
+no torch). ``aarmvs weights download dtu`` fills the cache.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import re
 import urllib.error
 import urllib.request
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -30,72 +30,13 @@ from aarmvs.io.atomic import atomic_path
 from aarmvs.io.decode import not_an_object, read_document
 from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
-from aarmvs.shared import shared_candidates
+from aarmvs.model.weight_files import (BASE_URL_ENV, CACHE_ENV, DEFAULT_BASE_URL, RELEASED, ReleasedWeights,  # noqa: F401
+    cache_dir, find_released, missing_weights_message, search_dirs, sha256_file, weights_file)
 
-DEFAULT_BASE_URL = "https://github.com/QT-Zhu/AA-RMVSNet/raw/main/checkpoints/"
-BASE_URL_ENV = "AARMVS_WEIGHTS_URL"
-CACHE_ENV = "AARMVS_CACHE"
 CONFIG_METADATA_KEY = "aarmvs_network_config"
 
 
-@dataclass(frozen=True)
-class ReleasedWeights:
-    """One of the authors' checkpoints."""
-
-    name: str
-    filename: str
-    sha256: str
-
-
-RELEASED = {
-    "dtu": ReleasedWeights("dtu", "model_dtu_v2.ckpt", "4232dd8e405f9eb73bb869fb9cd4668a25454c5221e2a5b6a3b155de5853c8fc"),
-    "blended": ReleasedWeights(
-        "blended", "model_blended_v2.ckpt", "650340b20396f1e6fe3196bad23e3d32800eb864a037d76cc5b1f9415a86b2f9"
-    ),
-}
-
-
-# Locations -----------------------------------------------------------------------------------------
-def cache_dir() -> Path:
-    """Where downloaded weights live: ``$AARMVS_CACHE/weights`` or ``~/.cache/aarmvs/weights``."""
-    root = os.environ.get(CACHE_ENV)
-    return Path(root) / "weights" if root else Path.home() / ".cache" / "aarmvs" / "weights"
-
-
-def search_dirs() -> list[Path]:
-    """Folders searched for released weights, in order."""
-    return list(dict.fromkeys([cache_dir(), *shared_candidates("weights")]))
-
-
-def missing_weights_message(name: str) -> str:
-    release = RELEASED[name]
-    searched = ", ".join(str(folder) for folder in search_dirs())
-    return (
-        f"released weights '{name}' ({release.filename}) not found (searched {searched}); get them with "
-        f"`aarmvs weights download {name}` (from {DEFAULT_BASE_URL}{release.filename}) or pass a .ckpt/.safetensors path"
-    )
-
-
-def find_released(name: str) -> Path:
-    """Path of the released checkpoint ``name`` ("dtu" or "blended"); :class:`AarmvsError` if absent."""
-    if name not in RELEASED:
-        raise AarmvsError(f"unknown released weights {name!r}; choose one of {', '.join(RELEASED)}")
-    for folder in search_dirs():
-        candidate = folder / RELEASED[name].filename
-        if candidate.is_file():
-            return candidate
-    raise AarmvsError(missing_weights_message(name))
-
-
 # Reading and writing -------------------------------------------------------------------------------
-def sha256_file(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def strip_module_prefix(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Removes the ``module.`` prefix that ``DataParallel`` adds to every key."""
     return {key.removeprefix("module."): value for key, value in state.items()}
@@ -237,21 +178,6 @@ def build_loaded(state: dict[str, torch.Tensor], config: NetworkConfig, source: 
     model = AARMVSNet(config)
     load_state_strictly(model, state, source)
     return model
-
-
-def weights_file(spec: str | Path) -> Path:
-    """The file behind ``spec``: a released name, a weights file, or a checkpoint folder's model.safetensors."""
-    spec_text = str(spec)
-    if spec_text in RELEASED:
-        return find_released(spec_text)
-    path = Path(spec_text)
-    if path.is_dir():
-        if not (path / "model.safetensors").is_file():
-            raise file_error(path, "a folder, but not a training checkpoint (no model.safetensors in it)")
-        return path / "model.safetensors"
-    if not path.is_file():
-        raise file_error(path, f"no such weights file (or use one of: {', '.join(RELEASED)})")
-    return path
 
 
 def load_network(spec: str | Path, device: str | torch.device = "cpu", config: NetworkConfig | None = None) -> AARMVSNet:
