@@ -146,20 +146,23 @@ def test_schedule_starts_workers_apart_and_keeps_neighbours_together() -> None:
 
 @pytest.mark.slow
 @pytest.mark.weights
-@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
-def test_two_workers_write_the_same_bytes_as_one(scene: Path, tmp_path: Path, capsys, dtype: str) -> None:
-    views = [0, 2, 3, 5]
+@pytest.mark.parametrize(("dtype", "views"), [("fp32", [0, 2, 3, 5]), ("bf16", [0, 3])])
+def test_two_workers_write_the_same_bytes_as_one(scene: Path, tmp_path: Path, capsys, dtype: str,
+                                                 views: list[int]) -> None:
+    """fp32 over four views (each worker reuses its cached features for its second view); bf16, whose
+    emulated kernels are several times slower on a CPU without bf16 instructions, over one view per worker."""
     with torch_threads(1):  # one worker is one thread; more intra-op threads round the confidence differently
         one = run_depth(scene, tmp_path / "one", _options(dtype=dtype, workers=1, ref_views=views))
     capsys.readouterr()
     two = run_depth(scene, tmp_path / "two", _options(dtype=dtype, workers=2, ref_views=views))
     bar = capsys.readouterr().err
-    assert (one.workers, two.workers, two.computed) == (1, 2, 4)
+    assert (one.workers, two.workers, two.computed) == (1, 2, len(views))
     assert len(two.peak_bytes) == 2 and min(two.peak_bytes) > 0
-    assert bar.count("depth maps:   0%") == 1 and "/4 [00:0" in bar and "<" in bar  # one bar of 4 views, time left
+    # one bar of all the views, with the time left
+    assert bar.count("depth maps:   0%") == 1 and f"/{len(views)} [00:0" in bar and "<" in bar
     for folder in OUTPUT_FOLDERS:
         names = sorted(path.name for path in (tmp_path / "one" / folder).iterdir())
-        assert len(names) == 4 and names == sorted(path.name for path in (tmp_path / "two" / folder).iterdir())
+        assert len(names) == len(views) and names == sorted(path.name for path in (tmp_path / "two" / folder).iterdir())
         for name in names:
             assert (tmp_path / "one" / folder / name).read_bytes() == (tmp_path / "two" / folder / name).read_bytes()
 
@@ -180,12 +183,19 @@ def test_a_worker_error_ends_the_run_in_one_line_naming_the_view(scene: Path, tm
     assert _leftovers(out) == []
 
 
+def _finished_views(out: Path) -> list[str]:
+    """The views whose files are all written: the fingerprint comes last (a temporary's name is skipped)."""
+    from aarmvs.io.atomic import visible_files
+
+    return [path.stem for path in visible_files(out / "fingerprints", "*.json")]
+
+
 def _start_and_wait_for_a_finished_view(command: list[str], out: Path) -> tuple[subprocess.Popen, list[int]]:
     """Starts ``command`` and returns once a view is finished, with the worker pids."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 300
-    while not list((out / "depth").glob("*.pfm")) and process.poll() is None and time.monotonic() < deadline:
+    while not _finished_views(out) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     workers = _children(process.pid)
     assert process.poll() is None and len(workers) == 2, process.communicate()
@@ -196,7 +206,8 @@ def _start_and_wait_for_a_finished_view(command: list[str], out: Path) -> tuple[
 @pytest.mark.weights
 def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192", "--workers", "2"]
+    # 64 hypotheses: when the first of the six views is finished, both workers hold one for seconds more
+    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "64", "--workers", "2"]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     os.kill(workers[0], signal.SIGKILL)  # as the out-of-memory killer would
     _, err = process.communicate(timeout=60)
@@ -210,9 +221,13 @@ def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Pat
 @pytest.mark.slow
 @pytest.mark.weights
 def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
+    """Three references for two workers: when the first view is finished, the second is in progress and the
+    third just handed out (or being prepared); a Ctrl-C then ends the run at once, whatever the parent and
+    the workers are doing, and a rerun computes only what was not finished."""
     out = tmp_path / "out"
+    refs = 3
     command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192",
-               "--workers", "2"]
+               "--workers", "2", "--ref-views", "0,2,4"]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)
     interrupted = time.monotonic()
@@ -221,12 +236,12 @@ def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path,
     assert process.returncode == 130 and err.strip().splitlines()[-1] == "aarmvs depth: interrupted", err
     assert not any(Path(f"/proc/{pid}").exists() for pid in workers)
     assert _leftovers(out) == []
-    finished = {path.name: path.stat().st_mtime_ns for path in (out / "depth").glob("*.pfm")}
-    assert 1 <= len(finished) < VIEWS
+    finished = {f"{name}.pfm": (out / "depth" / f"{name}.pfm").stat().st_mtime_ns for name in _finished_views(out)}
+    assert 1 <= len(finished) < refs
 
     again = subprocess.run([*command, "--quiet"], capture_output=True, text=True, timeout=600,
                            env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert again.returncode == 0, again.stderr
-    assert f"{VIEWS - len(finished)} computed" in again.stdout and f"{len(finished)} already finished" in again.stdout
+    assert f"{refs - len(finished)} computed" in again.stdout and f"{len(finished)} already finished" in again.stdout
     assert {name: (out / "depth" / name).stat().st_mtime_ns for name in finished} == finished
-    assert len(list((out / "confidence").glob("*.pfm"))) == VIEWS
+    assert len(list((out / "confidence").glob("*.pfm"))) == refs
