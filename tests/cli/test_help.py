@@ -110,3 +110,22 @@ def test_every_fusion_field_is_a_reconstruct_flag() -> None:
     assert options.fusion.levels == (2, 3) and options.fusion.normal_max_tilt == 60.0
     assert options.fusion.confidence_threshold == 0.2  # the tanks preset's, not the dataclass default (0.3)
     assert not options.evaluation.plots and options.depth.ref_views is None
+
+
+def test_a_wrong_weights_path_is_refused_before_torch_loads(tmp_path: Path) -> None:
+    result = _run(f"import sys; from aarmvs.cli import main; code = main(['weights', 'info', {str(tmp_path)!r}]); "
+                  "print(code, 'torch' in sys.modules)")
+    assert result.stdout.split() == ["2", "False"]
+    assert f"{tmp_path}: a folder, but not a training checkpoint" in result.stderr
+
+
+def test_the_program_ends_after_its_command_with_the_exit_handlers_run(tmp_path: Path) -> None:
+    """As the program (no argv given) ``main`` ends the process: the exit code, the exit handlers and the
+    output are those of a normal exit; nothing after it runs (the interpreter's teardown is skipped)."""
+    code = ("import atexit, sys; atexit.register(lambda: print('exit handler ran')); from aarmvs.cli import main; "
+            f"sys.argv = ['aarmvs', 'weights', 'info', {str(tmp_path)!r}]; print('started', end=' '); main(); "
+            "print('after main')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            env=dict(os.environ, PYTHONPATH=str(SRC)))
+    assert result.returncode == 2 and result.stdout == "started exit handler ran\n", result
+    assert result.stderr.startswith("aarmvs weights: error: ")
