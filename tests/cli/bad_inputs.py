@@ -790,7 +790,7 @@ def base_inputs(root: Path) -> tuple[Path, Path]:
 
     scene = generate_scene(root / "scene", views=3, size=(64, 48), seed=5)
     finished = root / "finished"
-    code = main(["reconstruct", str(scene), "-o", str(finished), *TINY, "--weights", str(WEIGHTS)])
+    code = main(["reconstruct", str(scene), "-o", str(finished), *TINY, "--weights", str(WEIGHTS), "--no-eval-plots"])
     assert code == 0, "the base reconstruction failed"
     return scene, finished
 

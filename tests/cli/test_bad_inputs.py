@@ -32,6 +32,6 @@ def test_a_hidden_stray_in_the_depth_folder_stops_no_run(base, tmp_path: Path) -
     ws = make_workspace(*base, tmp_path / "ws")
     stray = ws.finished / "depth" / ".00000001.ab12cd.tmp.pfm"
     stray.write_bytes((ws.finished / "depth" / "00000002.pfm").read_bytes())
-    code, stderr = in_process(ws.run_args("reconstruct"))
+    code, stderr = in_process(ws.run_args("reconstruct", None, "--no-eval-plots"))  # the plots are not the subject
     assert code == 0, stderr
     assert stray.is_file() and read_pfm(stray).shape == read_pfm(ws.finished / "depth" / "00000001.pfm").shape

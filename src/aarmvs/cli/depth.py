@@ -56,9 +56,12 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aarmvs.pipeline.depth.predict import run_depth
+    from aarmvs.model.weight_files import weights_file
 
     options = DepthOptions.from_values(depth_overrides(args))
+    weights_file(options.weights)  # missing or wrong weights are refused before torch loads
+    from aarmvs.pipeline.depth.predict import run_depth
+
     result = run_depth(args.scene, args.output, options, overwrite=args.overwrite, show_progress=not args.quiet)
     print(f"depth maps: {result.computed} computed ({result.seconds:.1f} s), {result.skipped} already finished; "
           f"in {args.output}/depth and {args.output}/depth_png")
