@@ -146,7 +146,7 @@ def test_schedule_starts_workers_apart_and_keeps_neighbours_together() -> None:
 
 @pytest.mark.slow
 @pytest.mark.weights
-@pytest.mark.parametrize(("dtype", "views"), [("fp32", [0, 2, 3, 5]), ("bf16", [0, 3])])
+@pytest.mark.parametrize(("dtype", "views"), [("fp32", [0, 2, 3, 5]), ("bf16", [0, 3])], ids=["fp32", "bf16"])
 def test_two_workers_write_the_same_bytes_as_one(scene: Path, tmp_path: Path, capsys, dtype: str,
                                                  views: list[int]) -> None:
     """fp32 over four views (each worker reuses its cached features for its second view); bf16, whose
