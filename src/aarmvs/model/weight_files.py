@@ -46,24 +46,27 @@ def search_dirs() -> list[Path]:
     return list(dict.fromkeys([cache_dir(), *shared_candidates("weights")]))
 
 
-def missing_weights_message(name: str) -> str:
+def missing_weights_message(name: str, folders: list[Path] | None = None) -> str:
+    """What to do when ``name`` is in none of ``folders`` (default: :func:`search_dirs`)."""
     release = RELEASED[name]
-    searched = ", ".join(str(folder) for folder in search_dirs())
+    searched = ", ".join(str(folder) for folder in (search_dirs() if folders is None else folders))
     return (
         f"released weights '{name}' ({release.filename}) not found (searched {searched}); get them with "
         f"`aarmvs weights download {name}` (from {DEFAULT_BASE_URL}{release.filename}) or pass a .ckpt/.safetensors path"
     )
 
 
-def find_released(name: str) -> Path:
-    """Path of the released checkpoint ``name`` ("dtu" or "blended"); :class:`AarmvsError` if absent."""
+def find_released(name: str, folders: list[Path] | None = None) -> Path:
+    """Path of the released checkpoint ``name`` ("dtu" or "blended") in the first of ``folders`` (default:
+    :func:`search_dirs`) that holds it; :class:`AarmvsError` if absent."""
     if name not in RELEASED:
         raise AarmvsError(f"unknown released weights {name!r}; choose one of {', '.join(RELEASED)}")
-    for folder in search_dirs():
+    folders = search_dirs() if folders is None else folders
+    for folder in folders:
         candidate = folder / RELEASED[name].filename
         if candidate.is_file():
             return candidate
-    raise AarmvsError(missing_weights_message(name))
+    raise AarmvsError(missing_weights_message(name, folders))
 
 
 def sha256_file(path: str | Path) -> str:
@@ -74,11 +77,12 @@ def sha256_file(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def weights_file(spec: str | Path) -> Path:
-    """The file behind ``spec``: a released name, a weights file, or a checkpoint folder's model.safetensors."""
+def weights_file(spec: str | Path, folders: list[Path] | None = None) -> Path:
+    """The file behind ``spec``: a released name (looked up in ``folders``, default :func:`search_dirs`), a
+    weights file, or a checkpoint folder's model.safetensors."""
     spec_text = str(spec)
     if spec_text in RELEASED:
-        return find_released(spec_text)
+        return find_released(spec_text, folders)
     path = Path(spec_text)
     if path.is_dir():
         if not (path / "model.safetensors").is_file():

@@ -30,10 +30,21 @@ from aarmvs.io.atomic import atomic_path
 from aarmvs.io.decode import not_an_object, read_document
 from aarmvs.model.network_config import NetworkConfig
 from aarmvs.model.network import AARMVSNet
+from aarmvs.model import weight_files
 from aarmvs.model.weight_files import (BASE_URL_ENV, CACHE_ENV, DEFAULT_BASE_URL, RELEASED, ReleasedWeights,  # noqa: F401
-    cache_dir, find_released, missing_weights_message, search_dirs, sha256_file, weights_file)
+    cache_dir, missing_weights_message, search_dirs, sha256_file)
 
 CONFIG_METADATA_KEY = "aarmvs_network_config"
+
+
+def find_released(name: str) -> Path:
+    """:func:`aarmvs.model.weight_files.find_released` in this module's :func:`search_dirs`."""
+    return weight_files.find_released(name, search_dirs())
+
+
+def weights_file(spec: str | Path) -> Path:
+    """:func:`aarmvs.model.weight_files.weights_file` in this module's :func:`search_dirs`."""
+    return weight_files.weights_file(spec, search_dirs())
 
 
 # Reading and writing -------------------------------------------------------------------------------
