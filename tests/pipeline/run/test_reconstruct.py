@@ -198,8 +198,10 @@ def test_dtu_preset_at_512_hypotheses_keeps_the_paper_thresholds(tmp_path: Path)
     scene = SHARED / "data" / "dtu_scan24_mvsnet"
     if not (scene.is_dir() and WEIGHTS.exists()):
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet and weights/model_dtu_v2.ckpt")
-    depth = with_overrides(preset_depth_options("dtu"), dict(weights=str(WEIGHTS), max_size=(80, 60), num_views=3,
-                                                             ref_views=[0, 1, 9], device="cpu"))
+    # One reference view with one source view: the sweep and its thresholds are the same for every DTU view
+    # (each 512-step GRU sweep costs about 15 CPU s), and its refined depths are the network's own.
+    depth = with_overrides(preset_depth_options("dtu"), dict(weights=str(WEIGHTS), max_size=(80, 60), num_views=2,
+                                                             ref_views=[0], device="cpu"))
     assert (depth.num_depths, depth.refine) == (512, "parabola")  # the range of the authors' D=512 x 0.4 sweep
     run_depth(scene, tmp_path / "out", depth, show_progress=False)
     fusion = preset_fusion_options("dtu")
