@@ -213,10 +213,16 @@ def _baseline(driver, url: str) -> float:
     return first.done
 
 
+#: The page's size while the rest of the large cloud arrives: every frame draws all the points it holds in
+#: software, so a small page costs a fraction of the 960x640 one; the first frame is measured at full size.
+REFINING_VIEWPORT = {"width": 240, "height": 160}
+
+
 @pytest.mark.slow
 def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruction, tmp_path: Path) -> None:
     playwright = _browser_or_skip()
     from aarmvs.io.ply import read_ply, write_ply
+    from aarmvs.view.server import open_viewer
 
     folder = tmp_path / "large"
     shutil.copytree(fast_reconstruction.output, folder, ignore=shutil.ignore_patterns("fused.ply", "evaluation"))
@@ -226,26 +232,31 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
     spacing = float(np.ptp(cloud.points, axis=0).max()) * 1e-3
     points = cloud.points[picks] + rng.normal(0, spacing, (len(picks), 3)).astype(np.float32)
     write_ply(folder / "fused.ply", points, colors=cloud.colors[picks])
-    (large, url), (tiny, baseline_url) = _start_viewer(folder, _free_port()), \
-        _start_viewer(folder, _free_port(), "--max-points", "2000")
+    # Both viewers serve from this process (the page's timing is the subject, not the command's process).
+    large = open_viewer(folder, ViewOptions(port=_free_port()))
+    tiny = open_viewer(folder, ViewOptions(port=_free_port(), max_points=2000))
     try:
         with playwright.sync_playwright() as driver:
-            before = _baseline(driver, baseline_url)
-            first, browser, page = _first_points_frame(driver, url)
+            before = _baseline(driver, tiny.url)
+            first, browser, page = _first_points_frame(driver, large.url)
             colours, covered = _distinct_colours(_canvas_png(page))
-            page.wait_for_function("document.body.innerText.includes('shown: 1,500,000')", timeout=120_000)
+            page.set_viewport_size(REFINING_VIEWPORT)
+            page.wait_for_function("document.body.innerText.includes('shown: 1,500,000')", timeout=120_000,
+                                   polling=250)
             text = page.inner_text("body")
             browser.close()
-            after = _baseline(driver, baseline_url)
-        slowdown = max(1.0, max(before, after) / BASELINE_BUDGET)
+            # The baseline after the large page can only raise the allowance: it is loaded only where the
+            # first frame is over the budget that the baseline before allows.
+            slowdown = max(1.0, before / BASELINE_BUDGET)
+            after = _baseline(driver, tiny.url) if first.done > FIRST_FRAME_BUDGET * slowdown else None
+        slowdown = max(slowdown, (after or 0.0) / BASELINE_BUDGET)
         assert first.count == ViewOptions().first_points  # the subset, not the whole cloud
         assert first.done <= FIRST_FRAME_BUDGET * slowdown, (first, before, after)
         assert colours > 500 and covered > 0.05, (colours, covered)  # the points are in the picture
-        assert "points: 1,500,000" in text and "shown: 1,500,000" in text, text[:300]  # then all of them
+        assert "points: 1,500,000" in text and "shown: 1,500,000" in text, text[:300]  # then all of it
     finally:
-        for process in (large, tiny):
-            process.send_signal(signal.SIGINT)
-            process.communicate(timeout=20)
+        large.stop()
+        tiny.stop()
 
 
 def test_the_background_stands_apart_from_the_points_and_frustums_from_each_other() -> None:
