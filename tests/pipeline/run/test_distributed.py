@@ -56,18 +56,16 @@ def _run(command: list[str], env_extra: dict | None = None) -> subprocess.Comple
 
 @pytest.mark.slow
 @pytest.mark.weights
-@pytest.mark.usefixtures("single_thread")
-def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path, monkeypatch) -> None:
+def test_two_ranks_match_one(tiny_scene: Path, tmp_path: Path) -> None:
     if not WEIGHTS.exists():
         pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.ply import read_ply
-    from tests.support import run_aarmvs_here
 
     flags = [str(tiny_scene), "--weights", str(WEIGHTS), *TINY_FLAGS]
-    # The one process is this one (one torch thread, as each rank below has): no start-up to pay for it.
-    monkeypatch.delenv("WORLD_SIZE", raising=False)
-    single = run_aarmvs_here("reconstruct", *flags, "-o", str(tmp_path / "one"))
+    # The one process is a fresh one too: bit-for-bit equality holds between fresh processes, not with
+    # a test process whose earlier tests changed torch's global state.
+    single = _run([str(BIN / "aarmvs"), "reconstruct", *flags, "-o", str(tmp_path / "one")])
     assert single.returncode == 0, single.stderr
     # One launch of two ranks, each running its own worker processes on its shard (2 views each, one
     # per worker): the sharding over ranks, rank 0's fusion of every rank's views and the workers under

@@ -353,6 +353,9 @@ def run_in_workers(scene: Scene, plan: ViewPlan, predictor: DepthPredictor, comp
                     elif message.kind == "exit":
                         exited += 1
                         peaks.append(message.peak_bytes)
+            except BaseException:
+                pool.close()  # a Ctrl-C or an error stops the workers first, before the loader's view finishes
+                raise
             finally:
                 bar.close()
     return WorkerRun(finished, peaks)
