@@ -221,13 +221,13 @@ def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Pat
 @pytest.mark.slow
 @pytest.mark.weights
 def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
-    """Three references for two workers: when the first view is finished, the second is in progress and the
-    third just handed out (or being prepared); a Ctrl-C then ends the run at once, whatever the parent and
-    the workers are doing, and a rerun computes only what was not finished."""
+    """Six references for two workers: when the first view is finished, the others are in progress or
+    waiting; a Ctrl-C then ends the run at once, whatever the parent and the workers are doing, and a rerun
+    computes only what was not finished."""
     out = tmp_path / "out"
-    refs = 3
+    refs = VIEWS
     command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192",
-               "--workers", "2", "--ref-views", "0,2,4"]
+               "--workers", "2"]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)
     interrupted = time.monotonic()
