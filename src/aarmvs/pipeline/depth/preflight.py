@@ -70,7 +70,8 @@ def check_input_size(scene, view_id: int, options: DepthOptions) -> None:
 
 def check_hypotheses(scene, view_id: int, values: np.ndarray) -> None:
     """The hypotheses as the network gets them (float32): finite and increasing."""
-    as_float32 = np.asarray(values, dtype=np.float64).astype(np.float32)
+    with np.errstate(over="ignore"):  # beyond float32: inf, refused below
+        as_float32 = np.asarray(values, dtype=np.float64).astype(np.float32)
     if not np.isfinite(as_float32).all() or not (np.diff(as_float32) > 0).all():
         raise file_error(camera_source(scene, view_id), f"depth range {float(values[0]):g} to {float(values[-1]):g} "
                          "does not fit float32 as distinct increasing values; check depth_min and the interval")

@@ -111,7 +111,8 @@ def sweep_hypotheses(view, settings: SweepSettings) -> np.ndarray:
         values = hypotheses.inverse_depth_hypotheses(near, far, settings.num_depths)
     else:
         values = hypotheses.linear_hypotheses_between(near, far, settings.num_depths)
-    return np.asarray(values, dtype=np.float32)
+    with np.errstate(over="ignore"):  # a range beyond float32 becomes inf, which the preflight names
+        return np.asarray(values, dtype=np.float32)
 
 
 def covered_share(sweep: tuple[float, float], scene: tuple[float, float]) -> float:
