@@ -93,6 +93,8 @@ def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
 
     config = read_config(args.config) if args.config is not None else {"preset": None, "depth": {}, "fusion": {}}
     preset = args.preset or config["preset"] or AUTO
+    if args.config is not None:
+        check_config_values(args.config, preset, args.tanks_size, config)
     given = {"depth": {**config["depth"], **depth_overrides(args)},
              "fusion": {**config["fusion"], **given_options(args, FusionOptions)}}
     depth = presets.with_overrides(preset_depth_options(preset, args.tanks_size), given["depth"])
@@ -102,6 +104,17 @@ def options_from_args(args: argparse.Namespace) -> ReconstructOptions:
                               evaluation=EvaluationOptions(**given_options(args, EvaluationOptions)),
                               sfm=sfm_options_from_args(args, run.get("masks")), overwrite=args.overwrite,
                               show_progress=not args.quiet, **run)
+
+
+def check_config_values(path, preset: str, tanks_size, config: dict) -> None:
+    """Raises an error naming the ``--config`` file when its own values (over the preset) are impossible."""
+    from aarmvs.errors import AarmvsError, file_error
+
+    try:
+        presets.with_overrides(preset_depth_options(preset, tanks_size), config["depth"]).validate()
+        presets.with_overrides(preset_fusion_options(preset), config["fusion"]).validate()
+    except AarmvsError as error:
+        raise file_error(path, f"{error} (a value of this file)") from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -110,6 +110,10 @@ def test_bad_config_and_device(capsys, tmp_path: Path) -> None:
     assert "broken.json" in _error(capsys, ["reconstruct", str(tmp_path), "-o", str(tmp_path / "o"),
                                             "--config", str(broken)])
     assert "cuda:N" in _error(capsys, ["depth", str(tmp_path), "-o", str(tmp_path / "o"), "--device", "gpu0"])
+    beyond = tmp_path / "beyond.toml"
+    beyond.write_text("[depth]\nnum_depths = 1000000\n")
+    message = _error(capsys, ["reconstruct", str(tmp_path), "-o", str(tmp_path / "o"), "--config", str(beyond)])
+    assert str(beyond) in message and "--num-depths must be at most" in message
 
 
 def test_device_cuda_n() -> None:
