@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -231,8 +232,14 @@ def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path,
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)
     interrupted = time.monotonic()
-    _, err = process.communicate(timeout=60)
-    assert time.monotonic() - interrupted < 10  # promptly, not after the views in progress
+    printed: list[tuple[str, str]] = []  # the pipes are read meanwhile, so that no write of the run waits
+    reader = threading.Thread(target=lambda: printed.append(process.communicate(timeout=60)))
+    reader.start()
+    process.wait(timeout=60)
+    ended = time.monotonic() - interrupted  # when the process ended, not when the last pipe closed
+    reader.join()
+    err = printed[0][1]
+    assert ended < 10, err  # promptly, not after the views in progress
     assert process.returncode == 130 and err.strip().splitlines()[-1] == "aarmvs depth: interrupted", err
     assert not any(Path(f"/proc/{pid}").exists() for pid in workers)
     assert _leftovers(out) == []

@@ -26,6 +26,7 @@ import math
 import threading
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -194,6 +195,10 @@ def prepare_view(scene, view_id: int, options: PrepareOptions) -> PreparedView:
 
 
 # Background preparation --------------------------------------------------------------------------------
+#: Seconds between checks for a signal while waiting for a prepared view.
+POLL_SECONDS = 0.2
+
+
 class ViewLoader:
     """Prepares views in a background thread and keeps the ``keep`` most recently used ones.
 
@@ -229,15 +234,20 @@ class ViewLoader:
             self._submit(view_id)
 
     def get(self, view_id: int) -> PreparedView:
-        """The prepared view (blocks until it is ready)."""
-        return self._submit(view_id).result()
+        """The prepared view (blocks until it is ready; a Ctrl-C meanwhile is raised at once)."""
+        future = self._submit(view_id)
+        while True:
+            try:  # short waits: a signal that another thread receives is then handled here within one
+                return future.result(timeout=POLL_SECONDS)
+            except FutureTimeout:
+                continue
 
-    def close(self) -> None:
-        """Stops the background thread (pending preparations are cancelled)."""
-        self._executor.shutdown(wait=True, cancel_futures=True)
+    def close(self, wait: bool = True) -> None:
+        """Stops the background thread (pending preparations are cancelled); ``wait``: for the one in progress."""
+        self._executor.shutdown(wait=wait, cancel_futures=True)
 
     def __enter__(self) -> "ViewLoader":
         return self
 
-    def __exit__(self, *exc_info) -> None:
-        self.close()
+    def __exit__(self, kind, *exc_info) -> None:
+        self.close(wait=kind is None)  # after an error or a Ctrl-C the view in progress is not waited for
