@@ -194,7 +194,9 @@ def _finished_views(out: Path) -> list[str]:
 def _start_and_wait_for_a_finished_view(command: list[str], out: Path) -> tuple[subprocess.Popen, list[int]]:
     """Starts ``command`` and returns once a view is finished, with the worker pids."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # As from a terminal: a test runner started in the background (SIGINT ignored) must not pass that on.
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300
     while not _finished_views(out) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
