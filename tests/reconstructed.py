@@ -21,13 +21,15 @@ class FastReconstruction:
 
 
 def reconstruct_fast_scene(root: Path) -> FastReconstruction:
-    """``aarmvs synth`` then ``aarmvs reconstruct --preset fast`` (with its evaluation) under ``root``."""
+    """``aarmvs synth`` then ``aarmvs reconstruct --preset fast --workers 1`` (with its evaluation) under ``root``."""
     from aarmvs.cli import main
 
     if not WEIGHTS.exists():
         pytest.skip("needs the released DTU weights (../shared/weights/model_dtu_v2.ckpt)")
     scene, output = root / "scene", root / "out"
     assert main(["synth", str(scene), "--views", str(VIEWS), "--size", SIZE]) == 0
+    # One depth worker, in this process: every view set of 5 views holds all 5 images, so two workers would
+    # each extract the features of all of them (measured: 60 instead of 67 CPU s); no user of it tests workers.
     assert main(["reconstruct", str(scene), "-o", str(output), "--preset", "fast", "--weights", str(WEIGHTS),
-                 "--device", "cpu", "--quiet"]) == 0
+                 "--device", "cpu", "--quiet", "--workers", "1"]) == 0
     return FastReconstruction(scene, output)

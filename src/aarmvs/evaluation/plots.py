@@ -24,11 +24,42 @@ def pyplot():
     return plt
 
 
+#: Resolution of the written figures (dots per inch) and the margin around their drawn content (inches).
+DPI, PAD_INCHES = 110, 0.1
+
+
 def save_figure(figure, path: str | Path) -> Path:
-    """Writes ``figure`` as a PNG, atomically, and closes it."""
+    """Writes ``figure`` as a PNG cropped to its drawn content plus :data:`PAD_INCHES`, atomically, and
+    closes it. The figure is drawn once and the picture cropped (matplotlib's ``bbox_inches="tight"``,
+    :func:`save_figure_tight`, lays the figure out twice: about 30 % more CPU for these figures); where
+    the content reaches beyond the figure's edges, the tight route enlarges the canvas instead."""
+    import math
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    path = Path(path)
+    figure.set_dpi(DPI)
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
+    canvas.draw()
+    box = figure.get_tightbbox(canvas.get_renderer()).padded(PAD_INCHES)
+    rgba = np.asarray(canvas.buffer_rgba())
+    height, width = rgba.shape[:2]
+    left, right = math.floor(box.x0 * DPI), math.ceil(box.x1 * DPI)
+    top, bottom = height - math.ceil(box.y1 * DPI), height - math.floor(box.y0 * DPI)
+    if left < 0 or top < 0 or right > width or bottom > height:
+        return save_figure_tight(figure, path)
+    with atomic_path(path) as temporary:
+        Image.fromarray(rgba[top:bottom, left:right]).save(temporary, format="png")
+    pyplot().close(figure)
+    return path
+
+
+def save_figure_tight(figure, path: str | Path) -> Path:
+    """:func:`save_figure` through matplotlib's ``bbox_inches="tight"`` (the plain route)."""
     path = Path(path)
     with atomic_path(path) as temporary:
-        figure.savefig(temporary, format="png", dpi=110, bbox_inches="tight")
+        figure.savefig(temporary, format="png", dpi=DPI, bbox_inches="tight", pad_inches=PAD_INCHES)
     pyplot().close(figure)
     return path
 
