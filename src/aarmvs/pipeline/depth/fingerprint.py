@@ -141,6 +141,10 @@ class ResumeCheck:
         reasons = ", ".join(f"{reason} ({count})" for reason, count in counts.items())
         return f"recomputing {total} finished view{'s' * (total != 1)}: {reasons}"
 
+    def only(self, ids: Sequence[int]) -> ResumeCheck:
+        """The check of ``ids`` alone (a rank's share of the views)."""
+        return ResumeCheck({v: self.stale[v] for v in ids if v in self.stale}, {v: self.records[v] for v in ids})
+
 
 def check_resume(outputs: OutputLayout, scene, ids: Sequence[int], sets: dict[int, list[int]], hypotheses: dict[int, np.ndarray],
                  options, resume: bool = True) -> ResumeCheck:

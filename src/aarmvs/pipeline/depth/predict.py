@@ -28,7 +28,7 @@ from aarmvs.io.lock import output_lock
 from aarmvs.io.manifest import check_output_folder
 from aarmvs.io.scene import Scene, read_scene
 from aarmvs.model.weights import RELEASED
-from aarmvs.pipeline.depth.fingerprint import check_resume
+from aarmvs.pipeline.depth.fingerprint import ResumeCheck, check_resume
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.outputs import ViewComputer
 from aarmvs.pipeline.depth.predictor import DepthPredictor, build_predictor
@@ -71,14 +71,20 @@ class DepthRun:
 
 
 def predict_depths(scene: Scene, outputs: OutputLayout, options: DepthOptions, predictor: DepthPredictor,
-                   plan: ViewPlan, resume: bool = True, show_progress: bool = True) -> DepthRun:
+                   plan: ViewPlan, resume: bool = True, show_progress: bool = True,
+                   check: ResumeCheck | None = None) -> DepthRun:
     """Computes and writes the depth maps of the references of ``plan`` (made by :func:`plan_views`).
 
     ``options`` are validated by the caller (:func:`run_depth`, or ``reconstruct`` for all its stages).
-    ``resume`` keeps finished views whose fingerprint matches (false: ``--overwrite``). The caller also
-    writes ``settings.json`` (see :func:`run_depth`).
+    ``resume`` keeps finished views whose fingerprint matches (false: ``--overwrite``). ``check``: the
+    caller's :func:`check_resume` of (at least) these views with the same ``resume``, made since the
+    output last changed; without it the views are checked here. The caller also writes
+    ``settings.json`` (see :func:`run_depth`).
     """
-    check = check_resume(outputs, scene, plan.ids, plan.sets, plan.hypotheses, options, resume)
+    if check is None:
+        check = check_resume(outputs, scene, plan.ids, plan.sets, plan.hypotheses, options, resume)
+    else:
+        check = check.only(plan.ids)
     todo = [view_id for view_id in plan.ids if view_id in check.stale]
     run = DepthRun([ViewResult(v, 0.0, True, outputs.depth(v)) for v in plan.ids if v not in todo],
                    recomputed=check.recomputed())

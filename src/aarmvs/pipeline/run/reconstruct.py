@@ -239,14 +239,16 @@ def resume_check(scene, outputs: OutputLayout, plan: ViewPlan, options: Reconstr
 
 
 def run_depth_stage(scene, outputs: OutputLayout, plan: ViewPlan, options: ReconstructOptions,
-                    context: DistributedContext, predictor, pending_all: list[int]):
-    """Every rank computes its share of the views; all ranks then meet (and fail together)."""
+                    context: DistributedContext, predictor, check: ResumeCheck):
+    """Every rank computes its share of the views (``check``: :func:`resume_check` of them all); all ranks
+    then meet (and fail together)."""
 
     def work():
         device = resolve_device(options.depth.device, context.local_rank)
-        announce_plan(scene, plan, pending_all, predictor, device, options, context)
+        announce_plan(scene, plan, list(check.stale), predictor, device, options, context)
         return predict_depths(scene, outputs, options.depth, predictor, plan.only(context.shard(list(plan.ids))),
-                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main)
+                              resume=not options.overwrite, show_progress=options.show_progress and context.is_main,
+                              check=check)
 
     return together(context, work, "another rank failed while computing depth maps (see its message above)")
 
@@ -437,7 +439,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
         log(warning)
     with timer.stage("depth"):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, plan, options, context, predictor, list(check.stale))
+        run_depth_stage(scene, outputs, plan, options, context, predictor, check)
     if not context.is_main:
         return None
     with timer.stage("fusion"):
