@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from aarmvs.model.engines.convolution import conv_layer
 from aarmvs.model.layers import conv_gn_relu, group_norm
 
 
@@ -76,7 +77,9 @@ class ViewReweighting(nn.Module):
         return self.reweight_network[2]
 
     def forward(self, cost: torch.Tensor) -> torch.Tensor:
-        return self.reweight_network(cost)
+        # The 3x3 convolution through conv_layer (its float64 route), the rest as the layers are.
+        hidden = self.norm(conv_layer(self.conv, cost)).relu_()
+        return self.reweight_network[1:](hidden)
 
 
 def matching_costs(reference: torch.Tensor, warped_sources: torch.Tensor) -> torch.Tensor:

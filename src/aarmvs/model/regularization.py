@@ -20,6 +20,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from aarmvs.model.engines.convolution import conv2d, conv_layer
 from aarmvs.model.layers import group_norm
 
 CellState = tuple[torch.Tensor, torch.Tensor]
@@ -40,12 +41,12 @@ class ConvLSTMCell(nn.Module):
         hidden = self.hidden_channels
         if state is None:
             # h = 0: only the input half of the kernel contributes; c = 0: the forget gate is unused.
-            gates = F.conv2d(x, self.conv.weight[:, : x.shape[1]], self.conv.bias, padding=1)
+            gates = conv2d(x, self.conv.weight[:, : x.shape[1]], self.conv.bias, padding=1)
             sig = torch.sigmoid(gates[:, : 3 * hidden])
             cell = sig[:, :hidden] * torch.tanh(gates[:, 3 * hidden :])
         else:
             h, c = state
-            gates = self.conv(torch.cat([x, h.to(x.dtype)], dim=1))
+            gates = conv_layer(self.conv, torch.cat([x, h.to(x.dtype)], dim=1))
             sig = torch.sigmoid(gates[:, : 3 * hidden])
             cell = torch.addcmul(sig[:, hidden : 2 * hidden] * c, sig[:, :hidden], torch.tanh(gates[:, 3 * hidden :]))
         return sig[:, 2 * hidden :] * torch.tanh(cell), cell
@@ -86,5 +87,5 @@ class RecurrentRegularization(nn.Module):
         s2 = cells[2](F.max_pool2d(s1[0], 2), old[2])
         s3 = cells[3](torch.cat([self.deconv_0(s2[0]), s1[0]], dim=1), old[3])
         s4 = cells[4](torch.cat([self.deconv_1(s3[0]), s0[0]], dim=1), old[4])
-        score = self.conv_0(s4[0]).squeeze(1)
+        score = conv_layer(self.conv_0, s4[0]).squeeze(1)
         return score, [s0, s1, s2, s3, s4]

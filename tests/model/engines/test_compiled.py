@@ -1,5 +1,6 @@
 """The compiled CPU kernels (numba) equal the fused engine's eager tensor operations."""
 
+import logging
 import subprocess
 import sys
 
@@ -8,7 +9,9 @@ import pytest
 import torch
 
 from aarmvs.errors import AarmvsError
+from aarmvs.model import engines
 from aarmvs.model.aggregation import ViewReweighting
+from aarmvs.model.engines import compiled
 from aarmvs.model.engines.compiled import as_array, resolve_kernels
 from aarmvs.model.engines.fused_modules import FastReweighting, FusedRecurrence
 from aarmvs.model.inference import InferenceSettings
@@ -126,20 +129,25 @@ def test_kernel_choice():
         resolve_kernels("numba", torch.device("meta"))
 
 
-def test_without_numba_the_eager_engine_runs_and_says_so_once():
-    script = (
-        "import sys, logging, torch; sys.modules['numba'] = None\n"
-        "logging.basicConfig(level=logging.WARNING, format='%(message)s')\n"
-        "from aarmvs.model.network import AARMVSNet\n"
-        "from tests.model.engines.test_engines import engine_inputs\n"
-        "model = AARMVSNet().eval(); features, projections, depth_values = engine_inputs(depths=2)\n"
-        "for _ in range(2): out = model.infer_from_features(features, projections, depth_values)\n"
-        "print(tuple(out['depth'].shape))\n"
-    )
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == f"(1, {HEIGHT}, {WIDTH})"
-    lines = [line for line in result.stderr.splitlines() if "compiled CPU kernels unavailable" in line]
+def test_without_numba_the_eager_engine_runs_and_says_so_once(monkeypatch, caplog):
+    """As where numba is not installed: importing it fails (here in this process, with the kernels module
+    unloaded and the cached import result of :mod:`aarmvs.model.engines.compiled` emptied before and after)."""
+    monkeypatch.setitem(sys.modules, "numba", None)
+    monkeypatch.delitem(sys.modules, "aarmvs.model.engines.numba_kernels")
+    monkeypatch.delattr(engines, "numba_kernels")
+    compiled._numba_kernels.cache_clear()
+    compiled._warn_once.cache_clear()
+    try:
+        model = AARMVSNet().eval()
+        features, projections, depth_values = engine_inputs(depths=2)
+        with caplog.at_level(logging.WARNING, logger=compiled.__name__):
+            for _ in range(2):
+                out = model.infer_from_features(features, projections, depth_values)
+    finally:
+        compiled._numba_kernels.cache_clear()
+        compiled._warn_once.cache_clear()
+    assert tuple(out["depth"].shape) == (1, HEIGHT, WIDTH)
+    lines = [record.getMessage() for record in caplog.records if "compiled CPU kernels unavailable" in record.getMessage()]
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
 
 
