@@ -85,7 +85,8 @@ def test_float64_shifted_products_have_the_gradients_of_conv2d() -> None:
 
 
 def test_other_convolutions_go_to_conv2d() -> None:
-    """float32, strided, unpadded, grouped and 1x1 convolutions are ``F.conv2d``'s own, bit for bit."""
+    """float32, strided, unpadded, grouped, 1x1 and dilated convolutions are ``F.conv2d``'s own, and a layer
+    padding other than with zeros is the layer's own, bit for bit."""
     generator = torch.Generator().manual_seed(3)
     inputs = torch.randn(1, 8, 12, 10, generator=generator, dtype=torch.float64)
     weight = torch.randn(8, 8, 3, 3, generator=generator, dtype=torch.float64)
@@ -95,3 +96,5 @@ def test_other_convolutions_go_to_conv2d() -> None:
     for x, w, options in cases:
         assert not shifted_route_applies(x, w, **options)
         assert torch.equal(conv2d(x, w, None, **options), F.conv2d(x, w, None, **options))
+    reflecting = torch.nn.Conv2d(8, 8, 3, padding=1, padding_mode="reflect").double()  # its own padding
+    assert torch.equal(conv_layer(reflecting, inputs), reflecting(inputs))
