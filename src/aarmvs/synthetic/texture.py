@@ -13,8 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -39,6 +37,8 @@ class SolidNoise:
         lattice = rng.random((channels, table_size, table_size, table_size), dtype=np.float32)
         # Pad by one cell (periodic copy) so trilinear sampling of [0, N] wraps exactly.
         padded = np.pad(lattice, ((0, 0), (0, 1), (0, 1), (0, 1)), mode="wrap")
+        import torch  # here, not at the top: ``synth`` refuses a bad output folder without torch's start-up
+
         self.table = torch.from_numpy(padded)[None]  # (1, C, N+1, N+1, N+1)
         self.table_size = table_size
         self.channels = channels
@@ -75,6 +75,9 @@ class SolidNoise:
         lattice = np.mod(lattice, np.float32(self.table_size))
         lattice *= np.float32(2.0 / self.table_size)
         lattice -= np.float32(1.0)
+        import torch
+        import torch.nn.functional as F
+
         # grid_sample's (x, y, z) index (W, H, D); align_corners=True maps -1..1 onto 0..N.
         values = F.grid_sample(
             self.table, torch.from_numpy(lattice)[None, None], mode="bilinear", padding_mode="border",
