@@ -26,7 +26,7 @@ from aarmvs.pipeline.depth.workers import (
     resolved_workers,
     torch_threads,
 )
-from tests.support import SHARED
+from tests.support import SHARED, run_aarmvs_here
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
 BIN = Path(sys.executable).parent
@@ -224,13 +224,14 @@ def test_a_killed_worker_ends_the_run_naming_its_view(scene: Path, tmp_path: Pat
 @pytest.mark.slow
 @pytest.mark.weights
 def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path, tmp_path: Path) -> None:
-    """Six references for two workers: when the first view is finished, the others are in progress or
+    """Four references for two workers: when the first view is finished, the others are in progress or
     waiting; a Ctrl-C then ends the run at once, whatever the parent and the workers are doing, and a rerun
-    computes only what was not finished."""
+    computes only what was not finished. At 192 hypotheses a view takes longer than the 10 s allowed."""
     out = tmp_path / "out"
-    refs = VIEWS
-    command = [str(BIN / "aarmvs"), "depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192",
-               "--workers", "2"]
+    refs = 4  # one view finished, one in progress in each worker, one waiting
+    arguments = ["depth", str(scene), "-o", str(out), *FLAGS, "--num-depths", "192", "--ref-views", f"0-{refs - 1}",
+                 "--workers", "2"]
+    command = [str(BIN / "aarmvs"), *arguments]
     process, workers = _start_and_wait_for_a_finished_view(command, out)
     process.send_signal(signal.SIGINT)
     interrupted = time.monotonic()
@@ -248,8 +249,7 @@ def test_ctrl_c_stops_every_worker_keeps_finished_views_and_resumes(scene: Path,
     finished = {f"{name}.pfm": (out / "depth" / f"{name}.pfm").stat().st_mtime_ns for name in _finished_views(out)}
     assert 1 <= len(finished) < refs
 
-    again = subprocess.run([*command, "--quiet"], capture_output=True, text=True, timeout=600,
-                           env={**os.environ, "OMP_NUM_THREADS": "1"})
+    again = run_aarmvs_here(*arguments, "--quiet")  # resuming is not about the process: run in this one
     assert again.returncode == 0, again.stderr
     assert f"{refs - len(finished)} computed" in again.stdout and f"{len(finished)} already finished" in again.stdout
     assert {name: (out / "depth" / name).stat().st_mtime_ns for name in finished} == finished
