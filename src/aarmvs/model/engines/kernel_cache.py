@@ -21,10 +21,6 @@ from pathlib import Path
 NUMBA_CACHE_ENV = "NUMBA_CACHE_DIR"
 #: The project's cache root (shared with the downloaded weights).
 CACHE_ENV = "AARMVS_CACHE"
-#: CPU seconds to compile the kernels one dtype needs, measured on a 2-core AMD EPYC (Zen 1, AVX2)
-#: with ``benchmarks/bench_inference.py`` (``kernel_first_run_cpu_seconds_*``), rounded up: what the
-#: plan line says before a first run.
-COMPILE_SECONDS = {"fp32": 20.0, "bf16": 30.0}
 
 
 def cache_folder() -> Path:

@@ -41,6 +41,9 @@ from numba import njit, types  # noqa: E402  (after the CPU features are set)
 from numba.extending import intrinsic, overload  # noqa: E402
 
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
+#: The helpers the kernels call: compiled into each kernel that calls them, not cached on their own (so that
+#: processes compiling disjoint kernels at once never write the same cache index: :mod:`.kernel_compile`).
+_INNER = {**_JIT, "cache": False}
 
 # exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
 # parts (Cody and Waite) so that n ln 2 is exact; exp(r) - 1 from its Taylor series to r^7 / 7!
@@ -97,12 +100,12 @@ def _prefetch(typingctx, array, element):
     return types.void(array, element), codegen
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _from_bf16(bits):
     return _float_from_bits(np.uint32(bits) << np.uint32(16))
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _to_bf16(value):
     bits = _bits_from_float(value)
     return np.uint16((bits + np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1))) >> np.uint32(16))
@@ -139,7 +142,7 @@ def _store_typed(array, row, column, value):
     return store
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _expm1(x):
     """``exp(x) - 1`` without cancellation near 0: ``2^n (exp(r) - 1) + (2^n - 1)``."""
     x = min(max(x, _EXP_LOW), _EXP_HIGH)
@@ -150,12 +153,12 @@ def _expm1(x):
     return scale * taylor + (scale - _ONE)
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _sigmoid(x):
     return _ONE / (_TWO + _expm1(-x))
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _tanh(x):
     """``expm1(2x) / (expm1(2x) + 2)``: exactly +-1 where float32 ``tanh`` saturates, relative accuracy
     near 0."""
@@ -199,13 +202,13 @@ def bilinear_taps(rays, trans, depth, width, height, view_rows, first_row, weigh
         first_row[p] = view_rows + (np.int64(corner_y) + 1) * padded_width + np.int64(corner_x) + 1
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _sampled_difference(table, r0, r2, w0, w1, w2, w3, rr, c):
     """The bilinear sample of channel ``c`` from the corner rows ``r0, r0+1, r2, r2+1`` minus the reference row."""
     return w0 * table[r0, c] + w1 * table[r0 + 1, c] + w2 * table[r2, c] + w3 * table[r2 + 1, c] - table[rr, c]
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _gathered_cost(table, first_row, weights, padded_width, reference_rows, cost, channels):
     pixels = cost.shape[0]
     for p in range(pixels):
@@ -236,7 +239,7 @@ def gathered_cost(table, first_row, weights, padded_width, reference_rows, cost)
 
 
 # Reweighting tail and aggregation over the views -----------------------------------------------------
-@njit(**_JIT)
+@njit(**_INNER)
 def _group_affine(sums, squares, count, groups, eps, weight, bias):
     """Per-channel float32 ``(scale, shift)`` with ``GroupNorm(x) = x * scale + shift``, from the float64
     per-channel sums and sums of squares of ``count`` values each (variance ``E[x^2] - E[x]^2``)."""
@@ -257,7 +260,7 @@ def _group_affine(sums, squares, count, groups, eps, weight, bias):
     return scale, shift
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _planar_affine(planes, groups, eps, weight, bias):
     """:func:`_group_affine` of planar ``(C, P)`` float32 data: float32 sums over blocks of pixels (they
     vectorise) added in float64."""
@@ -275,7 +278,7 @@ def _planar_affine(planes, groups, eps, weight, bias):
     return _group_affine(sums, squares, pixels, groups, eps, weight, bias)
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _normalised_linear4(planes, scale, shift, relu, weight, bias, out):
     """``out = weight @ act(planes * scale + shift) + bias`` for planar ``(4, P)`` data (a GroupNorm's affine
     map, a ReLU if ``relu``, a 1x1 convolution) in one pass along the pixels."""
@@ -291,7 +294,7 @@ def _normalised_linear4(planes, scale, shift, relu, weight, bias, out):
             out[o, p] = bias[o] + weight[o, 0] * a0 + weight[o, 1] * a1 + weight[o, 2] * a2 + weight[o, 3] * a3
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _shifted_tap_sums(taps, bias, width, planar):
     """``planar (4, P)``: a 3x3 convolution with 4 outputs (zero padding) from its per-pixel tap products
     ``taps (P, 36)``, column ``(3 dy + dx) * 4 + o`` holding pixel ``p``'s contribution to output ``o`` of
@@ -375,7 +378,7 @@ def mean_cost_into(total, divisor, buffer):
 
 
 # ConvLSTM cell update --------------------------------------------------------------------------------
-@njit(**_JIT)
+@njit(**_INNER)
 def _lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled, hidden):
     pool = pooled.shape[0] > 0
     for p in range(cell.shape[0]):
@@ -414,7 +417,7 @@ def lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, poole
         _lstm_update(gates, cell, buffer, column, mirror, mirror_column, width, pooled, hidden)
 
 
-@njit(**_JIT)
+@njit(**_INNER)
 def _pool_row_pair(source, column, channels, top_start, width, target):
     """2x2 max-pool of the two image rows starting at pixel ``top_start`` into one row of ``target``."""
     half_width = width // 2
@@ -482,7 +485,7 @@ def score_from_taps(taps, bias, width, score):
 
 
 # The online softmax over the hypotheses ---------------------------------------------------------------
-@njit(**_JIT)
+@njit(**_INNER)
 def _exp(x):
     return _expm1(x) + _ONE
 

@@ -16,7 +16,8 @@ import torch
 
 from aarmvs.device import resolve_device
 from aarmvs.model.engines.compiled import resolve_kernels
-from aarmvs.model.engines.kernel_cache import record_compiled
+from aarmvs.model.engines.kernel_cache import record_compiled, will_compile
+from aarmvs.model.engines.kernel_compile import compile_kernels
 from aarmvs.model.inference import InferenceSettings
 from aarmvs.model.network import AARMVSNet
 from aarmvs.model.weights import load_network
@@ -97,19 +98,28 @@ class DepthPredictor:
         confidence = result["confidence"][0].float().cpu().numpy()
         return depth, confidence
 
+    @property
+    def kernel_dtype(self) -> str:
+        """The dtype whose compiled CPU kernels this predictor calls ("fp32" or "bf16")."""
+        return "bf16" if self.dtype == torch.bfloat16 else "fp32"
+
     def warm_up(self) -> None:
         """Runs a tiny sweep on the CPU with these settings, so that the fused engine's compiled kernels
-        are loaded from numba's cache (or compiled) now: before forking worker processes, which then
-        share them; records that they are cached (:func:`aarmvs.model.engines.kernel_cache.will_compile`).
-        For a predictor on the CPU."""
+        are loaded from numba's cache (or compiled, on all usable cores at once:
+        :func:`~aarmvs.model.engines.kernel_compile.compile_kernels`) now: before forking worker processes,
+        which then share them; records that they are cached
+        (:func:`aarmvs.model.engines.kernel_cache.will_compile`). For a predictor on the CPU."""
+        compiled = resolve_kernels(self.settings.kernels, torch.device("cpu")) is not None
+        if compiled and will_compile(self.kernel_dtype):
+            compile_kernels(self.kernel_dtype)
         images = torch.rand(1, 2, 3, 16, 16, generator=torch.Generator().manual_seed(0))
         projections = torch.eye(4).repeat(1, 2, 1, 1)
         projections[0, :, :3, :3] = torch.tensor([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
         projections[0, 1, 0, 3] = -1.6
         with torch.no_grad():
             self.model(images, projections, torch.tensor([[2.0, 3.0]]), self.settings)
-        if resolve_kernels(self.settings.kernels, torch.device("cpu")) is not None:
-            record_compiled("bf16" if self.dtype == torch.bfloat16 else "fp32")
+        if compiled:
+            record_compiled(self.kernel_dtype)
 
 
 def inference_settings(options: DepthOptions, device: torch.device) -> InferenceSettings:

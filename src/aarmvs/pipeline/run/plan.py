@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from aarmvs.model.engines.compiled import resolve_kernels
-from aarmvs.model.engines.kernel_cache import COMPILE_SECONDS, cache_folder, will_compile
+from aarmvs.model.engines.kernel_cache import cache_folder, will_compile
+from aarmvs.model.engines.kernel_compile import expected_seconds, usable_cores
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predictor import DepthPredictor
 from aarmvs.pipeline.depth.prepare import ViewLoader, plan_geometry
@@ -45,12 +46,13 @@ def prepare_kernels(predictor: DepthPredictor, device: torch.device, show: bool)
     long it takes and where they are kept, and one how long it took."""
     if device.type != "cpu" or resolve_kernels(predictor.settings.kernels, device) is None:
         return
-    dtype = "bf16" if predictor.dtype == torch.bfloat16 else "fp32"
+    dtype = predictor.kernel_dtype
     if not will_compile(dtype):
         predictor.warm_up()
         return
-    log(f"compiling the CPU kernels for {dtype} (once per numba version and CPU: about "
-        f"{format_seconds(COMPILE_SECONDS[dtype])}, cached in {cache_folder()})", show)
+    cores = usable_cores()
+    log(f"compiling the CPU kernels for {dtype} on {cores} core{'s' if cores > 1 else ''} (once per numba version "
+        f"and CPU: about {format_seconds(expected_seconds(cores))}, cached in {cache_folder()})", show)
     start = time.perf_counter()
     predictor.warm_up()
     log(f"CPU kernels compiled in {format_seconds(time.perf_counter() - start)}", show)

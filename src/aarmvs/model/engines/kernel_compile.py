@@ -1,0 +1,167 @@
+"""Compiles the kernels a sweep of one dtype calls, split over several processes, into numba's disk cache.
+
+A first run compiles the eight kernels of its dtype (:mod:`.numba_kernels`); compiled one after another
+that is about 18 CPU s here. :func:`compile_kernels` gives each process a disjoint share of the kernels
+(balanced by :data:`COMPILE_COST`): this process compiles its own share while helper processes
+(``python -m aarmvs.model.engines.kernel_compile DTYPE NAME...``, which import numba but not torch)
+compile theirs into the cache, then this process asks numba for every kernel, which loads the helpers'
+work from the cache. Whatever a helper did not leave there (it failed, timed out, or the cache is not
+shared) is compiled here instead, so the result never depends on the helpers.
+
+numba writes each cache file under a temporary name and renames it, so a killed helper leaves no
+half-written entry. Each kernel's index file is written by the one process that owns the kernel; the
+helpers those kernels call are not cached on disk (``numba_kernels._INNER``), so no two processes write
+the same index.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from types import ModuleType
+
+#: The storage type of the engine's buffers per dtype: float32, or bfloat16 as its ``uint16`` bits.
+STORAGE = {"fp32": "float32", "bf16": "uint16"}
+#: Wall seconds to compile each kernel alone in a fresh process, the larger of float32 and bfloat16 (2-core
+#: AMD EPYC 7551, Zen 1; the helpers a kernel calls counted in it): the weights the shares are balanced by.
+COMPILE_COST = {
+    "reweight_and_accumulate": 9.0, "lstm_update": 4.4, "group_norm_relu_into": 2.6, "gathered_cost": 2.0,
+    "softmax_argmax_update": 1.5, "bilinear_taps": 1.3, "score_from_taps": 1.2, "as_float32_into": 1.0,
+}
+#: Wall seconds a helper process takes to start (Python, NumPy, numba) and the warm-up sweep after the compiles.
+OVERHEAD_SECONDS = 2.0
+#: A helper running longer than this is stopped (its kernels are then compiled here).
+HELPER_TIMEOUT_SECONDS = 300.0
+
+
+def signatures(dtype: str) -> dict[str, tuple]:
+    """The numba signature of each kernel a sweep of ``dtype`` ("fp32" or "bf16") calls, as the fused engine
+    passes its arguments (``tests/model/engines/test_kernel_compile.py`` holds them equal to a real sweep's)."""
+    from numba import types
+
+    low = getattr(types, STORAGE[dtype])
+    f32, f64, i64 = types.float32, types.float64, types.int64
+
+    def array(element, dims: int, layout: str = "C"):
+        return types.Array(element, dims, layout)
+
+    f1, f2, f3, i1, x2 = array(f32, 1), array(f32, 2), array(f32, 3), array(i64, 1), array(low, 2)
+    return {
+        "bilinear_taps": (f2, f1, f1, i64, i64, i64, i1, f2),
+        "gathered_cost": (f2, i1, f2, i64, i64, x2),
+        "reweight_and_accumulate": (x2, f1, i64, f3, f64, i64, f3, f2, f1, f32, x2, f2, types.boolean, f32, x2, f3),
+        "lstm_update": (x2, f2, x2, i64, x2, i64, i64, x2),
+        "group_norm_relu_into": (x2, i64, f1, f1, f64, x2),
+        "as_float32_into": (array(low, 2, "A"), f2),
+        "score_from_taps": (f2, f32, i64, f1),
+        "softmax_argmax_update": (f1, i64, f1, f1, i1, f1, f1, f1, array(types.boolean, 1)),
+    }
+
+
+def shares(names: Sequence[str], count: int) -> list[list[str]]:
+    """``names`` split into at most ``count`` non-empty lists of about equal :data:`COMPILE_COST` (the costliest
+    first, each to the lightest list)."""
+    lists: list[list[str]] = [[] for _ in range(max(1, min(count, len(names))))]
+    loads = [0.0] * len(lists)
+    for name in sorted(names, key=lambda name: -COMPILE_COST.get(name, 1.0)):
+        lightest = loads.index(min(loads))
+        lists[lightest].append(name)
+        loads[lightest] += COMPILE_COST.get(name, 1.0)
+    return [share for share in lists if share]
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def expected_seconds(processes: int) -> float:
+    """About how long (wall seconds) compiling a dtype's kernels takes in ``processes`` processes on free cores."""
+    costliest = max(sum(COMPILE_COST[name] for name in share) for share in shares(list(COMPILE_COST), processes))
+    return costliest + OVERHEAD_SECONDS
+
+
+def _compiled(kernels: ModuleType, dtype: str, name: str) -> bool:
+    """Whether this process already holds kernel ``name`` for ``dtype``."""
+    return signatures(dtype)[name] in [tuple(signature) for signature in getattr(kernels, name).signatures]
+
+
+def _compile_here(kernels: ModuleType, dtype: str, names: Sequence[str]) -> None:
+    table = signatures(dtype)
+    for name in names:
+        getattr(kernels, name).compile(table[name])
+
+
+def _cache_writable(kernels: ModuleType) -> bool:
+    """Whether numba can write the kernels' cache folder (where helpers would leave their work)."""
+    cache = getattr(kernels.lstm_update, "_cache", None)
+    path = getattr(cache, "_cache_path", None)
+    return bool(path) and os.path.isdir(path) and os.access(path, os.W_OK)
+
+
+def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.executable) -> int:
+    """Compiles (or loads from the cache) every kernel a sweep of ``dtype`` calls, in ``processes`` processes
+    at once (default: one per usable core, at most one per kernel); returns how many helper processes
+    finished their share. One process where the cache folder is not writable; ``python`` runs the helpers."""
+    from aarmvs.model.engines import numba_kernels
+
+    from numba.core import config
+
+    names = [name for name in signatures(dtype) if not _compiled(numba_kernels, dtype, name)]
+    if not names:
+        return 0
+    count = usable_cores() if processes is None else processes
+    if not _cache_writable(numba_kernels):
+        count = 1
+    own, *others = shares(names, count)
+    environment = _helper_environment(config.CACHE_DIR)
+    helpers = [subprocess.Popen([python, "-m", __name__, dtype, *share], stdin=subprocess.DEVNULL, env=environment,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+               for share in others]
+    _compile_here(numba_kernels, dtype, own)
+    finished = sum(_wait(helper, time.monotonic() + HELPER_TIMEOUT_SECONDS) for helper in helpers)
+    _compile_here(numba_kernels, dtype, [name for share in others for name in share])  # the cache, or compiled here
+    return finished
+
+
+def _helper_environment(cache_dir: str) -> dict[str, str]:
+    """This environment, with this process's numba cache folder and this copy of ``aarmvs`` first on the path
+    (the cache entries are keyed by the kernels' source file)."""
+    import aarmvs
+
+    environment = dict(os.environ)
+    if cache_dir:
+        environment["NUMBA_CACHE_DIR"] = cache_dir
+    source_root = os.path.dirname(os.path.dirname(os.path.abspath(aarmvs.__file__)))
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [source_root, environment.get("PYTHONPATH")]))
+    return environment
+
+
+def _wait(helper: subprocess.Popen, deadline: float) -> bool:
+    """Whether ``helper`` exits cleanly before ``deadline`` (``time.monotonic``); stops it if not."""
+    try:
+        helper.communicate(timeout=max(0.0, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        helper.kill()
+        helper.communicate()
+        return False
+    return helper.returncode == 0
+
+
+def main(arguments: Sequence[str]) -> int:
+    """A helper: compiles the named kernels of a dtype into the cache (``DTYPE NAME...``)."""
+    from aarmvs.model.engines import numba_kernels
+
+    dtype, *names = arguments
+    _compile_here(numba_kernels, dtype, names)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

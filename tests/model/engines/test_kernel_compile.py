@@ -1,0 +1,78 @@
+"""The kernels a sweep calls, compiled in several processes at once into the cache the sweep then loads."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from aarmvs.model.engines import kernel_compile
+
+
+def test_shares_are_disjoint_covering_and_balanced() -> None:
+    names = list(kernel_compile.COMPILE_COST)
+    for count in (1, 2, 3, 16):
+        shares = kernel_compile.shares(names, count)
+        assert sorted(name for share in shares for name in share) == sorted(names)
+        assert len(shares) == min(count, len(names))
+    two = [sum(kernel_compile.COMPILE_COST[name] for name in share) for share in kernel_compile.shares(names, 2)]
+    assert max(two) - min(two) <= min(kernel_compile.COMPILE_COST.values())
+    assert kernel_compile.shares([], 2) == []
+
+
+def test_expected_seconds_fall_with_processes_down_to_the_costliest_kernel() -> None:
+    one, two = kernel_compile.expected_seconds(1), kernel_compile.expected_seconds(2)
+    assert one == pytest.approx(sum(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS)
+    assert two < 0.6 * one
+    assert kernel_compile.expected_seconds(8) == max(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS
+
+
+def _first_run(tmp_path: Path, dtype: str, python: str) -> list[str]:
+    """A fresh process with an empty numba cache: compile_kernels in 2 processes, then the warm-up sweep.
+    Prints: helpers finished, kernels loaded from the cache, kernels compiled here, and the kernels whose
+    compiled signatures after the sweep differ from ``signatures(dtype)``."""
+    script = (
+        "import torch\n"
+        "from aarmvs.model.engines import kernel_compile, numba_kernels\n"
+        "from aarmvs.model.inference import InferenceSettings\n"
+        "from aarmvs.model.network import AARMVSNet\n"
+        "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
+        f"finished = kernel_compile.compile_kernels({dtype!r}, processes=2, python={python!r})\n"
+        f"dtype = torch.{'bfloat16' if dtype == 'bf16' else 'float32'}\n"
+        "DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=dtype)).warm_up()\n"
+        f"table = kernel_compile.signatures({dtype!r})\n"
+        "kernels = {name: getattr(numba_kernels, name) for name in table}\n"
+        "loaded = sorted(name for name, k in kernels.items() if k.stats.cache_hits and not k.stats.cache_misses)\n"
+        "compiled = sorted(name for name, k in kernels.items() if k.stats.cache_misses)\n"
+        "other = sorted(name for name, k in kernels.items() if [tuple(s) for s in k.signatures] != [table[name]])\n"
+        "print(finished, ','.join(loaded) or '-', ','.join(compiled) or '-', ','.join(other) or '-')\n"
+    )
+    environment = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    result = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0, result.stderr
+    return result.stdout.split()
+
+
+@pytest.mark.slow
+def test_helpers_fill_the_cache_that_the_sweep_then_loads(tmp_path: Path) -> None:
+    """float32: the helper's share is loaded from the cache, not compiled; the parent compiled only its own share,
+    and the sweep needs no signature beyond the table."""
+    finished, loaded, compiled, other = _first_run(tmp_path, "fp32", sys.executable)
+    own, helper = kernel_compile.shares(list(kernel_compile.signatures("fp32")), 2)
+    assert finished == "1"
+    assert loaded.split(",") == sorted(helper) and compiled.split(",") == sorted(own)
+    assert other == "-"
+
+
+@pytest.mark.slow
+def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path) -> None:
+    """bfloat16 with a helper that exits with an error at once: the parent compiles every kernel itself, and the
+    sweep needs no signature beyond the table."""
+    finished, loaded, compiled, other = _first_run(tmp_path, "bf16", "/bin/false")
+    assert finished == "0" and loaded == "-"
+    assert compiled.split(",") == sorted(kernel_compile.signatures("bf16"))
+    assert other == "-"
