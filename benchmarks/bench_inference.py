@@ -44,6 +44,7 @@ import torch
 import torch.nn.functional as F
 
 import common
+from aarmvs.model.engines.kernel_compile import usable_cores
 from aarmvs.model.inference import InferenceSettings
 from aarmvs.shared import shared_folder
 from common import ISA_LIMITS, cpu_description, parse_size
@@ -167,35 +168,54 @@ def count_flops(network, features, projections, depth_values) -> tuple[float, fl
     return one + per_hypothesis * (depth_values.shape[1] - 1), float(counter.get_total_flops())
 
 
-def kernel_compile_seconds() -> dict:
+def kernel_compile_seconds(repeats: int = 1) -> dict:
     """First-run compile time of the compiled CPU kernels each dtype needs (an empty cache) and their load time
-    once cached, each in a fresh process running a small fused sweep in that dtype: wall seconds of the sweep
-    and CPU seconds of the whole process (the compile is single-threaded; on a busy machine the CPU seconds
-    are what it costs)."""
+    once cached, each in a fresh process that does what a run does before its first view (``compile_kernels``:
+    one process per usable core) and then a small fused sweep in that dtype; beside it the same with the
+    kernels compiled in one process, alternating (``repeats`` times each). Medians of: wall seconds, CPU
+    seconds of the process and its helpers, the larger of the two (the helpers' CPU seconds are summed: the
+    wall time where each process has a free core), and the 1-minute load average at the end of each run."""
     import tempfile
 
     script = (
-        "import resource, sys, time, torch; torch.set_num_threads(1); start = time.perf_counter()\n"
+        "import os, resource, sys, time, torch; torch.set_num_threads(1); start = time.perf_counter()\n"
+        "from aarmvs.model.engines.kernel_compile import compile_kernels\n"
         "from aarmvs.model.inference import InferenceSettings\n"
         "from aarmvs.model.network import AARMVSNet\n"
         "from bench_inference import synthetic_inputs\n"
+        "processes = int(sys.argv[2]) or None\n"
+        "compile_kernels(sys.argv[1], processes=processes)\n"
         "model = AARMVSNet().eval(); images, projections, depths = synthetic_inputs(32, 24, 3, 2)\n"
         "dtype = torch.bfloat16 if sys.argv[1] == 'bf16' else torch.float32\n"
         "with torch.no_grad():\n"
         "    model(images, projections, depths, InferenceSettings(dtype=dtype))\n"
-        "usage = resource.getrusage(resource.RUSAGE_SELF)\n"
-        "print(time.perf_counter() - start, usage.ru_utime + usage.ru_stime)\n"
+        "usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]\n"
+        "own, helpers = (u.ru_utime + u.ru_stime for u in usage)\n"
+        "print(time.perf_counter() - start, own + helpers, max(own, helpers), os.getloadavg()[0])\n"
     )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+
+    def run(dtype: str, processes: int, cache: str) -> list[float]:
+        result = subprocess.run([sys.executable, "-c", script, dtype, str(processes)], env=dict(env, NUMBA_CACHE_DIR=cache),
+                                capture_output=True, text=True, check=True)
+        return [float(x) for x in result.stdout.split()[-4:]]
+
     report = {}
     for dtype in ("fp32", "bf16"):
-        with tempfile.TemporaryDirectory() as cache:
-            env = dict(os.environ, NUMBA_CACHE_DIR=cache,
-                       PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
-            runs = [[float(x) for x in subprocess.run([sys.executable, "-c", script, dtype], env=env,
-                                                      capture_output=True, text=True, check=True).stdout.split()[-2:]]
-                    for _ in range(2)]
-        report[f"kernel_first_run_seconds_{dtype}"], report[f"kernel_first_run_cpu_seconds_{dtype}"] = runs[0]
-        report[f"kernel_cached_run_seconds_{dtype}"], report[f"kernel_cached_run_cpu_seconds_{dtype}"] = runs[1]
+        runs: dict[str, list[list[float]]] = {"": [], "_one_process": []}
+        for _ in range(repeats):
+            for suffix, processes in (("_one_process", 1), ("", 0)):
+                with tempfile.TemporaryDirectory() as cache:
+                    runs[suffix].append(run(dtype, processes, cache))
+                    if suffix == "":
+                        cached = run(dtype, processes, cache)
+        for suffix, measured in runs.items():
+            wall, cpu, longest, load = (float(np.median(column)) for column in zip(*measured))
+            report[f"kernel_first_run{suffix}_seconds_{dtype}"] = wall
+            report[f"kernel_first_run{suffix}_cpu_seconds_{dtype}"] = cpu
+            report[f"kernel_first_run{suffix}_longest_process_cpu_seconds_{dtype}"] = longest
+            report[f"kernel_first_run{suffix}_load_average_{dtype}"] = load
+        report[f"kernel_cached_run_seconds_{dtype}"], report[f"kernel_cached_run_cpu_seconds_{dtype}"] = cached[:2]
     return report
 
 
@@ -368,6 +388,8 @@ def main() -> None:
     parser.add_argument("--kernels", default="auto", choices=("auto", "numba", "eager"),
                         help="the fused engine's element-wise backend (auto: compiled when available)")
     parser.add_argument("--skip-compile", action="store_true", help="do not time the kernels' first-run compilation")
+    parser.add_argument("--compile-repeats", type=int, default=1,
+                        help="first runs of each kind (all cores, one process) per dtype, alternating")
     parser.add_argument("--skip-efficiency", action="store_true", help="only the memory part")
     parser.add_argument("--isa-limits", nargs="*", default=[], choices=sorted(ISA_LIMITED),
                         help="also run the efficiency part under these ISA limits (avx2: an AVX2 laptop, "
@@ -401,12 +423,14 @@ def main() -> None:
               f"({'met' if met else 'NOT met'}); the convolutions alone are "
               f"{report['bf16_speedup_of_convolutions_alone']:.2f}x faster in bf16")
     if not args.skip_compile and args.kernels != "eager":
-        compile_report = kernel_compile_seconds()
+        compile_report = kernel_compile_seconds(args.compile_repeats)
         for key, value in compile_report.items():
             print(f"{key:40s} {value:.4g}")
-        fp32, bf16 = compile_report["kernel_first_run_cpu_seconds_fp32"], compile_report["kernel_first_run_cpu_seconds_bf16"]
-        print(f"TARGET a first run compiles its dtype's kernels in <= 15 s: fp32 {fp32:.1f} CPU s, bf16 {bf16:.1f} CPU s "
-              f"({'met' if max(fp32, bf16) <= 15 else 'NOT met'}; wall seconds above include waiting for a shared CPU)")
+        fp32, bf16 = compile_report["kernel_first_run_seconds_fp32"], compile_report["kernel_first_run_seconds_bf16"]
+        print(f"TARGET a first run compiles its dtype's kernels in <= 15 s on {usable_cores()} cores: fp32 {fp32:.1f} s, "
+              f"bf16 {bf16:.1f} s ({'met' if max(fp32, bf16) <= 15 else 'NOT met'}; load average "
+              f"{compile_report['kernel_first_run_load_average_fp32']:.1f} and "
+              f"{compile_report['kernel_first_run_load_average_bf16']:.1f}: other work on the cores slows it)")
     for limit in args.isa_limits:
         isa_limited_run(limit, args)
     if not args.skip_memory:

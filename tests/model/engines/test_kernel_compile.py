@@ -30,10 +30,10 @@ def test_expected_seconds_fall_with_processes_down_to_the_costliest_kernel() -> 
     assert kernel_compile.expected_seconds(8) == max(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS
 
 
-def _first_run(tmp_path: Path, dtype: str, python: str) -> list[str]:
-    """A fresh process with an empty numba cache: compile_kernels in 2 processes, then the warm-up sweep.
-    Prints: helpers finished, kernels loaded from the cache, kernels compiled here, and the kernels whose
-    compiled signatures after the sweep differ from ``signatures(dtype)``."""
+def _first_run(cache: Path, dtype: str, python: str) -> list[str]:
+    """A fresh process with ``$AARMVS_CACHE`` at ``cache``: compile_kernels in 2 processes, then the warm-up
+    sweep. Prints: helpers finished, kernels loaded from the cache, kernels compiled here, the kernels whose
+    compiled signatures after the sweep differ from ``signatures(dtype)``, and the test kernels compiled."""
     script = (
         "import torch\n"
         "from aarmvs.model.engines import kernel_compile, numba_kernels\n"
@@ -48,9 +48,11 @@ def _first_run(tmp_path: Path, dtype: str, python: str) -> list[str]:
         "loaded = sorted(name for name, k in kernels.items() if k.stats.cache_hits and not k.stats.cache_misses)\n"
         "compiled = sorted(name for name, k in kernels.items() if k.stats.cache_misses)\n"
         "other = sorted(name for name, k in kernels.items() if [tuple(s) for s in k.signatures] != [table[name]])\n"
-        "print(finished, ','.join(loaded) or '-', ','.join(compiled) or '-', ','.join(other) or '-')\n"
+        "print(finished, ','.join(loaded) or '-', ','.join(compiled) or '-', ','.join(other) or '-',\n"
+        "      len(numba_kernels.transcendentals.signatures))\n"
     )
-    environment = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    environment = {key: value for key, value in os.environ.items() if key != "NUMBA_CACHE_DIR"}
+    environment["AARMVS_CACHE"] = str(cache)
     result = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True, text=True,
                             timeout=600)
     assert result.returncode == 0, result.stderr
@@ -59,20 +61,22 @@ def _first_run(tmp_path: Path, dtype: str, python: str) -> list[str]:
 
 @pytest.mark.slow
 def test_helpers_fill_the_cache_that_the_sweep_then_loads(tmp_path: Path) -> None:
-    """float32: the helper's share is loaded from the cache, not compiled; the parent compiled only its own share,
-    and the sweep needs no signature beyond the table."""
-    finished, loaded, compiled, other = _first_run(tmp_path, "fp32", sys.executable)
-    own, helper = kernel_compile.shares(list(kernel_compile.signatures("fp32")), 2)
-    assert finished == "1"
-    assert loaded.split(",") == sorted(helper) and compiled.split(",") == sorted(own)
-    assert other == "-"
+    """float32 on an empty cache in ``$AARMVS_CACHE/numba``: the helper's share is loaded from the cache, not
+    compiled, the parent compiles only its own share, and the sweep needs no signature beyond the table (nor
+    the test kernels); the marker says fp32 only. A second process (its helper failing) loads every kernel from the cache."""
+    kernels = sorted(kernel_compile.signatures("fp32"))
+    own, helper = kernel_compile.shares(kernels, 2)
+    assert _first_run(tmp_path, "fp32", sys.executable) == ["1", ",".join(sorted(helper)), ",".join(sorted(own)),
+                                                            "-", "0"]
+    folder = tmp_path / "numba"
+    assert list(folder.rglob("*.nbi")) and list(folder.glob("aarmvs-kernels-fp32-*.ok"))
+    assert not list(folder.glob("aarmvs-kernels-bf16-*.ok"))
+    assert _first_run(tmp_path, "fp32", "/bin/false") == ["0", ",".join(kernels), "-", "-", "0"]
 
 
 @pytest.mark.slow
 def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path) -> None:
     """bfloat16 with a helper that exits with an error at once: the parent compiles every kernel itself, and the
     sweep needs no signature beyond the table."""
-    finished, loaded, compiled, other = _first_run(tmp_path, "bf16", "/bin/false")
-    assert finished == "0" and loaded == "-"
-    assert compiled.split(",") == sorted(kernel_compile.signatures("bf16"))
-    assert other == "-"
+    kernels = ",".join(sorted(kernel_compile.signatures("bf16")))
+    assert _first_run(tmp_path, "bf16", "/bin/false") == ["0", "-", kernels, "-", "0"]

@@ -81,7 +81,9 @@ def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) ->
 @pytest.mark.weights
 def test_prepare_kernels_says_when_it_compiles_and_then_finds_them_cached(tmp_path: Path, monkeypatch, capsys) -> None:
     from aarmvs.pipeline.depth.predictor import build_predictor
+    from aarmvs.model.engines.kernel_compile import expected_seconds, usable_cores
     from aarmvs.pipeline.run.plan import prepare_kernels
+    from aarmvs.progress import format_seconds
 
     if not WEIGHTS.exists():
         pytest.skip("needs ../shared/weights/model_dtu_v2.ckpt")
@@ -90,8 +92,10 @@ def test_prepare_kernels_says_when_it_compiles_and_then_finds_them_cached(tmp_pa
     predictor = build_predictor(DepthOptions(weights=str(WEIGHTS), device="cpu"), torch.device("cpu"))
     prepare_kernels(predictor, torch.device("cpu"), show=True)
     first = capsys.readouterr().err.splitlines()
-    assert first[0].startswith("compiling the CPU kernels for fp32 (once per numba version and CPU: about 20 s, "
-                               f"cached in {tmp_path / 'numba'})")
+    cores = usable_cores()
+    expected = format_seconds(expected_seconds(cores))
+    assert first[0] == (f"compiling the CPU kernels for fp32 on {cores} core{'s' if cores > 1 else ''} (once per numba "
+                        f"version and CPU: about {expected}, cached in {tmp_path / 'numba'})")
     assert first[1].startswith("CPU kernels compiled in ")
     prepare_kernels(predictor, torch.device("cpu"), show=True)
     assert capsys.readouterr().err == ""

@@ -124,8 +124,15 @@ def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.
     helpers = [subprocess.Popen([python, "-m", __name__, dtype, *share], stdin=subprocess.DEVNULL, env=environment,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
                for share in others]
-    _compile_here(numba_kernels, dtype, own)
-    finished = sum(_wait(helper, time.monotonic() + HELPER_TIMEOUT_SECONDS) for helper in helpers)
+    try:
+        _compile_here(numba_kernels, dtype, own)
+        deadline = time.monotonic() + HELPER_TIMEOUT_SECONDS
+        finished = sum(_wait(helper, deadline) for helper in helpers)
+    finally:  # an error or Ctrl-C here stops the helpers too
+        for helper in helpers:
+            if helper.poll() is None:
+                helper.kill()
+                helper.wait()
     _compile_here(numba_kernels, dtype, [name for share in others for name in share])  # the cache, or compiled here
     return finished
 
