@@ -170,9 +170,9 @@ def count_flops(network, features, projections, depth_values) -> tuple[float, fl
 
 def kernel_compile_seconds(repeats: int = 1) -> dict:
     """First-run compile time of the compiled CPU kernels each dtype needs (an empty cache) and their load time
-    once cached, each in a fresh process that does what a run does before its first view (``compile_kernels``:
-    one process per usable core) and then a small fused sweep in that dtype; beside it the same with the
-    kernels compiled in one process, alternating (``repeats`` times each). Medians of: wall seconds, CPU
+    once cached, each in a fresh process that does what a run does before its first view (``compile_kernels``
+    in as many processes as there are idle cores) and then a small fused sweep in that dtype; beside it the
+    same in one process and in one per usable core, alternating (``repeats`` times each). Medians of: wall seconds, CPU
     seconds of the process and its helpers, the larger of the two (the helpers' CPU seconds are summed: the
     wall time where each process has a free core), and the 1-minute load average at the end of each run."""
     import tempfile
@@ -202,12 +202,13 @@ def kernel_compile_seconds(repeats: int = 1) -> dict:
 
     report = {}
     for dtype in ("fp32", "bf16"):
-        runs: dict[str, list[list[float]]] = {"": [], "_one_process": []}
+        kinds = (("_one_process", 1), ("", 0), ("_all_cores", usable_cores()))
+        runs: dict[str, list[list[float]]] = {suffix: [] for suffix, _ in kinds}
         for _ in range(repeats):
-            for suffix, processes in (("_one_process", 1), ("", 0)):
+            for suffix, processes in kinds:
                 with tempfile.TemporaryDirectory() as cache:
                     runs[suffix].append(run(dtype, processes, cache))
-                    if suffix == "":
+                    if suffix == "_all_cores":
                         cached = run(dtype, processes, cache)
         for suffix, measured in runs.items():
             wall, cpu, longest, load = (float(np.median(column)) for column in zip(*measured))
@@ -427,7 +428,7 @@ def main() -> None:
         for key, value in compile_report.items():
             print(f"{key:40s} {value:.4g}")
         fp32, bf16 = compile_report["kernel_first_run_seconds_fp32"], compile_report["kernel_first_run_seconds_bf16"]
-        print(f"TARGET a first run compiles its dtype's kernels in <= 15 s on {usable_cores()} cores: fp32 {fp32:.1f} s, "
+        print(f"TARGET a first run compiles its dtype's kernels in <= 15 s ({usable_cores()} cores): fp32 {fp32:.1f} s, "
               f"bf16 {bf16:.1f} s ({'met' if max(fp32, bf16) <= 15 else 'NOT met'}; load average "
               f"{compile_report['kernel_first_run_load_average_fp32']:.1f} and "
               f"{compile_report['kernel_first_run_load_average_bf16']:.1f}: other work on the cores slows it)")

@@ -18,8 +18,9 @@ def test_shares_are_disjoint_covering_and_balanced() -> None:
         shares = kernel_compile.shares(names, count)
         assert sorted(name for share in shares for name in share) == sorted(names)
         assert len(shares) == min(count, len(names))
-    two = [sum(kernel_compile.COMPILE_COST[name] for name in share) for share in kernel_compile.shares(names, 2)]
-    assert max(two) - min(two) <= min(kernel_compile.COMPILE_COST.values())
+    own, helper = (sum(kernel_compile.COMPILE_COST[name] for name in share) for share in kernel_compile.shares(names, 2))
+    helper += kernel_compile.HELPER_START_SECONDS  # a helper starts later
+    assert abs(own - helper) <= min(kernel_compile.COMPILE_COST.values())
     assert kernel_compile.shares([], 2) == []
 
 
@@ -28,6 +29,15 @@ def test_expected_seconds_fall_with_processes_down_to_the_costliest_kernel() -> 
     assert one == pytest.approx(sum(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS)
     assert two < 0.6 * one
     assert kernel_compile.expected_seconds(8) == max(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS
+
+
+def test_one_process_per_idle_core_plus_this_one() -> None:
+    assert kernel_compile.compile_processes(2, 0.2) == 2  # a quiet machine, this process running
+    assert kernel_compile.compile_processes(2, 1.0) == 2
+    assert kernel_compile.compile_processes(2, 1.5) == 1  # another job on a core
+    assert kernel_compile.compile_processes(2, 5.0) == 1
+    assert kernel_compile.compile_processes(16, 3.5) == 13 and kernel_compile.compile_processes(16, 0.0) == 16
+    assert kernel_compile.compile_processes(1, 0.0) == 1
 
 
 def _first_run(cache: Path, dtype: str, python: str) -> list[str]:

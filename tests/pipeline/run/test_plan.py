@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -92,10 +93,12 @@ def test_prepare_kernels_says_when_it_compiles_and_then_finds_them_cached(tmp_pa
     predictor = build_predictor(DepthOptions(weights=str(WEIGHTS), device="cpu"), torch.device("cpu"))
     prepare_kernels(predictor, torch.device("cpu"), show=True)
     first = capsys.readouterr().err.splitlines()
-    cores = usable_cores()
-    expected = format_seconds(expected_seconds(cores))
-    assert first[0] == (f"compiling the CPU kernels for fp32 on {cores} core{'s' if cores > 1 else ''} (once per numba "
-                        f"version and CPU: about {expected}, cached in {tmp_path / 'numba'})")
+    said = re.fullmatch(r"compiling the CPU kernels for fp32 in (\d+) process(es)? \(once per numba version and CPU: "
+                        r"about (\d+) s, cached in (.+)\)", first[0])
+    assert said and said[4] == str(tmp_path / "numba")
+    processes = int(said[1])
+    assert 1 <= processes <= usable_cores() and (said[2] == "es") == (processes > 1)
+    assert said[3] == format_seconds(expected_seconds(processes)).removesuffix(" s")
     assert first[1].startswith("CPU kernels compiled in ")
     prepare_kernels(predictor, torch.device("cpu"), show=True)
     assert capsys.readouterr().err == ""

@@ -25,14 +25,18 @@ from types import ModuleType
 
 #: The storage type of the engine's buffers per dtype: float32, or bfloat16 as its ``uint16`` bits.
 STORAGE = {"fp32": "float32", "bf16": "uint16"}
-#: Wall seconds to compile each kernel alone in a fresh process, the larger of float32 and bfloat16 (2-core
-#: AMD EPYC 7551, Zen 1; the helpers a kernel calls counted in it): the weights the shares are balanced by.
+#: CPU seconds each kernel adds to a compile in one process, the larger of float32 and bfloat16 (each alone in a
+#: fresh process, less the 0.7 s numba takes to set up its first compile there; 2-core AMD EPYC 7551, Zen 1):
+#: the weights the shares are balanced by.
 COMPILE_COST = {
-    "reweight_and_accumulate": 9.0, "lstm_update": 4.4, "group_norm_relu_into": 2.6, "gathered_cost": 2.0,
-    "softmax_argmax_update": 1.5, "bilinear_taps": 1.3, "score_from_taps": 1.2, "as_float32_into": 1.0,
+    "reweight_and_accumulate": 8.3, "lstm_update": 3.7, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
+    "softmax_argmax_update": 0.8, "bilinear_taps": 0.6, "score_from_taps": 0.5, "as_float32_into": 0.3,
 }
-#: Wall seconds a helper process takes to start (Python, NumPy, numba) and the warm-up sweep after the compiles.
-OVERHEAD_SECONDS = 2.0
+#: Seconds a helper process takes before its first compile (Python, NumPy, numba, numba's set-up): counted in
+#: each helper's share.
+HELPER_START_SECONDS = 1.5
+#: Seconds of the first compile's set-up and the warm-up sweep in this process.
+OVERHEAD_SECONDS = 1.5
 #: A helper running longer than this is stopped (its kernels are then compiled here).
 HELPER_TIMEOUT_SECONDS = 300.0
 
@@ -62,10 +66,11 @@ def signatures(dtype: str) -> dict[str, tuple]:
 
 
 def shares(names: Sequence[str], count: int) -> list[list[str]]:
-    """``names`` split into at most ``count`` non-empty lists of about equal :data:`COMPILE_COST` (the costliest
-    first, each to the lightest list)."""
+    """``names`` split into at most ``count`` non-empty lists, the first this process's, the others helpers'
+    (each starting at :data:`HELPER_START_SECONDS`), of about equal :data:`COMPILE_COST`: the costliest kernel
+    first, each to the lightest list."""
     lists: list[list[str]] = [[] for _ in range(max(1, min(count, len(names))))]
-    loads = [0.0] * len(lists)
+    loads = [0.0] + [HELPER_START_SECONDS] * (len(lists) - 1)
     for name in sorted(names, key=lambda name: -COMPILE_COST.get(name, 1.0)):
         lightest = loads.index(min(loads))
         lists[lightest].append(name)
@@ -81,9 +86,24 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def compile_processes(cores: int, load: float) -> int:
+    """Processes to compile in: this one, plus one helper per idle core (``cores`` less the 1-minute ``load``
+    average, which counts this process). A helper on a busy core only adds its start-up: on Linux the
+    scheduler shares the CPU between sessions, so this run's processes together get about one busy core."""
+    return max(1, min(cores, int(cores - load + 1.0)))
+
+
+def default_processes() -> int:
+    """:func:`compile_processes` for this machine now."""
+    return compile_processes(usable_cores(), os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0)
+
+
 def expected_seconds(processes: int) -> float:
     """About how long (wall seconds) compiling a dtype's kernels takes in ``processes`` processes on free cores."""
-    costliest = max(sum(COMPILE_COST[name] for name in share) for share in shares(list(COMPILE_COST), processes))
+    names = list(COMPILE_COST)
+    splits = shares(names, processes)
+    costliest = max(sum(COMPILE_COST[name] for name in share) + (HELPER_START_SECONDS if index else 0.0)
+                    for index, share in enumerate(splits))
     return costliest + OVERHEAD_SECONDS
 
 
@@ -107,7 +127,7 @@ def _cache_writable(kernels: ModuleType) -> bool:
 
 def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.executable) -> int:
     """Compiles (or loads from the cache) every kernel a sweep of ``dtype`` calls, in ``processes`` processes
-    at once (default: one per usable core, at most one per kernel); returns how many helper processes
+    at once (default: :func:`default_processes`, at most one per kernel); returns how many helper processes
     finished their share. One process where the cache folder is not writable; ``python`` runs the helpers."""
     from aarmvs.model.engines import numba_kernels
 
@@ -116,7 +136,7 @@ def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.
     names = [name for name in signatures(dtype) if not _compiled(numba_kernels, dtype, name)]
     if not names:
         return 0
-    count = usable_cores() if processes is None else processes
+    count = default_processes() if processes is None else processes
     if not _cache_writable(numba_kernels):
         count = 1
     own, *others = shares(names, count)

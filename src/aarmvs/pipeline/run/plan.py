@@ -23,7 +23,7 @@ import torch
 
 from aarmvs.model.engines.compiled import resolve_kernels
 from aarmvs.model.engines.kernel_cache import cache_folder, will_compile
-from aarmvs.model.engines.kernel_compile import expected_seconds, usable_cores
+from aarmvs.model.engines.kernel_compile import default_processes, expected_seconds
 from aarmvs.pipeline.depth.options import DepthOptions
 from aarmvs.pipeline.depth.predictor import DepthPredictor
 from aarmvs.pipeline.depth.prepare import ViewLoader, plan_geometry
@@ -50,9 +50,9 @@ def prepare_kernels(predictor: DepthPredictor, device: torch.device, show: bool)
     if not will_compile(dtype):
         predictor.warm_up()
         return
-    cores = usable_cores()
-    log(f"compiling the CPU kernels for {dtype} on {cores} core{'s' if cores > 1 else ''} (once per numba version "
-        f"and CPU: about {format_seconds(expected_seconds(cores))}, cached in {cache_folder()})", show)
+    processes = default_processes()
+    log(f"compiling the CPU kernels for {dtype} in {processes} process{'es' if processes > 1 else ''} (once per numba "
+        f"version and CPU: about {format_seconds(expected_seconds(processes))}, cached in {cache_folder()})", show)
     start = time.perf_counter()
     predictor.warm_up()
     log(f"CPU kernels compiled in {format_seconds(time.perf_counter() - start)}", show)
