@@ -1,11 +1,13 @@
 """Level 1 of the geometric test on real photos: points kept and a proxy of precision.
 
-    .venv/bin/python benchmarks/bench_level_one.py [--scene dtu|temple] [--views IDS] [--size WxH] [-o OUT]
+    .venv/bin/python benchmarks/bench_level_one.py [--scene dtu|temple] [--views IDS] [--size WxH]
+        [--preset dtu|fast|...] [--num-views N] [-o OUT]
 
-Reconstructs a few views with the ``dtu`` preset at a small input (D=512; one worker), then fuses the
-same depth maps six ways: the authors' levels 2-10, level 1 where no source opposes (the rule
-before level 0), level 1 always, level 1 within 3x the factors, that with level 0, and the default
-(levels 0 and 1 where no source opposes). Neither scene has a ground-truth cloud, so precision has a proxy:
+Reconstructs a few views with the ``dtu`` preset (D=512; or ``--preset``) at a small input (one
+worker), then fuses the same depth maps eight ways: the authors' levels 2-10, level 1 where no source
+opposes (the rule before level 0), level 1 always, level 1 within 3x the factors, that with level 0,
+level 0 without the texture test at 0.7 (the default before it) and at 0.5, and the default (levels 0
+and 1 where no source opposes, level 0 where the image is textured). Neither scene has a ground-truth cloud, so precision has a proxy:
 
 - ``dtu`` (``../shared/data/dtu_scan24_mvsnet``, default views 24 and its first 7 pair sources): the
   visual hull of the 49 object masks of ``../shared/data/dtu_scan24/mask``. A point is inside when it
@@ -46,8 +48,10 @@ VARIANTS = {
     "level 1 always": dict(BEFORE, level_one="always"),
     "level 1 within 3x": dict(BEFORE, level_one_factor=3.0),
     "levels 0 at 0.5 and 1 within 3x": dict(level_one_factor=3.0),
-    "level 0 at 0.5, level 1 unopposed": dict(level_zero_confidence=0.5),
-    "default (level 0 at 0.7, level 1 unopposed)": {},
+    "level 0 at 0.7 without the texture test (the default before)": dict(level_zero_confidence=0.7,
+                                                                         level_zero_contrast=0.0),
+    "level 0 at 0.5 without the texture test": dict(level_zero_contrast=0.0),
+    "default (level 0 at 0.5 where textured, level 1 unopposed)": {},
 }
 DEFAULT_VIEWS = {"dtu": "24,25,32,23,14,33,15,31", "temple": "0-7"}
 #: The temple model's tight bounding box (metres, the dataset's README).
@@ -128,15 +132,18 @@ def main() -> None:
     parser.add_argument("--scene", choices=sorted(DEFAULT_VIEWS), default="dtu", help="which real scene")
     parser.add_argument("--views", type=parse_ids, default=None, help="reference views (default per scene)")
     parser.add_argument("--size", type=parse_size, default="320x240", help="network input limit WxH")
+    parser.add_argument("--preset", default="dtu", help="the depth stage's preset (dtu: D=512; fast: D=64)")
+    parser.add_argument("--num-views", type=int, default=None, help="N, the reference and its sources (default: the preset's)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     parser.add_argument("-o", "--output", type=Path, default=None, help="output folder (bench_output/level_one_SCENE)")
     args = parser.parse_args()
     output = args.output or Path(f"bench_output/level_one_{args.scene}")
     view_ids = sorted(args.views or parse_ids(DEFAULT_VIEWS[args.scene]))
     scene_root = prepare_scene(args.scene, output)
-    code = aarmvs_main(["reconstruct", str(scene_root), "-o", str(output), "--preset", "dtu", "--quiet",
+    code = aarmvs_main(["reconstruct", str(scene_root), "-o", str(output), "--preset", args.preset, "--quiet",
                         "--max-size", f"{args.size[0]}x{args.size[1]}", "--ref-views", ",".join(map(str, view_ids)),
-                        "--workers", "1", "--device", args.device])
+                        "--workers", "1", "--device", args.device,
+                        *(["--num-views", str(args.num_views)] if args.num_views else [])])
     if code != 0:
         raise SystemExit(code)
 

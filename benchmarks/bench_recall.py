@@ -160,6 +160,11 @@ class Setting:
 #: The rule before levels 0 and 1-within-3x: level 1 within the tightest factors, no level 0.
 BEFORE = dict(levels=tuple(range(1, 11)), level_one_factor=1.0)
 
+def untextured(confidence: float) -> dict:
+    """Level 0 at ``confidence`` without the texture test (as level 0 was before it)."""
+    return {"level_zero_confidence": confidence, "level_zero_contrast": 0.0}
+
+
 SETTINGS = [
     Setting("the authors (none, paper thresholds, levels 2-10)", "none", "winner",
             {**PAPER_THRESHOLDS, "levels": AUTHORS_LEVELS}),
@@ -174,18 +179,23 @@ SETTINGS = [
     Setting("window 0.3 + measured x3", confidence="window",
             fusion={**BEFORE, "thresholds": "measured", "error_multiple": 3.0}),
     Setting("level 1 within 3x the factors", fusion={"levels": BEFORE["levels"], "level_one_factor": 3.0}),
-    Setting("level 0 at confidence 0.5", fusion={"level_zero_confidence": 0.5}),
-    Setting("level 0 at 0.5 + level 1 within 3x", fusion={"level_one_factor": 3.0}),
-    Setting("level 0 at 0.6 + level 1 within 3x", fusion={"level_zero_confidence": 0.6, "level_one_factor": 3.0}),
-    Setting("level 0 at 0.4 + level 1 within 3x", fusion={"level_zero_confidence": 0.4, "level_one_factor": 3.0}),
+    Setting("level 0 at confidence 0.5", fusion=untextured(0.5)),
+    Setting("level 0 at 0.5 + level 1 within 3x", fusion={**untextured(0.5), "level_one_factor": 3.0}),
+    Setting("level 0 at 0.6 + level 1 within 3x", fusion={**untextured(0.6), "level_one_factor": 3.0}),
+    Setting("level 0 at 0.4 + level 1 within 3x", fusion={**untextured(0.4), "level_one_factor": 3.0}),
     Setting("window probability, level 0 at 0.9 + level 1 within 3x", confidence="window",
-            fusion={"level_zero_confidence": 0.9, "level_one_factor": 3.0}),
+            fusion={**untextured(0.9), "level_one_factor": 3.0}),
     Setting("level 0 at 0.5 + level 1 within 3x + measured x3",
-            fusion={"thresholds": "measured", "error_multiple": 3.0, "level_one_factor": 3.0}),
-    Setting("default (level 0 at confidence 0.7)"),
+            fusion={**untextured(0.5), "thresholds": "measured", "error_multiple": 3.0, "level_one_factor": 3.0}),
+    Setting("level 0 at confidence 0.7 (the default before the texture test)", fusion=untextured(0.7)),
+    Setting("default (level 0 at confidence 0.5 where the image is textured)"),
+    Setting("level 0 at 0.4 where textured", fusion={"level_zero_confidence": 0.4, "level_zero_contrast": 1.0}),
+    Setting("level 0 at 0.7 where textured", fusion={"level_zero_confidence": 0.7, "level_zero_contrast": 1.0}),
+    Setting("level 0 at 0.5 where textured at 2 grey levels",
+            fusion={"level_zero_confidence": 0.5, "level_zero_contrast": 2.0}),
 ]
 
-CLASSIFIED = [SETTINGS[1].name, SETTINGS[10].name]
+CLASSIFIED = [SETTINGS[1].name, SETTINGS[17].name]
 
 
 def load_maps(out: Path, setting: Setting):

@@ -24,6 +24,7 @@ from aarmvs.pipeline.fusion.filtering import (
     fixed_thresholds,
     measured_thresholds,
     geometric_consistency,
+    image_contrast,
     photometric_mask,
     reproject,
     resolution_thresholds,
@@ -46,7 +47,8 @@ def test_defaults_follow_the_paper_and_d2hc_plus_unopposed_levels_one_and_zero()
     assert options.confidence_threshold == 0.3
     assert AUTHORS_LEVELS == tuple(range(2, 11))
     assert options.levels == (0, 1, *AUTHORS_LEVELS) and options.level_one == "unopposed"
-    assert options.level_one_factor == 1.0 and options.level_zero_confidence == 0.7
+    assert options.level_one_factor == 1.0 and options.level_zero_confidence == 0.5
+    assert options.level_zero_contrast == 1.0
     # Unset factors are the paper's 1/4 px and 1/1300 (scaled only when the depth resolution is known).
     assert options.pixel_factor is None and options.depth_factor is None
     assert fixed_thresholds(options) == (0.25, 1 / 1300)
@@ -158,9 +160,11 @@ def test_interior_plane_pixels_pass_and_keep_their_depth():
 
 
 # The level rule -----------------------------------------------------------------------------------
-def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps=None, confidence=None, **options):
-    """Runs the level rule on per-source errors (and source gaps, and the reference's confidence per
-    pixel) given as rows ``(S, pixels)``; the authors' levels unless ``levels`` is given."""
+def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps=None, confidence=None,
+          contrast=None, **options):
+    """Runs the level rule on per-source errors (and source gaps, and the reference's confidence and
+    image contrast per pixel) given as rows ``(S, pixels)``; the authors' levels unless ``levels`` is
+    given."""
     options.setdefault("levels", AUTHORS_LEVELS)
     pixel_error = torch.tensor(pixel_errors, dtype=torch.float32).unsqueeze(1)  # (S, 1, P)
     relative = torch.zeros_like(pixel_error) if relative_errors is None else torch.tensor(
@@ -169,9 +173,9 @@ def _rule(pixel_errors, relative_errors=None, depths=None, ref_depth=100.0, gaps
         depths, dtype=torch.float32).unsqueeze(1)
     ref = torch.full(pixel_error.shape[1:], ref_depth)
     gap = None if gaps is None else torch.tensor(gaps, dtype=torch.float32).unsqueeze(1)
-    confidence = None if confidence is None else torch.tensor([confidence], dtype=torch.float32)
+    confidence, contrast = (None if m is None else torch.tensor([m], dtype=torch.float32) for m in (confidence, contrast))
     return consistency_from_errors(ref, reprojected, pixel_error, relative, FilterOptions(**options),
-                                   source_gap=gap, confidence=confidence)
+                                   source_gap=gap, confidence=confidence, contrast=contrast)
 
 
 def test_level_rule_with_more_than_ten_sources():
@@ -249,20 +253,45 @@ def test_level_zero_keeps_a_confident_pixel_that_no_source_opposes():
     nan, tolerance = math.nan, 10 / 1300
     # No source agrees anywhere. Pixels 0-2: sources see nothing, an occluder in front, a surface just
     # within the loosest tolerance beyond; pixel 3: a source sees through the point; pixel 4: not
-    # confident enough; pixel 5: no depth.
-    errors = [[5.0] * 6, [nan] * 6]
-    gaps = [[nan, -0.05, 0.99 * tolerance, 1.01 * tolerance, nan, nan], [nan] * 6]
-    confidence = [0.9, 0.8, 0.7, 0.9, 0.69, 0.9]
-    result = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), ref_depth=100.0)
-    assert result.mask[0].tolist() == [True, True, True, False, False, True]
-    assert result.n_agreeing[0].tolist() == [0] * 6 and result.fused_depth[0, 0].item() == 100.0
-    zero_depth = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), ref_depth=0.0)
-    assert not zero_depth.mask.any()
-    assert not _rule(errors, gaps=gaps, levels=tuple(range(0, 11))).mask.any()  # no confidence map
-    assert not _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(1, 11))).mask.any()
-    assert not _rule(errors, gaps=gaps, confidence=confidence).mask.any()  # the authors' levels
-    stricter = _rule(errors, gaps=gaps, confidence=confidence, levels=tuple(range(0, 11)), level_zero_confidence=0.85)
-    assert stricter.mask[0].tolist() == [True, False, False, False, False, True]
+    # confident enough; pixel 5: no depth; pixel 6: an untextured image there.
+    errors = [[5.0] * 7, [nan] * 7]
+    gaps = [[nan, -0.05, 0.99 * tolerance, 1.01 * tolerance, nan, nan, nan], [nan] * 7]
+    confidence = [0.9, 0.8, 0.5, 0.9, 0.49, 0.9, 0.9]
+    contrast = [1.0, 30.0, 5.0, 5.0, 5.0, 5.0, 0.99]
+    given = dict(gaps=gaps, confidence=confidence, contrast=contrast, levels=tuple(range(0, 11)))
+    result = _rule(errors, ref_depth=100.0, **given)
+    assert result.mask[0].tolist() == [True, True, True, False, False, True, False]
+    assert result.n_agreeing[0].tolist() == [0] * 7 and result.fused_depth[0, 0].item() == 100.0
+    assert not _rule(errors, **given, ref_depth=0.0).mask.any()
+    assert not _rule(errors, **{**given, "confidence": None}).mask.any()  # no confidence map
+    assert not _rule(errors, **{**given, "contrast": None}).mask.any()  # no image, and the texture test on
+    no_texture_test = _rule(errors, **{**given, "contrast": None}, level_zero_contrast=0.0)
+    assert no_texture_test.mask[0].tolist() == [True, True, True, False, False, True, True]
+    assert not _rule(errors, **{**given, "levels": tuple(range(1, 11))}).mask.any()
+    assert not _rule(errors, **{**given, "levels": AUTHORS_LEVELS}).mask.any()
+    stricter = _rule(errors, **given, level_zero_confidence=0.85, level_zero_contrast=2.0)
+    assert stricter.mask[0].tolist() == [False, False, False, False, False, True, False]
+
+
+def test_image_contrast_is_the_grey_deviation_over_five_by_five_pixels():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (23, 31, 3), dtype=np.uint8)
+    grey = np.pad(image.astype(np.float64).mean(-1), 2, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(grey, (5, 5))
+    expected = windows.std(axis=(-1, -2))
+    contrast = image_contrast(image, torch.zeros(1, dtype=torch.float32))
+    assert contrast.dtype == torch.float32 and contrast.shape == (23, 31)
+    assert np.abs(contrast.numpy() - expected).max() < 1e-3
+    uniform = np.full((8, 9, 3), 250, dtype=np.uint8)
+    assert image_contrast(uniform, torch.zeros(1)).abs().max() == 0
+    # Alternating columns of 10 and 0: inside, 3 of one and 2 of the other (10 sqrt(0.24)); at the left
+    # border the replicated column makes it 4 and 1 (10 sqrt(0.16)).
+    stripes = np.zeros((6, 8, 3), dtype=np.uint8)
+    stripes[:, ::2] = 10
+    contrast = image_contrast(stripes, torch.zeros(1, dtype=torch.float64))
+    assert contrast.dtype == torch.float64
+    assert np.allclose(contrast[:, 2:6].numpy(), 10 * np.sqrt(0.24), atol=1e-4)
+    assert np.allclose(contrast[:, 0].numpy(), 4.0, atol=1e-4)
 
 
 def test_level_zero_keeps_surface_no_source_sees_and_drops_depth_a_source_sees_through():
@@ -272,11 +301,11 @@ def test_level_zero_keeps_surface_no_source_sees_and_drops_depth_a_source_sees_t
     box = (slice(40, 70), slice(60, 100))
     wrong[box] *= 0.9  # 10% in front of the plane: the point floats in free space the sources see through
     sources = [0, 4]
-    confidence = torch.ones_like(wrong)
+    confidence, contrast = torch.ones_like(wrong), torch.full_like(wrong, 10.0)  # confident, textured
     arguments = (wrong, cameras[2], [exact[i] for i in sources], [cameras[i] for i in sources])
-    kept = geometric_consistency(*arguments, confidence=confidence).mask.numpy()
+    kept = geometric_consistency(*arguments, confidence=confidence, contrast=contrast).mask.numpy()
     levels_only = geometric_consistency(*arguments, FilterOptions(levels=tuple(range(1, 11))),
-                                        confidence=confidence).mask.numpy()
+                                        confidence=confidence, contrast=contrast).mask.numpy()
     outside = np.ones(wrong.shape, dtype=bool)
     outside[box] = False
     seen = seen_count(cameras[2], exact[2].numpy(), [cameras[i] for i in sources], 0.01)

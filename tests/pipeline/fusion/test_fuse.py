@@ -101,7 +101,11 @@ def test_nothing_surviving_is_a_clear_error():
     lonely = {v: [] for v in depths}  # no sources: only level 0 can pass
     with pytest.raises(AarmvsError, match="no points survived filtering"):
         fuse_scene(depths, confidences, cameras, images, lonely, FusionOptions(levels=range(1, 11)), progress=False)
-    alone = fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+    # The coded images are smooth ramps (a 5x5 deviation of 0.67 grey levels): too little texture for level 0.
+    with pytest.raises(AarmvsError, match="no points survived filtering"):
+        fuse_scene(depths, confidences, cameras, images, lonely, progress=False)
+    noise = {v: np.random.default_rng(v).integers(0, 256, image.shape, dtype=np.uint8) for v, image in images.items()}
+    alone = fuse_scene(depths, confidences, cameras, noise, lonely, progress=False)
     assert all(alone.stats[v].final == alone.stats[v].valid_depth for v in depths)
 
 
@@ -238,6 +242,7 @@ def test_quantised_depth_maps_fuse_with_factors_that_follow_their_sweep():
 
 
 def test_on_a_generated_scene_level_one_adds_the_surface_only_two_views_see(tmp_path):
+    from aarmvs.io.images import read_image
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.scene import read_scene
     from aarmvs.synthetic.scene import SynthOptions, generate_scene, views_seeing
@@ -312,6 +317,7 @@ def test_a_streamed_fusion_that_fails_leaves_no_file(tmp_path):
 def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(tmp_path):
     """The largest class the recall analysis found: surface two views see, one of them with a wrong
     (and unconfident) depth there. Level 0 keeps the right view's pixels; the wrong ones stay out."""
+    from aarmvs.io.images import read_image
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.scene import read_scene
     from aarmvs.synthetic.scene import SynthOptions, generate_scene, views_seeing
@@ -326,9 +332,10 @@ def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(
     depths = {v: torch.from_numpy(np.ascontiguousarray(truth[v])) for v in ids}
     depths[broken] = depths[broken] * 0.8  # wrong everywhere, 20% too near: an occluder to the others
     confidences = {v: torch.ones_like(d) for v, d in depths.items()}
-    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.7
+    confidences[broken] = torch.full_like(depths[broken], 0.35)  # passes the 0.3 test, not level 0's 0.5
+    images = {v: read_image(scene.views[v].image_path) for v in ids}  # textured: level 0's texture test passes
     before = FusionOptions(levels=range(1, 11), level_one_factor=1.0)
-    default, old = (fuse_scene(depths, confidences, cameras, None, pairs, options, progress=False)
+    default, old = (fuse_scene(depths, confidences, cameras, images, pairs, options, progress=False)
                     for options in (FusionOptions(), before))
     # The broken view's points float where chance puts them on other surface, seldom.
     assert default.masks[broken].final.mean() < 0.01 and old.masks[broken].final.mean() < 0.01
@@ -345,3 +352,16 @@ def test_on_a_generated_scene_level_zero_keeps_what_one_other_view_sees_wrongly(
         kept += int(default.masks[view].final[only_pair].sum())
         kept_before += int(old.masks[view].final[only_pair].sum())
     assert only > 500 and kept > 0.95 * only and kept_before < 0.05 * only
+    # Where a reference image is uniform (a backdrop), level 0 keeps nothing: only the levels with
+    # agreeing sources do. The left half of one view's image is blanked.
+    view = next(v for v in ids if v != broken)
+    blank = dict(images)
+    blank[view] = images[view].copy()
+    blank[view][:, : blank[view].shape[1] // 2] = 90
+    untextured = fuse_scene(depths, confidences, cameras, blank, pairs, FusionOptions(), progress=False)
+    left = np.zeros(truth[view].shape, dtype=bool)
+    left[:, : left.shape[1] // 2 - 2] = True  # the 5x5 window's reach stays inside the blank part
+    level_zero_only = default.masks[view].final & ~old.masks[view].final
+    assert level_zero_only[left].sum() > 100
+    assert (untextured.masks[view].final[left] == old.masks[view].final[left]).all()
+    assert (untextured.masks[view].final[~left] >= default.masks[view].final[~left]).all()

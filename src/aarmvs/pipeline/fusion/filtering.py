@@ -37,9 +37,12 @@ through where the point would be
 source that sees something in front of the point (an occluder) or has no sample does not oppose.
 ``level_one="always"`` drops the test; ``levels`` 2..10
 (:data:`~aarmvs.pipeline.fusion.options.AUTHORS_LEVELS`) is the authors' rule. Level 0 keeps a pixel
-that no source confirms when its confidence is at least ``level_zero_confidence`` (0.7) and no source
-opposes it: surface the other views see wrongly or not at all (on the generated scenes most missed
-surface is seen by two views, one of them wrong there; docs/pipeline.md). Its depth is its own.
+that no source confirms when its confidence is at least ``level_zero_confidence`` (0.5), no source
+opposes it, and the reference image has texture there (:func:`image_contrast`, the grey levels'
+deviation over 5x5 pixels, at least ``level_zero_contrast``, 1 of 255): surface the other views see
+wrongly or not at all (on the generated scenes most missed surface is seen by two views, one of them
+wrong there; docs/pipeline.md). A uniform patch (a black backdrop) gives the network nothing to match,
+so a confident depth there is a guess that no source can confirm. Its depth is its own.
 Levels 1 and 0 only add pixels; those passing at level 2 or above are averaged as by the authors'
 rule, unless ``average_level="strictest"`` picks level 1 for them.
 
@@ -482,13 +485,35 @@ def counted_levels(options: FilterOptions) -> tuple[int, ...]:
     return tuple(i for i in options.levels if i >= 1)
 
 
+#: The window of :func:`image_contrast`, in pixels on each side.
+CONTRAST_WINDOW = 5
+
+
+def image_contrast(image: np.ndarray | torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``(H, W)`` standard deviation of an ``(H, W, 3)`` image's grey levels (the mean of its channels, as
+    the image holds them: 0-255 for uint8) over the :data:`CONTRAST_WINDOW` x :data:`CONTRAST_WINDOW`
+    pixels around each pixel (the border replicated), as ``like``'s dtype on its device."""
+    grey = torch.as_tensor(np.asarray(image)).to(device=like.device, dtype=torch.float32).mean(-1)
+    grey = (grey - grey.mean())[None, None]  # centred: the squares stay small in float32
+    pad = CONTRAST_WINDOW // 2
+    padded = F.pad(grey, (pad, pad, pad, pad), mode="replicate")
+    mean = F.avg_pool2d(padded, CONTRAST_WINDOW, stride=1)
+    mean_square = F.avg_pool2d(padded * padded, CONTRAST_WINDOW, stride=1)
+    return (mean_square - mean * mean).clamp_(min=0).sqrt_()[0, 0].to(like.dtype)
+
+
 def level_zero_mask(ref_depth: torch.Tensor, confidence: torch.Tensor | None, opposed: torch.Tensor | None,
-                    options: FilterOptions) -> torch.Tensor:
+                    options: FilterOptions, contrast: torch.Tensor | None = None) -> torch.Tensor:
     """Per pixel: level 0 passes (a valid depth whose confidence is at least ``level_zero_confidence``,
-    no source opposing it). False everywhere when ``levels`` lacks 0 or there is no confidence map."""
-    if 0 not in options.levels or confidence is None:
+    no source opposing it, and the reference image's :func:`image_contrast` at least
+    ``level_zero_contrast``). False everywhere when ``levels`` lacks 0, when there is no confidence map,
+    or when the contrast test is on and there is no ``contrast`` map."""
+    texture_test = options.level_zero_contrast > 0
+    if 0 not in options.levels or confidence is None or (texture_test and contrast is None):
         return torch.zeros_like(ref_depth, dtype=torch.bool)
     passes = valid_depth_mask(ref_depth) & (confidence.to(ref_depth) >= options.level_zero_confidence)
+    if texture_test:
+        passes &= contrast.to(ref_depth) >= options.level_zero_contrast
     return passes if opposed is None else passes & ~opposed
 
 
@@ -501,12 +526,14 @@ def consistency_from_errors(
     thresholds: Thresholds | None = None,
     source_gap: torch.Tensor | None = None,
     confidence: torch.Tensor | None = None,
+    contrast: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """Applies the level rule to per-source errors ``(S, H, W)`` (NaN: invalid) and averages depths.
 
     ``thresholds``: the factors per level (default: :func:`fixed_thresholds` of the options).
     ``source_gap`` ``(S, H, W)``: what :func:`opposed_mask` needs for the unopposed levels 1 and 0 (None:
-    no source opposes). ``confidence`` ``(H, W)``: what level 0 needs (None: level 0 never passes).
+    no source opposes). ``confidence`` and ``contrast`` ``(H, W)``: what level 0 needs
+    (:func:`level_zero_mask`).
     """
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
     required = required_levels(pixel_error, relative_error, thresholds)
@@ -521,7 +548,7 @@ def consistency_from_errors(
     index = (level - 1).clamp_(min=0).unsqueeze(0)
     n_agreeing = torch.where(agreed, counts.gather(0, index)[0], torch.zeros_like(counts[0])).long()
     averaged = (ref_depth + sums.gather(0, index)[0]) / (1 + n_agreeing).to(ref_depth.dtype)
-    mask = agreed | level_zero_mask(ref_depth, confidence, opposed, options)
+    mask = agreed | level_zero_mask(ref_depth, confidence, opposed, options, contrast)
     return ConsistencyResult(mask, torch.where(agreed, averaged, ref_depth), n_agreeing, thresholds)
 
 
@@ -533,6 +560,7 @@ def geometric_consistency(
     options: FilterOptions | None = None,
     resolution: DepthResolution | None = None,
     confidence: torch.Tensor | None = None,
+    contrast: torch.Tensor | None = None,
 ) -> ConsistencyResult:
     """The dynamic geometric test of one reference view against its sources (batched in one call).
 
@@ -540,7 +568,7 @@ def geometric_consistency(
     tensor), each with its camera at that map's resolution. All sources given are used (the caller
     picks the first ``max_sources``). 0 / NaN depths mean "no depth" and never pass. With the
     reference's ``resolution`` the factors follow it (:func:`resolution_thresholds`); with its
-    ``confidence`` map level 0 may pass.
+    ``confidence`` map (and its image's :func:`image_contrast`) level 0 may pass.
     """
     options = (options or FilterOptions()).validate()
     if len(src_depths) != len(src_cams):
@@ -549,16 +577,16 @@ def geometric_consistency(
         check_depth_matches_camera(depth, camera, f"source {index}")
     sources = stack_sources([depth_samples(d.to(ref_depth)) for d in src_depths], src_cams)
     return consistency_for_sources(ref_depth, ref_cam, sources, options,
-                                   resolution_thresholds(options, resolution, ref_depth), confidence)
+                                   resolution_thresholds(options, resolution, ref_depth), confidence, contrast)
 
 
 def consistency_for_sources(
     ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
     thresholds: Thresholds | None = None, confidence: torch.Tensor | None = None,
-    block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
+    contrast: torch.Tensor | None = None, block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
 ) -> ConsistencyResult:
     """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated);
-    ``confidence`` (the reference's map) lets level 0 pass.
+    ``confidence`` (the reference's map) and ``contrast`` (its image's) let level 0 pass.
 
     The rule is applied per block of reference rows (each pixel's outcome depends on that pixel alone),
     so the per-source planes never exist for the whole image at once; only measured thresholds, which
@@ -566,7 +594,7 @@ def consistency_for_sources(
     """
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
-        kept = level_zero_mask(ref_depth, confidence, None, options)
+        kept = level_zero_mask(ref_depth, confidence, None, options, contrast)
         return ConsistencyResult(kept, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
     count, (height, width) = len(sources.cameras), ref_depth.shape
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
@@ -586,7 +614,7 @@ def consistency_for_sources(
     for first, last, block in blocks:
         part = consistency_from_errors(ref_depth[first:last], block.depth, block.pixel_error, block.relative_error,
                                        options, _rows_of(thresholds, first, last), block.source_gap,
-                                       None if confidence is None else confidence[first:last])
+                                       *(None if m is None else m[first:last] for m in (confidence, contrast)))
         mask[first:last], fused_depth[first:last], n_agreeing[first:last] = part.mask, part.fused_depth, part.n_agreeing
     return ConsistencyResult(mask, fused_depth, n_agreeing, thresholds)
 

@@ -40,6 +40,7 @@ from aarmvs.pipeline.fusion.filtering import (
     check_depth_matches_camera,
     consistency_for_sources,
     depth_samples,
+    image_contrast,
     photometric_mask,
     pixel_coordinates,
     resolution_thresholds,
@@ -356,7 +357,8 @@ def _fuse_view(
     depth = depth.float()
     thresholds = resolution_thresholds(options, resolution, depth)
     confidence = None if confidence is None else confidence.to(depth)
-    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence)
+    contrast = None if colors is None or options.level_zero_contrast <= 0 else image_contrast(colors, depth)
+    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence, contrast)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
     if confidence is not None:

@@ -53,10 +53,15 @@ class FilterOptions:
     """Level 1's tolerance in multiples of the factors: its one source agrees within this many times
     pixel_factor and depth_factor (1: the tightest level's; 3 wins recall on generated scenes but keeps
     more off-object surface on DTU, docs/pipeline.md)."""
-    level_zero_confidence: float = 0.7
+    level_zero_confidence: float = 0.5
     """When ``levels`` holds 0: a pixel no other level keeps passes with no agreeing source when its
     confidence is at least this and no source opposes it (surface the other views see wrongly or not
     at all); without a confidence map level 0 never passes."""
+    level_zero_contrast: float = 1.0
+    """Level 0 also needs texture in the reference image: the standard deviation of its grey levels
+    (0-255) over the 5x5 pixels around the pixel at least this (0: no texture test). Where the image
+    is uniform (a black backdrop, a saturated highlight) no source can confirm a depth and the
+    network's is a guess; without the image level 0 never passes unless this is 0."""
 
     thresholds: ThresholdRule = "resolution"
     """Unset factors follow the hypotheses' resolution (``resolution``), or that scaled to the error
@@ -107,6 +112,9 @@ class FilterOptions:
             value = getattr(self, name)
             if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
+        if not (isinstance(self.level_zero_contrast, numbers.Real) and 0 <= self.level_zero_contrast < 256):
+            raise AarmvsError(f"level zero contrast must be a grey-level deviation in [0, 256), got "
+                              f"{self.level_zero_contrast!r}")
         if self.level_zero_confidence > 1:
             raise AarmvsError(f"level zero confidence must be in (0, 1], got {self.level_zero_confidence!r}")
         if self.level_one not in ("unopposed", "always"):

@@ -35,8 +35,8 @@ proportion for coarser sweeps such as ``fast`` (see :mod:`aarmvs.pipeline.fusion
 ``--pixel-factor`` and ``--depth-factor`` fix them instead. Every preset refines the depth below the
 hypothesis spacing (``--refine parabola``; ``--refine none`` is the authors' winner-take-all) and keeps,
 besides the authors' levels 2-10, level 1 (one source within the tightest factors;
-``--level-one-factor`` loosens it) and level 0 (no agreeing source, confidence >= 0.7,
-``--level-zero-confidence``) where no source opposes the pixel (``--levels 2 3 4 5 6 7 8 9 10`` is the authors' rule).
+``--level-one-factor`` loosens it) and level 0 (no agreeing source, confidence >= 0.5,
+``--level-zero-confidence``, texture in the image, ``--level-zero-contrast``) where no source opposes the pixel (``--levels 2 3 4 5 6 7 8 9 10`` is the authors' rule).
 
 ``dtu`` and ``tanks`` are the authors' evaluation settings (scripts/eval_dtu.sh, eval_tnt.sh); the
 authors pick the Tanks size per scene (1024 wide for most intermediate scenes, 960 for the rest).
