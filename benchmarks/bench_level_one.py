@@ -47,7 +47,7 @@ VARIANTS = {
     "level 1 unopposed (before)": BEFORE,
     "level 1 always": dict(BEFORE, level_one="always"),
     "level 1 within 3x": dict(BEFORE, level_one_factor=3.0),
-    "levels 0 at 0.5 and 1 within 3x": dict(level_one_factor=3.0),
+    "levels 0 at 0.5 where textured and 1 within 3x": dict(level_one_factor=3.0),
     "level 0 at 0.7 without the texture test (the default before)": dict(level_zero_confidence=0.7,
                                                                          level_zero_contrast=0.0),
     "level 0 at 0.5 without the texture test": dict(level_zero_contrast=0.0),

@@ -67,6 +67,9 @@ def test_defaults_follow_the_paper_and_d2hc_plus_unopposed_levels_one_and_zero()
         ({"levels": (-1, 1)}, "levels"),
         ({"level_one_factor": 0.0}, "level one factor"),
         ({"level_zero_confidence": 1.5}, "level zero confidence"),
+        ({"level_zero_contrast": -1.0}, r"level zero contrast must be a grey-level deviation in \[0, 127.5\]"),
+        ({"level_zero_contrast": math.nan}, "level zero contrast"),
+        ({"level_zero_contrast": 128.0}, "level zero contrast"),
         ({"pixel_factor": 0.0}, "pixel factor"),
         ({"depth_factor": -1.0}, "depth factor"),
         ({"depth_factor": 0.2}, "below 1"),
@@ -282,6 +285,10 @@ def test_image_contrast_is_the_grey_deviation_over_five_by_five_pixels():
     contrast = image_contrast(image, torch.zeros(1, dtype=torch.float32))
     assert contrast.dtype == torch.float32 and contrast.shape == (23, 31)
     assert np.abs(contrast.numpy() - expected).max() < 1e-3
+    assert torch.equal(image_contrast(torch.from_numpy(image), torch.zeros(1)), contrast)  # a tensor too
+    assert np.abs(image_contrast(image.mean(-1), torch.zeros(1)).numpy() - expected).max() < 1e-3  # grey
+    with_alpha = np.concatenate([image, np.full((23, 31, 1), 255, dtype=np.uint8)], -1)
+    assert torch.equal(image_contrast(with_alpha, torch.zeros(1)), contrast)  # the alpha channel is not grey
     uniform = np.full((8, 9, 3), 250, dtype=np.uint8)
     assert image_contrast(uniform, torch.zeros(1)).abs().max() == 0
     # Alternating columns of 10 and 0: inside, 3 of one and 2 of the other (10 sqrt(0.24)); at the left
@@ -631,10 +638,20 @@ def test_the_rule_in_blocks_of_rows_equals_one_block(overrides):
     thresholds = resolution_thresholds(options, _linear_resolution(40.0, 0.5, 64), depths[0])
     assert isinstance(thresholds.pixel, torch.Tensor)
     sources = stack_sources([depth_samples(d) for d in depths[1:]], cameras[1:])
-    whole = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, block_pixels=depths[0].numel())
+    # Level 0's inputs: confident everywhere, textured in bands of 7 rows (rows of another block would show).
+    confidence = torch.ones_like(depths[0])
+    textured = (torch.arange(depths[0].shape[0]) // 7 % 2 == 0).view(-1, 1).expand_as(depths[0])
+    contrast = torch.where(textured, 10.0, 0.0)
+    level_zero = dict(confidence=confidence, contrast=contrast)
+    without = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, block_pixels=depths[0].numel())
+    whole = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, **level_zero,
+                                    block_pixels=depths[0].numel())
     assert 0.2 < whole.mask.float().mean() < 1
+    if 0 in options.levels:  # level 0 adds pixels in the textured bands only
+        assert (whole.mask & ~without.mask & textured).any() and torch.equal(whole.mask[~textured], without.mask[~textured])
     for block in (WIDTH, 9 * WIDTH + 5):
-        rows = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, block_pixels=block)
+        rows = consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, **level_zero,
+                                       block_pixels=block)
         assert torch.equal(rows.mask, whole.mask) and torch.equal(rows.n_agreeing, whole.n_agreeing)
         assert torch.allclose(rows.fused_depth, whole.fused_depth, rtol=1e-6)
         for ours, theirs in zip(rows.thresholds, whole.thresholds):

@@ -242,7 +242,6 @@ def test_quantised_depth_maps_fuse_with_factors_that_follow_their_sweep():
 
 
 def test_on_a_generated_scene_level_one_adds_the_surface_only_two_views_see(tmp_path):
-    from aarmvs.io.images import read_image
     from aarmvs.io.pfm import read_pfm
     from aarmvs.io.scene import read_scene
     from aarmvs.synthetic.scene import SynthOptions, generate_scene, views_seeing

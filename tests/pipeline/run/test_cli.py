@@ -99,6 +99,15 @@ def test_config_file_then_flags(tmp_path: Path) -> None:
     saved.write_text(json.dumps(options.to_dict()))
     again = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(saved)]))
     assert again.depth.fingerprint() == options.depth.fingerprint() and again.fusion == options.fusion
+    # A run's settings.json from before the texture test of level 0 repeats that run: the test stays off.
+    written = options.to_dict()
+    assert "depth_run" in written and written["fusion"].pop("level_zero_contrast") == 1.0
+    saved.write_text(json.dumps(written))
+    older = options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(saved)]))
+    assert older.fusion.level_zero_contrast == 0.0 and older.fusion.level_zero_confidence == options.fusion.level_zero_confidence
+    toml.write_text('[fusion]\nlevel_zero_confidence = 0.6\n')  # a file a person wrote: today's defaults
+    assert options_from_args(build_parser().parse_args(["reconstruct", "S", "-o", "O", "--config", str(toml)])
+                             ).fusion.level_zero_contrast == 1.0
 
 
 def test_bad_config_and_device(capsys, tmp_path: Path) -> None:

@@ -490,10 +490,13 @@ CONTRAST_WINDOW = 5
 
 
 def image_contrast(image: np.ndarray | torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """``(H, W)`` standard deviation of an ``(H, W, 3)`` image's grey levels (the mean of its channels, as
-    the image holds them: 0-255 for uint8) over the :data:`CONTRAST_WINDOW` x :data:`CONTRAST_WINDOW`
-    pixels around each pixel (the border replicated), as ``like``'s dtype on its device."""
-    grey = torch.as_tensor(np.asarray(image)).to(device=like.device, dtype=torch.float32).mean(-1)
+    """``(H, W)`` standard deviation of an image's grey levels (``(H, W)`` grey, or the mean of an ``(H, W,
+    C)`` image's first three channels, as the image holds them: 0-255 for uint8) over the
+    :data:`CONTRAST_WINDOW` x :data:`CONTRAST_WINDOW` pixels around each pixel (the border replicated),
+    as ``like``'s dtype on its device."""
+    values = image if isinstance(image, torch.Tensor) else torch.from_numpy(np.array(image, dtype=np.float32))
+    values = values.to(device=like.device, dtype=torch.float32)
+    grey = values if values.ndim == 2 else values[..., :3].mean(-1)
     grey = (grey - grey.mean())[None, None]  # centred: the squares stay small in float32
     pad = CONTRAST_WINDOW // 2
     padded = F.pad(grey, (pad, pad, pad, pad), mode="replicate")

@@ -215,7 +215,8 @@ def fuse_scene(
 
     ``depths`` / ``confidences``: per view ``(H, W)`` float tensors on one device (confidences None:
     no photometric test). ``cameras``: per view at its depth map's resolution. ``images``: per view
-    ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours). ``pairs``: view -> sources in
+    ``(H, W, 3)`` uint8 at the depth-map resolution (None: no colours, and level 0 passes only without its
+    texture test, ``level_zero_contrast=0``). ``pairs``: view -> sources in
     pair order. ``resolutions``: per view the hypotheses its depth map came from; the geometric
     thresholds then follow them (see :mod:`aarmvs.pipeline.fusion.filtering`), else they are fixed.
     ``output``: a PLY that the points are written to as each view makes them (atomically: it appears
@@ -357,7 +358,8 @@ def _fuse_view(
     depth = depth.float()
     thresholds = resolution_thresholds(options, resolution, depth)
     confidence = None if confidence is None else confidence.to(depth)
-    contrast = None if colors is None or options.level_zero_contrast <= 0 else image_contrast(colors, depth)
+    level_zero = 0 in options.levels and confidence is not None and options.level_zero_contrast > 0
+    contrast = image_contrast(colors, depth) if level_zero and colors is not None else None
     consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence, contrast)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)

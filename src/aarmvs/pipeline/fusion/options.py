@@ -112,9 +112,9 @@ class FilterOptions:
             value = getattr(self, name)
             if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise AarmvsError(f"{name.replace('_', ' ')} must be a positive number, got {value!r}")
-        if not (isinstance(self.level_zero_contrast, numbers.Real) and 0 <= self.level_zero_contrast < 256):
-            raise AarmvsError(f"level zero contrast must be a grey-level deviation in [0, 256), got "
-                              f"{self.level_zero_contrast!r}")
+        if not (isinstance(self.level_zero_contrast, numbers.Real) and 0 <= self.level_zero_contrast <= 127.5):
+            raise AarmvsError(f"level zero contrast must be a grey-level deviation in [0, 127.5] (the most 0-255 "
+                              f"values can deviate), got {self.level_zero_contrast!r}")
         if self.level_zero_confidence > 1:
             raise AarmvsError(f"level zero confidence must be in (0, 1], got {self.level_zero_confidence!r}")
         if self.level_one not in ("unopposed", "always"):
