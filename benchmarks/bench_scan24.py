@@ -1,6 +1,7 @@
 """DTU scan 24, all 49 views at ~400x300: time and object-mask coverage of the fused points.
 
-    .venv/bin/python benchmarks/bench_scan24.py [--size 400x300] [--num-depths 96] [--views 0-48] [-o OUT]
+    .venv/bin/python benchmarks/bench_scan24.py [--size 400x300] [--num-depths 96] [--interval-scale S|none]
+        [--views 0-48] [-o OUT]
 
 Reconstructs ``../shared/data/dtu_scan24_mvsnet`` with the DTU weights (``fast`` preset at the given
 size), projects the fused points into every view at the network resolution and reports, per view and
@@ -32,7 +33,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--size", type=parse_size, default="400x300", help="network input limit WxH")
     parser.add_argument("--num-depths", type=int, default=96, help="hypotheses D")
-    parser.add_argument("--interval-scale", type=float, default=2.0, help="interval scale (DTU: 425 + k*2.5*S)")
+    parser.add_argument("--interval-scale", type=lambda v: None if v == "none" else float(v), default=2.0,
+                        help="interval scale (DTU: 425 + k*2.5*S); none: D hypotheses over the preset's 425-936 mm")
     parser.add_argument("--views", type=parse_ids, default="0-48", help="reference views")
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
     parser.add_argument("-o", "--output", type=Path, default=Path("bench_output/scan24"), help="output folder")
