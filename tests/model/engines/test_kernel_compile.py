@@ -90,3 +90,11 @@ def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path) -> No
     sweep needs no signature beyond the table."""
     kernels = ",".join(sorted(kernel_compile.signatures("bf16")))
     assert _first_run(tmp_path, "bf16", "/bin/false") == ["0", "-", kernels, "-", "0"]
+
+
+def test_a_helper_that_cannot_start_is_none(tmp_path: Path) -> None:
+    """compile_kernels then compiles that helper's share itself (as for a failing one, above)."""
+    assert kernel_compile._start([str(tmp_path / "missing-python"), "-c", "pass"], dict(os.environ)) is None
+    started = kernel_compile._start([sys.executable, "-c", "raise SystemExit(3)"], dict(os.environ))
+    assert started is not None and not kernel_compile._wait(started, deadline=float("inf"))
+    assert started.returncode == 3

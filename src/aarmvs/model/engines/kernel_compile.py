@@ -16,12 +16,15 @@ the same index.
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from types import ModuleType
+
+log = logging.getLogger(__name__)
 
 #: The storage type of the engine's buffers per dtype: float32, or bfloat16 as its ``uint16`` bits.
 STORAGE = {"fp32": "float32", "bf16": "uint16"}
@@ -129,9 +132,9 @@ def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.
     """Compiles (or loads from the cache) every kernel a sweep of ``dtype`` calls, in ``processes`` processes
     at once (default: :func:`default_processes`, at most one per kernel); returns how many helper processes
     finished their share. One process where the cache folder is not writable; ``python`` runs the helpers."""
-    from aarmvs.model.engines import numba_kernels
-
     from numba.core import config
+
+    from aarmvs.model.engines import numba_kernels
 
     names = [name for name in signatures(dtype) if not _compiled(numba_kernels, dtype, name)]
     if not names:
@@ -141,9 +144,8 @@ def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.
         count = 1
     own, *others = shares(names, count)
     environment = _helper_environment(config.CACHE_DIR)
-    helpers = [subprocess.Popen([python, "-m", __name__, dtype, *share], stdin=subprocess.DEVNULL, env=environment,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-               for share in others]
+    helpers = [helper for helper in (_start([python, "-m", __name__, dtype, *share], environment) for share in others)
+               if helper is not None]
     try:
         _compile_here(numba_kernels, dtype, own)
         deadline = time.monotonic() + HELPER_TIMEOUT_SECONDS
@@ -170,14 +172,30 @@ def _helper_environment(cache_dir: str) -> dict[str, str]:
     return environment
 
 
+def _start(command: list[str], environment: dict[str, str]) -> subprocess.Popen | None:
+    """A helper process (no output: a pipe nobody reads while this process compiles could fill); ``None`` where it
+    cannot start (its kernels are then compiled here)."""
+    try:
+        return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, env=environment)
+    except OSError as error:
+        log.debug("kernel compile helper %s did not start (%s): its kernels are compiled here", command, error)
+        return None
+
+
 def _wait(helper: subprocess.Popen, deadline: float) -> bool:
     """Whether ``helper`` exits cleanly before ``deadline`` (``time.monotonic``); stops it if not."""
     try:
-        helper.communicate(timeout=max(0.0, deadline - time.monotonic()))
+        helper.wait(timeout=max(0.0, deadline - time.monotonic()))
     except subprocess.TimeoutExpired:
         helper.kill()
-        helper.communicate()
+        helper.wait()
+        log.debug("kernel compile helper %s stopped after %.0f s: its kernels are compiled here",
+                  helper.args, HELPER_TIMEOUT_SECONDS)
         return False
+    if helper.returncode != 0:
+        log.debug("kernel compile helper %s failed (exit %s): its kernels are compiled here", helper.args,
+                  helper.returncode)
     return helper.returncode == 0
 
 
