@@ -10,7 +10,7 @@ here), so ``exp`` is written out (range reduction, a polynomial, the exponent bi
 (AVX2/AVX-512); ``sigmoid(x) = 1 / (2 + expm1(-x))``, ``tanh(x) = expm1(2x) / (expm1(2x) + 2)``.
 
 Compiled on first use, only those a run's dtype calls, and cached on disk (numba's ``cache=True``, in
-:func:`.kernel_cache.cache_folder`). The helpers are plain kernels that LLVM inlines, not numba's
+:func:`.kernel_cache.cache_folder`); a run's first compile is split over idle cores (:mod:`.kernel_compile`). The helpers are plain kernels that LLVM inlines, not numba's
 ``inline="always"`` (which copies their typed IR into every call site): that halved the compile time
 (42.7 against 20.3 CPU s for a float32 sweep's kernels) at the same sweep speed.
 """
