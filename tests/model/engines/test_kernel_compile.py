@@ -40,6 +40,19 @@ def test_one_process_per_idle_core_plus_this_one() -> None:
     assert kernel_compile.compile_processes(1, 0.0) == 1
 
 
+def test_the_load_is_the_running_tasks_where_the_average_still_counts_a_job_that_ended(tmp_path: Path) -> None:
+    loadavg = tmp_path / "loadavg"
+    loadavg.write_text("1.07 0.84 1.80 1/345 1234\n")  # a job just ended: this process alone runs
+    assert kernel_compile.current_load(loadavg) == 1.0
+    assert kernel_compile.compile_processes(2, kernel_compile.current_load(loadavg)) == 2
+    loadavg.write_text("0.50 0.84 1.80 3/345 1234\n")  # a burst now: the average decides
+    assert kernel_compile.current_load(loadavg) == 0.5
+    average = os.getloadavg()[0]
+    loadavg.write_text("garbled\n")
+    assert kernel_compile.current_load(loadavg) == pytest.approx(average, abs=0.5)
+    assert kernel_compile.current_load(tmp_path / "missing") == pytest.approx(average, abs=0.5)
+
+
 def _first_run(cache: Path, dtype: str, python: str) -> list[str]:
     """A fresh process with ``$AARMVS_CACHE`` at ``cache``: compile_kernels in 2 processes, then the warm-up
     sweep. Prints: helpers finished, kernels loaded from the cache, kernels compiled here, the kernels whose

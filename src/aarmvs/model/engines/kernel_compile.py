@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from types import ModuleType
 
 log = logging.getLogger(__name__)
@@ -90,15 +91,27 @@ def usable_cores() -> int:
 
 
 def compile_processes(cores: int, load: float) -> int:
-    """Processes to compile in: this one, plus one helper per idle core (``cores`` less the 1-minute ``load``
-    average, which counts this process). A helper on a busy core only adds its start-up: on Linux the
+    """Processes to compile in: this one, plus one helper per idle core (``cores`` less the ``load``, which
+    counts this process: :func:`current_load`). A helper on a busy core only adds its start-up: on Linux the
     scheduler shares the CPU between sessions, so this run's processes together get about one busy core."""
     return max(1, min(cores, int(cores - load + 1.0)))
 
 
+def current_load(loadavg: Path = Path("/proc/loadavg")) -> float:
+    """The 1-minute load average, or the tasks running this instant (``/proc/loadavg``'s fourth field, this
+    process among them) where fewer: the average lags for a minute after a job ends, and a first run that
+    follows one (a benchmark's previous process, a test) would otherwise compile on one core of two idle
+    ones. Without ``loadavg``: ``os.getloadavg``'s average (0 where there is none)."""
+    try:
+        fields = loadavg.read_text().split()
+        return min(float(fields[0]), float(fields[3].split("/")[0]))
+    except (OSError, IndexError, ValueError):
+        return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+
+
 def default_processes() -> int:
-    """:func:`compile_processes` for this machine now."""
-    return compile_processes(usable_cores(), os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0)
+    """:func:`compile_processes` for this machine now (:func:`current_load`)."""
+    return compile_processes(usable_cores(), current_load())
 
 
 def expected_seconds(processes: int) -> float:
