@@ -75,7 +75,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Iterator, NamedTuple, Sequence
+from typing import Iterator, Literal, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -587,13 +587,15 @@ def consistency_for_sources(
     ref_depth: torch.Tensor, ref_cam: Camera, sources: SourceStack, options: FilterOptions,
     thresholds: Thresholds | None = None, confidence: torch.Tensor | None = None,
     contrast: torch.Tensor | None = None, block_pixels: int = ROUND_TRIP_BLOCK_PIXELS,
+    engine: Engine = "auto",
 ) -> ConsistencyResult:
     """:func:`geometric_consistency` on a prepared :class:`SourceStack` (options already validated);
     ``confidence`` (the reference's map) and ``contrast`` (its image's) let level 0 pass.
 
     The rule is applied per block of reference rows (each pixel's outcome depends on that pixel alone),
     so the per-source planes never exist for the whole image at once; only measured thresholds, which
-    need every pixel's errors first, compute the whole round trip before the rule.
+    need every pixel's errors first, compute the whole round trip before the rule. ``engine``: see
+    :func:`use_compiled` (``compiled`` is the per-pixel numba pass of :mod:`.compiled`).
     """
     if not sources.cameras:
         check_depth_matches_camera(ref_depth, ref_cam, "reference view")
@@ -601,6 +603,15 @@ def consistency_for_sources(
         return ConsistencyResult(kept, ref_depth.clone(), torch.zeros_like(ref_depth, dtype=torch.int64), thresholds)
     count, (height, width) = len(sources.cameras), ref_depth.shape
     thresholds = thresholds if thresholds is not None else fixed_thresholds(options)
+    if use_compiled(engine, ref_depth) and options.thresholds == "resolution":
+        from aarmvs.pipeline.fusion import compiled
+
+        check_depth_matches_camera(ref_depth, ref_cam, "reference view")
+        grid_size = (sources.samples.shape[-1], sources.samples.shape[-2])
+        matrices = _round_trip_matrices(ref_cam, sources.cameras, grid_size)
+        mask, fused_depth, n_agreeing = compiled.consistency(ref_depth, sources.samples, matrices, thresholds,
+                                                             options, confidence, contrast)
+        return ConsistencyResult(mask, fused_depth, n_agreeing, thresholds)
     if options.thresholds == "measured":
         shape = (count, height, width)
         trip = RoundTrip(*(t.view(shape) for t in _round_trip(ref_depth, ref_cam, sources)))
@@ -620,6 +631,22 @@ def consistency_for_sources(
                                        *(None if m is None else m[first:last] for m in (confidence, contrast)))
         mask[first:last], fused_depth[first:last], n_agreeing[first:last] = part.mask, part.fused_depth, part.n_agreeing
     return ConsistencyResult(mask, fused_depth, n_agreeing, thresholds)
+
+
+#: Which code filters and fuses: ``compiled`` (numba, CPU tensors only), ``eager`` (torch, any device), or
+#: ``auto`` (compiled for CPU tensors, eager on other devices).
+Engine = Literal["auto", "compiled", "eager"]
+
+
+def use_compiled(engine: Engine, like: torch.Tensor) -> bool:
+    """Whether ``engine`` runs the compiled CPU path for tensors like ``like`` (``compiled`` on a
+    non-CPU tensor is an error)."""
+    if engine not in ("auto", "compiled", "eager"):
+        raise ValueError(f"engine must be 'auto', 'compiled' or 'eager', got {engine!r}")
+    on_cpu = like.device.type == "cpu"
+    if engine == "compiled" and not on_cpu:
+        raise ValueError(f"the compiled engine runs on the CPU; the tensors are on {like.device}")
+    return engine == "compiled" or (engine == "auto" and on_cpu)
 
 
 def _rows_of(thresholds: Thresholds, first: int, last: int) -> Thresholds:

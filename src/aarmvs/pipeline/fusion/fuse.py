@@ -36,6 +36,7 @@ from aarmvs.geometry.camera import Camera
 from aarmvs.io.ply import PlyWriter, PointCloud, write_ply
 from aarmvs.pipeline.fusion.filtering import (
     DepthResolution,
+    Engine,
     SourceStack,
     check_depth_matches_camera,
     consistency_for_sources,
@@ -45,6 +46,7 @@ from aarmvs.pipeline.fusion.filtering import (
     pixel_coordinates,
     resolution_thresholds,
     stack_sources,
+    use_compiled,
     valid_depth_mask,
 )
 from aarmvs.geometry.normals import depth_normals
@@ -207,6 +209,7 @@ def fuse_scene(
     resolutions: Mapping[int, DepthResolution] | None = None,
     roi: RegionOfInterest | None = None,
     output: str | Path | None = None,
+    engine: Engine = "auto",
 ) -> FusionResult:
     """Filters every depth map against its sources and fuses the survivors into one cloud.
 
@@ -221,6 +224,7 @@ def fuse_scene(
     thresholds then follow them (see :mod:`aarmvs.pipeline.fusion.filtering`), else they are fixed.
     ``output``: a PLY that the points are written to as each view makes them (atomically: it appears
     when fusion is done; the result then holds no points). Any mapping may load its views lazily.
+    ``engine``: the compiled CPU path or the eager tensor code (:func:`~.filtering.use_compiled`).
     Raises :class:`AarmvsError` for inputs that do not belong together and when no point survives.
     """
     normal_tilt = getattr(options, "normal_max_tilt", DEFAULT_MAX_TILT_DEGREES)
@@ -241,7 +245,7 @@ def fuse_scene(
             colors = None if images is None else _reference_colors(images[ref_id], ref_id, tuple(depths[ref_id].shape))
             view_masks, view_stats, piece = _fuse_view(
                 ref_id, depths[ref_id], None if confidences is None else confidences[ref_id],
-                cameras[ref_id], colors, stack, sources, options, normal_tilt, resolution, roi)
+                cameras[ref_id], colors, stack, sources, options, normal_tilt, resolution, roi, engine)
             del stack
             masks[ref_id], stats[ref_id] = view_masks, view_stats
             if writer is not None:
@@ -352,6 +356,7 @@ def _fuse_view(
     normal_tilt: float,
     resolution: DepthResolution | None = None,
     roi: RegionOfInterest | None = None,
+    engine: Engine = "auto",
 ) -> tuple[ViewMasks, ViewStats, _ViewPoints]:
     """Filters one reference view (its depth, confidence or None, camera and ``(H, W, 3)`` colours or None)
     and returns its masks, counts and kept points."""
@@ -360,7 +365,8 @@ def _fuse_view(
     confidence = None if confidence is None else confidence.to(depth)
     level_zero = 0 in options.levels and confidence is not None and options.level_zero_contrast > 0
     contrast = image_contrast(colors, depth) if level_zero and colors is not None else None
-    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence, contrast)
+    consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence, contrast,
+                                          engine=engine)
     thresholds = consistency.thresholds
     valid = valid_depth_mask(depth)
     if confidence is not None:
@@ -369,18 +375,11 @@ def _fuse_view(
         photometric = valid
     final = photometric & consistency.mask
 
-    camera_points = _camera_points(consistency.fused_depth, camera)
-    normals = depth_normals(camera_points, final, (camera.K[0, 0], camera.K[1, 1]), normal_tilt)
-    outside_roi = 0
-    if roi is not None:  # after the normals: the box keeps points, it does not change their surface
-        passed = int(final.sum())
-        final = final & roi.contains_tensor(_to_world(camera_points.reshape(3, -1), camera)).view(final.shape)
-        outside_roi = passed - int(final.sum())
-    kept_points = _to_world(camera_points[:, final], camera)
-    kept_normals = _to_world(normals[:, final], camera, translate=False)
-
-    final_np = final.cpu().numpy()
-    kept_colors = None if colors is None else colors[final_np]
+    if use_compiled(engine, depth):
+        final_np, piece = _compiled_points(consistency.fused_depth, final, camera, colors, normal_tilt, roi)
+    else:
+        final_np, piece = _eager_points(consistency.fused_depth, final, camera, colors, normal_tilt, roi)
+    outside_roi = int(final.sum()) - int(final_np.sum())
     view_masks = ViewMasks(photometric.cpu().numpy(), consistency.mask.cpu().numpy(), final_np)
     view_stats = ViewStats(
         view_id=ref_id,
@@ -394,8 +393,39 @@ def _fuse_view(
         depth_factor=_value_range(thresholds.depth, valid),
         outside_roi=outside_roi,
     )
+    return view_masks, view_stats, piece
+
+
+def _eager_points(fused_depth: torch.Tensor, final: torch.Tensor, camera: Camera, colors: np.ndarray | None,
+                  normal_tilt: float, roi: RegionOfInterest | None) -> tuple[np.ndarray, _ViewPoints]:
+    """The kept pixels (``final`` less those outside ``roi``) and their world points, normals and colours,
+    with tensor operations on the depth map's device."""
+    camera_points = _camera_points(fused_depth, camera)
+    normals = depth_normals(camera_points, final, (camera.K[0, 0], camera.K[1, 1]), normal_tilt)
+    if roi is not None:  # after the normals: the box keeps points, it does not change their surface
+        final = final & roi.contains_tensor(_to_world(camera_points.reshape(3, -1), camera)).view(final.shape)
+    kept_points = _to_world(camera_points[:, final], camera)
+    kept_normals = _to_world(normals[:, final], camera, translate=False)
+    final_np = final.cpu().numpy()
+    kept_colors = None if colors is None else colors[final_np]
     # Points leave the device view by view, so device memory holds one view's worth.
-    return view_masks, view_stats, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)
+    return final_np, _ViewPoints(kept_points.cpu(), kept_normals.cpu(), kept_colors)
+
+
+def _compiled_points(fused_depth: torch.Tensor, final: torch.Tensor, camera: Camera, colors: np.ndarray | None,
+                     normal_tilt: float, roi: RegionOfInterest | None) -> tuple[np.ndarray, _ViewPoints]:
+    """:func:`_eager_points` by the compiled CPU kernels (:func:`aarmvs.pipeline.fusion.compiled.view_points`)."""
+    from aarmvs.pipeline.fusion import compiled
+
+    points, normals, kept_colors = compiled.view_points(fused_depth, final, camera, colors, normal_tilt)
+    final_np = final.numpy()
+    if roi is not None:
+        inside = roi.contains_tensor(torch.from_numpy(points)).numpy()
+        final_np = final_np.copy()
+        final_np[final_np] = inside
+        points, normals = points[inside], normals[inside]
+        kept_colors = None if kept_colors is None else kept_colors[inside]
+    return final_np, _ViewPoints(torch.from_numpy(points), torch.from_numpy(normals), kept_colors)
 
 
 def _value_range(values: float | torch.Tensor, valid: torch.Tensor) -> tuple[float, float]:
