@@ -137,6 +137,19 @@ def test_two_threads_give_the_same_result_as_one():
     assert np.array_equal(one.points, two.points) and np.array_equal(one.normals, two.normals)
 
 
+def test_image_contrast_equals_the_eager_one():
+    rng = np.random.default_rng(3)
+    v, u = np.mgrid[0:90, 0:130]
+    smooth = np.stack([u * 2 % 256, v * 3 % 256, (u + v) % 256], -1)
+    for image in (rng.integers(0, 256, (90, 130, 3)), smooth, np.full((90, 130, 4), 77)):
+        image = image.astype(np.uint8)
+        like = torch.zeros(90, 130)
+        fast, plain = (image_contrast(image, like, engine) for engine in ("compiled", "eager"))
+        assert fast.dtype == plain.dtype == torch.float32
+        assert torch.allclose(fast, plain, atol=2e-3, rtol=1e-5)
+    assert float(fast.abs().max()) == 0.0  # a uniform image: no texture anywhere, exactly
+
+
 def test_engine_choice():
     cpu = torch.zeros(2)
     assert use_compiled("auto", cpu) and use_compiled("compiled", cpu) and not use_compiled("eager", cpu)

@@ -225,42 +225,65 @@ def consistency(ref_depth: torch.Tensor, samples: torch.Tensor, matrices: tuple[
 
 
 @njit(**_JIT)
-def _camera_point(depth, final, inverse_k, row, column):
-    """The camera-frame point of pixel ``(row, column)`` and whether it is usable for normals (kept, finite,
-    in front of the camera), as :mod:`aarmvs.geometry.normals` decides."""
-    u, v, d = np.float32(column), np.float32(row), depth[row, column]
-    x = (inverse_k[0, 0] * u + inverse_k[0, 1] * v + inverse_k[0, 2]) * d
-    y = (inverse_k[1, 0] * u + inverse_k[1, 1] * v + inverse_k[1, 2]) * d
-    z = (inverse_k[2, 0] * u + inverse_k[2, 1] * v + inverse_k[2, 2]) * d
-    usable = final[row, column] and np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and z > 0
-    return x, y, z, usable
-
-
-@njit(**_JIT)
-def _linked_step(depth, final, inverse_k, row, column, next_row, next_column, max_step):
-    """``P(next) - P(this)`` where both pixels are usable and the depth step is one a surface within the
-    tilt limit gives (``|dz| <= max_step * min(z)``), else zeros."""
-    x0, y0, z0, usable0 = _camera_point(depth, final, inverse_k, row, column)
-    x1, y1, z1, usable1 = _camera_point(depth, final, inverse_k, next_row, next_column)
-    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
-    if usable0 and usable1 and abs(dz) <= max_step * min(z1, z0):
-        return dx, dy, dz
+def _camera_row(depth, final, inverse_k, row, x, y, z, usable):
+    """Camera-frame points of one row (zeros where not usable) and whether each is usable for normals
+    (kept, finite, in front of the camera), as :mod:`aarmvs.geometry.normals` decides."""
+    v = np.float32(row)
     zero = np.float32(0)
-    return zero, zero, zero
+    for column in range(depth.shape[1]):
+        u, d = np.float32(column), depth[row, column]
+        px = (inverse_k[0, 0] * u + inverse_k[0, 1] * v + inverse_k[0, 2]) * d
+        py = (inverse_k[1, 0] * u + inverse_k[1, 1] * v + inverse_k[1, 2]) * d
+        pz = (inverse_k[2, 0] * u + inverse_k[2, 1] * v + inverse_k[2, 2]) * d
+        ok = final[row, column] and np.isfinite(px) and np.isfinite(py) and np.isfinite(pz) and pz > 0
+        x[column], y[column], z[column] = (px, py, pz) if ok else (zero, zero, zero)
+        usable[column] = ok
 
 
 @njit(**_JIT)
-def _tangent(depth, final, inverse_k, row, column, row_step, column_step, max_step):
-    """The tangent along one image axis: the step ahead plus the step behind, each where linked."""
-    height, width = depth.shape
-    ax = ay = az = bx = by = bz = np.float32(0)
-    next_row, next_column = row + row_step, column + column_step
-    if next_row < height and next_column < width:
-        ax, ay, az = _linked_step(depth, final, inverse_k, row, column, next_row, next_column, max_step)
-    last_row, last_column = row - row_step, column - column_step
-    if last_row >= 0 and last_column >= 0:
-        bx, by, bz = _linked_step(depth, final, inverse_k, last_row, last_column, row, column, max_step)
-    return ax + bx, ay + by, az + bz
+def _linked(usable0, usable1, z0, z1, dz, max_step):
+    """1 where two neighbours are usable and their depth step is one a surface within the tilt limit
+    gives (``|dz| <= max_step * min(z)``), else 0."""
+    return np.float32(1) if usable0 and usable1 and abs(dz) <= max_step * min(z1, z0) else np.float32(0)
+
+
+@njit(**_JIT)
+def _normals_row(rows, width, max_step_u, max_step_v, normals):
+    """Unit normals facing the camera of the middle row of ``rows`` (``(3, 4, W)``: x, y, z and usable of
+    the rows above, at and below; the rows outside the image unusable), as
+    :func:`aarmvs.geometry.normals.depth_normals`: tangents from the linked steps ahead and behind,
+    their cross product, the direction to the camera where it degenerates."""
+    x, y, z, usable = rows[0], rows[1], rows[2], rows[3]
+    tiny, zero, one = np.float32(1e-12), np.float32(0), np.float32(1)
+    for column in range(width):
+        ahead, behind = min(column + 1, width - 1), max(column - 1, 0)
+        cx, cy, cz, cu = x[1, column], y[1, column], z[1, column], usable[1, column] > 0
+        # along u: the step to the right where linked plus the step from the left where linked
+        dx, dy, dz = x[1, ahead] - cx, y[1, ahead] - cy, z[1, ahead] - cz
+        link = _linked(cu, usable[1, ahead] > 0 and column + 1 < width, cz, z[1, ahead], dz, max_step_u)
+        ux, uy, uz = dx * link, dy * link, dz * link
+        dx, dy, dz = cx - x[1, behind], cy - y[1, behind], cz - z[1, behind]
+        link = _linked(usable[1, behind] > 0 and column > 0, cu, z[1, behind], cz, dz, max_step_u)
+        ux, uy, uz = ux + dx * link, uy + dy * link, uz + dz * link
+        # along v: the row below, then the row above
+        dx, dy, dz = x[2, column] - cx, y[2, column] - cy, z[2, column] - cz
+        link = _linked(cu, usable[2, column] > 0, cz, z[2, column], dz, max_step_v)
+        vx, vy, vz = dx * link, dy * link, dz * link
+        dx, dy, dz = cx - x[0, column], cy - y[0, column], cz - z[0, column]
+        link = _linked(usable[0, column] > 0, cu, z[0, column], cz, dz, max_step_v)
+        vx, vy, vz = vx + dx * link, vy + dy * link, vz + dz * link
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        distance = np.sqrt(cx * cx + cy * cy + cz * cz)
+        reach = max(distance, np.float32(1e-30))
+        tx, ty, tz = (-cx / reach, -cy / reach, -cz / reach) if distance > 0 else (zero, zero, -one)
+        span = max(length, np.float32(1e-30))
+        if length <= tiny * (distance * distance):  # no tangent in some direction: towards the camera
+            nx, ny, nz = tx, ty, tz
+        else:
+            nx, ny, nz = nx / span, ny / span, nz / span
+        flip = -one if nx * cx + ny * cy + nz * cz > 0 else one
+        normals[0, column], normals[1, column], normals[2, column] = nx * flip, ny * flip, nz * flip
 
 
 @njit(**_JIT)
@@ -268,32 +291,26 @@ def _points_rows(first, last, depth, final, offsets, inverse_k, rotation, center
                  max_step_u, max_step_v, points, normals, kept_colors):
     """World points, normals facing the camera (:mod:`aarmvs.geometry.normals`) and colours of the kept
     pixels of rows ``first .. last - 1``, written from ``offsets[row]`` on in row-major order."""
-    width = depth.shape[1]
-    tiny = np.float32(1e-12)
+    height, width = depth.shape
+    rows = np.zeros((4, 3, width), np.float32)  # x, y, z, usable of the rows above, at and below
+    row_normals = np.empty((3, width), np.float32)
+    usable = np.empty(width, np.bool_)
     for row in range(first, last):
+        for slot in range(3):
+            neighbour = row - 1 + slot
+            if 0 <= neighbour < height:
+                _camera_row(depth, final, inverse_k, neighbour, rows[0, slot], rows[1, slot], rows[2, slot], usable)
+                for column in range(width):
+                    rows[3, slot, column] = np.float32(1) if usable[column] else np.float32(0)
+            else:
+                rows[:, slot] = 0
+        _normals_row(rows, width, max_step_u, max_step_v, row_normals)
         index = offsets[row]
         for column in range(width):
             if not final[row, column]:
                 continue
-            x, y, z, usable = _camera_point(depth, final, inverse_k, row, column)
-            if not usable:
-                x = y = z = np.float32(0)
-            ux, uy, uz = _tangent(depth, final, inverse_k, row, column, 0, 1, max_step_u)
-            vx, vy, vz = _tangent(depth, final, inverse_k, row, column, 1, 0, max_step_v)
-            nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-            length = np.sqrt(nx * nx + ny * ny + nz * nz)
-            distance = np.sqrt(x * x + y * y + z * z)
-            if length <= tiny * (distance * distance):  # no tangent in some direction: towards the camera
-                if distance > 0:
-                    scale = max(distance, np.float32(1e-30))
-                    nx, ny, nz = -x / scale, -y / scale, -z / scale
-                else:
-                    nx, ny, nz = np.float32(0), np.float32(0), np.float32(-1)
-            else:
-                scale = max(length, np.float32(1e-30))
-                nx, ny, nz = nx / scale, ny / scale, nz / scale
-            if nx * x + ny * y + nz * z > 0:
-                nx, ny, nz = -nx, -ny, -nz
+            x, y, z = rows[0, 1, column], rows[1, 1, column], rows[2, 1, column]
+            nx, ny, nz = row_normals[0, column], row_normals[1, column], row_normals[2, column]
             for axis in range(3):
                 points[index, axis] = (rotation[axis, 0] * x + rotation[axis, 1] * y + rotation[axis, 2] * z
                                        + center[axis])
@@ -327,3 +344,41 @@ def view_points(fused_depth: torch.Tensor, final: torch.Tensor, camera, colors: 
                  points, normals, kept_colors)
     _over_row_blocks(height, lambda first, last: _points_rows(first, last, *arguments))
     return points, normals, kept_colors if colors is not None else None
+
+
+@njit(**_JIT)
+def _contrast_rows(first, last, image, window, contrast):
+    """:func:`aarmvs.pipeline.fusion.filtering.image_contrast` of rows ``first .. last - 1`` of a uint8
+    image: the window sums of the channel sums ``s = r + g + b`` and of ``s^2`` in integers (exact), the
+    border replicated, then ``sqrt(max(0, E[s^2] - E[s]^2)) / 3``."""
+    height, width = image.shape[0], image.shape[1]
+    half = window // 2
+    count = window * window
+    sums = np.zeros(width, np.int64)
+    squares = np.zeros(width, np.int64)
+    for row in range(first, last):
+        sums[:] = 0
+        squares[:] = 0
+        for offset in range(-half, half + 1):
+            source = min(max(row + offset, 0), height - 1)
+            for column in range(width):
+                s = np.int64(image[source, column, 0]) + np.int64(image[source, column, 1]) + np.int64(image[source, column, 2])
+                sums[column] += s
+                squares[column] += s * s
+        for column in range(width):
+            total, total_square = np.int64(0), np.int64(0)
+            for offset in range(-half, half + 1):
+                source = min(max(column + offset, 0), width - 1)
+                total += sums[source]
+                total_square += squares[source]
+            variance = (count * total_square - total * total) / np.float64(count * count)  # of s, exact numerator
+            contrast[row, column] = np.float32(np.sqrt(max(variance, 0.0)) / 3.0)
+
+
+def image_contrast(image: np.ndarray, window: int) -> torch.Tensor:
+    """The ``(H, W)`` float32 grey-level deviation over ``window`` x ``window`` pixels of an ``(H, W, 3+)``
+    uint8 image (what :func:`aarmvs.pipeline.fusion.filtering.image_contrast` computes, exactly)."""
+    pixels = np.ascontiguousarray(image[..., :3])
+    contrast = np.empty(pixels.shape[:2], np.float32)
+    _over_row_blocks(pixels.shape[0], lambda first, last: _contrast_rows(first, last, pixels, window, contrast))
+    return torch.from_numpy(contrast)

@@ -489,11 +489,19 @@ def counted_levels(options: FilterOptions) -> tuple[int, ...]:
 CONTRAST_WINDOW = 5
 
 
-def image_contrast(image: np.ndarray | torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+def image_contrast(image: np.ndarray | torch.Tensor, like: torch.Tensor, engine: Engine = "auto") -> torch.Tensor:
     """``(H, W)`` standard deviation of an image's grey levels (``(H, W)`` grey, or the mean of an ``(H, W,
     C)`` image's first three channels, as the image holds them: 0-255 for uint8) over the
     :data:`CONTRAST_WINDOW` x :data:`CONTRAST_WINDOW` pixels around each pixel (the border replicated),
-    as ``like``'s dtype on its device."""
+    as ``like``'s dtype on its device. The compiled engine takes ``(H, W, 3+)`` uint8 images on the CPU
+    (and sums in integers); any other image goes through the eager code."""
+    if isinstance(image, torch.Tensor) and image.device.type == "cpu" and image.dtype == torch.uint8:
+        image = image.numpy()
+    if (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] >= 3
+            and use_compiled(engine, like)):
+        from aarmvs.pipeline.fusion import compiled
+
+        return compiled.image_contrast(image, CONTRAST_WINDOW).to(like.dtype)
     values = image if isinstance(image, torch.Tensor) else torch.from_numpy(np.array(image, dtype=np.float32))
     values = values.to(device=like.device, dtype=torch.float32)
     grey = values if values.ndim == 2 else values[..., :3].mean(-1)

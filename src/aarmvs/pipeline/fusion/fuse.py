@@ -364,7 +364,7 @@ def _fuse_view(
     thresholds = resolution_thresholds(options, resolution, depth)
     confidence = None if confidence is None else confidence.to(depth)
     level_zero = 0 in options.levels and confidence is not None and options.level_zero_contrast > 0
-    contrast = image_contrast(colors, depth) if level_zero and colors is not None else None
+    contrast = image_contrast(colors, depth, engine) if level_zero and colors is not None else None
     consistency = consistency_for_sources(depth, camera, stack, options, thresholds, confidence, contrast,
                                           engine=engine)
     thresholds = consistency.thresholds
