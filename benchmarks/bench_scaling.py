@@ -57,10 +57,10 @@ def depth_child(width: int, height: int, views: int, depths: int) -> dict:
     return {"seconds": seconds, "peak_mib": peak_mib()}
 
 
-def fusion_child(views: int, width: int, height: int, streamed: int = 1) -> dict:
+def fusion_child(views: int, width: int, height: int, streamed: int = 1, engine: str = "auto") -> dict:
     """Fusion of ``views`` generated views; ``streamed``: depth and confidence read from PFM files as
     fusion asks for them and the points written to a PLY as they are made (as ``aarmvs reconstruct``
-    does), else every map held in dicts and the cloud returned in memory."""
+    does), else every map held in dicts and the cloud returned in memory; ``engine``: fuse_scene's."""
     import tempfile
 
     import numpy as np
@@ -101,14 +101,14 @@ def fusion_child(views: int, width: int, height: int, streamed: int = 1) -> dict
         output = Path(folder) / "fused.ply" if streamed else None
         extra = {"output": output} if streamed else {}
         result = fuse_scene(depths, confidences, dict(enumerate(cameras)), images, pairs, FusionOptions(),
-                            progress=False, **extra)
+                            progress=False, engine=engine, **extra)
         seconds, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     points = result.point_count if streamed else len(result.points)
     return {"seconds": seconds, "cpu_seconds": cpu, "peak_mib": peak_mib(), "inputs_peak_mib": before,
             "points": points}
 
 
-def run_child(kind: str, *values: int) -> dict:
+def run_child(kind: str, *values: int | str) -> dict:
     done = subprocess.run([sys.executable, __file__, "--child", kind, *map(str, values)], capture_output=True, text=True)
     if done.returncode:
         raise SystemExit(f"{kind} {values} failed:\n{done.stderr[-2000:]}")
@@ -157,12 +157,14 @@ def main() -> None:
     parser.add_argument("--fusion-in-memory", action="store_true",
                         help="fusion with every map held in dicts and the cloud returned in memory (instead of maps "
                              "read as needed and points written as made, as aarmvs reconstruct does)")
+    parser.add_argument("--fusion-engine", choices=("auto", "compiled", "eager"), default="auto",
+                        help="fusion's engine (auto: the compiled CPU kernels on the CPU)")
     parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         kind, *values = args.child
         child = depth_child if kind == "depth" else fusion_child
-        print(json.dumps(child(*map(int, values))))
+        print(json.dumps(child(*(int(v) if v.isdigit() else v for v in values))))
         return
     print(cpu_description())
     print(f"load {os.getloadavg()[0]:.1f} (depth: process CPU seconds of one thread; fusion: wall seconds, "
@@ -174,7 +176,7 @@ def main() -> None:
     if not args.skip_fusion:
         streamed = 0 if args.fusion_in_memory else 1
         results = measure("fusion_views", args.view_counts,
-                          lambda views: run_child("fusion", views, *args.fusion_size, streamed))
+                          lambda views: run_child("fusion", views, *args.fusion_size, streamed, args.fusion_engine))
         for views, result in zip(args.view_counts, results):
             if views == 49 and args.fusion_size == (1600, 1200):
                 met = result["seconds"] <= 60 and result["peak_mib"] <= 4096

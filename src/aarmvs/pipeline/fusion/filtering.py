@@ -259,7 +259,8 @@ def stack_sources(samples: Sequence[torch.Tensor], cameras: Sequence[Camera]) ->
         return SourceStack(torch.zeros(0, 1, 3, 3), tuple(cameras))
     height = max(s.shape[-2] for s in samples)
     width = max(s.shape[-1] for s in samples)
-    padded = [F.pad(s, (0, width - s.shape[-1], 0, height - s.shape[-2]), value=math.nan) for s in samples]
+    padded = [s if s.shape[-2:] == (height, width) else
+              F.pad(s, (0, width - s.shape[-1], 0, height - s.shape[-2]), value=math.nan) for s in samples]
     return SourceStack(torch.stack(padded), tuple(cameras))
 
 
