@@ -62,7 +62,7 @@ def _plane(value: float | torch.Tensor, height: int, width: int) -> np.ndarray:
 
 @njit(**_JIT)
 def _source_row(v, depth, samples, source, forward, backward, pixel_factor, depth_factor, max_level,
-                grid_x, grid_y, source_z, inverse_z, required, reprojected, opposed):
+                grid_x, grid_y, source_z, inverse_z, corner, east, south, required, reprojected, opposed):
     """One source's round trip of one reference row (``v``: its index, ``depth``, ``pixel_factor`` and
     ``depth_factor``: its values), with the arithmetic of :mod:`aarmvs.pipeline.fusion.filtering` in
     float32: per column the level the source needs (``required``: inf where it agrees nowhere), its
@@ -84,20 +84,23 @@ def _source_row(v, depth, samples, source, forward, backward, pixel_factor, dept
         py = f[1, 0] * ud + f[1, 1] * vd + f[1, 2] * d + f[1, 3]
         z = f[2, 0] * ud + f[2, 1] * vd + f[2, 2] * d + f[2, 3]
         inverse = np.float32(1) / max(z, np.float32(1e-20))
-        grid_x[column], grid_y[column] = px * inverse, py * inverse
+        gx, gy = px * inverse, py * inverse
+        grid_x[column], grid_y[column] = gx, gy
         source_z[column], inverse_z[column] = z, inverse
-    maps = samples[source]
-    for column in range(width):
         # grid_sample's pixel of (g_x, g_y): bilinear, align_corners=True, border padding (the border is
         # NaN, so a clamped coordinate samples NaN)
-        ix = min(max((grid_x[column] + np.float32(1)) * x_scale, np.float32(0)), x_top)
-        iy = min(max((grid_y[column] + np.float32(1)) * y_scale, np.float32(0)), y_top)
+        ix = min(max((gx + np.float32(1)) * x_scale, np.float32(0)), x_top)
+        iy = min(max((gy + np.float32(1)) * y_scale, np.float32(0)), y_top)
         x0 = min(np.int32(ix), np.int32(padded_width - 2))
         y0 = min(np.int32(iy), np.int32(padded_height - 2))
-        east, south = ix - np.float32(x0), iy - np.float32(y0)
-        west, north = np.float32(1) - east, np.float32(1) - south
-        sampled = (maps[y0, x0] * west * north + maps[y0, x0 + 1] * east * north
-                   + maps[y0 + 1, x0] * west * south + maps[y0 + 1, x0 + 1] * east * south)
+        corner[column] = y0 * np.int32(padded_width) + x0
+        east[column], south[column] = ix - np.float32(x0), iy - np.float32(y0)
+    maps = samples[source].reshape(-1)
+    for column in range(width):
+        top, right, down = corner[column], east[column], south[column]
+        left, up = np.float32(1) - right, np.float32(1) - down
+        sampled = (maps[top] * left * up + maps[top + 1] * right * up
+                   + maps[top + padded_width] * left * down + maps[top + padded_width + 1] * right * down)
         reprojected[column] = sampled if source_z[column] > 0 else nan
     for column in range(width):
         d = depth[column]
@@ -129,6 +132,8 @@ def _consistency_rows(first, last, depth, samples, forward, backward, pixel_fact
     reprojected = np.empty((count, width), np.float32)
     grid_x, grid_y = np.empty(width, np.float32), np.empty(width, np.float32)
     source_z, inverse_z = np.empty(width, np.float32), np.empty(width, np.float32)
+    corner = np.empty(width, np.int32)
+    east, south = np.empty(width, np.float32), np.empty(width, np.float32)
     clean_depth = np.empty(width, np.float32)
     opposed = np.empty(width, np.bool_)
     pixel_row = np.full(width, pixel_factor[0, 0], np.float32)
@@ -146,7 +151,8 @@ def _consistency_rows(first, last, depth, samples, forward, backward, pixel_fact
         opposed[:] = False
         for source in range(count):
             _source_row(np.float32(row), clean_depth, samples, source, forward, backward, pixel_row, depth_row,
-                        max_level, grid_x, grid_y, source_z, inverse_z, required[source], reprojected[source],
+                        max_level, grid_x, grid_y, source_z, inverse_z, corner, east, south, required[source],
+                        reprojected[source],
                         opposed)
         _level_rule(clean_depth, required, reprojected, opposed, levels, level_one_factor, unopposed_one, loosest,
                     chosen, agreeing_row, fused_row)
