@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -237,7 +238,8 @@ def fuse_scene(
     points = _PointCollector() if output is None else None
     masks: dict[int, ViewMasks] = {}
     stats: dict[int, ViewStats] = {}
-    with PlyWriter(output, colors=images is not None, normals=True) if output is not None else nullcontext() as writer:
+    with (PlyWriter(output, colors=images is not None, normals=True) if output is not None else nullcontext()) as writer, \
+            _BackgroundWrites(writer) as background:
         for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
             sources = source_ids(ref_id, pairs, depths, options.max_sources)
             stack = stack_sources([samples.get(s) for s in sources], [cameras[s] for s in sources])
@@ -249,7 +251,7 @@ def fuse_scene(
             del stack
             masks[ref_id], stats[ref_id] = view_masks, view_stats
             if writer is not None:
-                writer.add(piece.points.numpy(), piece.colors, piece.normals.numpy())
+                background.add(piece.points.numpy(), piece.colors, piece.normals.numpy())
             else:
                 points.add(piece, ref_id)
         if not any(view.final for view in stats.values()):
@@ -265,6 +267,40 @@ def _nothing_survived(view_ids: Sequence[int], options: FilterOptions) -> None:
         f"(now {options.confidence_threshold:g}) or loosen the geometric check (levels, pixel/depth "
         "factors), and check that the depth maps, cameras and pairs belong together"
     )
+
+
+class _BackgroundWrites:
+    """A view's points go to the PLY on a thread of their own while the next view is filtered (numpy's
+    copies and the file write release the GIL); at most one view's write is pending, and its error, if
+    any, is raised at the next ``add`` or at the end of the block. With no writer it does nothing."""
+
+    def __init__(self, writer: PlyWriter | None) -> None:
+        self.writer = writer
+        self.pool = ThreadPoolExecutor(1) if writer is not None else None
+        self.pending: Future | None = None
+
+    def __enter__(self) -> "_BackgroundWrites":
+        return self
+
+    def add(self, points: np.ndarray, colors: np.ndarray | None, normals: np.ndarray) -> None:
+        self.wait()
+        self.pending = self.pool.submit(self.writer.add, points, colors, normals)
+
+    def wait(self) -> None:
+        pending, self.pending = self.pending, None
+        if pending is not None:
+            pending.result()
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if self.pool is None:
+            return
+        try:
+            if kind is None:
+                self.wait()
+            elif self.pending is not None:
+                self.pending.exception()  # finished before the file is removed; the first error wins
+        finally:
+            self.pool.shutdown()
 
 
 class _SampleCache:
