@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -34,9 +35,31 @@ _JIT = dict(fastmath={"contract", "arcp", "nsz"}, boundscheck=False, error_model
 BLOCK_ROWS = 32
 
 
+#: Threads the kernels use inside :func:`kernel_threads` (None: torch's intra-op thread count).
+_THREADS: int | None = None
+
+
 def threads() -> int:
-    """Threads the kernels use: torch's intra-op thread count (``torch.set_num_threads``)."""
-    return max(1, torch.get_num_threads())
+    """Threads the kernels use: torch's intra-op thread count (``torch.set_num_threads``), as it was when
+    :func:`kernel_threads` was entered."""
+    return max(1, _THREADS if _THREADS is not None else torch.get_num_threads())
+
+
+@contextmanager
+def kernel_threads():
+    """Within: the kernels keep torch's thread count and torch runs on one thread. The tensor operations
+    between the kernels are small, and torch's OpenMP workers spin-waiting after each one took a core
+    from the kernels' threads (10 views at 1600x1200: 11.1 against 8.9 process CPU s with 2 threads
+    against 1, on a loaded machine)."""
+    global _THREADS
+    before, outer = torch.get_num_threads(), _THREADS
+    _THREADS = threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        _THREADS = outer
+        torch.set_num_threads(before)
 
 
 def _over_row_blocks(height: int, work) -> None:

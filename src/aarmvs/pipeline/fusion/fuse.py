@@ -239,7 +239,7 @@ def fuse_scene(
     masks: dict[int, ViewMasks] = {}
     stats: dict[int, ViewStats] = {}
     with (PlyWriter(output, colors=images is not None, normals=True) if output is not None else nullcontext()) as writer, \
-            _BackgroundWrites(writer) as background:
+            _BackgroundWrites(writer) as background, _threads_for(engine, depths[view_ids[0]]):
         for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
             sources = source_ids(ref_id, pairs, depths, options.max_sources)
             stack = stack_sources([samples.get(s) for s in sources], [cameras[s] for s in sources])
@@ -267,6 +267,16 @@ def _nothing_survived(view_ids: Sequence[int], options: FilterOptions) -> None:
         f"(now {options.confidence_threshold:g}) or loosen the geometric check (levels, pixel/depth "
         "factors), and check that the depth maps, cameras and pairs belong together"
     )
+
+
+def _threads_for(engine: Engine, like: torch.Tensor):
+    """The compiled path's thread arrangement (:func:`aarmvs.pipeline.fusion.compiled.kernel_threads`), or
+    nothing for the eager path."""
+    if not use_compiled(engine, like):
+        return nullcontext()
+    from aarmvs.pipeline.fusion import compiled
+
+    return compiled.kernel_threads()
 
 
 class _BackgroundWrites:
