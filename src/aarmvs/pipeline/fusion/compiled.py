@@ -1,12 +1,16 @@
-"""The compiled CPU path of filtering and fusion (numba): one pass per pixel instead of ~40 tensor passes.
+"""The compiled CPU path of filtering and fusion (numba): each reference row once through a few loops that
+stay in cache, instead of ~40 tensor passes over 32K-pixel blocks.
 
 :func:`consistency` does what :func:`aarmvs.pipeline.fusion.filtering.consistency_for_sources` does for
 the thresholds rule ``resolution`` (the round trip through every source, the level rule, the fused
-depth), and :func:`view_points` what :func:`aarmvs.pipeline.fusion.fuse._fuse_view` does after it (the
-kept pixels' world points, normals and colours), for CPU tensors. The eager tensor code stays the plain
-path (and the only one on CUDA); ``tests/pipeline/fusion/test_compiled.py`` holds the two equal on
-generated scenes: the masks exactly, the depths and points within float32 rounding (the sums of the
-round trip's 3x4 products and of the agreeing depths are taken in another order).
+depth), :func:`view_points` what :func:`aarmvs.pipeline.fusion.fuse._fuse_view` does after it (the
+kept pixels' world points, normals and colours), and :func:`image_contrast` level 0's texture test, for
+CPU tensors. The eager tensor code stays the plain path (and the only one on CUDA);
+``tests/pipeline/fusion/test_compiled.py`` holds the two equal on generated scenes: the masks and counts
+exactly, the depths and points within float32 rounding (the round trip's 3x4 products and the agreeing
+depths are summed in another order; at a depth discontinuity the bilinear sample's slope turns the grid
+coordinate's last bit into a visible difference for a few pixels), the contrast within 2e-3 grey levels
+(the compiled sums are exact integers).
 
 Each pixel's outcome depends on that pixel (and, for normals, its four neighbours) alone, so the
 rows are split into blocks that :data:`THREADS` threads work through (the kernels release the GIL):
