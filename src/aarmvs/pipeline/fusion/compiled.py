@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -32,6 +33,11 @@ from aarmvs.model.engines.kernel_cache import use_cache_folder
 use_cache_folder()
 
 from numba import njit  # noqa: E402  (after the cache folder is set)
+
+if TYPE_CHECKING:
+    from aarmvs.geometry.camera import Camera
+    from aarmvs.pipeline.fusion.filtering import Thresholds
+    from aarmvs.pipeline.fusion.options import FilterOptions
 
 _JIT = dict(fastmath={"contract", "arcp", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 #: Reference rows per block handed to a thread (small enough that two threads stay balanced where the
@@ -52,9 +58,9 @@ def threads() -> int:
 @contextmanager
 def kernel_threads():
     """Within: the kernels keep torch's thread count and torch runs on one thread. The tensor operations
-    between the kernels are small, and torch's OpenMP workers spin-waiting after each one took a core
-    from the kernels' threads (10 views at 1600x1200: 11.1 against 8.9 process CPU s with 2 threads
-    against 1, on a loaded machine)."""
+    between the kernels are small, and torch's OpenMP workers spin-waiting after each one take a core
+    from the kernels' threads (10 views at 1600x1200, 2 kernel threads, loaded machine: 11.1 process CPU
+    s with torch on 2 threads, 8.9-9.2 with torch on one)."""
     global _THREADS
     before, outer = torch.get_num_threads(), _THREADS
     _THREADS = threads()
@@ -228,7 +234,7 @@ def _level_rule(depth, required, reprojected, opposed, levels, level_one_factor,
 
 
 def consistency(ref_depth: torch.Tensor, samples: torch.Tensor, matrices: tuple[np.ndarray, np.ndarray],
-                thresholds, options, confidence: torch.Tensor | None,
+                thresholds: Thresholds, options: FilterOptions, confidence: torch.Tensor | None,
                 contrast: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(mask, fused_depth, n_agreeing)`` of one reference view against its ``(S, 1, H + 2, W + 2)``
     NaN-bordered source ``samples`` (float64 round-trip matrices, as
@@ -353,7 +359,7 @@ def _points_rows(first, last, depth, final, offsets, inverse_k, rotation, center
             index += 1
 
 
-def view_points(fused_depth: torch.Tensor, final: torch.Tensor, camera, colors: np.ndarray | None,
+def view_points(fused_depth: torch.Tensor, final: torch.Tensor, camera: Camera, colors: np.ndarray | None,
                 max_tilt_degrees: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(points, normals, colours)`` of the ``final`` pixels of a fused depth map, world frame, in
     row-major pixel order: what :func:`aarmvs.pipeline.fusion.fuse._fuse_view` makes with
