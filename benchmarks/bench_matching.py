@@ -84,7 +84,8 @@ def main() -> None:
             database = run / "database.db"
             shutil.copyfile(features_db, database)
             pairs, match_wall, match_cpu = timed(match_features, pycolmap, database, names, options, run, False)
-            (_, model), map_wall, map_cpu = timed(map_photos, pycolmap, database, photos, run / "sparse", len(names), False)
+            (_, model), map_wall, map_cpu = timed(map_photos, pycolmap, database, photos, run / "sparse", len(names), options,
+                                                   False)
             summary = summarize(model, [photos / n for n in names], 0.0)
             entry = {"pairs": pairs, "matching_seconds": round(match_wall, 1), "matching_cpu": round(match_cpu, 1),
                      "mapping_seconds": round(map_wall, 1), "mapping_cpu": round(map_cpu, 1),

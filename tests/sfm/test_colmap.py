@@ -99,7 +99,8 @@ def test_options_validate(tmp_path: Path) -> None:
     for bad in (dict(camera_model="PINHOLE_X"), dict(matcher="vocabtree"), dict(max_image_size=10), dict(max_features=-1),
                 dict(vocab_tree=tmp_path / "no-tree.bin"),
                 dict(gpu="tpu"), dict(masks=tmp_path / "none"), dict(sequential_overlap=0),
-                dict(retrieval_partners=0), dict(retrieval_features=1), dict(matcher="nearest")):
+                dict(retrieval_partners=0), dict(retrieval_features=1), dict(matcher="nearest"),
+                dict(max_reprojection_error=0), dict(max_reprojection_error=float("nan"))):
         with pytest.raises(AarmvsError):
             SfmOptions(**bad).validate()
 
@@ -115,11 +116,28 @@ def test_fingerprint_follows_photos_and_options(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def observation_errors(model_dir: Path) -> np.ndarray:
+    """The distance of every observation of a COLMAP model's points from its feature, pixels."""
+    import pycolmap
+
+    model = pycolmap.Reconstruction(model_dir)
+    errors = []
+    for point in model.points3D.values():
+        for element in point.track.elements:
+            image = model.images[element.image_id]
+            projected = model.cameras[image.camera_id].img_from_cam(image.cam_from_world() * point.xyz)
+            errors.append(np.linalg.norm(np.asarray(projected) - image.points2D[element.point2D_idx].xy))
+    return np.array(errors)
+
+
 def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_path: Path) -> None:
+    """Also: the mapper drops observations beyond --sfm-max-reprojection-error (at COLMAP's 4 px, these
+    photos keep observations up to 3.4 px off; undistortion moves them by a few hundredths of a pixel)."""
     from aarmvs.io.scene import read_scene
 
     scene_dir = tmp_path / "scene"
-    assert main(["sfm", str(photos), "-o", str(scene_dir), "--matcher", "sequential", "--sequential-overlap", "4"]) == 0
+    flags = ["--matcher", "sequential", "--sequential-overlap", "4", "--sfm-max-reprojection-error", "1"]
+    assert main(["sfm", str(photos), "-o", str(scene_dir), *flags]) == 0
     captured = capsys.readouterr()
     assert "SfM features" in captured.err and "SfM matching" in captured.err and "/10 [" in captured.err  # 10 pairs
     summary = captured.out.splitlines()[0]
@@ -132,10 +150,12 @@ def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_pa
     for view_id, _, near, far in record["views"]:
         assert scene.views[view_id].depth_min == pytest.approx(near) and scene.views[view_id].depth_max == pytest.approx(far)
     assert record["summary"]["mean_track_length"] > 2 and record["summary"]["reprojection_error"] < 2
+    assert record["fingerprint"]["options"]["max_reprojection_error"] == 1
+    assert observation_errors(scene_dir / "sparse").max() <= 1.05
 
     stamp = (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns
     start = time.perf_counter()
-    assert main(["sfm", str(photos), "-o", str(scene_dir), "--matcher", "sequential", "--sequential-overlap", "4"]) == 0
+    assert main(["sfm", str(photos), "-o", str(scene_dir), *flags]) == 0
     assert time.perf_counter() - start < 5
     assert "reused a finished SfM: 5/5" in capsys.readouterr().out
     assert (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns == stamp

@@ -14,6 +14,7 @@ SFM_FLAGS = {
     "max_image_size": Flag(("--sfm-max-image-size",)),
     "max_features": Flag(("--sfm-max-features",)),
     "gpu": Flag(("--sfm-gpu",)),
+    "max_reprojection_error": Flag(("--sfm-max-reprojection-error",)),
 }
 
 

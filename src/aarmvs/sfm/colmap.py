@@ -10,8 +10,8 @@ Steps, each with its progress shown:
    photo with its next ``sequential_overlap`` ones in name order (``sequential``, for videos and
    walks), or the nearest photos by a vocabulary tree (``vocabtree``, needs ``vocab_tree``), with
    geometric verification;
-3. incremental mapping (``pycolmap.incremental_mapping``); the model with the most registered photos
-   is kept, the others' photos are named, and fewer than two registered photos stop the run;
+3. incremental mapping (``pycolmap.incremental_mapping``; observations reprojecting further than
+   ``max_reprojection_error`` are dropped); the model with the most registered photos is kept, the others' photos are named, and fewer than two registered photos stop the run;
 4. undistortion to pinhole cameras (``pycolmap.undistort_images``), of the masks too;
 5. conversion to the MVSNet layout with the COLMAP importer (``aarmvs.io.importers.colmap``): each
    view's depth range from the 1st and 99th percentile of the depths of the sparse points it sees,
@@ -255,12 +255,16 @@ def match_with_vocabulary_tree(database: str, vocab_tree: str, cuda: bool) -> No
                              device=pycolmap.Device.cuda if cuda else pycolmap.Device.cpu)
 
 
-def map_photos(pycolmap, database: Path, photo_dir: Path, sparse_root: Path, photos: int, show: bool):
+def map_photos(pycolmap, database: Path, photo_dir: Path, sparse_root: Path, photos: int, options: SfmOptions,
+               show: bool):
     """Incremental mapping with a bar over registered photos; the largest model."""
     sparse_root.mkdir(parents=True, exist_ok=True)
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.mapper.filter_max_reproj_error = options.max_reprojection_error
     with progress_counter(photos, "SfM registration", show, unit="photo") as bar:
         bar.update(2)  # the initial pair; each further registered photo calls back
-        models = pycolmap.incremental_mapping(database, photo_dir, sparse_root, next_image_callback=lambda: bar.update(1))
+        models = pycolmap.incremental_mapping(database, photo_dir, sparse_root, options=mapping,
+                                              next_image_callback=lambda: bar.update(1))
     if not models:
         raise AarmvsError(f"{photo_dir}: structure from motion registered no photos; "
                           "the photos need more overlap and texture")
@@ -362,7 +366,8 @@ def photos_to_scene(photo_dir: str | Path, scene_dir: str | Path, options: SfmOp
         with _timed(stages, "matching"):
             match_features(pycolmap, database, [p.name for p in photos], options, work_dir, show_progress)
         with _timed(stages, "mapping"):
-            sparse_dir, model = map_photos(pycolmap, database, photo_dir, work_dir / "sparse", len(photos), show_progress)
+            sparse_dir, model = map_photos(pycolmap, database, photo_dir, work_dir / "sparse", len(photos), options,
+                                           show_progress)
         summary = summarize(model, photos, 0.0)
         if summary.registered < 2:
             raise AarmvsError(f"{photo_dir}: structure from motion registered only {summary.registered} of "

@@ -62,6 +62,11 @@ class SfmOptions:
     masks: Path | None = None
     """A folder of masks for feature extraction (aarmvs.io.masks.find_mask: NAME.png, NAME or by
     number; nonzero = keep); unset: the photo folder's masks/ if present."""
+    max_reprojection_error: float = 1.5
+    """Observations that reproject further than this from their feature (pixels of the image SIFT saw) are
+    dropped by the mapper, and points left with fewer than two (COLMAP's ``filter_max_reproj_error``, 4 in
+    COLMAP). Measured on the 49 DTU scan 24 photos at 1000 pixels: 1.5 gives a mean reprojection error of
+    0.43 px against 0.59 px with 4, the same registered photos and camera centres (docs/performance.md)."""
     num_sources: int = 10
     """Source views per reference view in pair.txt."""
 
@@ -91,6 +96,8 @@ class SfmOptions:
             raise AarmvsError(f"--sfm-gpu must be auto, cpu or cuda, got {self.gpu!r}")
         if self.masks is not None and not Path(self.masks).is_dir():
             raise AarmvsError(f"{self.masks}: mask folder does not exist")
+        if not self.max_reprojection_error > 0:
+            raise AarmvsError(f"--sfm-max-reprojection-error must be above 0 pixels, got {self.max_reprojection_error}")
         if self.num_sources < 1:
             raise AarmvsError(f"--num-sources must be at least 1, got {self.num_sources}")
         return self
