@@ -13,7 +13,8 @@ import pytest
 
 from aarmvs.cli import main
 from aarmvs.errors import AarmvsError
-from aarmvs.sfm.colmap import SfmOptions, matching_pairs, photos_to_scene, planned_pairs, sfm_fingerprint
+from aarmvs.sfm.colmap import (SfmOptions, matching_pairs, observation_errors, photos_to_scene, planned_pairs,
+                               sfm_fingerprint)
 from tests.support import SHARED
 
 DTU_PHOTOS = SHARED / "data" / "dtu_scan24" / "images"
@@ -116,20 +117,6 @@ def test_fingerprint_follows_photos_and_options(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def observation_errors(model_dir: Path) -> np.ndarray:
-    """The distance of every observation of a COLMAP model's points from its feature, pixels."""
-    import pycolmap
-
-    model = pycolmap.Reconstruction(model_dir)
-    errors = []
-    for point in model.points3D.values():
-        for element in point.track.elements:
-            image = model.images[element.image_id]
-            projected = model.cameras[image.camera_id].img_from_cam(image.cam_from_world() * point.xyz)
-            errors.append(np.linalg.norm(np.asarray(projected) - image.points2D[element.point2D_idx].xy))
-    return np.array(errors)
-
-
 def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_path: Path) -> None:
     """Also: the mapper drops observations beyond --sfm-max-reprojection-error (at COLMAP's 4 px, these
     photos keep observations up to 3.4 px off; undistortion moves them by a few hundredths of a pixel)."""
@@ -151,7 +138,10 @@ def test_sfm_command_writes_the_scene_and_reuses_it(capsys, photos: Path, tmp_pa
         assert scene.views[view_id].depth_min == pytest.approx(near) and scene.views[view_id].depth_max == pytest.approx(far)
     assert record["summary"]["mean_track_length"] > 2 and record["summary"]["reprojection_error"] < 2
     assert record["fingerprint"]["options"]["max_reprojection_error"] == 1
-    assert observation_errors(scene_dir / "sparse").max() <= 1.05
+    import pycolmap
+
+    errors = observation_errors(pycolmap.Reconstruction(scene_dir / "sparse"))
+    assert errors.max() <= 1.05 and 0.5 < errors.mean() / record["summary"]["reprojection_error"] < 1.5
 
     stamp = (scene_dir / "cams" / "00000000_cam.txt").stat().st_mtime_ns
     start = time.perf_counter()

@@ -283,6 +283,17 @@ def summarize(model, photos: list[Path], seconds: float) -> SfmSummary:
     )
 
 
+def observation_errors(model) -> np.ndarray:
+    """How far each observation of a ``pycolmap.Reconstruction``'s points reprojects from its feature (pixels)."""
+    errors = []
+    for point in model.points3D.values():
+        for element in point.track.elements:
+            image = model.images[element.image_id]
+            projected = model.cameras[image.camera_id].img_from_cam(image.cam_from_world() * point.xyz)
+            errors.append(np.linalg.norm(np.asarray(projected) - image.points2D[element.point2D_idx].xy))
+    return np.array(errors)
+
+
 def undistort(pycolmap, photo_dir: Path, sparse_dir: Path, dense_dir: Path) -> Path:
     """Pinhole images and cameras (COLMAP layout ``images/`` + ``sparse/``) in ``dense_dir``."""
     pycolmap.undistort_images(dense_dir, sparse_dir, photo_dir, output_type="COLMAP")
