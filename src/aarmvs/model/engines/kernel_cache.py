@@ -9,6 +9,8 @@ never compile). Where that folder cannot be created numba falls back to its own 
 numba decides per kernel and signature whether its cache entry is valid (the source file's time
 stamp and size, the CPU). To say *before* a run whether it will compile, the warm-up records a
 marker per dtype (:func:`record_compiled`) keyed by the same facts; :func:`will_compile` checks it.
+Other kernel modules (fusion's, :mod:`aarmvs.pipeline.fusion.compiled`) keep markers of their own,
+named by their source file.
 """
 
 from __future__ import annotations
@@ -43,34 +45,37 @@ def _kernels_source() -> Path:
     return Path(__file__).with_name("numba_kernels.py")
 
 
-def _marker(dtype: str) -> Path:
-    """The marker file of ``dtype``'s kernels, named by what numba's cache entries depend on: the kernels'
-    source (time stamp and size, as numba checks it), numba's version, the CPU and its features."""
+def _marker(dtype: str, source: Path | None = None) -> Path:
+    """The marker file of ``dtype``'s kernels in ``source`` (default: the sweep's), named by what numba's cache
+    entries depend on: the kernels' source (time stamp and size, as numba checks it), numba's version, the CPU
+    and its features."""
     import numba
     from llvmlite import binding
 
     from aarmvs.model.engines import numba_kernels  # noqa: F401  (sets NUMBA_CPU_FEATURES on AVX-512 CPUs)
 
-    status = _kernels_source().stat()
+    source = source or _kernels_source()
+    status = source.stat()
     facts = (f"{status.st_mtime_ns} {status.st_size} {numba.__version__} {binding.get_host_cpu_name()} "
              f"{binding.get_host_cpu_features().flatten()} {os.environ.get('NUMBA_CPU_NAME', '')} "
-             f"{os.environ.get('NUMBA_CPU_FEATURES', '')} {_kernels_source().resolve()}")
+             f"{os.environ.get('NUMBA_CPU_FEATURES', '')} {source.resolve()}")
     key = hashlib.sha256(facts.encode()).hexdigest()[:16]
     return cache_folder() / f"aarmvs-kernels-{dtype}-{key}.ok"
 
 
-def will_compile(dtype: str) -> bool:
-    """True when the kernels ``dtype`` ("fp32" or "bf16") needs are not known to be in the cache."""
+def will_compile(dtype: str, source: Path | None = None) -> bool:
+    """True when the kernels ``dtype`` ("fp32" or "bf16") needs are not known to be in the cache (``source``:
+    another kernel module, see the module notes)."""
     try:
-        return not _marker(dtype).is_file()
+        return not _marker(dtype, source).is_file()
     except (ImportError, OSError):
         return True
 
 
-def record_compiled(dtype: str) -> None:
-    """Records that ``dtype``'s kernels are compiled and cached (after a warm-up sweep); best effort."""
+def record_compiled(dtype: str, source: Path | None = None) -> None:
+    """Records that ``dtype``'s kernels (in ``source``) are compiled and cached (after a warm-up); best effort."""
     try:
-        marker = _marker(dtype)
+        marker = _marker(dtype, source)
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.touch()
     except (ImportError, OSError):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -38,6 +39,13 @@ if TYPE_CHECKING:
     from aarmvs.geometry.camera import Camera
     from aarmvs.pipeline.fusion.filtering import Thresholds
     from aarmvs.pipeline.fusion.options import FilterOptions
+
+#: The marker name of these kernels in the cache (:func:`aarmvs.model.engines.kernel_cache.will_compile`).
+KERNELS = "fusion"
+#: Their source, which names the marker.
+SOURCE = Path(__file__)
+#: About how long a first run compiles them, wall seconds (14 CPU s on a 2-core AMD EPYC 7551, Zen 1).
+COMPILE_SECONDS = 15.0
 
 _JIT = dict(fastmath={"contract", "arcp", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 #: Reference rows per block handed to a thread (small enough that two threads stay balanced where the

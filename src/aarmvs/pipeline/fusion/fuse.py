@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 from aarmvs.errors import AarmvsError
 from aarmvs.geometry.camera import Camera
 from aarmvs.io.ply import PlyWriter, PointCloud, write_ply
+from aarmvs.model.engines.kernel_cache import cache_folder, record_compiled, will_compile
 from aarmvs.pipeline.fusion.filtering import (
     DepthResolution,
     Engine,
@@ -53,6 +54,7 @@ from aarmvs.pipeline.fusion.filtering import (
 from aarmvs.geometry.normals import depth_normals
 from aarmvs.pipeline.fusion.options import DEFAULT_MAX_TILT_DEGREES, FilterOptions, FusionOptions
 from aarmvs.pipeline.fusion.roi import RegionOfInterest
+from aarmvs.progress import format_seconds, log
 
 
 @dataclass(frozen=True)
@@ -239,7 +241,7 @@ def fuse_scene(
     masks: dict[int, ViewMasks] = {}
     stats: dict[int, ViewStats] = {}
     with (PlyWriter(output, colors=images is not None, normals=True) if output is not None else nullcontext()) as writer, \
-            _BackgroundWrites(writer) as background, _threads_for(engine, depths[view_ids[0]]):
+            _BackgroundWrites(writer) as background, _compiled_path(engine, depths[view_ids[0]], progress):
         for ref_id in tqdm(view_ids, desc="fusion", unit="view", disable=not progress):
             sources = source_ids(ref_id, pairs, depths, options.max_sources)
             stack = stack_sources([samples.get(s) for s in sources], [cameras[s] for s in sources])
@@ -269,14 +271,39 @@ def _nothing_survived(view_ids: Sequence[int], options: FilterOptions) -> None:
     )
 
 
-def _threads_for(engine: Engine, like: torch.Tensor):
-    """The compiled path's thread arrangement (:func:`aarmvs.pipeline.fusion.compiled.kernel_threads`), or
-    nothing for the eager path."""
+@contextmanager
+def _compiled_path(engine: Engine, like: torch.Tensor, show: bool):
+    """Within: the compiled path's thread arrangement (:func:`aarmvs.pipeline.fusion.compiled.kernel_threads`),
+    its kernels compiled first where they are not cached yet (one line says so); nothing for the eager path."""
     if not use_compiled(engine, like):
-        return nullcontext()
+        yield
+        return
     from aarmvs.pipeline.fusion import compiled
 
-    return compiled.kernel_threads()
+    if will_compile(compiled.KERNELS, compiled.SOURCE):
+        log(f"compiling the CPU fusion kernels (once per numba version and CPU: about "
+            f"{format_seconds(compiled.COMPILE_SECONDS)}, cached in {cache_folder()})", show)
+        warm_up_compiled_kernels()
+    with compiled.kernel_threads():
+        yield
+
+
+def warm_up_compiled_kernels() -> None:
+    """Compiles (or loads from the cache) every kernel of the compiled CPU path, by filtering one view of a tiny
+    generated scene (three cameras over a textured plane, level 0's texture test on), and records them as
+    cached (:func:`aarmvs.model.engines.kernel_cache.record_compiled`)."""
+    from aarmvs.pipeline.fusion import compiled
+
+    height, width = 16, 24
+    K = np.array([[20.0, 0.0, width / 2], [0.0, 20.0, height / 2], [0.0, 0.0, 1.0]])
+    cameras = [Camera(K, np.eye(3), np.array([-0.5 * index, 0.0, 0.0]), width, height) for index in range(3)]
+    depth = torch.full((height, width), 10.0)
+    colors = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    stack = stack_sources([depth_samples(depth)] * 2, cameras[1:])
+    with compiled.kernel_threads():
+        _fuse_view(0, depth, torch.full_like(depth, 0.9), cameras[0], colors, stack, [1, 2], FusionOptions(),
+                   DEFAULT_MAX_TILT_DEGREES, engine="compiled")
+    record_compiled(compiled.KERNELS, compiled.SOURCE)
 
 
 class _BackgroundWrites:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -47,6 +48,7 @@ from aarmvs.pipeline.depth.views import ViewPlan, plan_views, reference_views
 from aarmvs.pipeline.depth.prepare import plan_geometry
 from aarmvs.pipeline.fusion.filtering import DepthResolution
 from aarmvs.pipeline.fusion.fuse import fuse_scene
+from aarmvs.pipeline.fusion.warm_up import compiled_meanwhile
 from aarmvs.pipeline.fusion.views import LazyViews
 from aarmvs.pipeline.fusion.roi import RegionOfInterest, resolve_roi
 from aarmvs.progress import StageTimer, log, log_file, note
@@ -279,6 +281,14 @@ def load_depth_outputs(outputs: OutputLayout, ids: list[int], device: torch.devi
     return depths, confidences, cameras, images, resolutions
 
 
+def fusion_kernels_meanwhile(options: ReconstructOptions, context: DistributedContext, show: bool):
+    """On the rank that fuses: the CPU fusion kernels compiled beside the depth stage on a first run
+    (:func:`aarmvs.pipeline.fusion.warm_up.compiled_meanwhile`)."""
+    if not context.is_main:
+        return nullcontext()
+    return compiled_meanwhile(resolve_device(options.depth.device), show)
+
+
 def fuse_outputs(outputs: OutputLayout, scene, ids: list[int], options: ReconstructOptions,
                  mask_dir: Path | None = None, roi: RegionOfInterest | None = None):
     """Filters and fuses the depth maps (pixels outside ``mask_dir``'s masks dropped first, points outside
@@ -437,7 +447,7 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     warning = coverage_warning(scene, ids, options.depth.sweep())
     if warning and context.is_main:
         log(warning)
-    with timer.stage("depth"):
+    with timer.stage("depth"), fusion_kernels_meanwhile(options, context, show):
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
         run_depth_stage(scene, outputs, plan, options, context, predictor, check)
     if not context.is_main:
