@@ -23,9 +23,9 @@ MATCH_SECONDS_PER_PAIR = 0.7
 #: Matching grows with the features to this power: fitted to the rate above and 4.4 CPU s per pair with
 #: 8192 features at 1600 pixels (49 scan 24 photos, about 2,600 of 3,261 s on 2 cores of an Intel Xeon).
 MATCH_FEATURE_EXPONENT = 1.33
-#: CPU seconds of incremental mapping per photo (bundle adjustments included; 6 and 10 photos: 2.0 and
-#: 2.2 s; larger models cost more per photo).
-MAP_SECONDS_PER_PHOTO = 1.0
+#: CPU seconds of incremental mapping per photo (bundle adjustments included; 49 photos with the 1.5 px
+#: outlier bound: 53.5 and 57.8 s after retrieval and exhaustive matching, 24.4 and 31.9 s with COLMAP's 4 px).
+MAP_SECONDS_PER_PHOTO = 1.2
 #: CPU seconds per photo of undistortion and the scene's files (6 and 10 photos: 7.3 and 11.9 s).
 SCENE_SECONDS_PER_PHOTO = 1.2
 #: Exhaustive matching estimated above this many seconds comes with a suggestion of another matcher.
