@@ -36,16 +36,18 @@ def test_the_warm_up_compiles_every_kernel_a_fusion_calls() -> None:
 
 @pytest.mark.slow
 def test_a_cold_cache_is_filled_by_a_helper_beside_the_block(tmp_path: Path) -> None:
-    """In a fresh process with an empty cache: the block runs while a helper compiles; after it, the marker is
-    there (the helper's work: the block itself compiles nothing)."""
+    """In a fresh process with an empty cache: the block starts a helper and waits for it at its end; after it,
+    the marker is there (the helper's work: the block itself compiles nothing), so a second block wants none."""
     script = textwrap.dedent("""
         import torch
         from aarmvs.model.engines.kernel_cache import will_compile
         from aarmvs.pipeline.fusion import compiled
         from aarmvs.pipeline.fusion.warm_up import compiled_meanwhile
         assert will_compile(compiled.KERNELS, compiled.SOURCE)
-        with compiled_meanwhile(torch.device("cpu"), show=True):
-            pass
+        with compiled_meanwhile(torch.device("cpu"), show=True) as helper:
+            helper.start()
+        with compiled_meanwhile(torch.device("cpu"), show=True) as cached:
+            assert not cached.wanted
         assert not will_compile(compiled.KERNELS, compiled.SOURCE)
         print("signatures", sum(len(k.signatures) for k in vars(compiled).values() if hasattr(k, "signatures")))
     """)

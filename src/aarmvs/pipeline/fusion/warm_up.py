@@ -1,8 +1,10 @@
 """The compiled fusion kernels made ready while the depth stage runs, on a first run.
 
 ``aarmvs reconstruct`` fuses on the CPU through numba kernels (:mod:`.compiled`) that compile once per numba
-version and CPU (about 14 CPU s). On a first run :func:`compiled_meanwhile` starts
-``python -m aarmvs.pipeline.fusion.warm_up`` beside the depth stage, at a lower priority and on one thread:
+version and CPU (about 14 CPU s). On a first run :func:`compiled_meanwhile` gives the depth stage a helper
+that it starts once its own kernels are loaded and its timing probe is done (so that neither they nor the
+plan's estimate share the cores with it): ``python -m aarmvs.pipeline.fusion.warm_up``, at a lower
+priority and on one thread,
 it compiles them into the shared cache (:func:`aarmvs.pipeline.fusion.fuse.warm_up_compiled_kernels`), so
 that fusion then only loads them. A helper that fails or is stopped leaves fusion to compile them itself.
 """
@@ -24,32 +26,52 @@ from aarmvs.progress import log
 HELPER_NICENESS = 10
 
 
-@contextmanager
-def compiled_meanwhile(device: torch.device, show: bool) -> Iterator[None]:
-    """Within: the fusion kernels compile in a helper process when fusion will run them on ``device`` and they
-    are not cached yet. At the end of the block this waits for the helper (saying so when it is still at
-    work), or stops it when the block raised."""
-    from aarmvs.pipeline.fusion import compiled
+class KernelHelper:
+    """The helper process that compiles the fusion kernels, when they are wanted on ``device`` (None: this
+    process does not fuse) and not cached yet."""
 
-    if device.type != "cpu" or not will_compile(compiled.KERNELS, compiled.SOURCE):
-        yield
-        return
-    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
-    helper = subprocess.Popen([sys.executable, "-m", "aarmvs.pipeline.fusion.warm_up"], env=environment,
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    def __init__(self, device: torch.device | None) -> None:
+        from aarmvs.pipeline.fusion import compiled
+
+        self.wanted = device is not None and device.type == "cpu" and will_compile(compiled.KERNELS, compiled.SOURCE)
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        """Starts the helper (once; nothing when it is not wanted), niced, on one thread."""
+        if not self.wanted or self.process is not None:
+            return
+        environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+        self.process = subprocess.Popen([sys.executable, "-m", "aarmvs.pipeline.fusion.warm_up"], env=environment,
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            os.setpriority(os.PRIO_PROCESS, self.process.pid, HELPER_NICENESS)
+        except (AttributeError, OSError):  # not POSIX, or the helper has ended already
+            pass
+
+    def finish(self, show: bool) -> None:
+        """Waits for a started helper, saying so when it is still at work."""
+        if self.process is not None and self.process.poll() is None:
+            log("waiting for the CPU fusion kernels to finish compiling (once per numba version and CPU)", show)
+            self.process.wait()
+
+    def stop(self) -> None:
+        if self.process is not None:
+            self.process.kill()
+            self.process.wait()
+
+
+@contextmanager
+def compiled_meanwhile(device: torch.device | None, show: bool) -> Iterator[KernelHelper]:
+    """Within: a :class:`KernelHelper` for ``device`` that the block starts when the cores can spare it (after
+    the depth stage's own kernels and its timing probe). At the end of the block this waits for the helper,
+    or stops it when the block raised."""
+    helper = KernelHelper(device)
     try:
-        os.setpriority(os.PRIO_PROCESS, helper.pid, HELPER_NICENESS)
-    except (AttributeError, OSError):  # not POSIX, or the helper has ended already
-        pass
-    try:
-        yield
+        yield helper
     except BaseException:
-        helper.kill()
-        helper.wait()
+        helper.stop()
         raise
-    if helper.poll() is None:
-        log("waiting for the CPU fusion kernels to finish compiling (once per numba version and CPU)", show)
-        helper.wait()
+    helper.finish(show)
 
 
 if __name__ == "__main__":

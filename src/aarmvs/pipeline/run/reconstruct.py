@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -241,13 +240,15 @@ def resume_check(scene, outputs: OutputLayout, plan: ViewPlan, options: Reconstr
 
 
 def run_depth_stage(scene, outputs: OutputLayout, plan: ViewPlan, options: ReconstructOptions,
-                    context: DistributedContext, predictor, check: ResumeCheck):
+                    context: DistributedContext, predictor, check: ResumeCheck,
+                    after_plan: Callable[[], None] = lambda: None):
     """Every rank computes its share of the views (``check``: :func:`resume_check` of them all); all ranks
-    then meet (and fail together)."""
+    then meet (and fail together). ``after_plan`` runs once the plan is said (its kernels loaded and timed)."""
 
     def work():
         device = resolve_device(options.depth.device, context.local_rank)
         announce_plan(scene, plan, list(check.stale), predictor, device, options, context)
+        after_plan()
         return predict_depths(scene, outputs, options.depth, predictor, plan.only(context.shard(list(plan.ids))),
                               resume=not options.overwrite, show_progress=options.show_progress and context.is_main,
                               check=check)
@@ -282,11 +283,9 @@ def load_depth_outputs(outputs: OutputLayout, ids: list[int], device: torch.devi
 
 
 def fusion_kernels_meanwhile(options: ReconstructOptions, context: DistributedContext, show: bool):
-    """On the rank that fuses: the CPU fusion kernels compiled beside the depth stage on a first run
+    """On the rank that fuses: the CPU fusion kernels' helper for the depth stage to start on a first run
     (:func:`aarmvs.pipeline.fusion.warm_up.compiled_meanwhile`)."""
-    if not context.is_main:
-        return nullcontext()
-    return compiled_meanwhile(resolve_device(options.depth.device), show)
+    return compiled_meanwhile(resolve_device(options.depth.device) if context.is_main else None, show)
 
 
 def fuse_outputs(outputs: OutputLayout, scene, ids: list[int], options: ReconstructOptions,
@@ -447,9 +446,9 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     warning = coverage_warning(scene, ids, options.depth.sweep())
     if warning and context.is_main:
         log(warning)
-    with timer.stage("depth"), fusion_kernels_meanwhile(options, context, show):
+    with timer.stage("depth"), fusion_kernels_meanwhile(options, context, show) as fusion_kernels:
         log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, plan, options, context, predictor, check)
+        run_depth_stage(scene, outputs, plan, options, context, predictor, check, fusion_kernels.start)
     if not context.is_main:
         return None
     with timer.stage("fusion"):
