@@ -12,23 +12,35 @@ import pytest
 from aarmvs.model.engines import kernel_compile
 
 
-def test_shares_are_disjoint_covering_and_balanced() -> None:
-    names = list(kernel_compile.COMPILE_COST)
+@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
+def test_each_dtype_has_a_cost_for_each_kernel_it_calls(dtype: str) -> None:
+    assert sorted(kernel_compile.COMPILE_COST[dtype]) == sorted(kernel_compile.signatures(dtype))
+
+
+@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
+def test_shares_are_disjoint_covering_and_balanced(dtype: str) -> None:
+    costs = kernel_compile.COMPILE_COST[dtype]
+    names = list(costs)
     for count in (1, 2, 3, 16):
-        shares = kernel_compile.shares(names, count)
+        shares = kernel_compile.shares(dtype, names, count)
         assert sorted(name for share in shares for name in share) == sorted(names)
         assert len(shares) == min(count, len(names))
-    own, helper = (sum(kernel_compile.COMPILE_COST[name] for name in share) for share in kernel_compile.shares(names, 2))
+    own, helper = (sum(costs[name] for name in share) for share in kernel_compile.shares(dtype, names, 2))
     helper += kernel_compile.HELPER_START_SECONDS  # a helper starts later
-    assert abs(own - helper) <= min(kernel_compile.COMPILE_COST.values())
-    assert kernel_compile.shares([], 2) == []
+    assert abs(own - helper) <= min(costs.values())
+    assert kernel_compile.shares(dtype, [], 2) == []
 
 
-def test_expected_seconds_fall_with_processes_down_to_the_costliest_kernel() -> None:
-    one, two = kernel_compile.expected_seconds(1), kernel_compile.expected_seconds(2)
-    assert one == pytest.approx(sum(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS)
-    assert two < 0.6 * one
-    assert kernel_compile.expected_seconds(8) == max(kernel_compile.COMPILE_COST.values()) + kernel_compile.OVERHEAD_SECONDS
+@pytest.mark.parametrize("dtype", ["fp32", "bf16"])
+def test_expected_seconds_fall_with_processes_down_to_one_kernel_per_process(dtype: str) -> None:
+    costs = kernel_compile.COMPILE_COST[dtype]
+    one, two = kernel_compile.expected_seconds(dtype, 1), kernel_compile.expected_seconds(dtype, 2)
+    assert one == pytest.approx(sum(costs.values()) + kernel_compile.OVERHEAD_SECONDS)
+    overhead, start = kernel_compile.OVERHEAD_SECONDS, kernel_compile.HELPER_START_SECONDS
+    assert two <= (one - overhead + start) / 2 + overhead + min(costs.values())  # about half, the helper's start counted
+    costliest, second = sorted(costs.values(), reverse=True)[:2]  # one kernel per process: this one the costliest
+    assert kernel_compile.expected_seconds(dtype, 16) == pytest.approx(
+        max(costliest, kernel_compile.HELPER_START_SECONDS + second) + kernel_compile.OVERHEAD_SECONDS)
 
 
 def test_one_process_per_idle_core_plus_this_one() -> None:
@@ -88,7 +100,7 @@ def test_helpers_fill_the_cache_that_the_sweep_then_loads(tmp_path: Path) -> Non
     compiled, the parent compiles only its own share, and the sweep needs no signature beyond the table (nor
     the test kernels); the marker says fp32 only. A second process (its helper failing) loads every kernel from the cache."""
     kernels = sorted(kernel_compile.signatures("fp32"))
-    own, helper = kernel_compile.shares(kernels, 2)
+    own, helper = kernel_compile.shares("fp32", kernels, 2)
     assert _first_run(tmp_path, "fp32", sys.executable) == ["1", ",".join(sorted(helper)), ",".join(sorted(own)),
                                                             "-", "0"]
     folder = tmp_path / "numba"

@@ -98,7 +98,7 @@ def test_prepare_kernels_says_when_it_compiles_and_then_finds_them_cached(tmp_pa
     assert said and said[4] == str(tmp_path / "numba")
     processes = int(said[1])
     assert 1 <= processes <= usable_cores() and (said[2] == "es") == (processes > 1)
-    assert said[3] == format_seconds(expected_seconds(processes)).removesuffix(" s")
+    assert said[3] == format_seconds(expected_seconds("fp32", processes)).removesuffix(" s")
     assert first[1].startswith("CPU kernels compiled in ")
     prepare_kernels(predictor, torch.device("cpu"), show=True)
     assert capsys.readouterr().err == ""

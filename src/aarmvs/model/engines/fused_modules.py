@@ -95,7 +95,7 @@ class FastReweighting:
             self.taps: torch.Tensor | None = None
 
     def _packed_parameters(self) -> tuple:
-        """The tail's parameters as the compiled :func:`~.numba_kernels.reweight_and_accumulate` takes them."""
+        """The tail's parameters as the compiled :func:`~.numba_kernels.reweight_factor` takes them."""
         (first, first_bias), (second, second_bias), (last, last_bias) = self.linears
         norms = torch.stack([torch.stack([weight, bias]) for _, weight, bias, _ in self.norms]).float().numpy()
         groups, eps = self.norms[0][0], self.norms[0][3]
@@ -115,17 +115,21 @@ class FastReweighting:
             factor = self.weights(conv_input, height, width).add_(1.0)
             torch.mul(factor, cost, out=total) if first else total.addcmul_(factor, cost)
             return
+        pixels = conv_input.shape[0]
+        if self.scratch is None or self.scratch.shape[2] != pixels:  # reused: no page faults per view
+            self.scratch = np.empty((4, 4, pixels), np.float32)
+        planar = self.scratch[0]
         if conv_input.dtype == torch.bfloat16:
-            conv = pixel_view(self.conv(nchw_view(conv_input, height, width)))
+            self.kernels.planar_from_pixels(as_array(pixel_view(self.conv(nchw_view(conv_input, height, width)))), planar)
         else:
-            if self.taps is None or self.taps.shape[0] != conv_input.shape[0]:
-                self.taps = torch.empty(conv_input.shape[0], self.tap_weight.shape[1], dtype=self.tap_weight.dtype)
-            conv = torch.mm(conv_input, self.tap_weight, out=self.taps)
-        if self.scratch is None or self.scratch.shape[2] != conv.shape[0]:  # reused: no page faults per view
-            self.scratch = np.empty((4, 4, conv.shape[0]), np.float32)
+            if self.taps is None or self.taps.shape[0] != pixels:
+                self.taps = torch.empty(pixels, self.tap_weight.shape[1], dtype=self.tap_weight.dtype)
+            taps = torch.mm(conv_input, self.tap_weight, out=self.taps)
+            self.kernels.shifted_tap_sums(taps.numpy(), self.tap_bias, width, planar)
+        self.kernels.reweight_factor(self.scratch, *self.packed)
         buffer, views = mean_into if mean_into is not None else (total[:0], 1)
-        self.kernels.reweight_and_accumulate(as_array(conv), self.tap_bias, width, *self.packed, as_array(cost), total.numpy(), first,
-                                             np.float32(-views), as_array(buffer), self.scratch)
+        self.kernels.accumulate_weighted(self.scratch[1, 0], as_array(cost), total.numpy(), first, np.float32(-views),
+                                         as_array(buffer))
 
     def weights(self, cost: torch.Tensor, height: int, width: int) -> torch.Tensor:
         """Attention ``(H*W, 1)`` in (0, 1), float32 or wider, of a pixel-major cost ``(H*W, 32)`` in ``dtype``."""

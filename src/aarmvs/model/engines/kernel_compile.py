@@ -29,12 +29,16 @@ log = logging.getLogger(__name__)
 
 #: The storage type of the engine's buffers per dtype: float32, or bfloat16 as its ``uint16`` bits.
 STORAGE = {"fp32": "float32", "bf16": "uint16"}
-#: CPU seconds each kernel adds to a compile in one process, the larger of float32 and bfloat16 (each alone in a
-#: fresh process, less the 0.7 s numba takes to set up its first compile there; 2-core AMD EPYC 7551, Zen 1):
-#: the weights the shares are balanced by.
+#: CPU seconds each kernel of a dtype adds to a compile in one process (each alone in a fresh process, less the
+#: 0.7 s numba takes to set up its first compile there; 2-core AMD EPYC 7551, Zen 1): the weights the shares
+#: are balanced by.
 COMPILE_COST = {
-    "reweight_and_accumulate": 8.3, "lstm_update": 3.7, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
-    "softmax_argmax_update": 0.8, "bilinear_taps": 0.6, "score_from_taps": 0.5, "as_float32_into": 0.3,
+    "fp32": {"lstm_update": 3.7, "reweight_factor": 2.6, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
+             "shifted_tap_sums": 1.0, "accumulate_weighted": 1.0, "softmax_argmax_update": 0.8,
+             "bilinear_taps": 0.6, "score_from_taps": 0.5, "as_float32_into": 0.3},
+    "bf16": {"lstm_update": 3.7, "reweight_factor": 2.6, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
+             "accumulate_weighted": 1.0, "softmax_argmax_update": 0.8, "bilinear_taps": 0.6,
+             "score_from_taps": 0.5, "planar_from_pixels": 0.4, "as_float32_into": 0.3},
 }
 #: Seconds a helper process takes before its first compile (Python, NumPy, numba, numba's set-up): counted in
 #: each helper's share.
@@ -57,28 +61,35 @@ def signatures(dtype: str) -> dict[str, tuple]:
         return types.Array(element, dims, layout)
 
     f1, f2, f3, i1, x2 = array(f32, 1), array(f32, 2), array(f32, 3), array(i64, 1), array(low, 2)
-    return {
+    table = {
         "bilinear_taps": (f2, f1, f1, i64, i64, i64, i1, f2),
         "gathered_cost": (f2, i1, f2, i64, i64, x2),
-        "reweight_and_accumulate": (x2, f1, i64, f3, f64, i64, f3, f2, f1, f32, x2, f2, types.boolean, f32, x2, f3),
+        "shifted_tap_sums": (f2, f1, i64, f2),
+        "planar_from_pixels": (x2, f2),
+        "reweight_factor": (f3, f3, f64, i64, f3, f2, f1, f32),
+        "accumulate_weighted": (f1, x2, f2, types.boolean, f32, x2),
         "lstm_update": (x2, f2, x2, i64, x2, i64, i64, x2),
         "group_norm_relu_into": (x2, i64, f1, f1, f64, x2),
         "as_float32_into": (array(low, 2, "A"), f2),
         "score_from_taps": (f2, f32, i64, f1),
         "softmax_argmax_update": (f1, i64, f1, f1, i1, f1, f1, f1, array(types.boolean, 1)),
     }
+    # The reweighting conv's output: float32 as its taps' products (a matrix product), bfloat16 as oneDNN's conv.
+    del table["planar_from_pixels" if dtype == "fp32" else "shifted_tap_sums"]
+    return table
 
 
-def shares(names: Sequence[str], count: int) -> list[list[str]]:
-    """``names`` split into at most ``count`` non-empty lists, the first this process's, the others helpers'
-    (each starting at :data:`HELPER_START_SECONDS`), of about equal :data:`COMPILE_COST`: the costliest kernel
-    first, each to the lightest list."""
+def shares(dtype: str, names: Sequence[str], count: int) -> list[list[str]]:
+    """``dtype``'s kernels ``names`` split into at most ``count`` non-empty lists, the first this process's, the
+    others helpers' (each starting at :data:`HELPER_START_SECONDS`), of about equal :data:`COMPILE_COST`: the
+    costliest kernel first, each to the lightest list."""
+    costs = COMPILE_COST[dtype]
     lists: list[list[str]] = [[] for _ in range(max(1, min(count, len(names))))]
     loads = [0.0] + [HELPER_START_SECONDS] * (len(lists) - 1)
-    for name in sorted(names, key=lambda name: -COMPILE_COST.get(name, 1.0)):
+    for name in sorted(names, key=lambda name: -costs.get(name, 1.0)):
         lightest = loads.index(min(loads))
         lists[lightest].append(name)
-        loads[lightest] += COMPILE_COST.get(name, 1.0)
+        loads[lightest] += costs.get(name, 1.0)
     return [share for share in lists if share]
 
 
@@ -114,11 +125,11 @@ def default_processes() -> int:
     return compile_processes(usable_cores(), current_load())
 
 
-def expected_seconds(processes: int) -> float:
-    """About how long (wall seconds) compiling a dtype's kernels takes in ``processes`` processes on free cores."""
-    names = list(COMPILE_COST)
-    splits = shares(names, processes)
-    costliest = max(sum(COMPILE_COST[name] for name in share) + (HELPER_START_SECONDS if index else 0.0)
+def expected_seconds(dtype: str, processes: int) -> float:
+    """About how long (wall seconds) compiling ``dtype``'s kernels takes in ``processes`` processes on free cores."""
+    costs = COMPILE_COST[dtype]
+    splits = shares(dtype, list(costs), processes)
+    costliest = max(sum(costs[name] for name in share) + (HELPER_START_SECONDS if index else 0.0)
                     for index, share in enumerate(splits))
     return costliest + OVERHEAD_SECONDS
 
@@ -155,7 +166,7 @@ def compile_kernels(dtype: str, processes: int | None = None, python: str = sys.
     count = default_processes() if processes is None else processes
     if not _cache_writable(numba_kernels):
         count = 1
-    own, *others = shares(names, count)
+    own, *others = shares(dtype, names, count)
     environment = _helper_environment(config.CACHE_DIR)
     helpers = [helper for helper in (_start([python, "-m", __name__, dtype, *share], environment) for share in others)
                if helper is not None]

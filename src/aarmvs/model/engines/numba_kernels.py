@@ -43,7 +43,7 @@ from numba.extending import intrinsic, overload  # noqa: E402
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 #: The helpers the kernels call: compiled into each kernel that calls them, not cached on their own (so that
 #: processes compiling disjoint kernels at once never write the same cache index: :mod:`.kernel_compile`).
-_INNER = {**_JIT, "cache": False}
+_INNER = {**_JIT, "cache": False, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 
 # exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
 # parts (Cody and Waite) so that n ln 2 is exact; exp(r) - 1 from its Taylor series to r^7 / 7!
@@ -294,11 +294,15 @@ def _normalised_linear4(planes, scale, shift, relu, weight, bias, out):
             out[o, p] = bias[o] + weight[o, 0] * a0 + weight[o, 1] * a1 + weight[o, 2] * a2 + weight[o, 3] * a3
 
 
-@njit(**_INNER)
-def _shifted_tap_sums(taps, bias, width, planar):
+# The reweighting of one view: its 3x3 conv's output made planar, the tail's factor, the weighted sum. Three
+# kernels (not one) so that a first run compiles them in parallel shares, and each dtype compiles only the
+# conversion it calls; they make the same passes over the planes as one kernel would.
+@njit(**_JIT)
+def shifted_tap_sums(taps, bias, width, planar):
     """``planar (4, P)``: a 3x3 convolution with 4 outputs (zero padding) from its per-pixel tap products
-    ``taps (P, 36)``, column ``(3 dy + dx) * 4 + o`` holding pixel ``p``'s contribution to output ``o`` of
-    the pixel at offset ``(1 - dy, 1 - dx)``: for each pixel, the bias plus its 3x3 neighbours' products."""
+    ``taps (P, 36)`` float32, column ``(3 dy + dx) * 4 + o`` holding pixel ``p``'s contribution to output ``o``
+    of the pixel at offset ``(1 - dy, 1 - dx)``: for each pixel, the bias plus its 3x3 neighbours' products
+    (the float32 reweighting conv, a matrix product before this)."""
     pixels = taps.shape[0]
     height = pixels // width
     for y in range(height):
@@ -308,34 +312,32 @@ def _shifted_tap_sums(taps, bias, width, planar):
                 for dx in range(max(0, 1 - x), min(3, width + 1 - x)):
                     q = (y + dy - 1) * width + x + dx - 1
                     t = (dy * 3 + dx) * 4
-                    a0 += _load(taps, q, t)
-                    a1 += _load(taps, q, t + 1)
-                    a2 += _load(taps, q, t + 2)
-                    a3 += _load(taps, q, t + 3)
+                    a0 += taps[q, t]
+                    a1 += taps[q, t + 1]
+                    a2 += taps[q, t + 2]
+                    a3 += taps[q, t + 3]
             p = y * width + x
             planar[0, p], planar[1, p], planar[2, p], planar[3, p] = a0, a1, a2, a3
 
 
 @njit(**_JIT)
-def reweight_and_accumulate(conv, conv_bias, width, norms, norm_eps, norm_groups, linear_weights, linear_biases, last_weight, last_bias,
-                            cost, total, first, divisor, target, scratch):
-    """``total (+)= (1 + w) * cost`` with ``w`` the reweighting tail on the 3x3 conv output ``conv (P, K)``.
+def planar_from_pixels(conv, planar):
+    """``planar (K, P)`` float32 = ``conv (P, K)`` transposed (float32, or bfloat16 bits: the bf16 reweighting
+    conv's output)."""
+    for p in range(conv.shape[0]):
+        for k in range(conv.shape[1]):
+            planar[k, p] = _load(conv, p, k)
 
-    ``conv`` is float32 or bfloat16 bits; ``norms (3, 2, K)`` the three GroupNorms' weights and biases,
+
+@njit(**_JIT)
+def reweight_factor(scratch, norms, norm_eps, norm_groups, linear_weights, linear_biases, last_weight, last_bias):
+    """``scratch[1, 0] = 1 + w``, ``w`` the reweighting tail on the planar conv output ``scratch[0] (K, P)``
+    (:func:`shifted_tap_sums` or :func:`planar_from_pixels`); ``scratch (4, K, P)`` float32, its last two
+    planes the residual block's. ``norms (3, 2, K)`` the three GroupNorms' weights and biases,
     ``linear_weights (2, K, K)``/``linear_biases (2, K)`` the residual block's 1x1 convs, ``last_weight
-    (K,)``/``last_bias`` the head; ``first``: the first view (``total`` is overwritten). ``total`` holds
-    the sum in its first ``C`` columns (it may be ``target`` itself). For the last view pass ``target``
-    (else an empty array): it receives ``total / divisor`` in its first ``C`` columns instead of
-    ``total``. ``scratch (4, K, P)``.
-    """
+    (K,)``/``last_bias`` the head."""
     planar, hidden_a, stem, stem_b = scratch[0], scratch[1], scratch[2], scratch[3]
-    hidden, pixels = planar.shape
-    if conv.shape[1] == hidden:  # the convolution's output itself
-        for p in range(pixels):
-            for k in range(hidden):
-                planar[k, p] = _load(conv, p, k)
-    else:
-        _shifted_tap_sums(conv, conv_bias, width, planar)
+    pixels = planar.shape[1]
     # The tail in four passes along the planes: GroupNorm statistics need every pixel before the next step.
     scale, shift = _planar_affine(planar, norm_groups, norm_eps, norms[0, 0], norms[0, 1])
     _normalised_linear4(planar, scale, shift, True, linear_weights[0], linear_biases[0], stem)
@@ -350,9 +352,17 @@ def reweight_and_accumulate(conv, conv_bias, width, norms, norm_eps, norm_groups
             block_input = max(planar[k, p] * scale[k] + shift[k], zero)
             head += last_weight[k] * max(stem_b[k, p] * outer_scale[k] + outer_shift[k] + block_input, zero)
         factor[p] = _ONE + _sigmoid(head)
+
+
+@njit(**_JIT)
+def accumulate_weighted(factor, cost, total, first, divisor, target):
+    """``total (+)= factor * cost`` (``factor (P,)`` from :func:`reweight_factor`; ``cost (P, C)`` float32 or
+    bfloat16 bits); ``first``: the first view (``total`` is overwritten). ``total`` holds the sum in its
+    first ``C`` columns (it may be ``target`` itself). For the last view pass ``target`` (else an empty
+    array): it receives ``total / divisor`` in its first ``C`` columns instead of ``total``."""
     channels = cost.shape[1]
     write_target = target.shape[0] > 0
-    for p in range(pixels):
+    for p in range(cost.shape[0]):
         f = factor[p]
         if write_target and first:  # a single source view
             for c in range(channels):

@@ -52,7 +52,7 @@ def prepare_kernels(predictor: DepthPredictor, device: torch.device, show: bool)
         return
     processes = default_processes()
     log(f"compiling the CPU kernels for {dtype} in {processes} process{'es' if processes > 1 else ''} (once per numba "
-        f"version and CPU: about {format_seconds(expected_seconds(processes))}, cached in {cache_folder()})", show)
+        f"version and CPU: about {format_seconds(expected_seconds(dtype, processes))}, cached in {cache_folder()})", show)
     start = time.perf_counter()
     predictor.warm_up()
     log(f"CPU kernels compiled in {format_seconds(time.perf_counter() - start)}", show)
