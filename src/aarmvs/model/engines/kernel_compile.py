@@ -33,12 +33,12 @@ STORAGE = {"fp32": "float32", "bf16": "uint16"}
 #: 0.7 s numba takes to set up its first compile there; 2-core AMD EPYC 7551, Zen 1): the weights the shares
 #: are balanced by.
 COMPILE_COST = {
-    "fp32": {"lstm_update": 3.7, "reweight_factor": 2.6, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
-             "shifted_tap_sums": 1.0, "accumulate_weighted": 1.0, "softmax_argmax_update": 0.8,
-             "bilinear_taps": 0.6, "score_from_taps": 0.5, "as_float32_into": 0.3},
-    "bf16": {"lstm_update": 3.7, "reweight_factor": 2.6, "group_norm_relu_into": 1.9, "gathered_cost": 1.3,
-             "accumulate_weighted": 1.0, "softmax_argmax_update": 0.8, "bilinear_taps": 0.6,
-             "score_from_taps": 0.5, "planar_from_pixels": 0.4, "as_float32_into": 0.3},
+    "fp32": {"reweight_factor": 3.0, "lstm_update": 2.7, "group_norm_relu_into": 1.9, "gathered_cost": 1.1,
+             "shifted_tap_sums": 1.0, "softmax_argmax_update": 0.7, "bilinear_taps": 0.7, "accumulate_weighted": 0.6,
+             "score_from_taps": 0.5, "as_float32_into": 0.3},
+    "bf16": {"lstm_update": 3.4, "reweight_factor": 2.9, "group_norm_relu_into": 2.0, "gathered_cost": 1.1,
+             "accumulate_weighted": 0.7, "softmax_argmax_update": 0.7, "bilinear_taps": 0.6, "score_from_taps": 0.5,
+             "planar_from_pixels": 0.3, "as_float32_into": 0.3},
 }
 #: Seconds a helper process takes before its first compile (Python, NumPy, numba, numba's set-up): counted in
 #: each helper's share.

@@ -312,10 +312,10 @@ def shifted_tap_sums(taps, bias, width, planar):
                 for dx in range(max(0, 1 - x), min(3, width + 1 - x)):
                     q = (y + dy - 1) * width + x + dx - 1
                     t = (dy * 3 + dx) * 4
-                    a0 += taps[q, t]
-                    a1 += taps[q, t + 1]
-                    a2 += taps[q, t + 2]
-                    a3 += taps[q, t + 3]
+                    a0 += _load(taps, q, t)
+                    a1 += _load(taps, q, t + 1)
+                    a2 += _load(taps, q, t + 2)
+                    a3 += _load(taps, q, t + 3)
             p = y * width + x
             planar[0, p], planar[1, p], planar[2, p], planar[3, p] = a0, a1, a2, a3
 
