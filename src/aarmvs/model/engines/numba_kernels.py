@@ -12,7 +12,10 @@ here), so ``exp`` is written out (range reduction, a polynomial, the exponent bi
 Compiled on first use, only those a run's dtype calls, and cached on disk (numba's ``cache=True``, in
 :func:`.kernel_cache.cache_folder`); a run's first compile is split over idle cores (:mod:`.kernel_compile`). The helpers are plain kernels that LLVM inlines, not numba's
 ``inline="always"`` (which copies their typed IR into every call site): that halved the compile time
-(42.7 against 20.3 CPU s for a float32 sweep's kernels) at the same sweep speed.
+(42.7 against 20.3 CPU s for a float32 sweep's kernels) at the same sweep speed. The helpers have no
+Python or C entry points (``no_cpython_wrapper``, ``no_cfunc_wrapper``): numba would build and link
+them into every kernel that calls them; without them the kernels' machine code is the same and a
+dtype's kernels compile in 5-10% less CPU time.
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ from numba.extending import intrinsic, overload  # noqa: E402
 
 _JIT = dict(fastmath={"contract", "reassoc", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
 #: The helpers the kernels call: compiled into each kernel that calls them, not cached on their own (so that
-#: processes compiling disjoint kernels at once never write the same cache index: :mod:`.kernel_compile`).
+#: processes compiling disjoint kernels at once never write the same cache index: :mod:`.kernel_compile`), and
+#: not callable from Python (no wrappers to compile and link).
 _INNER = {**_JIT, "cache": False, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 
 # exp(x) = 2^n * exp(r) with n = round(x / ln 2) and r = x - n ln 2 in [-ln2/2, ln2/2], ln 2 split in two
@@ -312,7 +316,7 @@ def shifted_tap_sums(taps, bias, width, planar):
                 for dx in range(max(0, 1 - x), min(3, width + 1 - x)):
                     q = (y + dy - 1) * width + x + dx - 1
                     t = (dy * 3 + dx) * 4
-                    a0 += _load(taps, q, t)
+                    a0 += _load(taps, q, t)  # not taps[q, t]: that compiled to slower code (5.4 against 5.1 ms)
                     a1 += _load(taps, q, t + 1)
                     a2 += _load(taps, q, t + 2)
                     a3 += _load(taps, q, t + 3)
