@@ -127,7 +127,7 @@ class FastReweighting:
             taps = torch.mm(conv_input, self.tap_weight, out=self.taps)
             self.kernels.shifted_tap_sums(taps.numpy(), self.tap_bias, width, planar)
         self.kernels.reweight_factor(self.scratch, *self.packed)
-        buffer, views = mean_into if mean_into is not None else (total[:0], 1)
+        buffer, views = mean_into if mean_into is not None else (cost[:0], 1)  # an empty target in the buffer's dtype
         self.kernels.accumulate_weighted(self.scratch[1, 0], as_array(cost), total.numpy(), first, np.float32(-views),
                                          as_array(buffer))
 

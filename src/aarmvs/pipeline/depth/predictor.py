@@ -112,10 +112,11 @@ class DepthPredictor:
         compiled = resolve_kernels(self.settings.kernels, torch.device("cpu")) is not None
         if compiled and will_compile(self.kernel_dtype):
             compile_kernels(self.kernel_dtype)
-        images = torch.rand(1, 2, 3, 16, 16, generator=torch.Generator().manual_seed(0))
-        projections = torch.eye(4).repeat(1, 2, 1, 1)
+        # Two source views: the first, a middle and the last view's calls (each kernel's one signature).
+        images = torch.rand(1, 3, 3, 16, 16, generator=torch.Generator().manual_seed(0))
+        projections = torch.eye(4).repeat(1, 3, 1, 1)
         projections[0, :, :3, :3] = torch.tensor([[16.0, 0.0, 8.0], [0.0, 16.0, 8.0], [0.0, 0.0, 1.0]])
-        projections[0, 1, 0, 3] = -1.6
+        projections[0, 1, 0, 3], projections[0, 2, 0, 3] = -1.6, 1.6
         with torch.no_grad():
             self.model(images, projections, torch.tensor([[2.0, 3.0]]), self.settings)
         if compiled:
