@@ -104,6 +104,12 @@ def main() -> None:
     calibrated = calibrated_centres(names)
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_matching_"))
     try:
+        key = json.dumps({"photos": names, "options": sized.to_dict()}, sort_keys=True)
+        key_file = work / "work.json"
+        if key_file.is_file() and key_file.read_text() != key:
+            raise SystemExit(f"{work}: holds the features of other photos or SfM sizes; use another --work folder")
+        work.mkdir(parents=True, exist_ok=True)
+        key_file.write_text(key)
         photos = work / "photos"
         if not photos.is_dir():
             photos.mkdir(parents=True)

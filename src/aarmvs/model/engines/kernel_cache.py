@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 #: The user's choice of numba cache folder (numba's own variable).
@@ -47,8 +48,8 @@ def _kernels_source() -> Path:
 
 def _marker(dtype: str, source: Path | None = None) -> Path:
     """The marker file of ``dtype``'s kernels in ``source`` (default: the sweep's), named by what numba's cache
-    entries depend on: the kernels' source (time stamp and size, as numba checks it), numba's version, the CPU
-    and its features."""
+    entries depend on: the kernels' source (time stamp and size, as numba checks it), numba's and Python's
+    versions, the CPU and its features."""
     import numba
     from llvmlite import binding
 
@@ -56,7 +57,8 @@ def _marker(dtype: str, source: Path | None = None) -> Path:
 
     source = source or _kernels_source()
     status = source.stat()
-    facts = (f"{status.st_mtime_ns} {status.st_size} {numba.__version__} {binding.get_host_cpu_name()} "
+    facts = (f"{status.st_mtime_ns} {status.st_size} {numba.__version__} {sys.version_info[:2]} "
+             f"{binding.get_host_cpu_name()} "
              f"{binding.get_host_cpu_features().flatten()} {os.environ.get('NUMBA_CPU_NAME', '')} "
              f"{os.environ.get('NUMBA_CPU_FEATURES', '')} {source.resolve()}")
     key = hashlib.sha256(facts.encode()).hexdigest()[:16]

@@ -7,7 +7,7 @@ depth), :func:`view_points` what :func:`aarmvs.pipeline.fusion.fuse._fuse_view` 
 kept pixels' world points, normals and colours), and :func:`image_contrast` level 0's texture test, for
 CPU tensors. The eager tensor code stays the plain path (and the only one on CUDA);
 ``tests/pipeline/fusion/test_compiled.py`` holds the two equal on generated scenes: the masks and counts
-exactly, the depths and points within float32 rounding (the round trip's 3x4 products and the agreeing
+exactly (a pixel within float32 rounding of a level's limit may fall on either side of it), the depths and points within float32 rounding (the round trip's 3x4 products and the agreeing
 depths are summed in another order; at a depth discontinuity the bilinear sample's slope turns the grid
 coordinate's last bit into a visible difference for a few pixels), the contrast within 2e-3 grey levels
 (the compiled sums are exact integers).
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 KERNELS = "fusion"
 #: Their source, which names the marker.
 SOURCE = Path(__file__)
-#: About how long a first run compiles them, wall seconds (14 CPU s on a 2-core AMD EPYC 7551, Zen 1).
+#: About how long a first run compiles them, wall seconds (14-20 CPU s on a 2-core AMD EPYC 7551, Zen 1).
 COMPILE_SECONDS = 15.0
 
 _JIT = dict(fastmath={"contract", "arcp", "nsz"}, boundscheck=False, error_model="numpy", cache=True, nogil=True)
@@ -381,7 +381,8 @@ def view_points(fused_depth: torch.Tensor, final: torch.Tensor, camera: Camera, 
     points = np.empty((total, 3), np.float32)
     normals = np.empty((total, 3), np.float32)
     kept_colors = np.empty((total, 3), np.uint8) if colors is not None else np.empty((0, 3), np.uint8)
-    image = np.ascontiguousarray(colors) if colors is not None else np.zeros((1, 1, 3), np.uint8)
+    # Writable as well as contiguous: a read-only array (a memory map, np.asarray of an image) is another numba type.
+    image = np.require(colors, np.uint8, ["C", "W"]) if colors is not None else np.zeros((1, 1, 3), np.uint8)
     slope = math.tan(math.radians(max_tilt_degrees))
     inverse_k = np.linalg.inv(camera.K).astype(np.float32)
     rotation = np.ascontiguousarray(camera.R.T, np.float32)
@@ -425,7 +426,7 @@ def _contrast_rows(first, last, image, window, contrast):
 def image_contrast(image: np.ndarray, window: int) -> torch.Tensor:
     """The ``(H, W)`` float32 grey-level deviation over ``window`` x ``window`` pixels of an ``(H, W, 3+)``
     uint8 image (what :func:`aarmvs.pipeline.fusion.filtering.image_contrast` computes, exactly)."""
-    pixels = np.ascontiguousarray(image[..., :3])
+    pixels = np.require(image[..., :3], np.uint8, ["C", "W"])  # one numba type (see view_points)
     contrast = np.empty(pixels.shape[:2], np.float32)
     _over_row_blocks(pixels.shape[0], lambda first, last: _contrast_rows(first, last, pixels, window, contrast))
     return torch.from_numpy(contrast)

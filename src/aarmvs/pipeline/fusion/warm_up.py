@@ -1,11 +1,10 @@
 """The compiled fusion kernels made ready while the depth stage runs, on a first run.
 
 ``aarmvs reconstruct`` fuses on the CPU through numba kernels (:mod:`.compiled`) that compile once per numba
-version and CPU (about 14 CPU s). On a first run :func:`compiled_meanwhile` gives the depth stage a helper
+version and CPU (14-20 CPU s here). On a first run :func:`compiled_meanwhile` gives the depth stage a helper
 that it starts once its own kernels are loaded and its timing probe is done (so that neither they nor the
 plan's estimate share the cores with it): ``python -m aarmvs.pipeline.fusion.warm_up``, at a lower
-priority and on one thread,
-it compiles them into the shared cache (:func:`aarmvs.pipeline.fusion.fuse.warm_up_compiled_kernels`), so
+priority and on one thread, compiles them into the shared cache (:func:`aarmvs.pipeline.fusion.fuse.warm_up_compiled_kernels`), so
 that fusion then only loads them. A helper that fails or is stopped leaves fusion to compile them itself.
 """
 
@@ -24,6 +23,8 @@ from aarmvs.progress import log
 
 #: The helper's niceness (the depth workers come first).
 HELPER_NICENESS = 10
+#: A helper still at work this long after the depth stage is stopped.
+HELPER_TIMEOUT_SECONDS = 300.0
 
 
 class KernelHelper:
@@ -41,18 +42,27 @@ class KernelHelper:
         if not self.wanted or self.process is not None:
             return
         environment = {**os.environ, "OMP_NUM_THREADS": "1"}
-        self.process = subprocess.Popen([sys.executable, "-m", "aarmvs.pipeline.fusion.warm_up"], env=environment,
-                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            self.process = subprocess.Popen([sys.executable, "-m", "aarmvs.pipeline.fusion.warm_up"], env=environment,
+                                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                            stderr=subprocess.DEVNULL)
+        except OSError:  # fusion then compiles them itself
+            self.wanted = False
+            return
         try:
             os.setpriority(os.PRIO_PROCESS, self.process.pid, HELPER_NICENESS)
         except (AttributeError, OSError):  # not POSIX, or the helper has ended already
             pass
 
     def finish(self, show: bool) -> None:
-        """Waits for a started helper, saying so when it is still at work."""
+        """Waits for a started helper, saying so when it is still at work; one that takes longer than
+        :data:`HELPER_TIMEOUT_SECONDS` is stopped (fusion then compiles what it did not cache)."""
         if self.process is not None and self.process.poll() is None:
             log("waiting for the CPU fusion kernels to finish compiling (once per numba version and CPU)", show)
-            self.process.wait()
+            try:
+                self.process.wait(timeout=HELPER_TIMEOUT_SECONDS)
+            except subprocess.TimeoutExpired:
+                self.stop()
 
     def stop(self) -> None:
         if self.process is not None:

@@ -446,14 +446,16 @@ def _run_stages(scene_root: Path, output: Path, options: ReconstructOptions,
     warning = coverage_warning(scene, ids, options.depth.sweep())
     if warning and context.is_main:
         log(warning)
-    with timer.stage("depth"), fusion_kernels_meanwhile(options, context, show) as fusion_kernels:
-        log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
-        run_depth_stage(scene, outputs, plan, options, context, predictor, check, fusion_kernels.start)
-    if not context.is_main:
-        return None
-    with timer.stage("fusion"):
-        log("filtering and fusion", show)
-        fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos), roi)
+    with fusion_kernels_meanwhile(options, context, show) as fusion_kernels:
+        with timer.stage("depth"):
+            log(f"depth maps of {len(ids)} views ({context.world_size} rank(s))", show)
+            run_depth_stage(scene, outputs, plan, options, context, predictor, check, fusion_kernels.start)
+        if not context.is_main:
+            return None
+        with timer.stage("fusion"):
+            fusion_kernels.finish(show)
+            log("filtering and fusion", show)
+            fused = fuse_outputs(outputs, scene, ids, options, fusion_mask_folder(scene, options, photos), roi)
     warnings = poor_fusion_warnings(outputs, ids, fused.point_count, options.depth)
     for line in warnings:
         log(line)
