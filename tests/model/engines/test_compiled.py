@@ -186,3 +186,19 @@ def test_compiled_online_softmax_equals_eager(refine):
         assert streams[1].offset() is None
     else:
         torch.testing.assert_close(streams[1].offset(), streams[0].offset(), atol=1e-5, rtol=1e-5)
+
+
+def test_warp_taps_stay_inside_the_table_when_the_arithmetic_overflows():
+    """A ray times a depth of inf * 0 is NaN: its corner lands on the border, not outside the table."""
+    from aarmvs.model.engines import numba_kernels
+
+    width, height, view_rows = 6, 4, 100
+    rays = np.ones((3, width * height), np.float32)
+    rays[0, 5] = np.inf  # x = inf * 0 = NaN at depth 0, z = 1: in front
+    rays[1, 7] = np.nan
+    trans = np.array([0.0, 0.0, 1.0], np.float32)
+    first_row = np.empty(width * height, np.int64)
+    weights = np.empty((4, width * height), np.float32)
+    numba_kernels.bilinear_taps(rays, trans, np.zeros(1, np.float32), width, height, view_rows, first_row, weights)
+    assert first_row.min() >= view_rows and first_row.max() < view_rows + (height + 2) * (width + 2) - (width + 3)
+    assert (first_row[5] - view_rows) % (width + 2) == 0  # x on the border column (-1)

@@ -156,3 +156,17 @@ def test_engine_choice():
     with pytest.raises(ValueError, match="engine"):
         use_compiled("fast", cpu)
     assert compiled.threads() >= 1
+
+
+def test_depths_that_overflow_the_round_trip_agree_nowhere_and_read_no_memory_outside_the_maps():
+    """A crafted depth of 3e38 is finite and positive, so it is used; its products overflow to inf and NaN.
+    The compiled path clamps such coordinates onto the NaN border (as grid_sample's border padding does)."""
+    depths, confidences, cameras, images, pairs = noisy_scene(views=3)
+    depths[0][20:24, 30:40] = 3e38
+    sources = stack_sources([depth_samples(depths[s]) for s in pairs[0]], [cameras[s] for s in pairs[0]])
+    options = FusionOptions()
+    thresholds = resolution_thresholds(options, None, depths[0])
+    fast, plain = (consistency_for_sources(depths[0], cameras[0], sources, options, thresholds, confidences[0],
+                                           None, engine=engine) for engine in ("compiled", "eager"))
+    assert not fast.mask[20:24, 30:40].any() and not plain.mask[20:24, 30:40].any()
+    assert torch.equal(fast.mask, plain.mask)

@@ -193,8 +193,10 @@ def bilinear_taps(rays, trans, depth, width, height, view_rows, first_row, weigh
         safe_z = z if in_front else _ONE
         x = x / safe_z if in_front else np.float32(-1.0)
         y = y / safe_z if in_front else np.float32(-1.0)
-        x = min(max(x, np.float32(-1.0)), far_x)
-        y = min(max(y, np.float32(-1.0)), far_y)
+        # Clamped so that NaN (an overflow of extreme depths or cameras) lands on the border too: an index
+        # from NaN would read outside the table.
+        x = min(x, far_x) if x >= np.float32(-1.0) else np.float32(-1.0)
+        y = min(y, far_y) if y >= np.float32(-1.0) else np.float32(-1.0)
         corner_x = min(np.floor(x), far_x - _ONE)
         corner_y = min(np.floor(y), far_y - _ONE)
         fx, fy = x - corner_x, y - corner_y

@@ -130,8 +130,11 @@ def _source_row(v, depth, samples, source, forward, backward, pixel_factor, dept
         source_z[column], inverse_z[column] = z, inverse
         # grid_sample's pixel of (g_x, g_y): bilinear, align_corners=True, border padding (the border is
         # NaN, so a clamped coordinate samples NaN)
-        ix = min(max((gx + np.float32(1)) * x_scale, np.float32(0)), x_top)
-        iy = min(max((gy + np.float32(1)) * y_scale, np.float32(0)), y_top)
+        # (NaN, from extreme depths overflowing, goes to the NaN border too: an index from NaN would read
+        # outside the maps)
+        ix, iy = (gx + np.float32(1)) * x_scale, (gy + np.float32(1)) * y_scale
+        ix = min(ix, x_top) if ix >= np.float32(0) else np.float32(0)
+        iy = min(iy, y_top) if iy >= np.float32(0) else np.float32(0)
         x0 = min(np.int32(ix), np.int32(padded_width - 2))
         y0 = min(np.int32(iy), np.int32(padded_height - 2))
         corner[column] = y0 * np.int32(padded_width) + x0
