@@ -11,7 +11,8 @@ Steps, each with its progress shown:
    walks), or the nearest photos by a vocabulary tree (``vocabtree``, needs ``vocab_tree``), with
    geometric verification;
 3. incremental mapping (``pycolmap.incremental_mapping``; observations reprojecting further than
-   ``max_reprojection_error`` are dropped); the model with the most registered photos is kept, the others' photos are named, and fewer than two registered photos stop the run;
+   ``max_reprojection_error`` are dropped); the model with the most registered photos is kept, the
+   others' photos are named, and fewer than two registered photos stop the run;
 4. undistortion to pinhole cameras (``pycolmap.undistort_images``), of the masks too;
 5. conversion to the MVSNet layout with the COLMAP importer (``aarmvs.io.importers.colmap``): each
    view's depth range from the 1st and 99th percentile of the depths of the sparse points it sees,

@@ -1,7 +1,8 @@
 """Compiles the kernels a sweep of one dtype calls, split over several processes, into numba's disk cache.
 
 A first run compiles the ten kernels of its dtype (:mod:`.numba_kernels`); compiled one after another
-that is about 12-15 CPU s here (docs/performance.md "Compile time"). :func:`compile_kernels` gives each process a disjoint share of the kernels
+that is about 12-15 CPU s here (docs/performance.md "Compile time"). :func:`compile_kernels` gives each
+process a disjoint share of the kernels
 (balanced by :data:`COMPILE_COST`): this process compiles its own share while helper processes
 (``python -m aarmvs.model.engines.kernel_compile DTYPE NAME...``, which import numba but not torch)
 compile theirs into the cache, then this process asks numba for every kernel, which loads the helpers'

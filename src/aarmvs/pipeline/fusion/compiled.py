@@ -7,7 +7,8 @@ depth), :func:`view_points` what :func:`aarmvs.pipeline.fusion.fuse._fuse_view` 
 kept pixels' world points, normals and colours), and :func:`image_contrast` level 0's texture test, for
 CPU tensors. The eager tensor code stays the plain path (and the only one on CUDA);
 ``tests/pipeline/fusion/test_compiled.py`` holds the two equal on generated scenes: the masks and counts
-exactly (a pixel within float32 rounding of a level's limit may fall on either side of it), the depths and points within float32 rounding (the round trip's 3x4 products and the agreeing
+exactly (a pixel within float32 rounding of a level's limit may fall on either side of it), the depths
+and points within float32 rounding (the round trip's 3x4 products and the agreeing
 depths are summed in another order; at a depth discontinuity the bilinear sample's slope turns the grid
 coordinate's last bit into a visible difference for a few pixels), the contrast within 2e-3 grey levels
 (the compiled sums are exact integers).

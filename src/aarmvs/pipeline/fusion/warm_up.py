@@ -4,8 +4,8 @@
 version and CPU (14-20 CPU s here). On a first run :func:`compiled_meanwhile` gives the depth stage a helper
 that it starts once its own kernels are loaded and its timing probe is done (so that neither they nor the
 plan's estimate share the cores with it): ``python -m aarmvs.pipeline.fusion.warm_up``, at a lower
-priority and on one thread, compiles them into the shared cache (:func:`aarmvs.pipeline.fusion.fuse.warm_up_compiled_kernels`), so
-that fusion then only loads them. A helper that fails or is stopped leaves fusion to compile them itself.
+priority and on one thread, compiles them into the shared cache
+(:func:`aarmvs.pipeline.fusion.fuse.warm_up_compiled_kernels`), so that fusion then only loads them. A helper that fails or is stopped leaves fusion to compile them itself.
 """
 
 from __future__ import annotations
