@@ -68,3 +68,19 @@ def write_png_header_only(path: Path, width: int, height: int) -> Path:
     path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
                      + chunk(b"IDAT", zlib.compress(b"\0" * 1000)) + chunk(b"IEND", b""))
     return path
+
+
+def kernel_cache_without(folder: Path, root: Path, missing: list[str]) -> Path:
+    """numba's cache folder of one kernel module (``folder``, each kernel cached there) copied into the cache
+    folder ``root``, less the index files of the kernels ``missing``: a cache from which those kernels alone are
+    to be compiled (numba finds no entry without its index). Returns the copy."""
+    import shutil
+
+    copy = root / folder.name
+    shutil.copytree(folder, copy)
+    for name in missing:
+        indexes = list(copy.glob(f"*.{name}-*.nbi"))
+        assert indexes, f"{name} is not cached in {folder}"
+        for index in indexes:
+            index.unlink()
+    return copy
