@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from aarmvs.model.engines import kernel_compile
+from tests.support import kernel_cache_without
 
 
 @pytest.mark.parametrize("dtype", ["fp32", "bf16"])
@@ -65,8 +66,8 @@ def test_the_load_is_the_running_tasks_where_the_average_still_counts_a_job_that
     assert kernel_compile.current_load(tmp_path / "missing") == pytest.approx(average, abs=0.5)
 
 
-def _first_run(cache: Path, dtype: str, python: str) -> list[str]:
-    """A fresh process with ``$AARMVS_CACHE`` at ``cache``: compile_kernels in 2 processes, then the warm-up
+def _first_run(cache: Path, dtype: str, python: str, processes: int = 2) -> list[str]:
+    """A fresh process with ``$AARMVS_CACHE`` at ``cache``: compile_kernels in ``processes``, then the warm-up
     sweep. Prints: helpers finished, kernels loaded from the cache, kernels compiled here, the kernels whose
     compiled signatures after the sweep differ from ``signatures(dtype)``, and the test kernels compiled."""
     script = (
@@ -75,7 +76,7 @@ def _first_run(cache: Path, dtype: str, python: str) -> list[str]:
         "from aarmvs.model.inference import InferenceSettings\n"
         "from aarmvs.model.network import AARMVSNet\n"
         "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
-        f"finished = kernel_compile.compile_kernels({dtype!r}, processes=2, python={python!r})\n"
+        f"finished = kernel_compile.compile_kernels({dtype!r}, processes={processes}, python={python!r})\n"
         f"dtype = torch.{'bfloat16' if dtype == 'bf16' else 'float32'}\n"
         "DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=dtype)).warm_up()\n"
         f"table = kernel_compile.signatures({dtype!r})\n"
@@ -109,12 +110,32 @@ def test_helpers_fill_the_cache_that_the_sweep_then_loads(tmp_path: Path) -> Non
     assert _first_run(tmp_path, "fp32", "/bin/false") == ["0", ",".join(kernels), "-", "-", "0"]
 
 
+@pytest.fixture(scope="module")
+def bf16_kernels_cached() -> Path:
+    """numba's cache folder of the kernels, holding bfloat16's (a warm-up in this process loads them from there,
+    or compiles them into it where they are not cached yet)."""
+    import torch
+
+    from aarmvs.model.engines import numba_kernels
+    from aarmvs.model.inference import InferenceSettings
+    from aarmvs.model.network import AARMVSNet
+    from aarmvs.pipeline.depth.predictor import DepthPredictor
+
+    DepthPredictor(AARMVSNet(), torch.device("cpu"), InferenceSettings(dtype=torch.bfloat16)).warm_up()
+    return Path(numba_kernels.lstm_update._cache._cache_path)
+
+
 @pytest.mark.slow
-def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path) -> None:
-    """bfloat16 with a helper that exits with an error at once: the parent compiles every kernel itself, and the
-    sweep needs no signature beyond the table."""
-    kernels = ",".join(sorted(kernel_compile.signatures("bf16")))
-    assert _first_run(tmp_path, "bf16", "/bin/false") == ["0", "-", kernels, "-", "0"]
+def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path, bf16_kernels_cached: Path) -> None:
+    """bfloat16 in one process per kernel, each helper exiting with an error at once, on a cache that lacks one
+    helper's kernel (a copy of the warm cache less that kernel, the cheapest: 0.3 of 12.5 CPU s for them all, so
+    that it alone is to compile): the parent compiles it itself and loads the others, and the sweep needs no
+    signature beyond the table."""
+    kernels = sorted(kernel_compile.signatures("bf16"))
+    *_, (missing,) = kernel_compile.shares("bf16", kernels, len(kernels))
+    kernel_cache_without(bf16_kernels_cached, tmp_path / "numba", [missing])
+    loaded = ",".join(name for name in kernels if name != missing)
+    assert _first_run(tmp_path, "bf16", "/bin/false", len(kernels)) == ["0", loaded, missing, "-", "0"]
 
 
 def test_a_helper_that_cannot_start_is_none(tmp_path: Path) -> None:
