@@ -151,8 +151,9 @@ def test_without_numba_the_eager_engine_runs_and_says_so_once(monkeypatch, caplo
     assert len(lines) == 1 and "eager tensor operations" in lines[0]
 
 
-@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_warm_up_loads_the_kernels_of_its_dtype(dtype):
+def test_warm_up_loads_the_kernels_of_its_dtype_float32_then_bfloat16():
+    """One fresh process (none loaded yet) warms up float32, then bfloat16: each adds the cell update of its
+    own dtype (bfloat16's buffers as uint16 bits), float32's none of bfloat16's."""
     script = (
         "import torch\n"
         "from aarmvs.model.engines import numba_kernels\n"
@@ -160,12 +161,18 @@ def test_warm_up_loads_the_kernels_of_its_dtype(dtype):
         "from aarmvs.model.network import AARMVSNet\n"
         "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
         "assert not numba_kernels.lstm_update.signatures\n"
-        f"DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=torch.{dtype})).warm_up()\n"
-        "print(' '.join(str(s) for s in numba_kernels.lstm_update.signatures))\n"
+        "before = []\n"
+        "for dtype in (torch.float32, torch.bfloat16):\n"
+        "    DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=dtype)).warm_up()\n"
+        "    added = [s for s in numba_kernels.lstm_update.signatures if s not in before]\n"
+        "    print(' '.join(str(s) for s in added) or '-', end='|')\n"
+        "    before += added\n"
     )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert ("uint16" in result.stdout) == (dtype == "bfloat16") and "float32" in result.stdout
+    float32, bfloat16, _ = result.stdout.split("|")
+    assert "uint16" not in float32 and "float32" in float32
+    assert "uint16" in bfloat16 and "float32" in bfloat16
 
 
 @pytest.mark.parametrize("refine", ["none", "parabola", "window"])
