@@ -68,8 +68,9 @@ def test_the_load_is_the_running_tasks_where_the_average_still_counts_a_job_that
 
 def _first_run(cache: Path, dtype: str, python: str, processes: int = 2) -> list[str]:
     """A fresh process with ``$AARMVS_CACHE`` at ``cache``: compile_kernels in ``processes``, then the warm-up
-    sweep. Prints: helpers finished, kernels loaded from the cache, kernels compiled here, the kernels whose
-    compiled signatures after the sweep differ from ``signatures(dtype)``, and the test kernels compiled."""
+    sweep. Prints: helpers finished, the kernels compile_kernels left to the sweep (neither compiled nor loaded
+    by it), kernels loaded from the cache, kernels compiled here, the kernels whose compiled signatures after
+    the sweep differ from ``signatures(dtype)``, and the test kernels compiled."""
     script = (
         "import torch\n"
         "from aarmvs.model.engines import kernel_compile, numba_kernels\n"
@@ -77,6 +78,8 @@ def _first_run(cache: Path, dtype: str, python: str, processes: int = 2) -> list
         "from aarmvs.model.network import AARMVSNet\n"
         "from aarmvs.pipeline.depth.predictor import DepthPredictor\n"
         f"finished = kernel_compile.compile_kernels({dtype!r}, processes={processes}, python={python!r})\n"
+        f"left = sorted(name for name in kernel_compile.signatures({dtype!r})\n"
+        f"              if not kernel_compile._compiled(numba_kernels, {dtype!r}, name))\n"
         f"dtype = torch.{'bfloat16' if dtype == 'bf16' else 'float32'}\n"
         "DepthPredictor(AARMVSNet(), torch.device('cpu'), InferenceSettings(dtype=dtype)).warm_up()\n"
         f"table = kernel_compile.signatures({dtype!r})\n"
@@ -84,7 +87,7 @@ def _first_run(cache: Path, dtype: str, python: str, processes: int = 2) -> list
         "loaded = sorted(name for name, k in kernels.items() if k.stats.cache_hits and not k.stats.cache_misses)\n"
         "compiled = sorted(name for name, k in kernels.items() if k.stats.cache_misses)\n"
         "other = sorted(name for name, k in kernels.items() if [tuple(s) for s in k.signatures] != [table[name]])\n"
-        "print(finished, ','.join(loaded) or '-', ','.join(compiled) or '-', ','.join(other) or '-',\n"
+        "print(finished, *(','.join(names) or '-' for names in (left, loaded, compiled, other)),\n"
         "      len(numba_kernels.transcendentals.signatures))\n"
     )
     environment = {key: value for key, value in os.environ.items() if key != "NUMBA_CACHE_DIR"}
@@ -102,12 +105,12 @@ def test_helpers_fill_the_cache_that_the_sweep_then_loads(tmp_path: Path) -> Non
     the test kernels); the marker says fp32 only. A second process (its helper failing) loads every kernel from the cache."""
     kernels = sorted(kernel_compile.signatures("fp32"))
     own, helper = kernel_compile.shares("fp32", kernels, 2)
-    assert _first_run(tmp_path, "fp32", sys.executable) == ["1", ",".join(sorted(helper)), ",".join(sorted(own)),
-                                                            "-", "0"]
+    assert _first_run(tmp_path, "fp32", sys.executable) == ["1", "-", ",".join(sorted(helper)),
+                                                            ",".join(sorted(own)), "-", "0"]
     folder = tmp_path / "numba"
     assert list(folder.rglob("*.nbi")) and list(folder.glob("aarmvs-kernels-fp32-*.ok"))
     assert not list(folder.glob("aarmvs-kernels-bf16-*.ok"))
-    assert _first_run(tmp_path, "fp32", "/bin/false") == ["0", ",".join(kernels), "-", "-", "0"]
+    assert _first_run(tmp_path, "fp32", "/bin/false") == ["0", "-", ",".join(kernels), "-", "-", "0"]
 
 
 @pytest.fixture(scope="module")
@@ -129,13 +132,13 @@ def bf16_kernels_cached() -> Path:
 def test_a_failing_helper_leaves_its_kernels_to_the_parent(tmp_path: Path, bf16_kernels_cached: Path) -> None:
     """bfloat16 in one process per kernel, each helper exiting with an error at once, on a cache that lacks one
     helper's kernel (a copy of the warm cache less that kernel, the cheapest: 0.3 of 12.5 CPU s for them all, so
-    that it alone is to compile): the parent compiles it itself and loads the others, and the sweep needs no
-    signature beyond the table."""
+    that it alone is to compile): the parent compiles it itself (before the sweep) and loads the others, and the
+    sweep needs no signature beyond the table."""
     kernels = sorted(kernel_compile.signatures("bf16"))
     *_, (missing,) = kernel_compile.shares("bf16", kernels, len(kernels))
     kernel_cache_without(bf16_kernels_cached, tmp_path / "numba", [missing])
     loaded = ",".join(name for name in kernels if name != missing)
-    assert _first_run(tmp_path, "bf16", "/bin/false", len(kernels)) == ["0", loaded, missing, "-", "0"]
+    assert _first_run(tmp_path, "bf16", "/bin/false", len(kernels)) == ["0", "-", loaded, missing, "-", "0"]
 
 
 def test_a_helper_that_cannot_start_is_none(tmp_path: Path) -> None:
