@@ -232,8 +232,8 @@ def test_reconstruct_photos_reuses_a_finished_sfm(capsys, photos: Path, tmp_path
     assert (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns == stamp
     assert "reused a finished SfM: 5/5" in (out / "log.txt").read_text()
     copy = _copy(photos, tmp_path)
-    os.utime(copy / NAMES[0], ns=(1, 1))  # a changed photo: SfM runs again
-    assert main(["reconstruct", str(copy), "-o", str(out), "--num-depths", "12", *tiny]) == 0
+    os.utime(copy / NAMES[0], ns=(1, 1))  # a changed photo: SfM runs again (one view's depth suffices here)
+    assert main(["reconstruct", str(copy), "-o", str(out), "--num-depths", "12", "--ref-views", "0", *tiny]) == 0
     assert (out / "sfm_scene" / "sfm.json").stat().st_mtime_ns != stamp
 
 
@@ -251,16 +251,19 @@ def test_verbose_shows_colmaps_own_log() -> None:
 
 
 @pytest.mark.slow
-def test_a_file_that_is_no_vocabulary_tree_ends_in_one_line_and_leaves_nothing(photos, tmp_path: Path) -> None:
+def test_a_file_that_is_no_vocabulary_tree_ends_in_one_line_and_leaves_nothing(photos, tmp_path: Path, capfd) -> None:
     """COLMAP aborts its process (SIGABRT, a C++ stack) on a foreign vocabulary tree: the matching runs in a
-    child process, whose death becomes one line naming the file; no staging folder is left."""
-    from tests.support import one_error_line, run_aarmvs
+    child process, whose death becomes one line naming the file; no staging folder is left. The command
+    runs in this process (the crashing process is the command's own child); the child's output would reach
+    this process's file descriptors, which ``capfd`` checks are left empty."""
+    from tests.support import one_error_line, run_aarmvs_here
 
     junk = tmp_path / "junk.bin"
     junk.write_bytes(b"not a vocabulary tree\n")
     out = tmp_path / "work" / "scene"
     out.parent.mkdir()
-    result = run_aarmvs("sfm", str(photos), "-o", str(out), "--matcher", "vocabtree", "--vocab-tree", str(junk), "--quiet")
+    result = run_aarmvs_here("sfm", str(photos), "-o", str(out), "--matcher", "vocabtree", "--vocab-tree", str(junk), "--quiet")
     line = one_error_line(result)
+    assert capfd.readouterr() == ("", ""), "the child's output reached the terminal"
     assert str(junk) in line and "vocabulary-tree matching crashed (SIGABRT" in line, line
     assert list(out.parent.iterdir()) == [] and sorted(p.name for p in photos.iterdir()) == NAMES
