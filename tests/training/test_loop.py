@@ -214,29 +214,25 @@ def _train_here(*flags: str) -> int:
 
 
 @pytest.mark.slow
-def test_a_fresh_run_never_replaces_an_earlier_one(tmp_path: Path) -> None:
+def test_a_fresh_run_never_replaces_an_earlier_one_and_a_diverging_one_keeps_the_last_good_checkpoint(
+        tmp_path: Path) -> None:
+    """Two refusals over one earlier run (it is trained once for both): a fresh run into its folder stops
+    with one line and changes nothing; a resumed run that diverges stops with one line and keeps the last
+    good checkpoint."""
     from tests.support import one_error_line
 
     flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
              "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
-             "--num-depths", "8", "--batch-size", "1", "--epochs", "1", "--num-workers", "0", "--no-validation",
-             "--no-progress", "--out-dir", str(tmp_path / "run")]
-    assert _train_here(*flags) == 0  # the earlier run
+             "--num-depths", "8", "--batch-size", "1", "--num-workers", "0", "--no-validation", "--no-progress",
+             "--out-dir", str(tmp_path / "run")]
+    assert _train_here(*flags, "--epochs", "1") == 0  # the earlier (good) run
     files = sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file())
     before = {p: p.read_bytes() for p in files}
-    line = one_error_line(run_aarmvs_here("train", *flags, "--lr", "0.01"))
+    line = one_error_line(run_aarmvs_here("train", *flags, "--epochs", "1", "--lr", "0.01"))
     assert f"{tmp_path / 'run'}: already holds a training run (checkpoints/latest: epoch_001)" in line
     assert {p: p.read_bytes() for p in files} == before
     assert sorted(p for p in (tmp_path / "run").rglob("*") if p.is_file()) == files
 
-
-@pytest.mark.slow
-def test_a_diverging_run_stops_with_one_line_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
-    flags = ["--layout", "synthetic", "--root", str(tmp_path / "scenes"), "--synthetic-scenes", "1",
-             "--synthetic-views", "3", "--synthetic-size", "32", "24", "--num-views", "3", "--max-size", "32x24",
-             "--num-depths", "8", "--batch-size", "1", "--num-workers", "0", "--no-validation", "--no-progress",
-             "--out-dir", str(tmp_path / "run")]
-    assert _train_here(*flags, "--epochs", "1") == 0  # the good run
     checkpoints = tmp_path / "run" / "checkpoints"
     before = {p: p.read_bytes() for p in checkpoints.rglob("*") if p.is_file()}
     result = run_aarmvs_here("train", *flags, "--epochs", "2", "--resume", "latest", "--lr", "1e30")
