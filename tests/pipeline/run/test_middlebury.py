@@ -26,8 +26,10 @@ def test_temple_imports_and_reconstructs_inside_its_bounding_box(tmp_path: Path)
 
     scene = import_scene(TEMPLE, tmp_path / "scene")
     assert len(scene.views) == 16
+    # Three reference views: the imported cameras are the subject, and three views' fused points test them
+    # as four did (measured: 3378 points, 93.5 % in the box; four views: 3977, 92.1 %; 19 CPU s instead of 31).
     depth = with_overrides(preset_depth_options("fast"), dict(
-        weights=str(WEIGHTS), max_size=(160, 120), ref_views=[0, 1, 2, 3], num_views=3, device="cpu"))
+        weights=str(WEIGHTS), max_size=(160, 120), ref_views=[0, 1, 2], num_views=3, device="cpu"))
     options = ReconstructOptions(preset="fast", depth=depth, fusion=preset_fusion_options("fast"), show_progress=False)
     summary = reconstruct(tmp_path / "scene", tmp_path / "out", options)
 

@@ -99,13 +99,15 @@ def test_photos_to_scene_recovers_poses_up_to_similarity(tmp_path: Path) -> None
     from aarmvs.sfm.colmap import SFM_FILE, SfmOptions, photos_to_scene
     from aarmvs.synthetic.scene import generate_scene
 
-    truth_scene = generate_scene(tmp_path / "scene", views=7, size=(480, 384), seed=0)
+    # 320x256 photos: the largest camera-centre error is 0.14 % of the cameras' spread (0.04 % at 480x384),
+    # focal lengths within 0.02 %, for 8 CPU s instead of 19 (rendering and SfM; AMD EPYC Zen 1).
+    truth_scene = generate_scene(tmp_path / "scene", views=7, size=(320, 256), seed=0)
     photos = tmp_path / "photos"
     photos.mkdir()
     for image in sorted((truth_scene / "images").iterdir()):
         shutil.copy(image, photos / image.name)
     scene_dir = tmp_path / "out" / "sfm_scene"
-    photos_to_scene(photos, scene_dir, SfmOptions(max_image_size=480, max_features=4096), show_progress=False)
+    photos_to_scene(photos, scene_dir, SfmOptions(max_image_size=320, max_features=4096), show_progress=False)
     recovered, truth = read_scene(scene_dir), read_scene(truth_scene)
     assert len(recovered.views) >= 6, f"only {len(recovered.views)} of 7 photos registered"
     names = {view.image_path.stem: view for view in truth.views.values()}
@@ -198,9 +200,10 @@ def test_dtu_preset_at_512_hypotheses_keeps_the_paper_thresholds(tmp_path: Path)
     scene = SHARED / "data" / "dtu_scan24_mvsnet"
     if not (scene.is_dir() and WEIGHTS.exists()):
         pytest.skip("needs ../shared/data/dtu_scan24_mvsnet and weights/model_dtu_v2.ckpt")
-    # One reference view with one source view: the sweep and its thresholds are the same for every DTU view
-    # (each 512-step GRU sweep costs about 15 CPU s), and its refined depths are the network's own.
-    depth = with_overrides(preset_depth_options("dtu"), dict(weights=str(WEIGHTS), max_size=(80, 60), num_views=2,
+    # One reference view with one source view at 40x24 (40x30 cropped to /8): the sweep and its thresholds are
+    # the same for every DTU view and image size, and its refined depths are the network's own. The 512-step
+    # GRU sweep costs about 4 CPU s at this size (11.5 at 80x56; AMD EPYC Zen 1, 2 cores).
+    depth = with_overrides(preset_depth_options("dtu"), dict(weights=str(WEIGHTS), max_size=(40, 30), num_views=2,
                                                              ref_views=[0], device="cpu"))
     assert (depth.num_depths, depth.refine) == (512, "parabola")  # the range of the authors' D=512 x 0.4 sweep
     run_depth(scene, tmp_path / "out", depth, show_progress=False)
