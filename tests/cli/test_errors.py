@@ -1,5 +1,7 @@
 """Operating-system and format errors through the real ``aarmvs`` command: one line naming the path and the
-cause, exit 2, no traceback (``--verbose`` and ``AARMVS_TRACEBACK=1`` add it); nothing half-written."""
+cause, exit 2, no traceback (``--verbose`` and ``AARMVS_TRACEBACK=1`` add it); nothing half-written. Each kind
+of error runs the command as a process at least once; its further cases run ``aarmvs.cli.main`` in this
+process (the same line and exit code, without an interpreter and torch start-up each)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.support import one_error_line, run_aarmvs
+from tests.support import one_error_line, run_aarmvs, run_aarmvs_here
 
 
 def _mount_tmpfs(folder: Path, options: str) -> bool:
@@ -79,10 +81,11 @@ def test_read_only_output_folder(read_only: Path, tmp_path: Path) -> None:
     line = one_error_line(run_aarmvs("synth", str(read_only / "scene"), "--views", "3", "--size", "64x48"))
     assert str(read_only) in line and ("Read-only file system" in line or "Permission denied" in line)
     scene = _input_scene(tmp_path / "scene")
-    line = one_error_line(run_aarmvs("depth", str(scene), "-o", str(read_only / "out"), "--weights", "missing.ckpt"))
+    line = one_error_line(run_aarmvs_here("depth", str(scene), "-o", str(read_only / "out"), "--weights",
+                                          "missing.ckpt"))
     assert "missing.ckpt" in line  # the inputs are checked first
-    line = one_error_line(run_aarmvs("evaluate", str(scene / "gt" / "points.ply"), "--gt", str(scene / "gt" /
-                                     "points.ply"), "-o", str(read_only / "report")))
+    line = one_error_line(run_aarmvs_here("evaluate", str(scene / "gt" / "points.ply"), "--gt", str(scene / "gt" /
+                                          "points.ply"), "-o", str(read_only / "report")))
     assert str(read_only / "report") in line and ("Read-only" in line or "Permission denied" in line)
 
 
@@ -93,7 +96,7 @@ def test_output_path_that_is_a_file_or_under_one(tmp_path: Path) -> None:
     line = one_error_line(run_aarmvs("evaluate", str(scene / "gt" / "points.ply"), "--gt",
                                      str(scene / "gt" / "points.ply"), "-o", str(a_file)))
     assert f"{a_file}: the output path is a file" in line
-    line = one_error_line(run_aarmvs("synth", str(a_file / "scene"), "--views", "3", "--size", "64x48"))
+    line = one_error_line(run_aarmvs_here("synth", str(a_file / "scene"), "--views", "3", "--size", "64x48"))
     assert f"{a_file}: is a file, where a folder is needed" in line
     assert a_file.read_text() == "keep me"
 
@@ -111,7 +114,7 @@ def test_idr_camera_files_that_are_no_archive(tmp_path: Path) -> None:
     assert f"{cameras}: cannot read camera file" in line and "zip" in line
     with cameras.open("wb") as handle:
         np.save(handle, np.eye(4))
-    line = one_error_line(run_aarmvs("import", str(src), "-o", str(tmp_path / "out")))
+    line = one_error_line(run_aarmvs_here("import", str(src), "-o", str(tmp_path / "out")))
     assert f"{cameras}: cannot read camera file" in line and ".npy" in line
     assert not (tmp_path / "out").exists()
 
