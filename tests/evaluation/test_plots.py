@@ -48,3 +48,43 @@ def test_the_figure_drawn_once_and_cropped_equals_matplotlibs_tight_figure(tmp_p
         colours = {tuple(c) for c in once.reshape(-1, 3)}
         shared = colours & {tuple(c) for c in tight.reshape(-1, 3)}
         assert len(shared) > 0.8 * len(colours)  # the same colour map, text and lines
+
+
+def _drawn_figure(text_x: float, align: str):
+    """A 3x2 inch figure with one red label at ``text_x`` (figure fraction, ``align``: the label's end there),
+    and a counter of its draws."""
+    from matplotlib.figure import Figure
+
+    class Counted(Figure):
+        draws = 0
+
+        def draw(self, renderer):
+            Counted.draws += 1
+            return super().draw(renderer)
+
+    figure = plots.pyplot().figure(figsize=(3, 2), FigureClass=Counted)
+    figure.add_subplot().plot([0, 1], [0, 1])
+    figure.subplots_adjust(left=0.25, bottom=0.25)  # the tick labels well inside the canvas
+    figure.text(text_x, 0.5, "label", color="red", fontsize=14, ha=align)
+    return figure, Counted
+
+
+def test_a_margin_beyond_the_canvas_is_added_without_a_second_draw(tmp_path: Path) -> None:
+    figure, counted = _drawn_figure(1 - 0.03 / 3, "right")  # the label ends 0.03 inch from the right edge
+    path = plots.save_figure(figure, tmp_path / "margin.png")
+    image = read_image(path)
+    assert counted.draws == 1
+    red = (image[..., 0] > 180) & (image[..., 1] < 80) & (image[..., 2] < 80)
+    margin = image.shape[1] - 1 - np.nonzero(red.any(axis=0))[0].max()
+    assert margin >= plots.PAD_INCHES * plots.DPI - 2  # the whole padding after the label, though the canvas
+    assert (image[:, -(margin - 3):] == 255).all()  # ended 0.03 inch after it: added in the background colour
+
+
+def test_content_beyond_the_canvas_is_drawn_once_more_on_a_canvas_that_holds_it(tmp_path: Path) -> None:
+    figure, counted = _drawn_figure(1.05, "left")  # the label starts beyond the right edge
+    image = read_image(plots.save_figure(figure, tmp_path / "beyond.png"))
+    assert counted.draws == 2
+    assert image.shape[1] > 3.3 * plots.DPI  # wider than the canvas: the label is in the picture
+    red = (image[..., 0] > 180) & (image[..., 1] < 80) & (image[..., 2] < 80)
+    assert red[:, int(3 * plots.DPI):].any()
+    assert (image[:, -3:] == 255).all()

@@ -31,10 +31,10 @@ DPI, PAD_INCHES = 110, 0.1
 def save_figure(figure, path: str | Path) -> Path:
     """Writes ``figure`` as a PNG cropped to its drawn content plus :data:`PAD_INCHES`, atomically, and
     closes it. The figure is drawn once and the picture cropped (matplotlib's ``bbox_inches="tight"``,
-    :func:`save_figure_tight`, lays the figure out twice: about 30 % more CPU for these figures); where
-    the content reaches beyond the figure's edges, the tight route enlarges the canvas instead."""
-    import math
-
+    :func:`save_figure_tight`, lays the figure out twice: about twice the CPU for these figures). Where
+    only the margin reaches beyond the figure's edges, the missing margin is added in the figure's
+    background colour; where drawn content does, matplotlib draws the figure again on a canvas that
+    holds it (once: the box is the one already measured)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
@@ -42,17 +42,39 @@ def save_figure(figure, path: str | Path) -> Path:
     figure.set_dpi(DPI)
     canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else FigureCanvasAgg(figure)
     canvas.draw()
-    box = figure.get_tightbbox(canvas.get_renderer()).padded(PAD_INCHES)
+    content = figure.get_tightbbox(canvas.get_renderer())
     rgba = np.asarray(canvas.buffer_rgba())
-    height, width = rgba.shape[:2]
-    left, right = math.floor(box.x0 * DPI), math.ceil(box.x1 * DPI)
-    top, bottom = height - math.ceil(box.y1 * DPI), height - math.floor(box.y0 * DPI)
-    if left < 0 or top < 0 or right > width or bottom > height:
-        return save_figure_tight(figure, path)
     with atomic_path(path) as temporary:
-        Image.fromarray(rgba[top:bottom, left:right]).save(temporary, format="png")
+        if _inside(_pixel_box(content, rgba.shape[0]), rgba.shape):
+            background = [round(255 * channel) for channel in figure.get_facecolor()]
+            picture = _crop(rgba, _pixel_box(content.padded(PAD_INCHES), rgba.shape[0]), background)
+            Image.fromarray(picture).save(temporary, format="png")
+        else:
+            figure.savefig(temporary, format="png", dpi=DPI, bbox_inches=content.padded(PAD_INCHES))
     pyplot().close(figure)
     return path
+
+
+def _pixel_box(box, height: int) -> tuple[int, int, int, int]:
+    """A box in inches (origin at the bottom) as pixel bounds left, top, right, bottom (rows from the top)."""
+    import math
+
+    return (math.floor(box.x0 * DPI), height - math.ceil(box.y1 * DPI),
+            math.ceil(box.x1 * DPI), height - math.floor(box.y0 * DPI))
+
+
+def _inside(bounds: tuple[int, int, int, int], shape: tuple[int, ...]) -> bool:
+    left, top, right, bottom = bounds
+    return left >= 0 and top >= 0 and right <= shape[1] and bottom <= shape[0]
+
+
+def _crop(rgba: np.ndarray, bounds: tuple[int, int, int, int], background: list[int]) -> np.ndarray:
+    """``rgba[top:bottom, left:right]``, the part of the bounds beyond the picture filled with ``background``."""
+    left, top, right, bottom = bounds
+    height, width = rgba.shape[:2]
+    inner = rgba[max(top, 0):min(bottom, height), max(left, 0):min(right, width)]
+    margins = ((max(-top, 0), max(bottom - height, 0)), (max(-left, 0), max(right - width, 0)))
+    return np.stack([np.pad(inner[..., c], margins, constant_values=background[c]) for c in range(4)], axis=-1)
 
 
 def save_figure_tight(figure, path: str | Path) -> Path:
