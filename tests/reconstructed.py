@@ -10,8 +10,10 @@ import pytest
 from tests.support import SHARED
 
 WEIGHTS = SHARED / "weights" / "model_dtu_v2.ckpt"
-#: Small enough for this machine (about 20 s), large enough for a mesh of thousands of faces.
-VIEWS, SIZE = 5, "160x128"
+#: Small enough for this machine (about 30 CPU s on a Zen 1 core), large enough for a mesh of thousands of faces.
+#: D=32 instead of the preset's 64: no user of it measures depth quality (measured: 86,968 points, precision
+#: 89.6%, recall 89.3% against 82,024, 95.9% and 88.4% at D=64; 30 instead of 48 CPU s).
+VIEWS, SIZE, DEPTHS = 5, "160x128", 32
 
 
 @dataclass(frozen=True)
@@ -21,7 +23,8 @@ class FastReconstruction:
 
 
 def reconstruct_fast_scene(root: Path) -> FastReconstruction:
-    """``aarmvs synth`` then ``aarmvs reconstruct --preset fast --workers 1`` (with its evaluation) under ``root``."""
+    """``aarmvs synth`` then ``aarmvs reconstruct --preset fast --workers 1 --num-depths 32`` (with its evaluation)
+    under ``root``."""
     from aarmvs.cli import main
 
     if not WEIGHTS.exists():
@@ -31,5 +34,5 @@ def reconstruct_fast_scene(root: Path) -> FastReconstruction:
     # One depth worker, in this process: every view set of 5 views holds all 5 images, so two workers would
     # each extract the features of all of them (measured: 60 instead of 67 CPU s); no user of it tests workers.
     assert main(["reconstruct", str(scene), "-o", str(output), "--preset", "fast", "--weights", str(WEIGHTS),
-                 "--device", "cpu", "--quiet", "--workers", "1"]) == 0
+                 "--device", "cpu", "--quiet", "--workers", "1", "--num-depths", str(DEPTHS)]) == 0
     return FastReconstruction(scene, output)
