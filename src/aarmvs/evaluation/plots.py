@@ -48,7 +48,8 @@ def save_figure(figure, path: str | Path) -> Path:
         if _inside(_pixel_box(content, rgba.shape[0]), rgba.shape):
             background = [round(255 * channel) for channel in figure.get_facecolor()]
             picture = _crop(rgba, _pixel_box(content.padded(PAD_INCHES), rgba.shape[0]), background)
-            Image.fromarray(picture).save(temporary, format="png")
+            opaque = bool((picture[..., 3] == 255).all())  # RGB at zlib level 1: smaller and 3x faster here
+            Image.fromarray(picture[..., :3] if opaque else picture).save(temporary, format="png", compress_level=1)
         else:
             figure.savefig(temporary, format="png", dpi=DPI, bbox_inches=content.padded(PAD_INCHES))
     pyplot().close(figure)
