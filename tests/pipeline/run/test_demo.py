@@ -62,4 +62,5 @@ def test_rerun_resumes_every_view(demo_run: Path, capsys) -> None:
     assert main(["demo", "-o", str(demo_run), "--quiet", "--no-dtu"]) == 0
     printed = capsys.readouterr().out
     assert "7 resumed" in printed and "points:" in printed and "precision" in printed
+    assert "evaluation: nothing it reads changed, its report is kept" in printed  # the same cloud, the same truth
     assert str(demo_run / "synthetic" / "fused.ply") in printed

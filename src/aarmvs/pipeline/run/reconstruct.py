@@ -8,7 +8,8 @@ available. The output folder's layout is :mod:`aarmvs.io.layout`'s (``settings.j
 
 Re-running resumes: finished views are kept while the depth settings are unchanged (``--overwrite``
 recomputes them); fusion always runs again (it is cheap next to the network), and ``fused.ply`` and
-``summary.json`` are replaced only when it succeeds. The weights, scene and images are checked before
+``summary.json`` are replaced only when it succeeds; the evaluation is kept when nothing it reads changed
+(:mod:`aarmvs.pipeline.run.evaluation_record`). The weights, scene and images are checked before
 the folder changes, and the folder is locked for the run (:mod:`aarmvs.io.lock`).
 """
 
@@ -52,6 +53,7 @@ from aarmvs.pipeline.fusion.views import LazyViews
 from aarmvs.pipeline.fusion.roi import RegionOfInterest, resolve_roi
 from aarmvs.progress import StageTimer, log, log_file, note
 from aarmvs.io.claim import claim_output
+from aarmvs.pipeline.run.evaluation_record import evaluation_inputs, kept_report, record_report
 from aarmvs.pipeline.run.options import ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.html_report import closing_lines, write_index
@@ -347,14 +349,36 @@ def evaluate(gt: Path, scene, outputs: OutputLayout, ids: list[int], options: Re
         predicted = {v: read_pfm(outputs.depth(v)) for v in ids}
         threshold = evaluation.distance_fraction * median_depth(truth["depth"], ids, predicted)
     claim_output(outputs.evaluation, "evaluation")  # so that `aarmvs evaluate -o OUT/evaluation` may rewrite it
+    inputs = evaluation_inputs(evaluation_files(truth, scene, outputs, ids, aligned), scene, ids,
+                               {"threshold": float(threshold).hex(), "aligned": aligned, "views": list(ids),
+                                "plots": evaluation.plots, "ground_truth": str(Path(gt).resolve())})
+    report = None if options.overwrite else kept_report(outputs.evaluation, inputs)
+    if report is not None:
+        log("evaluation: nothing it reads changed, its report is kept", options.show_progress)
+        return report
     report = evaluate_reconstruction(
         outputs.root, gt, report_dir=outputs.evaluation, cloud_options=PointCloudOptions(threshold=threshold),
         pred_cloud=outputs.fused_cloud, depth_subdir=DEPTH_DIR if aligned else "depth-not-aligned",
         report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
     )
+    record_report(outputs.evaluation, inputs)
     if not aligned:
         report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
     return report
+
+
+def evaluation_files(truth: dict, scene, outputs: OutputLayout, ids: list[int], aligned: bool) -> list[Path]:
+    """Every file :func:`evaluate` reads: the fused cloud, the depth maps (when aligned), the reference views'
+    images and the ground truth's files."""
+    files = [outputs.fused_cloud, *(scene.views[v].image_path for v in ids)]
+    if aligned:
+        files += [outputs.depth(v) for v in ids if outputs.depth(v).is_file()]
+    for folder in (truth["depth"], truth["mask"]):
+        if folder is not None:
+            files += [path for path in sorted(Path(folder).iterdir()) if path.is_file()]
+    if truth["cloud"] is not None:
+        files.append(truth["cloud"])
+    return files
 
 
 def mask_coverage(points: np.ndarray, cameras: dict, masks: dict) -> dict[int, float]:
