@@ -59,8 +59,11 @@ def test_dtu_scan24_mask_coverage(demo_run: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.weights
 def test_rerun_resumes_every_view(demo_run: Path, capsys) -> None:
+    report = demo_run / "synthetic" / "evaluation" / "report.json"
+    created = json.loads(report.read_text())["created"]
     assert main(["demo", "-o", str(demo_run), "--quiet", "--no-dtu"]) == 0
     printed = capsys.readouterr().out
     assert "7 resumed" in printed and "points:" in printed and "precision" in printed
-    assert "evaluation: nothing it reads changed, its report is kept" in printed  # the same cloud, the same truth
+    # The same cloud against the same truth: the report is kept, not made again.
+    assert json.loads(report.read_text())["created"] == created
     assert str(demo_run / "synthetic" / "fused.ply") in printed
