@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -11,14 +12,17 @@ import torch
 
 from aarmvs.pipeline.depth.predict import DepthOptions
 from aarmvs.pipeline.run.plan import (
+    PROBE_MIN_SECONDS,
     ProbeRate,
     RunPlan,
     format_seconds,
     fusion_warnings,
     make_plan,
+    nominal_rate,
     planned_workers,
     probe_rate,
     share_at_sweep_ends,
+    stage_rate,
 )
 from tests.support import SHARED
 
@@ -77,6 +81,18 @@ def test_probe_estimates_a_positive_time_on_a_generated_scene(tmp_path: Path) ->
     plan = make_plan(scene, views, [1, 2], options, torch.device("cpu"), rate)
     assert plan.views == 3 and plan.pending == 2 and plan.input_size == (64, 48) and plan.seconds > 0
     assert "D=16 (linear" in plan.describe() and "(1 finished)" in plan.describe()
+    assert plan.describe().endswith(" s") and plan.probed
+
+    # A stage this short is estimated from the nominal costs, without a probe; a longer one is probed.
+    short = stage_rate(predictor, scene, views, [1, 2], options, torch.device("cpu"))
+    assert short == nominal_rate((64, 48), 3) and not short.probed
+    assert short.estimate(3, 2, 16) < PROBE_MIN_SECONDS
+    assert make_plan(scene, views, [1, 2], options, torch.device("cpu"), short).describe().endswith(
+        " (a short run: estimated, not probed)")
+    long_options = dataclasses.replace(options, num_depths=1024)  # nominally 19 s: the probe's 8 hypotheses pay
+    long_views = plan_views(scene, [0, 1, 2], long_options)
+    probed = stage_rate(predictor, scene, long_views, [1, 2], long_options, torch.device("cpu"))
+    assert probed.probed and nominal_rate((64, 48), 3).estimate(3, 2, 1024) >= PROBE_MIN_SECONDS
 
 
 @pytest.mark.weights

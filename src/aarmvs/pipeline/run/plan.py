@@ -1,7 +1,8 @@
 """What a run is about to do, said before the depth stage, and what looked wrong, said after fusion.
 
 The plan is one line: views, input size, N, D and the sweep, dtype, device, workers and an estimated
-time. The estimate comes from a probe on the first pending reference view, run as one worker runs
+time. A stage that nominal costs per pixel put under :data:`PROBE_MIN_SECONDS` is estimated from them
+(the line says so); otherwise the estimate comes from a probe on the first pending reference view, run as one worker runs
 (one torch thread when several CPU workers share the cores), and is divided by the workers: its N
 images are prepared and their features extracted, then the cost-volume part runs
 (after a warm-up) with 1 and with 5 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
@@ -38,6 +39,13 @@ POOR_CLOUD_SHARE = 0.01
 PROBE_DEPTHS = 5
 #: A view with more than this share of its pixels at the ends of its sweep is called outside.
 AT_ENDS_SHARE = 0.5
+#: Nominal costs, in seconds per pixel of the network input, of one hypothesis per view of a view set and of
+#: one image (prepare + features): one Zen 1 core (AMD EPYC 7551), fp32, 160x128, N=5, measured 105 ms per
+#: hypothesis and 0.15 s per image (``benchmarks/bench_inference.py --size 160x128 --threads 1``).
+NOMINAL_HYPOTHESIS_SECONDS, NOMINAL_IMAGE_SECONDS = 1.0e-6, 7.5e-6
+#: A depth stage that the nominal costs put under this many seconds is not probed: the probe (a view set's
+#: features and eight hypotheses) would take a large share of it; its plan line says so.
+PROBE_MIN_SECONDS = 10.0
 
 
 def prepare_kernels(predictor: DepthPredictor, device: torch.device, show: bool) -> None:
@@ -70,6 +78,7 @@ class ProbeRate:
     per_image: float  # prepare (decode, standardise, resize) and extract features
     per_view: float  # the fixed part of one sweep (refinement, outputs)
     per_hypothesis: float
+    probed: bool = True  # False: the nominal costs of a short run (:func:`nominal_rate`)
 
     def estimate(self, images: int, views: int, num_depths: int) -> float:
         """Seconds for ``views`` sweeps of ``num_depths`` hypotheses using ``images`` distinct images."""
@@ -95,6 +104,24 @@ def probe_rate(predictor: DepthPredictor, scene, view_ids: list[int], values: np
     return ProbeRate(per_image, max(one - per_hypothesis, 0.0), per_hypothesis)
 
 
+def nominal_rate(input_size: tuple[int, int], num_views: int) -> ProbeRate:
+    """The nominal costs (:data:`NOMINAL_HYPOTHESIS_SECONDS`) at a network input of ``input_size``, N views."""
+    pixels = input_size[0] * input_size[1]
+    return ProbeRate(pixels * NOMINAL_IMAGE_SECONDS, 0.0, pixels * num_views * NOMINAL_HYPOTHESIS_SECONDS,
+                     probed=False)
+
+
+def stage_rate(predictor: DepthPredictor, scene, plan: ViewPlan, pending: list[int], options: DepthOptions,
+               device: torch.device) -> ProbeRate:
+    """The costs the plan line estimates from: :func:`probe_workers_rate` on the first pending view, or the
+    nominal ones where they put the whole stage under :data:`PROBE_MIN_SECONDS`."""
+    size = plan_geometry(*scene.views[pending[0]].camera.size, options.prepare).size
+    nominal = nominal_rate(size, options.num_views)
+    if nominal.estimate(distinct_images(plan, pending), len(pending), options.num_depths) < PROBE_MIN_SECONDS:
+        return nominal
+    return probe_workers_rate(predictor, scene, plan.sets[pending[0]], plan.hypotheses[pending[0]], options, device)
+
+
 def _timed(predictor, views, values: np.ndarray) -> float:
     start = time.perf_counter()
     predictor.predict(views, values)
@@ -116,10 +143,13 @@ class RunPlan:
     device: str
     workers: int
     seconds: float | None  # None: nothing to compute
+    probed: bool = True  # False: estimated from the nominal costs of a short run
 
     def describe(self) -> str:
         """The one plan line."""
         timing = "nothing to compute" if self.seconds is None else f"about {format_seconds(self.seconds)}"
+        if self.seconds is not None and not self.probed:
+            timing += " (a short run: estimated, not probed)"
         resumed = f" ({self.views - self.pending} finished)" if self.pending < self.views else ""
         return (
             f"plan: {self.views} views{resumed}, input {self.input_size[0]}x{self.input_size[1]} "
@@ -155,7 +185,7 @@ def make_plan(scene, plan: ViewPlan, pending: list[int], options: DepthOptions, 
                                 options.num_depths) / workers
     return RunPlan(len(ids), len(pending), first, geometry.size, options.num_views, options.num_depths,
                    describe_sweep(scene, ids[0], options), options.network_dtype(device), str(device), workers,
-                   seconds)
+                   seconds, rate is None or rate.probed)
 
 
 def probe_workers_rate(predictor: DepthPredictor, scene, view_ids: list[int], values: np.ndarray,

@@ -58,7 +58,7 @@ from aarmvs.pipeline.run.options import ReconstructOptions
 from aarmvs.sfm.colmap import list_photos, photo_masks, photos_to_scene
 from aarmvs.view.html_report import closing_lines, write_index
 from aarmvs.pipeline.run.inputs import check_run_inputs, fusion_mask_folder, ground_truth_folder, load_view_mask
-from aarmvs.pipeline.run.plan import make_plan, prepare_kernels, probe_workers_rate
+from aarmvs.pipeline.run.plan import make_plan, prepare_kernels, stage_rate
 from aarmvs.pipeline.run.presets import AUTO, resolve_auto, resolve_preset
 from aarmvs.pipeline.depth.sweep import coverage_warning
 from aarmvs.pipeline.run.plan import fusion_warnings
@@ -201,14 +201,13 @@ def prepare_output(outputs: OutputLayout, scene, options: ReconstructOptions, co
 
 def announce_plan(scene, plan: ViewPlan, pending: list[int], predictor, device: torch.device,
                   options: ReconstructOptions, context: DistributedContext) -> None:
-    """Rank 0 prints the plan line (with a probe-based time estimate when views are pending)."""
+    """Rank 0 prints the plan line (with a time estimate when views are pending: :func:`stage_rate`)."""
     if not context.is_main:
         return
     rate = None
     if predictor is not None and pending:
         prepare_kernels(predictor, device, options.show_progress)
-        rate = probe_workers_rate(predictor, scene, plan.sets[pending[0]], plan.hypotheses[pending[0]], options.depth,
-                                  device)
+        rate = stage_rate(predictor, scene, plan, pending, options.depth, device)
     run_plan = make_plan(scene, plan, pending, options.depth, device, rate, ranks=context.world_size)
     log(run_plan.describe(), options.show_progress)
 
