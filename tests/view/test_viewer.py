@@ -80,7 +80,7 @@ def test_the_page_shows_every_camera_and_point_in_chromium(fast_reconstruction, 
     try:
         assert url.startswith("http://127.0.0.1:")  # bound to this machine unless --host says otherwise
         with playwright.sync_playwright() as driver:
-            first, browser, page = _first_points_frame(driver, url)
+            first, browser, page = _first_points_frame(driver, url, PICTURE_VIEWPORT)
             page.wait_for_function(f"document.body.innerText.includes('shown: {points:,}')", timeout=60_000)
             page.wait_for_timeout(1500)  # the frustums' textures
             text = page.inner_text("body")
@@ -183,15 +183,29 @@ def test_a_run_over_some_reference_views_shows_them_and_says_what_is_skipped(fas
 FIRST_FRAME_BUDGET, BASELINE_BUDGET = 5.0, 3.0
 
 
-def _first_points_frame(driver, url: str):
+#: The page's size where its first frame is timed (a window's size).
+FIRST_FRAME_VIEWPORT = {"width": 960, "height": 640}
+#: The page's size where only its picture is checked: reading the canvas back costs SwiftShader about
+#: 8 us a pixel (measured: 5 to 14 CPU s at 960x640 with 82,000 points, 1.2 s at 480x320), and every
+#: frame fills these pixels again.
+PICTURE_VIEWPORT = {"width": 480, "height": 320}
+
+
+def _first_points_frame(driver, url: str, viewport: dict[str, int] = FIRST_FRAME_VIEWPORT):
     """Opens ``url`` in a fresh browser (no compiled shader carries over) and waits for its first frame with
-    points; returns when that was (:class:`PointsDraw`, seconds from navigation), the browser and the page."""
+    points; returns when that was (:class:`PointsDraw`, seconds from navigation), the browser and the page.
+
+    Every points draw is waited for (the first one is either way, which is the time measured): otherwise the
+    page issues frames far faster than SwiftShader draws them, and the ones queued behind are drawn later,
+    each with every point the page holds, and the canvas read and the browser's close wait for them
+    (measured on 2 shared cores of an AMD EPYC, Zen 1: the large cloud's test took 70 to 114 CPU s without
+    the wait, 43 to 46 CPU s with it)."""
     from aarmvs.view.page_timing import read_page_timing, timing_script
 
     browser = driver.chromium.launch(executable_path=CHROMIUM,
                                      args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-    page = browser.new_page(viewport={"width": 960, "height": 640})
-    page.add_init_script(timing_script())
+    page = browser.new_page(viewport=viewport)
+    page.add_init_script(timing_script(every_draw=True))
     page.goto(url)
     page.wait_for_function("window.__aarmvsTiming.points.length > 0", timeout=90_000)
     return read_page_timing(page).first_points, browser, page
@@ -216,6 +230,12 @@ def _baseline(driver, url: str) -> float:
 #: The page's size while the rest of the large cloud arrives: every frame draws all the points it holds in
 #: software, so a small page costs a fraction of the 960x640 one; the first frame is measured at full size.
 REFINING_VIEWPORT = {"width": 240, "height": 160}
+#: The large cloud: six times the 100,000 points a page gets at once, so that the subset's points are drawn
+#: at their largest enlargement (twice their size, as for any cloud of 400,000 points or more) and its first
+#: frame is the one a cloud of millions gets (the same 100,000 points, the same 1.5 MB message); the rest
+#: arrive in three chunks, the last one short. Every frame after the first draws all the points the page
+#: holds, so the cloud's size is what the rest costs (measured as above: 1.5 M points in 7 chunks, 85 CPU s).
+LARGE_CLOUD = 600_000
 
 
 @pytest.mark.slow
@@ -228,7 +248,7 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
     shutil.copytree(fast_reconstruction.output, folder, ignore=shutil.ignore_patterns("fused.ply", "evaluation"))
     cloud = read_ply(fast_reconstruction.output / "fused.ply")
     rng = np.random.default_rng(0)
-    picks = rng.integers(0, len(cloud), 1_500_000)
+    picks = rng.integers(0, len(cloud), LARGE_CLOUD)
     spacing = float(np.ptp(cloud.points, axis=0).max()) * 1e-3
     points = cloud.points[picks] + rng.normal(0, spacing, (len(picks), 3)).astype(np.float32)
     write_ply(folder / "fused.ply", points, colors=cloud.colors[picks])
@@ -241,7 +261,7 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
             first, browser, page = _first_points_frame(driver, large.url)
             colours, covered = _distinct_colours(_canvas_png(page))
             page.set_viewport_size(REFINING_VIEWPORT)
-            page.wait_for_function("document.body.innerText.includes('shown: 1,500,000')", timeout=120_000,
+            page.wait_for_function(f"document.body.innerText.includes('shown: {LARGE_CLOUD:,}')", timeout=120_000,
                                    polling=250)
             text = page.inner_text("body")
             browser.close()
@@ -253,7 +273,7 @@ def test_a_large_cloud_shows_a_subset_at_once_and_then_all_of_it(fast_reconstruc
         assert first.count == ViewOptions().first_points  # the subset, not the whole cloud
         assert first.done <= FIRST_FRAME_BUDGET * slowdown, (first, before, after)
         assert colours > 500 and covered > 0.05, (colours, covered)  # the points are in the picture
-        assert "points: 1,500,000" in text and "shown: 1,500,000" in text, text[:300]  # then all of it
+        assert f"points: {LARGE_CLOUD:,}" in text and f"shown: {LARGE_CLOUD:,}" in text, text[:300]  # then all
     finally:
         large.stop()
         tiny.stop()
