@@ -9,6 +9,7 @@ import numpy as np
 from aarmvs.evaluation import plots
 from aarmvs.evaluation.plots import ERROR_PERCENTILE, error_colour_top, plot_depth_view, plot_histograms
 from aarmvs.io.images import read_image
+from tests.support import colour_codes
 
 
 def test_the_error_colour_range_follows_the_errors_not_a_fixed_clip() -> None:
@@ -25,7 +26,7 @@ def test_figures_are_written(tmp_path: Path) -> None:
     histogram = plot_histograms(tmp_path / "h.png", {"|e|": np.abs(pred - gt).ravel()}, 16.0, "error", 8.0)
     for path in (depth, histogram):
         image = read_image(path)
-        assert image.shape[0] > 200 and len(np.unique(image.reshape(-1, 3), axis=0)) > 50
+        assert image.shape[0] > 200 and len(np.unique(colour_codes(image))) > 50
 
 
 def test_the_figure_drawn_once_and_cropped_equals_matplotlibs_tight_figure(tmp_path: Path, monkeypatch) -> None:

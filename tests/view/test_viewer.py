@@ -17,7 +17,7 @@ import pytest
 
 from aarmvs.cli import main
 from aarmvs.view.options import ViewOptions
-from tests.support import ROOT
+from tests.support import ROOT, colour_codes
 
 CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
 INSTALL_CHROMIUM = "apt-get install -y chromium-headless-shell"
@@ -54,9 +54,9 @@ def _distinct_colours(png: bytes) -> tuple[int, float]:
 
     from PIL import Image
 
-    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3)
-    colours, counts = np.unique(pixels, axis=0, return_counts=True)
-    return len(colours), 1.0 - counts.max() / len(pixels)
+    codes = colour_codes(np.asarray(Image.open(io.BytesIO(png)).convert("RGB")))
+    colours, counts = np.unique(codes, return_counts=True)
+    return len(colours), 1.0 - counts.max() / len(codes)
 
 
 def _browser_or_skip():
