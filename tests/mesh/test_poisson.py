@@ -76,3 +76,21 @@ def test_without_open3d_the_command_says_what_to_install(tmp_path: Path, capsys,
 
     points = rng.random((100, 3))
     assert np.array_equal(downsample_points(points, 0.5), downsample_points(points, 0.5, "numpy"))  # Tanks: NumPy
+
+
+def test_the_distinct_points_check_equals_the_plain_count_and_refuses_two_places(tmp_path: Path, capsys) -> None:
+    from aarmvs.io.ply import write_ply
+    from aarmvs.mesh.poisson import has_distinct_rows
+
+    rng = np.random.default_rng(0)
+    spread = rng.random((3000, 3)).astype(np.float32)
+    two_places = np.repeat(spread[:2], 1500, axis=0)
+    late = np.concatenate([two_places, spread[2:3]])  # the third place only after the prefix
+    for rows in (spread, two_places, late, spread[:2], spread[:0], np.repeat(spread[:1], 5000, axis=0)):
+        for count in (1, 2, 3, 4):
+            assert has_distinct_rows(rows, count) == (len(np.unique(rows, axis=0)) >= count), (len(rows), count)
+    assert has_distinct_rows(late, 3) and not has_distinct_rows(two_places, 3)
+    write_ply(tmp_path / "fused.ply", two_places, normals=np.tile([0.0, 0.0, 1.0], (len(two_places), 1)))
+    assert main(["mesh", str(tmp_path), "-o", str(tmp_path / "m.ply"), "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert "3,000 points lie at 2 distinct place(s)" in error and error.count("\n") == 1, error

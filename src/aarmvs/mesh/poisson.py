@@ -132,6 +132,16 @@ def _write_textured_obj(o3d, path: Path, mesh) -> Path:
 MIN_DISTINCT_POINTS = 3
 
 
+def has_distinct_rows(rows: np.ndarray, count: int, prefix: int = 1024) -> bool:
+    """Whether ``rows`` holds at least ``count`` distinct rows (``len(np.unique(rows, axis=0)) >= count``),
+    looked for in the first ``prefix`` rows before all of them: a cloud's first points are nearly always
+    distinct, and sorting all rows costs seconds for millions (``benchmarks/bench_meshable.py``)."""
+    for stop in dict.fromkeys((min(prefix, len(rows)), len(rows))):
+        if len(np.unique(rows[:stop], axis=0)) >= count:
+            return True
+    return False
+
+
 def check_meshable(cloud: PointCloud, path: Path) -> PointCloud:
     """``cloud``, refused with one line when Poisson reconstruction cannot take it: no normals, NaN or
     infinite values, zero-length normals, fewer than :data:`MIN_DISTINCT_POINTS` distinct points or all
@@ -142,8 +152,8 @@ def check_meshable(cloud: PointCloud, path: Path) -> PointCloud:
     zero = int(np.count_nonzero(np.linalg.norm(cloud.normals, axis=1) == 0))
     if zero:
         raise file_error(path, f"{zero:,} of {len(cloud):,} points have zero-length normals")
-    distinct = len(np.unique(cloud.points, axis=0))
-    if distinct < MIN_DISTINCT_POINTS or not np.ptp(cloud.points, axis=0).max() > 0:
+    if not has_distinct_rows(cloud.points, MIN_DISTINCT_POINTS) or not np.ptp(cloud.points, axis=0).max() > 0:
+        distinct = len(np.unique(cloud.points, axis=0))
         raise file_error(path, f"the cloud's {len(cloud):,} points lie at {distinct} distinct place(s); Poisson "
                          f"reconstruction needs at least {MIN_DISTINCT_POINTS} spread over a volume or a surface")
     return cloud
