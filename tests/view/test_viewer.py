@@ -186,7 +186,7 @@ FIRST_FRAME_BUDGET, BASELINE_BUDGET = 5.0, 3.0
 #: The page's size where its first frame is timed (a window's size).
 FIRST_FRAME_VIEWPORT = {"width": 960, "height": 640}
 #: The page's size where only its picture is checked: reading the canvas back costs SwiftShader about
-#: 8 us a pixel (measured: 5 to 14 CPU s at 960x640 with 82,000 points, 1.2 s at 480x320), and every
+#: 8 us a pixel (measured: 5 to 7 CPU s at 960x640 with 82,000 points, 1 to 2 s at 480x320), and every
 #: frame fills these pixels again.
 PICTURE_VIEWPORT = {"width": 480, "height": 320}
 
