@@ -90,3 +90,24 @@ def test_a_missing_altered_or_crafted_record_or_report_evaluates_again(scene_roo
 
 def _rerecord(report_dir: Path, scene: Path, files: list[Path]) -> None:
     record_report(report_dir, _inputs(scene, files))
+
+
+@pytest.mark.weights
+def test_a_cropped_runs_kept_evaluation_still_says_its_depth_maps_were_not_evaluated(tmp_path: Path) -> None:
+    from aarmvs.cli import main
+    from tests.support import SHARED
+
+    weights = SHARED / "weights" / "model_dtu_v2.ckpt"
+    if not weights.is_file():
+        pytest.skip(f"needs {weights}")
+    scene = generate_scene(tmp_path / "scene", views=3, size=(80, 44))  # cropped to fit the network
+    notes, created = [], []
+    for _ in range(2):
+        assert main(["reconstruct", str(scene), "-o", str(tmp_path / "out"), "--preset", "fast", "--num-depths", "8",
+                     "--max-size", "64x48", "--device", "cpu", "--workers", "1", "--weights", str(weights),
+                     "--no-eval-plots", "--quiet"]) == 0
+        summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+        notes.append(summary["evaluation"].get("depth_note"))
+        created.append(json.loads((tmp_path / "out" / "evaluation" / "report.json").read_text())["created"])
+    assert notes[0] is not None and notes[1] == notes[0]  # the second run kept the report: the note stays
+    assert created[1] == created[0]

@@ -2,10 +2,10 @@
 
 The plan is one line: views, input size, N, D and the sweep, dtype, device, workers and an estimated
 time. A stage that nominal costs per pixel put under :data:`PROBE_MIN_SECONDS` is estimated from them
-(the line says so); otherwise the estimate comes from a probe on the first pending reference view, run as one worker runs
-(one torch thread when several CPU workers share the cores), and is divided by the workers: its N
-images are prepared and their features extracted, then the cost-volume part runs
-(after a warm-up) with 1 and with 5 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
+(the line says so); otherwise the estimate comes from a probe on the first pending reference view, run
+as one worker runs (one torch thread when several CPU workers share the cores), and is divided by the
+workers: its N images are prepared and their features extracted, then the cost-volume part runs (after a
+warm-up) with 1 and with 5 hypotheses. With ``p`` (prepare + features) seconds per image, ``f`` fixed
 seconds per view and ``h`` seconds per hypothesis, the depth stage takes about
 ``images * p + views * (f + D * h)``, ``images`` the distinct images the pending views use.
 

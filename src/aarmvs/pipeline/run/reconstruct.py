@@ -354,13 +354,13 @@ def evaluate(gt: Path, scene, outputs: OutputLayout, ids: list[int], options: Re
     report = None if options.overwrite else kept_report(outputs.evaluation, inputs)
     if report is not None:
         log("evaluation: nothing it reads changed, its report is kept", options.show_progress)
-        return report
-    report = evaluate_reconstruction(
-        outputs.root, gt, report_dir=outputs.evaluation, cloud_options=PointCloudOptions(threshold=threshold),
-        pred_cloud=outputs.fused_cloud, depth_subdir=DEPTH_DIR if aligned else "depth-not-aligned",
-        report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
-    )
-    record_report(outputs.evaluation, inputs)
+    else:
+        report = evaluate_reconstruction(
+            outputs.root, gt, report_dir=outputs.evaluation, cloud_options=PointCloudOptions(threshold=threshold),
+            pred_cloud=outputs.fused_cloud, depth_subdir=DEPTH_DIR if aligned else "depth-not-aligned",
+            report_options=ReportOptions(plots=evaluation.plots, error_ply=evaluation.plots), depth_views=ids,
+        )
+        record_report(outputs.evaluation, inputs)
     if not aligned:
         report["depth_note"] = "depth maps not evaluated: the network input was cropped or padded"
     return report
