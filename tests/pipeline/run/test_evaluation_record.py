@@ -63,8 +63,8 @@ def test_a_changed_file_camera_or_setting_evaluates_again(scene_root: Path, tmp_
     assert kept_report(report_dir, _inputs(scene, files)) is None  # the ground truth's bytes changed
 
 
-@pytest.mark.parametrize("damage", ["no record", "record not JSON", "record a list", "report edited",
-                                    "report not JSON", "figure gone", "precision a string"])
+@pytest.mark.parametrize("damage", ["no record", "record not JSON", "record a list", "record a symlink",
+                                    "report edited", "report not JSON", "figure gone", "precision a string"])
 def test_a_missing_altered_or_crafted_record_or_report_evaluates_again(scene_root: Path, tmp_path: Path,
                                                                       damage: str) -> None:
     scene, report_dir, files = _evaluated(scene_root, tmp_path)
@@ -75,6 +75,10 @@ def test_a_missing_altered_or_crafted_record_or_report_evaluates_again(scene_roo
         record.write_bytes(b"\xff{")
     elif damage == "record a list":
         record.write_text("[1, 2]")
+    elif damage == "record a symlink":  # to an intact copy of itself: refused all the same
+        shutil.copy(record, tmp_path / "elsewhere.json")
+        record.unlink()
+        record.symlink_to(tmp_path / "elsewhere.json")
     elif damage == "report edited":
         report.write_text(report.read_text().replace("0.9", "0.99"))
     elif damage == "report not JSON":

@@ -6,7 +6,8 @@ the views' cameras (:func:`camera_digest`), the settings (the precision/recall d
 aarmvs's version, and the SHA-256 of the ``report.json`` it wrote. A rerun whose record would be the
 same, and whose report and listed files are still there unaltered, keeps them instead of evaluating
 again (the figures and error-coloured PLYs take most of an evaluation's time). Anything else (a missing,
-unreadable or altered record or report, ``--overwrite``) evaluates again.
+unreadable or altered record or report, either one a symlink or not a regular file, ``--overwrite``)
+evaluates again.
 """
 
 from __future__ import annotations
@@ -38,9 +39,12 @@ def evaluation_inputs(files: Sequence[Path], scene, view_ids: Sequence[int], set
 
 def kept_report(report_dir: Path, inputs: dict) -> dict | None:
     """The report in ``report_dir`` when its record equals ``inputs`` and it and its files are intact; else None."""
+    paths = (report_dir / RECORD_NAME, report_dir / REPORT_NAME)
+    if any(path.is_symlink() or not path.is_file() for path in paths):  # never read through a link or a FIFO
+        return None
     try:
-        record = json.loads((report_dir / RECORD_NAME).read_text())
-        text = (report_dir / REPORT_NAME).read_bytes()
+        record = json.loads(paths[0].read_text())
+        text = paths[1].read_bytes()
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
     if not isinstance(record, dict) or record.get("inputs") != inputs:
